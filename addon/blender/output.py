@@ -1,0 +1,76 @@
+"""Writing the reconstructed image: EXR (atomic, with metadata) and a colour-managed PNG preview."""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+import bpy
+
+from ..core import exr_io
+from .scene_state import SceneStateGuard
+
+
+class OutputError(ValueError):
+    """An output path that cannot be written; raised before any rendering starts."""
+
+
+def check_writable(path) -> Path:
+    """Fail fast, before minutes of rendering, when the output cannot be written."""
+    path = Path(bpy.path.abspath(str(path)))
+    folder = path.parent
+    if path.is_dir():
+        raise OutputError(f"output path {str(path)!r} is a folder, not a file")
+    if not folder.is_dir():
+        raise OutputError(f"output folder {str(folder)!r} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise OutputError(f"output folder {str(folder)!r} is not writable")
+    return path
+
+
+def frame_path(path, frame: int, many_frames: bool) -> Path:
+    """Blender's convention: a run of '#' becomes the zero-padded frame number."""
+    text = str(path)
+    if "#" in text:
+        start = text.rindex("#")
+        end = start
+        while end > 0 and text[end - 1] == "#":
+            end -= 1
+        return Path(text[:end] + str(frame).zfill(start - end + 1) + text[start + 1:])
+    if many_frames:
+        p = Path(text)
+        return p.with_name(f"{p.stem}_{frame:04d}{p.suffix}")
+    return Path(text)
+
+
+def write_exr(path, pixels: np.ndarray, metadata: dict) -> Path:
+    return exr_io.write_exr(check_writable(path), pixels, ("R", "G", "B", "A"), metadata)
+
+
+def write_png_preview(scene, pixels: np.ndarray, path) -> Path:
+    """PNG through the scene's view transform, look, exposure and gamma, like Blender's own save."""
+    path = check_writable(path)
+    h, w = pixels.shape[:2]
+    image = bpy.data.images.new("Custom Sampling PNG preview", w, h, alpha=True, float_buffer=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        # Blender images are stored bottom-up.
+        image.pixels.foreach_set(np.ascontiguousarray(pixels[::-1], np.float32).ravel())
+        with SceneStateGuard(scene):
+            im = scene.render.image_settings
+            if hasattr(im, "media_type"):
+                im.media_type = "IMAGE"
+            im.file_format = "PNG"
+            im.color_mode = "RGBA"
+            im.color_depth = "8"
+            im.color_management = "FOLLOW_SCENE"
+            image.save_render(tmp, scene=scene)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        bpy.data.images.remove(image)
+    return path

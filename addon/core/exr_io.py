@@ -1,0 +1,104 @@
+"""OpenEXR read and atomic write for float images (rows top-down, shape (H, W, C)).
+
+Blender's Render Result pixels are empty from Python, so every subpass goes through an EXR file;
+this is the one place that knows the file format.  Writes are atomic (temp file in the same folder,
+then ``os.replace``) so a failed or cancelled render never leaves a half-written image behind.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Dict, Mapping, Sequence, Tuple
+
+import numpy as np
+
+# Canonical channel order: colour first, alpha last, the way every consumer indexes them.
+_ORDER = {"R": 0, "G": 1, "B": 2, "A": 3, "Y": 4}
+METADATA_PREFIX = "customSampling/"
+
+
+class ExrError(ValueError):
+    """A file that is missing, not an EXR, or not the image the caller expects."""
+
+
+def _import_openexr():
+    try:
+        import OpenEXR
+    except ImportError as exc:  # the add-on ships it as a wheel; say so instead of a bare traceback
+        raise ExrError("the OpenEXR Python package is not installed (pip install OpenEXR)") from exc
+    return OpenEXR
+
+
+def _channel_key(name: str):
+    base = name.rsplit(".", 1)[-1]
+    return (_ORDER.get(base, 99), name)
+
+
+def read_exr(path) -> Tuple[np.ndarray, Tuple[str, ...], Dict[str, object]]:
+    """Read ``path`` -> (pixels float32 (H, W, C), channel names, custom-sampling metadata).
+
+    Channels are ordered R, G, B, A (others after, by name).  Metadata written by ``write_exr``
+    comes back decoded from JSON.
+    """
+    OpenEXR = _import_openexr()
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise ExrError(f"EXR file {path!r} does not exist")
+    if not OpenEXR.isOpenExrFile(path):
+        raise ExrError(f"{path!r} is not an OpenEXR file")
+    try:
+        with OpenEXR.File(path, separate_channels=True) as f:
+            channels = f.channels()
+            header = f.header()
+            names = tuple(sorted(channels, key=_channel_key))
+            planes = [np.asarray(channels[n].pixels, dtype=np.float32) for n in names]
+    except Exception as exc:  # truncated or corrupt files raise a bare RuntimeError in OpenEXR
+        raise ExrError(f"cannot read EXR file {path!r}: {exc}") from exc
+    pixels = np.stack(planes, axis=-1) if planes else np.zeros((0, 0, 0), np.float32)
+    metadata = {}
+    for key, value in header.items():
+        if isinstance(key, str) and key.startswith(METADATA_PREFIX):
+            try:
+                metadata[key[len(METADATA_PREFIX):]] = json.loads(value)
+            except (TypeError, ValueError):
+                metadata[key[len(METADATA_PREFIX):]] = value
+    return pixels, names, metadata
+
+
+def write_exr(
+    path,
+    pixels: np.ndarray,
+    channel_names: Sequence[str] = ("R", "G", "B", "A"),
+    metadata: Mapping[str, object] | None = None,
+) -> Path:
+    """Write float32 ``pixels`` (H, W, C) to ``path`` atomically, with JSON-encoded metadata."""
+    OpenEXR = _import_openexr()
+    pixels = np.asarray(pixels)
+    if pixels.ndim != 3 or pixels.shape[2] != len(channel_names):
+        raise ExrError(
+            f"pixels of shape {pixels.shape} do not match channels {list(channel_names)}"
+        )
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise ExrError(f"output folder {str(folder)!r} does not exist")
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for key, value in (metadata or {}).items():
+        header[METADATA_PREFIX + key] = json.dumps(value, sort_keys=True)
+    data = {
+        name: np.ascontiguousarray(pixels[:, :, i], dtype=np.float32)
+        for i, name in enumerate(channel_names)
+    }
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.exr", dir=folder)
+    os.close(fd)
+    try:
+        with OpenEXR.File(header, data) as f:
+            f.write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path

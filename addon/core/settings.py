@@ -1,0 +1,78 @@
+"""What the user asked for: one validated record shared by the panel, the CLI and the renderer.
+
+Validation happens here, at the boundary, so every entry point gets the same messages naming the
+bad value; the renderer and the cache trust a ``SamplingSettings`` once it exists.
+"""
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass, field
+from typing import Any, Dict, Optional
+
+from . import filters, patterns
+from .reconstruct import NEGATIVE_POLICIES
+
+MAX_SUBPASSES = 4096
+MAX_SAMPLES = 1 << 16
+
+
+def _positive_int(name: str, value: Any, maximum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name}={value!r} must be an integer")
+    if not 1 <= value <= maximum:
+        raise ValueError(f"{name}={value!r} must be between 1 and {maximum}")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class SamplingSettings:
+    """Pattern, subpass and sample counts, seed and reconstruction filter of one render."""
+
+    pattern: str = "best-candidate"
+    subpasses: int = 16  # K: one Cycles render per pattern offset
+    samples: int = 4  # N: Cycles samples per subpass
+    seed: int = 0  # pattern seed; Cycles' own seed stays the scene's
+    filter: str = "mitchell"
+    radius: Optional[float] = None  # None: the filter's default (or Cycles width for cycles-*)
+    filter_params: Dict[str, float] = field(default_factory=dict)
+    pattern_params: Dict[str, float] = field(default_factory=dict)
+    negative: str = "keep"
+    adaptive_sampling: bool = False  # Cycles' own adaptive sampling inside each subpass
+
+    def __post_init__(self):
+        object.__setattr__(self, "subpasses", _positive_int("subpasses", self.subpasses, MAX_SUBPASSES))
+        object.__setattr__(self, "samples", _positive_int("samples", self.samples, MAX_SAMPLES))
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or self.seed < 0:
+            raise ValueError(f"seed={self.seed!r} must be a non-negative integer")
+        if self.negative not in NEGATIVE_POLICIES:
+            raise ValueError(
+                f"negative={self.negative!r} is not a policy; choose one of {list(NEGATIVE_POLICIES)}"
+            )
+        # Building both once validates names and parameters with the registries' own messages.
+        self.make_filter()
+        patterns.generate(self.pattern, 1, seed=0, **self.pattern_params)
+
+    def make_filter(self):
+        return filters.make(self.filter, radius=self.radius, **self.filter_params)
+
+    def offsets(self, cache_dir=None):
+        """The K subpixel offsets, from the on-disk tile cache when the pattern was made before."""
+        from .pattern_cache import generate_cached
+
+        return generate_cached(self.pattern, self.subpasses, self.seed, cache_dir=cache_dir,
+                               **self.pattern_params)
+
+    def to_metadata(self) -> Dict[str, Any]:
+        f = self.make_filter()
+        return {
+            "pattern": self.pattern,
+            "pattern_params": dict(self.pattern_params),
+            "seed": self.seed,
+            "subpasses": self.subpasses,
+            "samples_per_subpass": self.samples,
+            "filter": f.name,
+            "filter_radius": float(f.radius),
+            "filter_params": {k: float(v) for k, v in f.params.items()},
+            "negative": self.negative,
+            "adaptive_sampling": self.adaptive_sampling,
+        }

@@ -1,0 +1,124 @@
+"""Tiny real Cycles scenes built in-process for the renderer tests (no files needed)."""
+from __future__ import annotations
+
+import bpy
+
+OFFSET = 50.0  # keeps the coordinate-valued emission positive
+
+
+def reset():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.render.resolution_percentage = 100
+    scene.cycles.samples = 1
+    scene.render.film_transparent = False
+    scene.view_settings.view_transform = "Standard"
+    return scene
+
+
+def _emission_material(name, build):
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    nt = mat.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    emit = nt.nodes.new("ShaderNodeEmission")
+    emit.inputs["Strength"].default_value = 1.0
+    nt.links.new(emit.outputs["Emission"], out.inputs["Surface"])
+    build(nt, emit)
+    return mat
+
+
+def _plane(size, material):
+    bpy.ops.mesh.primitive_plane_add(size=size, location=(0, 0, 0))
+    plane = bpy.context.active_object
+    plane.data.materials.append(material)
+    return plane
+
+
+def _ortho_camera(scene, scale):
+    cam_data = bpy.data.cameras.new("Camera")
+    cam_data.type = "ORTHO"
+    cam_data.ortho_scale = scale
+    cam = bpy.data.objects.new("Camera", cam_data)
+    cam.location = (0, 0, 10)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    return cam
+
+
+def coordinate_scene(width=40, height=24, ortho_scale=8.0):
+    """Orthographic camera over a plane whose emission is (x + 50, y + 50, 0) in world units.
+
+    A point sample's value is its own world position, so sampled positions can be checked
+    against the analytic raster mapping to far below a pixel.
+    """
+    scene = reset()
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+
+    def build(nt, emit):
+        coord = nt.nodes.new("ShaderNodeTexCoord")
+        sep = nt.nodes.new("ShaderNodeSeparateXYZ")
+        add_x = nt.nodes.new("ShaderNodeMath")
+        add_y = nt.nodes.new("ShaderNodeMath")
+        comb = nt.nodes.new("ShaderNodeCombineXYZ")
+        for node in (add_x, add_y):
+            node.operation = "ADD"
+            node.inputs[1].default_value = OFFSET
+        nt.links.new(coord.outputs["Object"], sep.inputs[0])
+        nt.links.new(sep.outputs["X"], add_x.inputs[0])
+        nt.links.new(sep.outputs["Y"], add_y.inputs[0])
+        nt.links.new(add_x.outputs[0], comb.inputs["X"])
+        nt.links.new(add_y.outputs[0], comb.inputs["Y"])
+        nt.links.new(comb.outputs[0], emit.inputs["Color"])
+
+    _plane(200.0, _emission_material("Coordinates", build))
+    _ortho_camera(scene, ortho_scale)
+    return scene
+
+
+def checker_scene(width=32, height=24, ortho_scale=6.0, checker_scale=7.3):
+    """Orthographic view of an emissive checkerboard rotated off the pixel grid (sharp edges)."""
+    scene = reset()
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+
+    def build(nt, emit):
+        coord = nt.nodes.new("ShaderNodeTexCoord")
+        checker = nt.nodes.new("ShaderNodeTexChecker")
+        checker.inputs["Scale"].default_value = checker_scale
+        checker.inputs["Color1"].default_value = (1, 1, 1, 1)
+        checker.inputs["Color2"].default_value = (0, 0, 0, 1)
+        nt.links.new(coord.outputs["Object"], checker.inputs["Vector"])
+        nt.links.new(checker.outputs["Color"], emit.inputs["Color"])
+
+    plane = _plane(20.0, _emission_material("Checker", build))
+    plane.rotation_euler = (0, 0, 0.37)
+    _ortho_camera(scene, ortho_scale)
+    return scene
+
+
+def lit_scene(width=32, height=24):
+    """A small path-traced scene (diffuse + glossy, area light) with real Monte Carlo noise."""
+    scene = reset()
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    bpy.ops.mesh.primitive_plane_add(size=10)
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1, location=(0, 0, 1), segments=16, ring_count=8)
+    sphere = bpy.context.active_object
+    mat = bpy.data.materials.new("Glossy")
+    mat.use_nodes = True
+    mat.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.2
+    sphere.data.materials.append(mat)
+    light = bpy.data.lights.new("Area", "AREA")
+    light.energy = 500
+    light_obj = bpy.data.objects.new("Area", light)
+    light_obj.location = (2, -2, 4)
+    scene.collection.objects.link(light_obj)
+    cam_data = bpy.data.cameras.new("Camera")
+    cam = bpy.data.objects.new("Camera", cam_data)
+    cam.location = (0, -6, 3)
+    cam.rotation_euler = (1.15, 0, 0)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    return scene
