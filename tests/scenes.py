@@ -20,7 +20,8 @@ def reset():
 
 def _emission_material(name, build):
     mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
+    if mat.node_tree is None:  # Blender < 5.0 creates materials without nodes
+        mat.use_nodes = True
     nt = mat.node_tree
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputMaterial")
@@ -79,7 +80,7 @@ def coordinate_scene(width=40, height=24, ortho_scale=8.0):
     return scene
 
 
-def checker_scene(width=32, height=24, ortho_scale=6.0, checker_scale=7.3):
+def checker_scene(width=32, height=24, ortho_scale=6.0, checker_scale=1.3):
     """Orthographic view of an emissive checkerboard rotated off the pixel grid (sharp edges)."""
     scene = reset()
     scene.render.resolution_x, scene.render.resolution_y = width, height
@@ -107,7 +108,8 @@ def lit_scene(width=32, height=24):
     bpy.ops.mesh.primitive_uv_sphere_add(radius=1, location=(0, 0, 1), segments=16, ring_count=8)
     sphere = bpy.context.active_object
     mat = bpy.data.materials.new("Glossy")
-    mat.use_nodes = True
+    if mat.node_tree is None:  # Blender < 5.0 creates materials without nodes
+        mat.use_nodes = True
     mat.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 0.2
     sphere.data.materials.append(mat)
     light = bpy.data.lights.new("Area", "AREA")

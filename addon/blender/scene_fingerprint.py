@@ -26,8 +26,12 @@ _SKIP_PROPS = {
     "shift_x", "shift_y", "is_evaluated", "original", "users", "use_fake_user", "is_dirty",
     "session_uid", "tag", "is_runtime_data", "preview", "custom_sampling", "select",
     "is_editmode", "frame_current_final", "view_settings", "display_settings",
+    "use_nodes",  # deprecated in 5.0 (always on); reading it warns
+    # Derived from location/rotation/scale/parent, and stale until the depsgraph evaluates;
+    # the evaluated matrix_world is hashed explicitly instead.
+    "matrix_world", "matrix_local", "matrix_basis", "matrix_parent_inverse", "bound_box",
 }
-_MAX_DEPTH = 5
+_MAX_DEPTH = 3  # ID -> collection item -> nested struct: reaches node socket default values
 _MAX_ITEMS = 512  # big collections (mesh elements) are hashed in bulk, not through RNA
 
 
@@ -100,9 +104,10 @@ def _hash_image(h, image) -> None:
 
 def scene_fingerprint(scene, view_layer=None) -> str:
     """Hex digest of the scene data that affects a Cycles render of the current frame."""
+    layer = view_layer or bpy.context.view_layer
+    layer.update()  # evaluate the depsgraph so matrix_world is current, not stale
     h = hashlib.sha256()
     h.update(repr((bpy.app.version, scene.frame_current)).encode())
-    layer = view_layer or bpy.context.view_layer
     h.update(layer.name.encode())
     pending = [scene]
     pending += [o for o in scene.objects if not o.hide_render]

@@ -214,9 +214,13 @@ class SubpassRender:
         self._base_shift = (self.scene.camera.data.shift_x, self.scene.camera.data.shift_y)
         c.pixel_filter_type = "GAUSSIAN"
         c.filter_width = POINT_FILTER_WIDTH
-        c.samples = s.subpasses * s.samples
-        c.use_sample_subset = True
-        c.sample_subset_length = s.samples
+        if "use_sample_subset" in c.bl_rna.properties:
+            c.samples = s.subpasses * s.samples
+            c.use_sample_subset = True
+            c.sample_subset_length = s.samples
+        else:
+            # Blender < 3.5 has no subsets: there, samples counts from sample_offset.
+            c.samples = s.samples
         c.use_adaptive_sampling = s.adaptive_sampling
         c.use_denoising = False
         c.time_limit = 0.0  # a time limit would cut subpasses short by different sample counts

@@ -51,7 +51,7 @@ def read_exr(path) -> Tuple[np.ndarray, Tuple[str, ...], Dict[str, object]]:
     try:
         with OpenEXR.File(path, separate_channels=True) as f:
             channels = f.channels()
-            header = f.header()
+            header = dict(f.header())  # copy: the live header is emptied when the file closes
             names = tuple(sorted(channels, key=_channel_key))
             planes = [np.asarray(channels[n].pixels, dtype=np.float32) for n in names]
     except Exception as exc:  # truncated or corrupt files raise a bare RuntimeError in OpenEXR

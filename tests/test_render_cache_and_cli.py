@@ -1,0 +1,143 @@
+"""Subpass cache with real Cycles, and scripts/render.py end to end (subprocess, real files)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import scenes  # noqa: E402
+from addon.blender import subpass_renderer as sr  # noqa: E402
+from addon.core import exr_io  # noqa: E402
+from addon.core.settings import SamplingSettings  # noqa: E402
+from addon.core.subpass_cache import CacheError  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def settings(**kw):
+    return SamplingSettings(**{"subpasses": 4, "samples": 1, "filter": "mitchell", **kw})
+
+
+def test_refilter_from_cache_equals_a_fresh_render_bit_for_bit(tmp_path):
+    scene = scenes.lit_scene(32, 24)
+    fresh = sr.render_blocking(scene, settings())
+    first = sr.render_blocking(scene, settings(), cache_dir=tmp_path)
+    assert first.rendered == 4 and first.cached == 0
+    assert np.array_equal(first.pixels, fresh.pixels)
+    again = sr.render_blocking(scene, settings(), cache_dir=tmp_path, refilter_only=True)
+    assert again.rendered == 0 and again.cached == 4
+    assert np.array_equal(again.pixels, fresh.pixels)
+    # Another filter from the same subpasses: no Cycles call, a different image.
+    lanczos = sr.render_blocking(scene, settings(filter="lanczos"), cache_dir=tmp_path, refilter_only=True)
+    assert lanczos.rendered == 0 and not np.array_equal(lanczos.pixels, fresh.pixels)
+
+
+def test_raising_k_renders_only_the_new_subpasses_bit_for_bit(tmp_path):
+    scene = scenes.lit_scene(32, 24)
+    renders = []
+    bpy.app.handlers.render_pre.append(lambda *a: renders.append(1))
+    try:
+        sr.render_blocking(scene, settings(subpasses=16, pattern="best-candidate"), cache_dir=tmp_path)
+        renders.clear()
+        grown = sr.render_blocking(scene, settings(subpasses=32, pattern="best-candidate"), cache_dir=tmp_path)
+        assert len(renders) == 16 and grown.rendered == 16 and grown.cached == 16
+    finally:
+        bpy.app.handlers.render_pre.clear()
+    at_once = sr.render_blocking(scene, settings(subpasses=32, pattern="best-candidate"))
+    assert np.array_equal(grown.pixels, at_once.pixels)
+
+
+def test_a_changed_scene_never_uses_the_old_cache(tmp_path):
+    scene = scenes.checker_scene()
+    sr.render_blocking(scene, settings(), cache_dir=tmp_path)
+    bpy.data.materials["Checker"].node_tree.nodes["Checker Texture"].inputs["Scale"].default_value = 3.0
+    with pytest.raises(sr.RenderError, match="cannot re-filter"):
+        sr.render_blocking(scene, settings(), cache_dir=tmp_path, refilter_only=True)
+    scene.render.resolution_x = 30
+    with pytest.raises(sr.RenderError, match="cannot re-filter"):
+        sr.render_blocking(scene, settings(), cache_dir=tmp_path, refilter_only=True)
+
+
+def test_a_corrupt_cached_subpass_is_an_error(tmp_path):
+    scene = scenes.checker_scene()
+    sr.render_blocking(scene, settings(), cache_dir=tmp_path)
+    victim = next(tmp_path.glob("*/subpass_00002.exr"))
+    victim.write_bytes(victim.read_bytes()[:100])
+    with pytest.raises(CacheError, match="corrupt"):
+        sr.render_blocking(scene, settings(), cache_dir=tmp_path)
+
+
+# -- the command line ----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def blend(tmp_path_factory):
+    path = tmp_path_factory.mktemp("scene") / "checker.blend"
+    scenes.checker_scene(32, 24)
+    bpy.context.scene.frame_end = 2
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "render.py"), *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def test_cli_renders_exr_with_metadata_png_and_progress(blend, tmp_path):
+    out, png = tmp_path / "out.exr", tmp_path / "out.png"
+    p = run_cli(blend, "--pattern", "poisson-disk", "--subpasses", 4, "--samples", 1,
+                "--filter", "lanczos", "--lanczos-tau", 2, "--radius", 2, "--resolution", "40x30",
+                "--out", out, "--png", png, "--cache", tmp_path / "cache")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.count("ETA") == 4
+    pixels, names, meta = exr_io.read_exr(out)
+    assert pixels.shape == (30, 40, 4) and names == ("R", "G", "B", "A")
+    assert meta["pattern"] == "poisson-disk" and meta["subpasses"] == 4
+    assert meta["filter"] == "lanczos" and meta["filter_params"]["tau"] == 2.0
+    assert meta["filter_radius"] == 2.0 and "addon_version" in meta and meta["render_seconds"] > 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # --refilter with another filter reads the cache only.
+    p = run_cli(blend, "--pattern", "poisson-disk", "--subpasses", 4, "--samples", 1, "--filter", "box",
+                "--resolution", "40x30", "--out", tmp_path / "box.exr", "--cache", tmp_path / "cache",
+                "--refilter")
+    assert p.returncode == 0, p.stderr
+    assert "0 rendered, 4 from cache" in p.stdout
+
+
+def test_cli_frame_range_writes_one_file_per_frame(blend, tmp_path):
+    p = run_cli(blend, "--subpasses", 2, "--samples", 1, "--frames", "1-2", "--out", tmp_path / "f_###.exr")
+    assert p.returncode == 0, p.stderr
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["f_001.exr", "f_002.exr"]
+    assert exr_io.read_exr(tmp_path / "f_002.exr")[2]["frame"] == 2
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--filter", "sinc"], "'sinc' is not a filter"),
+    (["--pattern", "sobol"], "'sobol' is not a pattern"),
+    (["--subpasses", "0"], "subpasses=0"),
+    (["--samples", "-3"], "samples=-3"),
+    (["--radius", "-1"], "radius"),
+    (["--mitchell-b", "7"], "b=7"),
+    (["--lanczos-tau", "2"], "--lanczos-tau does not apply to 'mitchell'"),
+    (["--resolution", "640by480"], "'640by480'"),
+    (["--frames", "5-2"], "'5-2'"),
+    (["--refilter"], "--refilter needs --cache"),
+    (["--out", "/nonexistent/folder/x.exr"], "does not exist"),
+])
+def test_cli_bad_input_exits_2_with_one_clear_message(blend, tmp_path, args, message):
+    p = run_cli(blend, "--out", tmp_path / "x.exr", *args)
+    assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
+    assert message in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "x.exr").exists()
+
+
+def test_cli_missing_blend_and_refilter_without_subpasses(tmp_path, blend):
+    p = run_cli(tmp_path / "nope.blend")
+    assert p.returncode == 2 and "does not exist" in p.stderr
+    p = run_cli(blend, "--cache", tmp_path / "empty", "--refilter", "--out", tmp_path / "x.exr")
+    assert p.returncode == 2 and "cannot re-filter" in p.stderr and not (tmp_path / "x.exr").exists()
