@@ -1,0 +1,476 @@
+"""Streaming weighted-average reconstruction of subpass images.
+
+    I(p) = sum_k sum_q f(p - (q + o_k)) L_k(q)  /  sum_k sum_q f(p - (q + o_k))
+
+Conventions (shared by the whole project): images are (H, W, C) arrays with rows top-down; a
+subpass offset (ox, oy) in [0, 1)^2 is the sample position inside every pixel's square, ox to the
+right, oy down, (0.5, 0.5) the centre.  Subpass pixel q was sampled at (qx + ox, qy + oy) and
+weighs f(px + 0.5 - qx - ox, py + 0.5 - qy - oy) in output pixel p.
+
+Because every filter is separable, a subpass contributes the small kernel
+hx[dx] * hy[dy] = g(dx + 0.5 - ox) * g(dy + 0.5 - oy) over integer taps d = p - q, applied as a row
+pass then a column pass.  Numerator and weight sum are float64 and live for the whole run: memory
+is O(image) whatever the number of subpasses.  Only element-wise NumPy operations touch the
+numerator (no BLAS), so the same inputs in the same order give bit-identical output.
+
+Stability policy (each part is counted, see the ``Accumulator`` attributes):
+
+* a sample with a NaN, an infinity or a value beyond float32's range in any channel gets zero
+  weight in all channels (the float32 result could not hold it anyway);
+* weight-sum guard: a pixel whose weight sum is not safely positive, sum w <= GUARD_RATIO *
+  sum |w| (negative lobes cancelling, sparse or one-sided samples), is not divided; it falls back
+  to the average of the samples inside its own square (the half-open box of radius 0.5), a
+  non-negative estimate kept in a second accumulator.  This only exists for filters with
+  negative lobes: for the others sum w = sum |w|.  A pixel whose sum |w| is below TINY_WEIGHT is
+  uncovered: it gets 0 and is reported;
+* negative output: ``keep``, ``clamp`` to >= 0, or ``compress``: colour samples are range-
+  compressed before filtering and expanded after (OpenImageIO's rangecompress/rangeexpand), which
+  tames the ringing of negative lobes around HDR highlights; the result is then clamped to >= 0.
+"""
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Optional, Tuple
+
+import numpy as np
+
+from .filters import Filter, make
+
+NEGATIVE_POLICIES = ("keep", "clamp", "compress")
+
+# Below this ratio the division could amplify the numerator by more than 1/GUARD_RATIO = 1000x.
+GUARD_RATIO = 1e-3
+# Weights this small carry no information; products with sample values would be subnormal.
+TINY_WEIGHT = 1e-200
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+# The smallest float64 that rounds to inf in float32 (FLOAT32_MAX plus half an ulp, a tie that
+# rounds to even, i.e. up).  Values below it round to FLOAT32_MAX anyway, so only values at or
+# above it count as saturated; averages of float32-max samples do not, whatever their rounding.
+FLOAT32_LIMIT = 2.0**128 - 2.0**103
+
+# OpenImageIO's rangecompress (coefficients "courtesy of Sony Pictures Imageworks"): identity up
+# to the knee 0.18, then a + b log(1 + c |x|).  OIIO's float32 `a` leaves a 5e-6 step at the knee;
+# `a` is re-derived here so that the curve is continuous and rangeexpand inverts it exactly.
+_KNEE = 0.18
+_B = 0.18351669609546661377
+_C = 284.3577880859375
+_A = _KNEE - _B * math.log1p(_C * _KNEE)
+
+
+def rangecompress(x) -> np.ndarray:
+    """OIIO-style range compression: identity for |x| <= 0.18, logarithmic above, odd."""
+    x = np.asarray(x, dtype=np.float64)
+    ax = np.abs(x)
+    return np.where(ax > _KNEE, np.copysign(_A + _B * np.log1p(_C * ax), x), x)
+
+
+def rangeexpand(y) -> np.ndarray:
+    """Inverse of ``rangecompress`` (it overflows for |y| beyond about 130)."""
+    y = np.asarray(y, dtype=np.float64)
+    ay = np.abs(y)
+    big = ay > _KNEE
+    x = np.expm1((np.where(big, ay, _KNEE) - _A) / _B) / _C
+    return np.where(big, np.copysign(x, y), y)
+
+
+_YMAX = float(rangecompress(FLOAT32_LIMIT))
+
+
+def _compress_inplace(v: np.ndarray) -> None:
+    ax = np.abs(v)
+    np.copyto(v, np.copysign(_A + _B * np.log1p(_C * ax), v), where=ax > _KNEE)
+
+
+def _taps(filt: Filter, offsets, margin: int):
+    """Per offset: (first tap d, weights g(d + 0.5 - offset)) trimmed of zeros, or None."""
+    d = np.arange(-margin, margin + 1)
+    weights = filt.evaluate((d + 0.5)[None, :] - np.asarray(offsets)[:, None])
+    taps = []
+    for w in weights:
+        nz = np.flatnonzero(w)
+        taps.append(None if nz.size == 0 else (int(d[nz[0]]), w[nz[0] : nz[-1] + 1]))
+    return taps
+
+
+def _as_int(name: str, value, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"{name}={value!r} must be an integer >= {minimum}")
+    return int(value)
+
+
+class Accumulator:
+    """Streaming reconstruction of an (H, W, C) image from subpasses (see the module docstring).
+
+    ``add(image, offset, region=None)`` adds one subpass, ``result()`` gives the image and may be
+    called at any time, as often as wanted.  Counters: ``subpasses``, ``nonfinite_count``
+    (rejected samples, i.e. pixel-subpass pairs), and from the most recent ``result()``:
+    ``guard_count`` / ``guard_mask()`` (pixels that took the box fallback), ``uncovered_count`` /
+    ``uncovered_mask()`` (pixels with no usable estimate, set to 0) and ``clamp_count`` (values
+    changed by the negative policy or by saturation to the float32 range).
+    """
+
+    # Rows per chunk are chosen so that the chunk buffers stay in cache.
+    _CHUNK_BYTES = 1 << 20
+
+    def __init__(
+        self,
+        height: int,
+        width: int,
+        channels: int,
+        filter,
+        negative: str = "keep",
+        alpha_channel: Optional[int] = None,
+    ) -> None:
+        self.height = _as_int("height", height)
+        self.width = _as_int("width", width)
+        self.channels = _as_int("channels", channels)
+        if isinstance(filter, str):
+            filter = make(filter)
+        if not isinstance(filter, Filter):
+            raise ValueError(f"filter={filter!r} must be a Filter (see filters.make) or its name")
+        if negative not in NEGATIVE_POLICIES:
+            raise ValueError(
+                f"negative={negative!r} is not a negative policy; choose one of "
+                f"{list(NEGATIVE_POLICIES)}"
+            )
+        if alpha_channel is not None:
+            alpha_channel = _as_int("alpha_channel", alpha_channel, minimum=0)
+            if alpha_channel >= self.channels:
+                raise ValueError(
+                    f"alpha_channel={alpha_channel!r} must be < channels={self.channels}"
+                )
+        self.filter = filter
+        self.negative = negative
+        self.alpha_channel = alpha_channel
+
+        # Outputs up to `margin` pixels outside the frame are accumulated and dropped: every
+        # shifted slice then stays in bounds and the row pass runs on contiguous memory.
+        m = self._margin = int(math.ceil(filter.radius)) + 1
+        shape = (self.height + 2 * m, self.width + 2 * m)
+        self._num = np.zeros(shape + (self.channels,))
+        self._flat_num = self._num.reshape(shape[0], -1)  # a view: _num is contiguous
+        self._wsum = _WeightSum(shape, 2 * m + 1)
+        self._fallback = bool(filter.negative_lobes)
+        if self._fallback:
+            self._wabs = _WeightSum(shape, 2 * m + 1)
+            self._box = np.zeros((self.height, self.width, self.channels))
+            self._box_frames = 0  # full-frame subpasses without rejected samples
+            self._box_count: Optional[np.ndarray] = None  # the others, allocated when needed
+        self._buffers: dict = {}
+
+        self.subpasses = 0
+        self.nonfinite_count = 0
+        self.guard_count = 0
+        self.clamp_count = 0
+        self.uncovered_count = 0
+        self._guard_mask = np.zeros((self.height, self.width), dtype=bool)
+        self._uncovered_mask = np.zeros((self.height, self.width), dtype=bool)
+
+    def __repr__(self) -> str:
+        return (
+            f"Accumulator({self.height}x{self.width}x{self.channels}, {self.filter!r}, "
+            f"negative={self.negative!r}, subpasses={self.subpasses})"
+        )
+
+    # -- public API -------------------------------------------------------------------------
+    def add(self, image, offset, region=None) -> None:
+        """Add one subpass: ``image`` sampled at ``offset`` in every pixel of ``region``.
+
+        ``region=(x0, y0, x1, y1)`` are half-open pixel bounds in the frame (x = columns,
+        y = rows, top-down); ``image`` then has shape (y1 - y0, x1 - x0, channels).  Its samples
+        reach every output pixel within the filter radius, also outside the region.
+        """
+        x0, y0, x1, y1 = self._check_region(region)
+        image = self._check_image(image, y1 - y0, x1 - x0)
+        ox, oy = self._check_offset(offset)
+        # Underflow (tiny weights times tiny values) is expected; any other floating-point
+        # condition would be a bug and is left to the caller's np.errstate.
+        with np.errstate(under="ignore"):
+            self._add(image, ox, oy, x0, y0)
+        self.subpasses += 1
+
+    def result(self, dtype=np.float32) -> np.ndarray:
+        """The reconstructed (H, W, C) image (float32 by default; float64 for checks)."""
+        dtype = np.dtype(dtype)
+        if dtype not in (np.float32, np.float64):
+            raise ValueError(f"dtype={dtype!r} must be float32 or float64")
+        with np.errstate(under="ignore"):
+            return self._result().astype(dtype)
+
+    def weight_sum(self) -> np.ndarray:
+        """A copy of the per-pixel weight sum (float64, (H, W)), e.g. to find thin coverage."""
+        return self._interior(self._wsum.total()).copy()
+
+    def guard_mask(self) -> np.ndarray:
+        """Pixels that took the box fallback in the most recent ``result()``."""
+        return self._guard_mask.copy()
+
+    def uncovered_mask(self) -> np.ndarray:
+        """Pixels with no usable estimate (set to 0) in the most recent ``result()``."""
+        return self._uncovered_mask.copy()
+
+    # -- validation -------------------------------------------------------------------------
+    def _check_region(self, region) -> Tuple[int, int, int, int]:
+        if region is None:
+            return 0, 0, self.width, self.height
+        try:
+            x0, y0, x1, y1 = region
+            ok = all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in region)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok or not (0 <= x0 < x1 <= self.width and 0 <= y0 < y1 <= self.height):
+            raise ValueError(
+                f"region={region!r} must be integers (x0, y0, x1, y1) with "
+                f"0 <= x0 < x1 <= {self.width} and 0 <= y0 < y1 <= {self.height}"
+            )
+        return int(x0), int(y0), int(x1), int(y1)
+
+    def _check_image(self, image, h: int, w: int) -> np.ndarray:
+        image = np.asarray(image)
+        if image.dtype not in (np.float32, np.float64):
+            raise ValueError(f"image dtype {image.dtype} must be float32 or float64")
+        if image.shape != (h, w, self.channels):
+            what = "channel count" if image.shape[:2] == (h, w) and image.ndim == 3 else "shape"
+            raise ValueError(
+                f"image {what} differs: shape {image.shape}, expected {(h, w, self.channels)}"
+            )
+        return image
+
+    @staticmethod
+    def _check_offset(offset) -> Tuple[float, float]:
+        try:
+            ox, oy = (float(v) for v in offset)
+            ok = not any(isinstance(v, bool) for v in offset)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok or not (0.0 <= ox < 1.0 and 0.0 <= oy < 1.0):
+            raise ValueError(f"offset={offset!r} must be two numbers in [0, 1)")
+        return ox, oy
+
+    # -- accumulation -----------------------------------------------------------------------
+    def _add(self, image: np.ndarray, ox: float, oy: float, x0: int, y0: int) -> None:
+        h, w, _ = image.shape
+        valid = self._valid(image)
+        if valid is not None:
+            self.nonfinite_count += int(valid.size - np.count_nonzero(valid))
+            image = np.where(valid[..., None], image, 0.0)
+        tx, ty = _taps(self.filter, (ox, oy), self._margin)
+        kernel = None if tx is None or ty is None else (tx, ty)
+        self._filter_rows(
+            image, x0, y0, kernel, self._flat_num, self.negative == "compress", self._fallback
+        )
+        if kernel is not None:
+            self._add_weights(tx, ty, x0, y0, w, h, valid)
+        if self._fallback:
+            if valid is None and (h, w) == (self.height, self.width):
+                self._box_frames += 1
+            else:
+                if self._box_count is None:
+                    self._box_count = np.zeros((self.height, self.width))
+                block = self._box_count[y0 : y0 + h, x0 : x0 + w]
+                np.add(block, 1.0 if valid is None else valid, out=block)
+
+    @staticmethod
+    def _valid(image: np.ndarray) -> Optional[np.ndarray]:
+        """None if every sample is usable, else the (h, w) mask of usable samples."""
+        if image.dtype == np.float32:
+            # One cheap pass: any NaN/Inf makes the sum non-finite (so can a huge finite
+            # float32 sum, which only sends us to the exact check below).
+            with np.errstate(over="ignore", invalid="ignore"):
+                if np.isfinite(np.sum(image)):
+                    return None
+        ok = np.all(np.abs(image) <= FLOAT32_MAX, axis=2)
+        return None if ok.all() else ok
+
+    def _buffers_for(self, w: int, c: int):
+        key = (w, c)
+        if key not in self._buffers:
+            if len(self._buffers) >= 4:  # regions of many widths must not pile up buffers
+                self._buffers.pop(next(iter(self._buffers)))
+            m = self._margin
+            lw = (w + 2 * m) * c
+            rows = int(max(1, min(64, self._CHUNK_BYTES // (8 * lw))))
+            padded = np.zeros(2 * m * c + rows * lw)  # zero pads around every row, never written
+            self._buffers[key] = (rows, padded, np.empty(rows * lw), np.empty(rows * lw))
+        return self._buffers[key]
+
+    def _filter_rows(self, src, x0, y0, kernel, flat_target, compress, box) -> None:
+        """Add src (h, w, c) filtered by the kernel to flat_target, the padded frame as
+        (rows, columns * c)."""
+        h, w, c = src.shape
+        m = self._margin
+        lw = (w + 2 * m) * c
+        rows, padded, t, tmp = self._buffers_for(w, c)
+        interior = padded[m * c : m * c + rows * lw].reshape(rows, w + 2 * m, c)[:, m : m + w]
+        col = x0 * c  # chunk column j lands on padded frame column x0 + j
+        for a in range(0, h, rows):
+            s = min(rows, h - a)
+            np.copyto(interior[:s], src[a : a + s])
+            if compress:
+                self._compress_colour(interior[:s])
+            if box:
+                dst = self._box[y0 + a : y0 + a + s, x0 : x0 + w]
+                np.add(dst, interior[:s], out=dst)
+            if kernel is None:
+                continue
+            (lo_x, hx), (lo_y, hy) = kernel
+            n = s * lw
+            # Row pass on the flat chunk: a tap d is a shift by d*c elements; the zero pads
+            # (>= margin pixels wide) keep neighbouring rows from leaking into each other.
+            first = True
+            for i, v in enumerate(hx):
+                if v == 0.0:
+                    continue
+                start = (m - lo_x - i) * c
+                if first:
+                    np.multiply(padded[start : start + n], v, out=t[:n])
+                    first = False
+                else:
+                    np.multiply(padded[start : start + n], v, out=tmp[:n])
+                    np.add(t[:n], tmp[:n], out=t[:n])
+            # Column pass, scattered: input row a + r adds v * row to output row a + r + d.
+            rowed, scaled = t[:n].reshape(s, lw), tmp[:n].reshape(s, lw)
+            for i, v in enumerate(hy):
+                if v == 0.0:
+                    continue
+                r = y0 + m + a + lo_y + i
+                dst = flat_target[r : r + s, col : col + lw]
+                np.multiply(rowed, v, out=scaled)
+                np.add(dst, scaled, out=dst)
+
+    def _compress_colour(self, v: np.ndarray) -> None:
+        a = self.alpha_channel
+        if a is None:
+            _compress_inplace(v)
+        else:
+            _compress_inplace(v[..., :a])
+            _compress_inplace(v[..., a + 1 :])
+
+    def _add_weights(self, tx, ty, x0, y0, w, h, valid) -> None:
+        """Weight sums of one subpass: separable, so an outer product of two 1-D sums."""
+        m = self._margin
+        (lo_x, hx), (lo_y, hy) = tx, ty
+        full = (w, h) == (self.width, self.height)
+        sums = [(self._wsum, hx, hy)]
+        if self._fallback:
+            sums.append((self._wabs, np.abs(hx), np.abs(hy)))
+        for target, kx, ky in sums:
+            if valid is not None:
+                # Rejected samples weigh nothing: filter the indicator of the usable ones (not
+                # the full sum minus the rejected, which would leave rounding where it is 0).
+                usable = valid.astype(np.float64)[..., None]
+                self._filter_rows(usable, x0, y0, ((lo_x, kx), (lo_y, ky)), target.dense(),
+                                  False, False)
+                continue
+            wy = _tap_sums(target.shape[0], y0 + m + lo_y, h, ky)
+            wx = _tap_sums(target.shape[1], x0 + m + lo_x, w, kx)
+            target.add_outer(wy, wx, full)
+
+    # -- result -----------------------------------------------------------------------------
+    def _interior(self, a: np.ndarray) -> np.ndarray:
+        m = self._margin
+        return a[m : m + self.height, m : m + self.width]
+
+    def _result(self) -> np.ndarray:
+        wsum = self._interior(self._wsum.total())
+        wabs = self._interior(self._wabs.total()) if self._fallback else wsum
+        covered = wabs >= TINY_WEIGHT
+        good = covered & (wsum > GUARD_RATIO * wabs)
+        out = np.zeros((self.height, self.width, self.channels))
+        np.divide(self._interior(self._num), wsum[..., None], out=out, where=good[..., None])
+        fallback = np.zeros_like(good)
+        if self._fallback:
+            count = np.full((self.height, self.width), float(self._box_frames))
+            if self._box_count is not None:
+                count += self._box_count
+            fallback = covered & ~good & (count > 0)
+            np.divide(self._box, count[..., None], out=out, where=fallback[..., None])
+        self._guard_mask = fallback
+        self._uncovered_mask = ~good & ~fallback
+        self.guard_count = int(np.count_nonzero(fallback))
+        self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
+
+        changed = np.zeros(out.shape, dtype=bool)
+        if self.negative == "compress":
+            a = self.alpha_channel
+            colour = [out] if a is None else [out[..., :a], out[..., a + 1 :]]
+            flags = [changed] if a is None else [changed[..., :a], changed[..., a + 1 :]]
+            for v, f in zip(colour, flags):
+                f |= (v > _YMAX) | (v < -_YMAX)
+                np.clip(v, -_YMAX, _YMAX, out=v)
+                for r in range(0, len(v), 64):  # row blocks keep the temporaries small
+                    v[r : r + 64] = rangeexpand(v[r : r + 64])
+        if self.negative in ("clamp", "compress"):
+            changed |= out < 0.0
+            np.maximum(out, 0.0, out=out)
+        # Saturate so that the float32 result stays finite whatever the policy.
+        changed |= (out >= FLOAT32_LIMIT) | (out <= -FLOAT32_LIMIT)
+        np.clip(out, -FLOAT32_MAX, FLOAT32_MAX, out=out)
+        self.clamp_count = int(np.count_nonzero(changed))
+        return out
+
+
+def _tap_sums(length: int, start: int, n: int, taps: np.ndarray) -> np.ndarray:
+    """1-D weight sum of n consecutive samples: taps[i] lands on [start + i, start + i + n).
+
+    Element-wise adds in tap order (np.convolve may go through BLAS, whose rounding can depend
+    on memory alignment), so every position in the middle gets the very same full tap sum.
+    """
+    out = np.zeros(length)
+    for i, v in enumerate(taps):
+        out[start + i : start + i + n] += v
+    return out
+
+
+class _WeightSum:
+    """Sum over subpasses of weight maps wy (x) wx on the padded frame, at O(H + W) per subpass.
+
+    For a full-frame subpass, wy equals its full tap sum sy more than ``border`` pixels from the
+    ends (likewise wx), so the interior block only needs the scalar sum of sy * sx; the border
+    strips are kept as direct products, so a pixel that no sample reaches stays exactly 0.  Other
+    maps (regions, rejected samples) go to a dense array, allocated when first needed.
+    """
+
+    def __init__(self, shape: Tuple[int, int], border: int) -> None:
+        self.shape = shape
+        h, w = shape
+        b = self._border = border
+        self._structured = h > 2 * b and w > 2 * b
+        self._const = 0.0
+        if self._structured:
+            self._top, self._bottom = np.zeros((b, w)), np.zeros((b, w))
+            self._left, self._right = np.zeros((h - 2 * b, b)), np.zeros((h - 2 * b, b))
+        self._dense: Optional[np.ndarray] = None
+
+    def dense(self) -> np.ndarray:
+        if self._dense is None:
+            self._dense = np.zeros(self.shape)
+        return self._dense
+
+    def add_outer(self, wy: np.ndarray, wx: np.ndarray, full: bool) -> None:
+        if full and self._structured:
+            b = self._border
+            self._const += wy[len(wy) // 2] * wx[len(wx) // 2]
+            self._top += np.multiply.outer(wy[:b], wx)
+            self._bottom += np.multiply.outer(wy[-b:], wx)
+            self._left += np.multiply.outer(wy[b:-b], wx[:b])
+            self._right += np.multiply.outer(wy[b:-b], wx[-b:])
+            return
+        dense = self.dense()
+        rows, cols = np.flatnonzero(wy), np.flatnonzero(wx)
+        if rows.size and cols.size:
+            r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+            block = dense[r0:r1, c0:c1]
+            np.add(block, np.multiply.outer(wy[r0:r1], wx[c0:c1]), out=block)
+
+    def total(self) -> np.ndarray:
+        out = np.full(self.shape, self._const)
+        if self._structured:
+            b = self._border
+            out[:b], out[-b:] = self._top, self._bottom
+            out[b:-b, :b], out[b:-b, -b:] = self._left, self._right
+        if self._dense is not None:
+            out += self._dense
+        return out

@@ -1,0 +1,119 @@
+"""Brute-force reference for ``reconstruct.Accumulator``, for tests and ``scripts/stress.py``.
+
+A direct double sum over every sample and every output pixel, f evaluated in 2-D for each pair,
+with the same stability policy written out independently.  O(K * (H W)^2): small images only.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .reconstruct import (
+    FLOAT32_LIMIT,
+    FLOAT32_MAX,
+    GUARD_RATIO,
+    TINY_WEIGHT,
+    rangecompress,
+    rangeexpand,
+)
+
+_YMAX = float(rangecompress(FLOAT32_LIMIT))
+
+
+def reconstruct_reference(height, width, channels, filt, subpasses, negative="keep",
+                          alpha_channel=None):
+    """Reconstruct from ``subpasses``, an iterable of (image, (ox, oy), region or None).
+
+    Returns a dict: ``image`` (float64), ``raw`` (the image before the negative policy and
+    saturation), ``weight_sum``, ``guard_mask``, ``uncovered_mask``, ``nonfinite_count``,
+    ``guard_count``, ``uncovered_count``, ``clamp_count``.
+    """
+    H, W, C = height, width, channels
+    colour = np.array([c != alpha_channel for c in range(C)])
+    wsum, wabs = np.zeros((H, W)), np.zeros((H, W))
+    num = np.zeros((H, W, C))
+    box, count = np.zeros((H, W, C)), np.zeros((H, W))
+    nonfinite = 0
+    with np.errstate(under="ignore"):
+        for image, (ox, oy), region in subpasses:
+            x0, y0, x1, y1 = region if region is not None else (0, 0, W, H)
+            values = np.array(image, dtype=np.float64)
+            ok = np.all(np.abs(values) <= FLOAT32_MAX, axis=2)
+            nonfinite += int(np.count_nonzero(~ok))
+            values[~ok] = 0.0
+            if negative == "compress":
+                values[..., colour] = rangecompress(values[..., colour])
+            # dx[p, q] = (p + 0.5) - (x0 + q + ox), the integer part first so that it is exact
+            # (q + ox would round for offsets just below 1).
+            dx = (np.arange(W)[:, None] - (x0 + np.arange(x1 - x0))[None, :] + 0.5) - ox
+            dy = (np.arange(H)[:, None] - (y0 + np.arange(y1 - y0))[None, :] + 0.5) - oy
+            # f for every (output row, output column, input row, input column)
+            f = filt.evaluate(dx[None, :, None, :], dy[:, None, :, None]) * ok[None, None]
+            wsum += f.sum(axis=(2, 3))
+            wabs += np.abs(f).sum(axis=(2, 3))
+            num += np.einsum("yxqr,qrc->yxc", f, values)
+            box[y0:y1, x0:x1] += values
+            count[y0:y1, x0:x1] += ok
+
+        covered = wabs >= TINY_WEIGHT
+        good = covered & (wsum > GUARD_RATIO * wabs)
+        out = np.zeros((H, W, C))
+        out[good] = num[good] / wsum[good][:, None]
+        fallback = covered & ~good & (count > 0)
+        if not filt.negative_lobes:
+            fallback[:] = False
+        out[fallback] = box[fallback] / count[fallback][:, None]
+        uncovered = ~good & ~fallback
+        raw = out.copy()
+
+        changed = np.zeros(out.shape, dtype=bool)
+        if negative == "compress":
+            y = out[..., colour]
+            changed[..., colour] |= np.abs(y) > _YMAX
+            out[..., colour] = rangeexpand(np.clip(y, -_YMAX, _YMAX))
+        if negative in ("clamp", "compress"):
+            changed |= out < 0
+            out = np.maximum(out, 0.0)
+        changed |= np.abs(out) >= FLOAT32_LIMIT
+        out = np.clip(out, -FLOAT32_MAX, FLOAT32_MAX)
+    return {
+        "image": out,
+        "raw": raw,
+        "weight_sum": wsum,
+        "guard_mask": fallback,
+        "uncovered_mask": uncovered,
+        "nonfinite_count": nonfinite,
+        "guard_count": int(fallback.sum()),
+        "uncovered_count": int(uncovered.sum()),
+        "clamp_count": int(changed.sum()),
+    }
+
+
+def compare(acc, ref, subpasses, rel=1e-9, got=None):
+    """How an ``Accumulator`` result differs from ``reconstruct_reference`` on the same input.
+
+    ``deviation``: max |fast - reference| relative to the larger of the value and the largest
+    usable sample (range expansion can make outputs far larger than the samples).  ``agree``:
+    masks and counters equal, where a clamp count may differ only by values that sit within
+    ``rel`` of a clamp threshold (0, or the float32 limit), whose side is decided by rounding.
+    ``got``: the float64 result if already taken.
+    """
+    scale = max(
+        float(np.max(np.where(np.abs(image) <= FLOAT32_MAX, np.abs(image), 0.0)))
+        for image, _, _ in subpasses
+    )
+    got = acc.result(np.float64) if got is None else got
+    expected = ref["image"]
+    with np.errstate(under="ignore"):
+        deviation = float(np.max(np.abs(got - expected) / np.maximum(np.abs(expected),
+                                                                      max(scale, 1e-300))))
+        raw = np.abs(ref["raw"])
+        near = (raw <= rel * max(scale, 1e-300)) | (np.abs(raw / FLOAT32_LIMIT - 1) <= rel)
+        near |= np.abs(raw / _YMAX - 1) <= rel
+    agree = (
+        np.array_equal(acc.guard_mask(), ref["guard_mask"])
+        and np.array_equal(acc.uncovered_mask(), ref["uncovered_mask"])
+        and all(getattr(acc, k) == ref[k]
+                for k in ("nonfinite_count", "guard_count", "uncovered_count"))
+        and abs(acc.clamp_count - ref["clamp_count"]) <= int(np.count_nonzero(near))
+    )
+    return {"deviation": deviation, "agree": agree, "scale": scale}

@@ -1,0 +1,230 @@
+"""Benchmark the streaming reconstruction against the memory-bound floor measured in the same run.
+
+For each filter: seconds per ``Accumulator.add`` of an H x W x C float32 subpass, the total for K
+subpasses (adds plus ``result()``), and the ratio to two floors, each timed right before the add
+on the same image: reading the image once (``image.sum()``) and summing it into a float64
+accumulator (``acc += image``, the least any float64 streaming reconstruction must do).  The
+ratio uses CPU time, and the median of the per-subpass ratios, so that other processes on a shared
+machine disturb it as little as possible.  Peak
+memory (tracemalloc, which sees NumPy's buffers) is measured for two values of K to show that it
+does not depend on K.
+
+    python scripts/bench_reconstruct.py            # 1920 x 1080 RGBA, K = 64, Mitchell 2, Lanczos 3
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from addon.core.filters import make  # noqa: E402
+from addon.core.reconstruct import NEGATIVE_POLICIES, Accumulator  # noqa: E402
+from addon.core.seeding import as_generator  # noqa: E402
+
+
+def parse_filter(text):
+    """'mitchell:2' -> ('mitchell', 2.0); 'cycles-gaussian' -> default size."""
+    name, _, size = text.partition(":")
+    return name, (float(size) if size else None)
+
+
+def build(name, size):
+    if name.startswith("cycles-"):
+        return make(name) if size is None else make(name, cycles_width=size)
+    return make(name, size)
+
+
+class _Clock:
+    """Wall and CPU seconds of a block (CPU time leaves out time other processes held the core)."""
+
+    def __enter__(self):
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall, self.cpu = time.perf_counter() - self.wall, time.process_time() - self.cpu
+
+
+def time_filter(filt, pool, offsets, negative):
+    """Per subpass k, paired on the same image: read floor, accumulate floor, then add."""
+    H, W, C = pool[0].shape
+    acc = Accumulator(H, W, C, filt, negative=negative)
+    floor_total = np.zeros((H, W, C))
+    times = {key: {"wall": [], "cpu": []} for key in ("read", "accumulate", "add")}
+    for k, offset in enumerate(offsets):
+        image = pool[k % len(pool)]
+        with _Clock() as read:
+            image.sum()
+        with _Clock() as accumulate:
+            np.add(floor_total, image, out=floor_total)
+        with _Clock() as add:
+            acc.add(image, offset)
+        for key, clock in (("read", read), ("accumulate", accumulate), ("add", add)):
+            times[key]["wall"].append(clock.wall)
+            times[key]["cpu"].append(clock.cpu)
+    with _Clock() as result:
+        acc.result()
+    return times, result
+
+
+def peak_memory(filt, pool, offsets, negative):
+    H, W, C = pool[0].shape
+    tracemalloc.start()
+    acc = Accumulator(H, W, C, filt, negative=negative)
+    for k, offset in enumerate(offsets):
+        acc.add(pool[k % len(pool)], offset)
+    acc.result()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak
+
+
+def plot(report, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = report["filters"]
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
+    ax = axes[0]
+    for run, colour in zip(runs, colours):
+        ax.plot(np.array(run["add_seconds"]) * 1e3, color=colour, label=f"{run['label']} add")
+        ax.plot(np.array(run["floor_accumulate_seconds"]) * 1e3, color=colour, ls="--",
+                label="its floor: acc += image")
+        ax.plot(np.array(run["floor_read_seconds"]) * 1e3, color=colour, ls=":",
+                label="its floor: image.sum()")
+    ax.set(xlabel="subpass k", ylabel="ms (wall)", title="time per add, floors timed beside it",
+           ylim=(0, None))
+    ax.legend(fontsize=7)
+
+    ax = axes[1]
+    x = np.arange(len(runs))
+    medians = np.array([r["add_median_cpu_s"] for r in runs]) * 1e3
+    floors = np.array([r["floor_accumulate_cpu_s"] for r in runs]) * 1e3
+    ax.bar(x - 0.2, medians, 0.4, label="median add")
+    ax.bar(x + 0.2, floors, 0.4, color="gray", label="floor: acc += image")
+    ax.hlines(5 * floors, x - 0.4, x + 0.4, colors="tab:red", linestyles="--",
+              label="target: 5 x floor")
+    for i, run in enumerate(runs):
+        ax.annotate(f"{run['ratio_accumulate']:.1f}x acc floor\n{run['ratio_read']:.0f}x read floor",
+                    (x[i] - 0.2, medians[i]), ha="center", va="bottom", fontsize=8)
+    ax.set_xticks(x, [r["label"] for r in runs])
+    ax.set(ylabel="ms (CPU time, medians)", title="add vs the floor of the same run",
+           ylim=(0, 1.3 * max(medians.max(), 5 * floors.max())))
+    ax.legend(fontsize=8)
+
+    ax = axes[2]
+    ks = report["memory_subpasses"]
+    for i, (run, colour) in enumerate(zip(runs, colours)):
+        peaks = [run["peak_mib"][str(k)] for k in ks]
+        ax.plot(ks, peaks, "o-" if i == 0 else "s--", color=colour, label=run["label"],
+                markersize=8 - 3 * i)
+        for k, peak in zip(ks, peaks):
+            ax.annotate(f"{peak:.0f}", (k, peak), textcoords="offset points",
+                        xytext=(0, 6 + 12 * i), ha="center", fontsize=8, color=colour)
+    ax.axhline(report["image_mib"], color="gray", ls=":", label="one float32 subpass")
+    ax.set(xlabel="subpasses K", ylabel="peak MiB (tracemalloc)", title="peak memory vs K",
+           ylim=(0, 1.25 * max(max(r["peak_mib"].values()) for r in runs)))
+    ax.legend(fontsize=8)
+    fig.suptitle(f"{report['width']}x{report['height']}x{report['channels']} float32, "
+                 f"K={report['subpasses']}, negative={report['negative']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--width", type=int, default=1920)
+    parser.add_argument("--height", type=int, default=1080)
+    parser.add_argument("--channels", type=int, default=4)
+    parser.add_argument("--subpasses", type=int, default=64, help="K subpasses timed")
+    parser.add_argument("--filters", nargs="+", default=["mitchell:2", "lanczos:3"],
+                        help="name[:radius or Cycles width]")
+    parser.add_argument("--memory-subpasses", type=int, nargs="+", default=[16, 64],
+                        help="values of K for the peak memory runs")
+    parser.add_argument("--negative", choices=NEGATIVE_POLICIES, default="keep")
+    parser.add_argument("--pool", type=int, default=4,
+                        help="distinct random images cycled through (memory of the benchmark "
+                             "itself, not of the accumulator)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("bench_out/reconstruct"))
+    args = parser.parse_args(argv)
+
+    rng = as_generator(args.seed)
+    shape = (args.height, args.width, args.channels)
+    pool = [rng.random(shape, dtype=np.float32) for _ in range(args.pool)]
+    offsets = [tuple(float(v) for v in rng.random(2)) for _ in range(max(
+        [args.subpasses] + args.memory_subpasses))]
+    report = {"width": args.width, "height": args.height, "channels": args.channels,
+              "subpasses": args.subpasses, "negative": args.negative,
+              "memory_subpasses": args.memory_subpasses,
+              "image_mib": pool[0].nbytes / 2**20, "filters": []}
+    for spec in args.filters:
+        filt = build(*parse_filter(spec))
+        times, result = time_filter(filt, pool, offsets[: args.subpasses], args.negative)
+        med = {key: {clock: statistics.median(v) for clock, v in t.items()}
+               for key, t in times.items()}
+        ratios = lambda floor: statistics.median(  # noqa: E731 - per-k paired ratios
+            a / max(f, 1e-12) for a, f in zip(times["add"]["cpu"], times[floor]["cpu"]))
+        run = {
+            "filter": repr(filt),
+            "label": f"{filt.name} r={filt.radius:g}",
+            "add_seconds": times["add"]["wall"],
+            "add_cpu_seconds": times["add"]["cpu"],
+            "floor_accumulate_seconds": times["accumulate"]["wall"],
+            "floor_read_seconds": times["read"]["wall"],
+            "add_median_s": med["add"]["wall"],
+            "add_median_cpu_s": med["add"]["cpu"],
+            "add_mean_s": statistics.fmean(times["add"]["wall"]),
+            "result_s": result.wall,
+            "total_s": sum(times["add"]["wall"]) + result.wall,
+            "floor_read_s": med["read"]["wall"],
+            "floor_accumulate_s": med["accumulate"]["wall"],
+            "floor_read_cpu_s": med["read"]["cpu"],
+            "floor_accumulate_cpu_s": med["accumulate"]["cpu"],
+            "floor_total_s": sum(times["accumulate"]["wall"]),
+            # Median over k of add / floor, both CPU time, measured back to back on image k.
+            "ratio_accumulate": ratios("accumulate"),
+            "ratio_read": ratios("read"),
+            "ratio_accumulate_wall": med["add"]["wall"] / med["accumulate"]["wall"],
+            "peak_mib": {str(k): peak_memory(filt, pool, offsets[:k], args.negative) / 2**20
+                         for k in args.memory_subpasses},
+        }
+        report["filters"].append(run)
+
+    print(f"{args.width}x{args.height}x{args.channels} float32, K = {args.subpasses}, "
+          f"negative = {args.negative}; one subpass = {report['image_mib']:.1f} MiB")
+    header = (f"{'filter':<42} {'add median':>11} {'add cpu':>9} {'result':>7} {'total':>7} "
+              f"{'floor acc':>10} {'ratio':>6} {'floor read':>11} {'ratio':>6} "
+              + " ".join(f"{'peak K=' + str(k):>11}" for k in args.memory_subpasses))
+    print(header)
+    print("-" * len(header))
+    for run in report["filters"]:
+        print(f"{run['filter']:<42} {run['add_median_s'] * 1e3:>9.1f}ms "
+              f"{run['add_median_cpu_s'] * 1e3:>7.1f}ms {run['result_s']:>6.2f}s "
+              f"{run['total_s']:>6.2f}s {run['floor_accumulate_s'] * 1e3:>8.1f}ms "
+              f"{run['ratio_accumulate']:>5.1f}x {run['floor_read_s'] * 1e3:>9.1f}ms "
+              f"{run['ratio_read']:>5.1f}x "
+              + " ".join(f"{run['peak_mib'][str(k)]:>8.0f}MiB" for k in args.memory_subpasses))
+    print("ratio = median over subpasses of add / floor in CPU time, each pair timed back to back "
+          "on the same image (the machine is shared); the other columns are wall time, medians.")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bench_reconstruct.json").write_text(json.dumps(report, indent=2))
+    plot(report, args.out / "bench_reconstruct.png")
+    print(f"wrote {args.out / 'bench_reconstruct.json'} and {args.out / 'bench_reconstruct.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
