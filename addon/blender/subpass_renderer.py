@@ -372,6 +372,13 @@ class SubpassRender:
                             dict(self.timings), stats)
 
 
+def missing_subpasses(scene, settings: SamplingSettings, cache_dir) -> List[int]:
+    """Indices of the subpasses a re-filter would still have to render (the scene is untouched)."""
+    job = SubpassRender(scene, settings, cache_dir=cache_dir)
+    job.cache_entry = SubpassCache(cache_dir).entry(job._cache_fields())
+    return [k for k in range(settings.subpasses) if not job.is_cached(k)]
+
+
 def render_blocking(scene, settings: SamplingSettings, **kwargs) -> RenderOutput:
     """Render (or load from cache) every subpass of the current frame with blocking renders."""
     with SubpassRender(scene, settings, **kwargs) as job:

@@ -1,0 +1,517 @@
+"""Render, Re-filter and Preset operators.
+
+``custom_sampling.render`` has two drivers over the same ``SubpassRender`` engine:
+``execute`` renders with blocking renders (scripts, background mode, tests) and ``invoke`` starts
+a modal operator that renders one subpass per step with ``render.render('INVOKE_DEFAULT')`` so
+the UI stays live and Esc can cancel.  Either way the scene is restored by the engine's context
+manager, on success, error and cancel alike.
+
+No ``from __future__ import annotations``: Blender needs the operator properties evaluated.
+"""
+import time
+
+import numpy as np
+
+import bpy
+from bpy.props import EnumProperty
+from bpy.types import Operator
+
+from . import properties
+from .output import check_writable, write_exr
+from .subpass_renderer import (RenderCancelled, RenderError, SubpassRender, check_scene,
+                               missing_subpasses, render_blocking)
+
+RESULT_IMAGE = "Custom Sampling Result"
+TIMER_STEP = 0.1  # seconds between modal steps; a subpass render is rarely shorter
+# A render job that stops without a complete/cancel handler (should not happen) is given this
+# long for the handler to arrive before its output is checked anyway.
+HANDLER_GRACE = 2.0
+
+
+# -- shared request/result steps ---------------------------------------------------------------
+def _request(context):
+    """Everything a render needs, validated before anything starts: (scene, settings, exr, cache)."""
+    scene = context.scene
+    check_scene(scene)
+    cs = scene.custom_sampling
+    settings = properties.to_settings(cs)
+    out = str(check_writable(properties.resolve_output(scene)))
+    return scene, settings, out, properties.resolve_cache_dir(cs)
+
+
+def store_result(pixels: np.ndarray):
+    """Put the reconstruction into the float image "Custom Sampling Result" (created or reused)."""
+    h, w = pixels.shape[:2]
+    img = bpy.data.images.get(RESULT_IMAGE)
+    if img is not None and (img.source != "GENERATED" or not img.is_float):
+        bpy.data.images.remove(img)
+        img = None
+    if img is None:
+        img = bpy.data.images.new(RESULT_IMAGE, w, h, alpha=True, float_buffer=True)
+    elif tuple(img.size) != (w, h):
+        # Scaling keeps the same datablock, so Image Editors already showing it stay on it.
+        img.scale(w, h)
+    img.pixels.foreach_set(np.ascontiguousarray(pixels[::-1], np.float32).ravel())
+    img.update()
+    return img
+
+
+def show_result(context, img) -> bool:
+    """Show ``img`` in an Image Editor: the render view if open, else any; True when shown."""
+    wm = context.window_manager
+    editors = [(area, area.spaces.active) for win in wm.windows for area in win.screen.areas
+               if area.type == "IMAGE_EDITOR"]
+    if not editors and context.window is not None and not bpy.app.background:
+        try:
+            # Opens the render view the way the user's preferences say (new window by default).
+            bpy.ops.render.view_show("INVOKE_DEFAULT")
+        except RuntimeError:
+            pass
+        editors = [(area, area.spaces.active) for win in wm.windows for area in win.screen.areas
+                   if area.type == "IMAGE_EDITOR"]
+    if not editors:
+        return False
+
+    def rank(item):
+        shown = item[1].image
+        return 0 if shown is img else 1 if shown is not None and shown.type == "RENDER_RESULT" else 2
+
+    area, space = min(editors, key=rank)
+    space.image = img
+    area.tag_redraw()
+    return True
+
+
+def _deliver(context, scene, result, out_path: str):
+    write_exr(out_path, result.pixels, result.metadata)
+    img = store_result(result.pixels)
+    show_result(context, img)
+    return img
+
+
+def _error_text(exc: Exception) -> str:
+    """User errors (ValueError and friends) speak for themselves; anything else is a bug: name it."""
+    if isinstance(exc, (ValueError, OSError, RuntimeError)):
+        return str(exc)
+    return f"internal error {type(exc).__name__}: {exc}"
+
+
+def _summary(result, out_path: str, seconds: float) -> str:
+    return (f"Custom Sampling: {result.rendered} subpasses rendered, {result.cached} from cache, "
+            f"{seconds:.1f} s; saved {out_path}")
+
+
+def _format_eta(seconds: float) -> str:
+    seconds = max(0, int(round(seconds)))
+    if seconds >= 3600:
+        return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
+    return f"{seconds // 60}:{seconds % 60:02d}"
+
+
+def progress_text(p) -> str:
+    src = " (cached)" if p.from_cache else ""
+    return f"Subpass {p.subpass} of {p.total}{src}, ETA {_format_eta(p.eta)}"
+
+
+def _redraw_properties(context) -> None:
+    wm = context.window_manager if context is not None else bpy.context.window_manager
+    for win in wm.windows:
+        for area in win.screen.areas:
+            if area.type in {"PROPERTIES", "IMAGE_EDITOR"}:
+                area.tag_redraw()
+
+
+# -- render-job handlers: they only set flags (they may run on the render thread) -------------
+class _RenderFlags:
+    def __init__(self):
+        self.complete = False
+        self.cancelled = False
+
+    def reset(self):
+        self.complete = self.cancelled = False
+
+    def __repr__(self):
+        return f"_RenderFlags(complete={self.complete}, cancelled={self.cancelled})"
+
+
+FLAGS = _RenderFlags()
+
+
+def _on_render_complete(*_args):
+    FLAGS.complete = True
+
+
+def _on_render_cancel(*_args):
+    FLAGS.cancelled = True
+
+
+def _add_render_handlers():
+    for lst, fn in ((bpy.app.handlers.render_complete, _on_render_complete),
+                    (bpy.app.handlers.render_cancel, _on_render_cancel)):
+        if fn not in lst:
+            lst.append(fn)
+
+
+def _remove_render_handlers():
+    for lst, fn in ((bpy.app.handlers.render_complete, _on_render_complete),
+                    (bpy.app.handlers.render_cancel, _on_render_cancel)):
+        while fn in lst:
+            lst.remove(fn)
+
+
+def _render_job_running() -> bool:
+    return bpy.app.is_job_running("RENDER")
+
+
+# -- Re-filter availability, memoised: a scene fingerprint is too slow for every redraw --------
+class _CacheProbe:
+    def __init__(self):
+        self.generation = 0  # bumped on every depsgraph update (any scene edit)
+        self._key = None
+        self._answer = (False, "")
+
+    def invalidate(self):
+        self.generation += 1
+
+    def status(self, context):
+        """(True, "") when every subpass of the current settings is cached, else (False, why)."""
+        scene = context.scene
+        cs = scene.custom_sampling
+        if not cs.use_cache:
+            return False, "Turn on Use Cache and render once: re-filtering reuses cached subpasses"
+        try:
+            settings = properties.to_settings(cs)
+        except ValueError as exc:
+            return False, str(exc)
+        cache_dir = properties.resolve_cache_dir(cs)
+        key = (scene.name, repr(settings), scene.frame_current, cache_dir, self.generation)
+        if key != self._key:
+            self._key, self._answer = key, self._probe(scene, settings, cache_dir)
+        return self._answer
+
+    @staticmethod
+    def _probe(scene, settings, cache_dir):
+        try:
+            missing = missing_subpasses(scene, settings, cache_dir)
+        except (ValueError, OSError) as exc:
+            return False, str(exc)
+        if missing:
+            return False, (f"No valid cache: {len(missing)} of {settings.subpasses} subpasses are not "
+                           "cached for this scene, frame, pattern and samples; render first")
+        return True, ""
+
+
+PROBE = _CacheProbe()
+
+
+def _on_depsgraph_update(*_args):
+    PROBE.invalidate()
+
+
+# -- operators ---------------------------------------------------------------------------------
+def _poll_message(cls, message):
+    # Blender 3.0+ shows it in the greyed-out button's tooltip.
+    if hasattr(cls, "poll_message_set"):
+        cls.poll_message_set(message)
+
+
+class CUSTOMSAMPLING_OT_render(Operator):
+    """Render one Cycles subpass per pattern offset, reconstruct with the chosen filter, save the EXR"""
+
+    bl_idname = "custom_sampling.render"
+    bl_label = "Render"
+    bl_options = {"REGISTER"}
+
+    _active = None  # the running modal instance, so unregister can stop it
+
+    @classmethod
+    def poll(cls, context):
+        if properties.STATUS.running:
+            _poll_message(cls, "A Custom Sampling render is already running")
+            return False
+        return context.scene is not None
+
+    # -- blocking path ---------------------------------------------------------------------
+    def execute(self, context):
+        t0 = time.perf_counter()
+        wm = context.window_manager
+        try:
+            scene, settings, out, cache = _request(context)
+            properties.STATUS.reset()
+            if context.window is not None:
+                wm.progress_begin(0, settings.subpasses)
+
+            def progress(p):
+                properties.STATUS.fraction = p.subpass / p.total
+                properties.STATUS.text = progress_text(p)
+                if context.window is not None:
+                    wm.progress_update(p.subpass)
+
+            try:
+                result = render_blocking(scene, settings, cache_dir=cache, progress=progress)
+            finally:
+                if context.window is not None:
+                    wm.progress_end()
+            _deliver(context, scene, result, out)
+        except RenderCancelled as exc:
+            properties.STATUS.reset(f"Cancelled: {exc}")
+            self.report({"WARNING"}, f"Custom Sampling {exc}; scene restored")
+            return {"CANCELLED"}
+        except (ValueError, OSError, RuntimeError) as exc:
+            properties.STATUS.reset(f"Failed: {exc}")
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        finally:
+            PROBE.invalidate()
+        msg = _summary(result, out, time.perf_counter() - t0)
+        properties.STATUS.reset(msg.replace("Custom Sampling: ", "Done: "))
+        self.report({"INFO"}, msg)
+        return {"FINISHED"}
+
+    # -- modal path ------------------------------------------------------------------------
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        try:
+            scene, settings, out, cache = _request(context)
+            job = SubpassRender(scene, settings, cache_dir=cache, progress=self._on_progress)
+            job.__enter__()
+        except (ValueError, OSError, RuntimeError) as exc:
+            properties.STATUS.reset(f"Failed: {exc}")
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self._job, self._out, self._t0 = job, out, time.perf_counter()
+        # Without a render window per subpass, focus stays on this window, so Esc reaches Blender's
+        # render job and this operator (a render window that takes the focus swallows it), and
+        # hundreds of tiny renders do not flash a window.  Restored before the result is shown.
+        view = context.preferences.view
+        self._display = view.render_display_type
+        view.render_display_type = "NONE"
+        self._k = None  # the subpass whose render job is running
+        self._stopped_at = None  # when the render job was first seen stopped without a handler
+        self._cancel = False
+        self._closed = False
+        self._wm = context.window_manager
+        wm = context.window_manager
+        _add_render_handlers()
+        self._timer = wm.event_timer_add(TIMER_STEP, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0, settings.subpasses)
+        properties.STATUS.reset()
+        properties.STATUS.running = True
+        self._set_status(context, f"Subpass 0 of {settings.subpasses}, starting (Esc to cancel)")
+        CUSTOMSAMPLING_OT_render._active = self
+        return {"RUNNING_MODAL"}
+
+    def _on_progress(self, p):
+        properties.STATUS.fraction = p.subpass / p.total
+        properties.STATUS.text = progress_text(p)
+        try:
+            self._wm.progress_update(p.subpass)
+        except (AttributeError, ReferenceError):
+            pass
+
+    def _set_status(self, context, text):
+        properties.STATUS.text = text
+        ws = getattr(context, "workspace", None)
+        if ws is not None:
+            ws.status_text_set(f"Custom Sampling: {text}" if text else None)
+        _redraw_properties(context)
+
+    def modal(self, context, event):
+        if self._closed:
+            # Opening the render view from inside modal() can get this handler called once more
+            # after it returned FINISHED (seen in Blender 3.4); the work is done, just leave.
+            return {"FINISHED"}
+        if event.type == "ESC" and event.value == "PRESS":
+            self._cancel = True
+            self._set_status(context, "Cancelling after the current subpass...")
+            return {"RUNNING_MODAL"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        try:
+            return self._step(context)
+        except RenderCancelled as exc:
+            return self._close(context, f"{exc}; scene restored", cancelled=True)
+        except Exception as exc:  # noqa: BLE001 - an escaping error would leak the timer and job
+            msg = _error_text(exc)
+            self.report({"ERROR"}, msg)
+            return self._close(context, f"Failed: {msg}", cancelled=True)
+
+    def _render_finished(self) -> bool:
+        if _render_job_running():
+            self._stopped_at = None
+            return False
+        if FLAGS.complete or FLAGS.cancelled:
+            return True
+        now = time.perf_counter()
+        if self._stopped_at is None:
+            self._stopped_at = now
+        return now - self._stopped_at > HANDLER_GRACE
+
+    def _step(self, context):
+        job = self._job
+        if self._k is not None:
+            if not self._render_finished():
+                self._set_status(context, properties.STATUS.text)  # keeps the status bar up
+                return {"PASS_THROUGH"}
+            k, self._k = self._k, None
+            if FLAGS.cancelled:
+                # Esc in Blender's own render job cancels it; treat that as cancelling ours too.
+                self._cancel = True
+            else:
+                job.collect(k)
+                self._set_status(context, properties.STATUS.text)
+        if self._cancel:
+            return self._close(context, f"Cancelled after {len(job.done)} of {job.settings.subpasses} "
+                                        "subpasses; scene restored", cancelled=True)
+        deadline = time.perf_counter() + TIMER_STEP
+        while True:
+            pending = job.pending()
+            if not pending:
+                return self._finish(context)
+            k = pending[0]
+            if not job.is_cached(k):
+                break
+            job.load_cached(k)
+            if time.perf_counter() > deadline:  # stay responsive while a big cache loads
+                self._set_status(context, properties.STATUS.text)
+                return {"PASS_THROUGH"}
+        job.prepare(k)
+        FLAGS.reset()
+        self._stopped_at = None
+        started = bpy.ops.render.render("INVOKE_DEFAULT", write_still=True, scene=job.scene.name)
+        if "RUNNING_MODAL" not in started:
+            raise RenderError(f"Blender did not start the render of subpass {k} ({sorted(started)}); "
+                              "is another render running?")
+        self._k = k
+        if not properties.STATUS.text.startswith("Subpass"):
+            self._set_status(context, f"Subpass {len(job.done)} of {job.settings.subpasses}, rendering")
+        return {"PASS_THROUGH"}
+
+    def _restore_display(self, context):
+        if self._display is not None:
+            context.preferences.view.render_display_type = self._display
+            self._display = None
+
+    def _finish(self, context):
+        self._restore_display(context)
+        try:
+            result = self._job.finish()
+            _deliver(context, self._job.scene, result, self._out)
+        except Exception as exc:  # noqa: BLE001 - see modal()
+            msg = _error_text(exc)
+            self.report({"ERROR"}, msg)
+            return self._close(context, f"Failed: {msg}", cancelled=True)
+        msg = _summary(result, self._out, time.perf_counter() - self._t0)
+        self.report({"INFO"}, msg)
+        return self._close(context, msg.replace("Custom Sampling: ", "Done: "), cancelled=False)
+
+    def _close(self, context, message, cancelled):
+        """Leave the engine's context (restores the scene) and remove timer, handlers, progress."""
+        if self._closed:
+            return {"CANCELLED"} if cancelled else {"FINISHED"}
+        self._closed = True
+        wm = context.window_manager
+        self._restore_display(context)
+        try:
+            self._job.__exit__(None, None, None)
+        except Exception as exc:  # noqa: BLE001 - the user must hear that the scene was not restored
+            self.report({"ERROR"}, f"Custom Sampling could not restore the scene: {exc}")
+        finally:
+            wm.event_timer_remove(self._timer)
+            _remove_render_handlers()
+            wm.progress_end()
+            if getattr(context, "workspace", None) is not None:
+                context.workspace.status_text_set(None)
+            properties.STATUS.reset(message)
+            PROBE.invalidate()
+            if CUSTOMSAMPLING_OT_render._active is self:
+                CUSTOMSAMPLING_OT_render._active = None
+            _redraw_properties(context)
+        if cancelled:
+            self.report({"WARNING"}, f"Custom Sampling: {message}")
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+    @classmethod
+    def stop_active(cls):
+        """Called from unregister: end a running modal render now (the scene is restored)."""
+        op = cls._active
+        if op is not None:
+            try:
+                op._close(bpy.context, "Stopped because the add-on was disabled", cancelled=True)
+            except (ReferenceError, AttributeError, RuntimeError):
+                pass
+        cls._active = None
+
+
+class CUSTOMSAMPLING_OT_refilter(Operator):
+    """Reconstruct again from the cached subpasses with the current filter, without rendering"""
+
+    bl_idname = "custom_sampling.refilter"
+    bl_label = "Re-filter"
+    bl_options = {"REGISTER"}
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None or properties.STATUS.running:
+            return False
+        ok, why = PROBE.status(context)
+        if not ok:
+            _poll_message(cls, why)
+        return ok
+
+    def execute(self, context):
+        t0 = time.perf_counter()
+        try:
+            scene, settings, out, cache = _request(context)
+            if cache is None:
+                raise RenderError("re-filtering needs Use Cache (the subpasses to re-filter)")
+            result = render_blocking(scene, settings, cache_dir=cache, refilter_only=True)
+            _deliver(context, scene, result, out)
+        except (ValueError, OSError, RuntimeError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        msg = _summary(result, out, time.perf_counter() - t0)
+        properties.STATUS.reset(msg.replace("Custom Sampling: ", "Re-filtered: "))
+        self.report({"INFO"}, msg)
+        return {"FINISHED"}
+
+
+class CUSTOMSAMPLING_OT_preset(Operator):
+    """Set the reconstruction filter to a named preset"""
+
+    bl_idname = "custom_sampling.preset"
+    bl_label = "Filter Preset"
+    bl_options = {"REGISTER", "UNDO"}
+
+    preset: EnumProperty(name="Preset", items=properties.PRESET_ITEMS,
+                         description="Filter, radius or width and parameters to apply")
+
+    @classmethod
+    def description(cls, context, props):
+        return properties.PRESETS[props.preset][1] if props.preset in properties.PRESETS else cls.__doc__
+
+    def execute(self, context):
+        try:
+            properties.apply_preset(context.scene.custom_sampling, self.preset)
+        except ValueError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+classes = (CUSTOMSAMPLING_OT_render, CUSTOMSAMPLING_OT_refilter, CUSTOMSAMPLING_OT_preset)
+
+
+def register_handlers():
+    if _on_depsgraph_update not in bpy.app.handlers.depsgraph_update_post:
+        bpy.app.handlers.depsgraph_update_post.append(_on_depsgraph_update)
+
+
+def unregister_handlers():
+    CUSTOMSAMPLING_OT_render.stop_active()
+    _remove_render_handlers()
+    while _on_depsgraph_update in bpy.app.handlers.depsgraph_update_post:
+        bpy.app.handlers.depsgraph_update_post.remove(_on_depsgraph_update)

@@ -1,0 +1,119 @@
+"""Properties > Render > Custom Sampling, with Pattern, Reconstruction and Output subpanels."""
+from bpy.types import Panel
+
+from . import operators, previews, properties
+
+PREVIEW_SCALE = 6.0  # template_icon scale: 6 x 20 UI px
+
+
+class _CyclesOnly:
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "render"
+    COMPAT_ENGINES = {"CYCLES"}
+
+    @classmethod
+    def poll(cls, context):
+        scene = context.scene
+        return scene is not None and scene.render.engine == "CYCLES" and hasattr(scene, "custom_sampling")
+
+
+def _draw_param_props(layout, cs, pairs):
+    for _name, prop in pairs:
+        layout.prop(cs, prop)
+
+
+def _draw_preview(layout, icon_id, error, caption):
+    box = layout.box()
+    if error:
+        box.label(text=error, icon="ERROR")
+        return
+    col = box.column(align=True)
+    col.template_icon(icon_value=icon_id, scale=PREVIEW_SCALE)
+    col.label(text=caption)
+
+
+class CUSTOMSAMPLING_PT_render(_CyclesOnly, Panel):
+    bl_label = "Custom Sampling"
+    bl_order = 100  # below Cycles' own render panels
+
+    def draw(self, context):
+        layout = self.layout
+        cs = context.scene.custom_sampling
+        row = layout.row(align=True)
+        row.scale_y = 1.4
+        row.operator(operators.CUSTOMSAMPLING_OT_render.bl_idname, icon="RENDER_STILL")
+        row.operator(operators.CUSTOMSAMPLING_OT_refilter.bl_idname, icon="FILE_REFRESH")
+        total = cs.subpasses * cs.samples
+        if cs.is_rendering:
+            col = layout.column(align=True)
+            if hasattr(col, "progress"):  # Blender 4.0+
+                col.progress(factor=cs.progress, type="BAR", text=cs.progress_text)
+            else:
+                col.prop(cs, "progress", text=cs.progress_text, slider=True)
+            col.label(text="Press Esc to cancel", icon="CANCEL")
+        elif cs.progress_text:
+            layout.label(text=cs.progress_text, icon="INFO")
+        else:
+            layout.label(text=f"{cs.subpasses} subpasses x {cs.samples} samples = {total} samples per pixel")
+
+
+class CUSTOMSAMPLING_PT_pattern(_CyclesOnly, Panel):
+    bl_label = "Pattern"
+    bl_parent_id = "CUSTOMSAMPLING_PT_render"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        cs = context.scene.custom_sampling
+        col = layout.column()
+        col.prop(cs, "pattern")
+        col.prop(cs, "subpasses")
+        col.prop(cs, "samples")
+        col.prop(cs, "seed")
+        _draw_param_props(col, cs, properties.PATTERN_PARAMS.get(cs.pattern, []))
+        icon_id, error = previews.pattern_icon(cs)
+        _draw_preview(layout, icon_id, error, f"{cs.subpasses} offsets in one pixel")
+
+
+class CUSTOMSAMPLING_PT_reconstruction(_CyclesOnly, Panel):
+    bl_label = "Reconstruction"
+    bl_parent_id = "CUSTOMSAMPLING_PT_render"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        cs = context.scene.custom_sampling
+        layout.operator_menu_enum(operators.CUSTOMSAMPLING_OT_preset.bl_idname, "preset",
+                                  text="Presets", icon="PRESET")
+        col = layout.column()
+        col.prop(cs, "filter")
+        if properties.uses_radius(cs.filter):
+            col.prop(cs, "radius")
+        _draw_param_props(col, cs, properties.FILTER_PARAMS.get(cs.filter, []))
+        col.prop(cs, "negative")
+        icon_id, error = previews.filter_icon(cs)
+        _draw_preview(layout, icon_id, error, "Profile; ticks at the pixel edges")
+
+
+class CUSTOMSAMPLING_PT_output(_CyclesOnly, Panel):
+    bl_label = "Output"
+    bl_parent_id = "CUSTOMSAMPLING_PT_render"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        cs = context.scene.custom_sampling
+        col = layout.column()
+        col.prop(cs, "output_path")
+        col.prop(cs, "use_cache")
+        sub = col.column()
+        sub.active = cs.use_cache
+        sub.prop(cs, "cache_dir")
+
+
+classes = (CUSTOMSAMPLING_PT_render, CUSTOMSAMPLING_PT_pattern, CUSTOMSAMPLING_PT_reconstruction,
+           CUSTOMSAMPLING_PT_output)

@@ -1,0 +1,298 @@
+"""The add-on's settings on ``Scene.custom_sampling`` and their one mapping to the core settings.
+
+Enum items, limits, defaults and descriptions come from the core registries and from
+``SamplingSettings``' own defaults, so the panel, the CLI and the renderer never disagree.  Every
+pattern or filter parameter gets its own property (``mitchell_b``, ``lanczos_tau``...) so that
+switching filters back and forth keeps what the user typed; the Cycles-compatible filters share
+one ``cycles_width``, as they do on the command line.
+
+No ``from __future__ import annotations`` here: Blender reads the property definitions from the
+class annotations and needs them evaluated, not as strings.
+"""
+import dataclasses
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
+from bpy.types import PropertyGroup
+
+from ..core import filters, patterns
+from ..core.reconstruct import NEGATIVE_POLICIES
+from ..core.settings import MAX_SAMPLES, MAX_SUBPASSES, SamplingSettings
+
+_CORE_DEFAULTS = {f.name: f.default for f in dataclasses.fields(SamplingSettings)
+                  if f.default is not dataclasses.MISSING}
+
+# Blender stores int properties as 32-bit signed.
+_INT_MAX = 2**31 - 1
+# Wide enough for any sensible filter, narrow enough that a slider stays usable.
+RADIUS_MIN, RADIUS_MAX, RADIUS_SOFT_MAX = 0.05, float(filters.MAX_RADIUS), 8.0
+SHARED_PARAMS = ("cycles_width",)
+# Blender 5.0 warns about '//' in path properties that do not declare support for it; older
+# versions reject the flag at registration.
+_BLEND_RELATIVE = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (5, 0, 0) else set()  # one property serves every variant with this parameter
+
+_PARAM_LABELS = {"b": "B", "c": "C", "tau": "\u03c4", "sigma": "\u03c3", "cycles_width": "Width",
+                 "m": "Candidates (m)", "radius": "Disk Radius"}
+_NEGATIVE_TEXT = {
+    "keep": ("Keep", "Keep the filter's negative lobes as they are (sharpest; may ring and go below 0)"),
+    "clamp": ("Clamp", "Clamp the reconstructed pixels to be non-negative"),
+    "compress": ("Range Compress",
+                       "Compress HDR values before filtering and expand after, so highlights do not ring"),
+}
+
+
+# -- registry -> property tables (the one place that maps core names to property names) ----
+def param_prop(owner: str, param: str) -> str:
+    """Property name of ``param`` of registry variant ``owner`` (``mitchell``, ``b`` -> ``mitchell_b``)."""
+    if param in SHARED_PARAMS:
+        return param
+    return f"{owner}_{param}".replace("-", "_")
+
+
+def _items(registry):
+    return [(name, cls.label, cls.description) for name, cls in registry.items()]
+
+
+def _negative_items():
+    out = []
+    for name in NEGATIVE_POLICIES:
+        label, desc = _NEGATIVE_TEXT.get(name, (name.replace("-", " ").title(), ""))
+        if isinstance(NEGATIVE_POLICIES, Mapping) and isinstance(NEGATIVE_POLICIES[name], str):
+            desc = NEGATIVE_POLICIES[name]
+        out.append((name, label, desc or f"Negative-lobe policy {name!r}"))
+    return out
+
+
+PATTERN_ITEMS = _items(patterns.PATTERNS)
+FILTER_ITEMS = _items(filters.FILTERS)
+NEGATIVE_ITEMS = _negative_items()
+
+
+def _default(name, items):
+    wanted = _CORE_DEFAULTS.get(name)
+    return wanted if wanted in {i[0] for i in items} else items[0][0]
+
+
+def _finite(value, fallback):
+    return value if math.isfinite(value) else fallback
+
+
+def _param_property(p, label):
+    common = dict(name=label, description=p.description)
+    if p.kind is int:
+        return IntProperty(default=int(p.default), min=int(max(p.minimum, -_INT_MAX)),
+                           max=int(min(p.maximum, _INT_MAX)), **common)
+    return FloatProperty(default=float(p.default), min=_finite(float(p.minimum), -1e6),
+                         max=_finite(float(p.maximum), 1e6), precision=3, step=1, **common)
+
+
+def _param_table(registry):
+    """{property name: (Parameter, label)} and {variant: [(param name, property name)]}."""
+    props, by_variant = {}, {}
+    for owner, cls in registry.items():
+        for p in cls.parameters:
+            prop = param_prop(owner, p.name)
+            props.setdefault(prop, (p, _PARAM_LABELS.get(p.name, p.name.replace("_", " ").title())))
+            by_variant.setdefault(owner, []).append((p.name, prop))
+    return props, by_variant
+
+
+_FILTER_PARAM_PROPS, FILTER_PARAMS = _param_table(filters.FILTERS)
+_PATTERN_PARAM_PROPS, PATTERN_PARAMS = _param_table(patterns.PATTERNS)
+
+
+def uses_radius(filter_name: str) -> bool:
+    """The Cycles-compatible filters are sized by their width parameter instead of a radius."""
+    return not any(p.name == "cycles_width" for p in filters.FILTERS[filter_name].parameters)
+
+
+def default_radius(filter_name: str) -> float:
+    r = getattr(filters.FILTERS[filter_name], "default_radius", None)
+    return float(r) if r is not None else 1.0
+
+
+# -- live render status: read-only properties backed by Python state, never saved ---------
+class RenderStatus:
+    """What the modal render reports; the panel shows it through the getter properties below."""
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self, text=""):
+        self.running = False
+        self.fraction = 0.0
+        self.text = text
+
+    def __repr__(self):
+        return f"RenderStatus(running={self.running}, fraction={self.fraction:.3f}, text={self.text!r})"
+
+
+STATUS = RenderStatus()
+
+
+def _on_filter_changed(self, context):
+    # A radius only makes sense for the filter it was chosen for: Lanczos-3 needs 3, box 0.5.
+    if uses_radius(self.filter):
+        self.radius = min(max(default_radius(self.filter), RADIUS_MIN), RADIUS_MAX)
+
+
+class CustomSamplingSettings(PropertyGroup):
+    """Pattern, subpasses, reconstruction filter and output of a Custom Sampling render."""
+
+    pattern: EnumProperty(
+        name="Pattern", items=PATTERN_ITEMS, default=_default("pattern", PATTERN_ITEMS),
+        description="Where in the pixel each subpass samples: one offset of this pattern per subpass",
+    )
+    subpasses: IntProperty(
+        name="Subpasses", default=_CORE_DEFAULTS["subpasses"], min=1, max=MAX_SUBPASSES, soft_max=256,
+        description="Number of Cycles renders, each at one subpixel offset of the pattern",
+    )
+    samples: IntProperty(
+        name="Samples per Subpass", default=_CORE_DEFAULTS["samples"], min=1, max=MAX_SAMPLES,
+        soft_max=1024,
+        description="Cycles samples in each subpass; the whole render takes subpasses x samples",
+    )
+    seed: IntProperty(
+        name="Pattern Seed", default=_CORE_DEFAULTS["seed"], min=0, max=_INT_MAX,
+        description="Seed of the subpixel pattern; Cycles' own noise seed stays the scene's",
+    )
+    filter: EnumProperty(
+        name="Filter", items=FILTER_ITEMS, default=_default("filter", FILTER_ITEMS),
+        update=_on_filter_changed,
+        description="Reconstruction filter that weights each subpass sample by its distance to the pixel",
+    )
+    radius: FloatProperty(
+        name="Radius", default=default_radius(_default("filter", FILTER_ITEMS)), min=RADIUS_MIN,
+        max=RADIUS_MAX, soft_max=RADIUS_SOFT_MAX, precision=3, step=5, subtype="PIXEL",
+        description="Filter radius in pixels; choosing a filter resets it to that filter's own",
+    )
+    negative: EnumProperty(
+        name="Negative Lobes", items=NEGATIVE_ITEMS, default=_default("negative", NEGATIVE_ITEMS),
+        description="What to do with negative values that sharpening filters (Mitchell, Lanczos) produce",
+    )
+    output_path: StringProperty(
+        name="Output", default="//custom_sampling.exr", subtype="FILE_PATH", maxlen=1024,
+        options=_BLEND_RELATIVE,
+        description="EXR file the result is saved to; '//' is the .blend file's folder, '#' the frame",
+    )
+    use_cache: BoolProperty(
+        name="Use Cache", default=True,
+        description="Keep every rendered subpass on disk so changing the filter re-filters instantly",
+    )
+    cache_dir: StringProperty(
+        name="Cache Folder", default="", subtype="DIR_PATH", maxlen=1024, options=_BLEND_RELATIVE,
+        description="Folder for cached subpasses; empty uses a folder in the system's temporary directory",
+    )
+    # Read-only mirrors of STATUS so the panel can draw them like any other property.
+    progress: FloatProperty(
+        name="Progress", subtype="FACTOR", min=0.0, max=1.0, default=0.0,
+        get=lambda self: STATUS.fraction,
+        description="Fraction of subpasses done in the running render",
+    )
+    progress_text: StringProperty(
+        name="Status", default="", get=lambda self: STATUS.text,
+        description="Subpass k of K and the estimated time left, or the last render's outcome",
+    )
+    is_rendering: BoolProperty(
+        name="Rendering", default=False, get=lambda self: STATUS.running,
+        description="A Custom Sampling render is running (press Esc to cancel it)",
+    )
+
+
+for _prop, (_p, _label) in {**_PATTERN_PARAM_PROPS, **_FILTER_PARAM_PROPS}.items():
+    CustomSamplingSettings.__annotations__[_prop] = _param_property(_p, _label)
+del _prop, _p, _label
+
+
+# -- presets -------------------------------------------------------------------------------
+# key: (label, tooltip, filter, radius or None for the filter's own, {parameter: value})
+PRESETS = {
+    "MATCH_CYCLES": ("Match Cycles", "Blackman-Harris of width 1.5 px, the same filter as Cycles' default",
+                     "cycles-blackman-harris", None, {"cycles_width": 1.5}),
+    "SHARP": ("Sharp", "Mitchell-Netravali with B = C = 1/3: sharp with little ringing",
+              "mitchell", None, {"b": 1 / 3, "c": 1 / 3}),
+    "CRISP": ("Crisp", "Lanczos 3 (windowed sinc, radius 3): the sharpest, rings on hard edges",
+              "lanczos", 3.0, {"tau": 3.0}),
+    "SMOOTH": ("Smooth", "Gaussian with the filter's own sigma and radius: soft, no ringing",
+               "gaussian", None, {}),
+}
+PRESET_ITEMS = [(key, label, desc) for key, (label, desc, *_rest) in PRESETS.items()]
+
+
+def apply_preset(cs, key: str) -> None:
+    if key not in PRESETS:
+        raise ValueError(f"{key!r} is not a preset; choose one of {sorted(PRESETS)}")
+    _label, _desc, filter_name, radius, params = PRESETS[key]
+    cs.filter = filter_name  # resets the radius to the filter's own
+    if radius is not None:
+        cs.radius = radius
+    wanted = dict(params)
+    for name, prop in FILTER_PARAMS.get(filter_name, []):
+        p = _FILTER_PARAM_PROPS[prop][0]
+        setattr(cs, prop, wanted.pop(name, p.default))
+    if wanted:
+        raise ValueError(f"preset {key!r}: {filter_name!r} has no parameter(s) {sorted(wanted)}")
+
+
+# -- the properties <-> core mapping ----------------------------------------------------------
+def filter_params(cs) -> dict:
+    return {name: getattr(cs, prop) for name, prop in FILTER_PARAMS.get(cs.filter, [])}
+
+
+def pattern_params(cs) -> dict:
+    return {name: getattr(cs, prop) for name, prop in PATTERN_PARAMS.get(cs.pattern, [])}
+
+
+def to_settings(cs) -> SamplingSettings:
+    """The validated core settings; ValueError naming the bad value otherwise."""
+    return SamplingSettings(
+        pattern=cs.pattern, subpasses=cs.subpasses, samples=cs.samples, seed=cs.seed,
+        filter=cs.filter, radius=cs.radius if uses_radius(cs.filter) else None,
+        filter_params=filter_params(cs), pattern_params=pattern_params(cs), negative=cs.negative,
+    )
+
+
+def from_settings(cs, settings: SamplingSettings) -> None:
+    """Set the properties from core settings (the CLI's, a preset's, a test's)."""
+    cs.pattern = settings.pattern
+    cs.subpasses = settings.subpasses
+    cs.samples = settings.samples
+    cs.seed = settings.seed
+    cs.filter = settings.filter
+    if settings.radius is not None:
+        cs.radius = settings.radius
+    for name, prop in FILTER_PARAMS.get(settings.filter, []):
+        if name in settings.filter_params:
+            setattr(cs, prop, settings.filter_params[name])
+    for name, prop in PATTERN_PARAMS.get(settings.pattern, []):
+        if name in settings.pattern_params:
+            setattr(cs, prop, settings.pattern_params[name])
+    cs.negative = settings.negative
+
+
+def resolve_output(scene) -> str:
+    """The absolute EXR path for the current frame, or ValueError when '//' has no .blend folder."""
+    from .output import frame_path
+
+    raw = scene.custom_sampling.output_path.strip()
+    if not raw:
+        raise ValueError("output path is empty; choose an EXR file in Custom Sampling > Output")
+    if raw.startswith("//") and not bpy.data.filepath:
+        raise ValueError(f"output path {raw!r} is relative to the .blend file, which is not saved yet; "
+                         "save the file or choose an absolute path")
+    path = bpy.path.abspath(raw)
+    return str(frame_path(path, scene.frame_current, many_frames=False))
+
+
+def resolve_cache_dir(cs):
+    """The cache folder, or None when caching is off."""
+    if not cs.use_cache:
+        return None
+    raw = cs.cache_dir.strip()
+    if not raw or (raw.startswith("//") and not bpy.data.filepath):
+        return os.path.join(tempfile.gettempdir(), "custom_sampling_cache")
+    return bpy.path.abspath(raw)

@@ -1,0 +1,363 @@
+"""Runs inside a real Blender window (Debian's 3.4 under Xvfb), started by tests/test_gui.py.
+
+A timer-driven script: it shows Properties > Render with the Custom Sampling panel, starts the
+modal render the way the Render button does (INVOKE_DEFAULT in the window's context), presses a
+real Esc key with xdotool in the middle of the render, checks that the scene came back
+unchanged, then lets a second render run to the end and checks the result image.  Screenshots
+of the whole X screen (all Blender windows) go to $CS_GUI_ARTIFACTS; every observation goes to
+results.json there, which the pytest side asserts on.  The script never raises into Blender:
+errors are recorded and Blender quits, so a failure cannot leave a window hanging.
+"""
+import json
+import os
+import subprocess
+import time
+import traceback
+
+import addon_utils
+import bpy
+
+ART = os.environ["CS_GUI_ARTIFACTS"]
+DISPLAY = os.environ["DISPLAY"]
+MODULE = "custom_sampling"
+# Helper tools must not inherit the OpenEXR preload that test_gui.py gives Blender itself.
+TOOL_ENV = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
+RESULTS = {"blender": bpy.app.version_string, "steps": [], "progress": [], "errors": []}
+T0 = time.monotonic()
+
+
+def log(msg, **data):
+    entry = {"t": round(time.monotonic() - T0, 2), "msg": msg, **data}
+    RESULTS["steps"].append(entry)
+    print("[gui-drive]", json.dumps(entry, default=str), flush=True)
+
+
+def save_results():
+    with open(os.path.join(ART, "results.json"), "w") as f:
+        json.dump(RESULTS, f, indent=1, default=str)
+
+
+def screenshot(name):
+    path = os.path.join(ART, name)
+    # The whole X screen: the render window Blender opens is a separate X window.
+    proc = subprocess.run(["import", "-display", DISPLAY, "-window", "root", path],
+                          capture_output=True, text=True, timeout=30, env=TOOL_ENV)
+    ok = proc.returncode == 0 and os.path.isfile(path)
+    if not ok:
+        try:  # Blender's own screenshot of the main window as a fallback
+            with bpy.context.temp_override(**ui_context()):
+                bpy.ops.screen.screenshot(filepath=path)
+            ok = os.path.isfile(path)
+        except Exception as exc:  # noqa: BLE001
+            RESULTS["errors"].append(f"screenshot {name}: {proc.stderr.strip()} / {exc}")
+    RESULTS.setdefault("screenshots", []).append(name if ok else None)
+    log("screenshot", name=name, ok=ok)
+
+
+def main_window():
+    return bpy.context.window_manager.windows[0]
+
+
+def properties_area():
+    win = main_window()
+    areas = [a for a in win.screen.areas if a.type == "PROPERTIES"]
+    return win, max(areas, key=lambda a: a.width * a.height)
+
+
+def ui_context():
+    win, area = properties_area()
+    region = next(r for r in area.regions if r.type == "WINDOW")
+    return {"window": win, "screen": win.screen, "area": area, "region": region}
+
+
+def xdotool(*args):
+    proc = subprocess.run(["xdotool", *args], capture_output=True, text=True, timeout=10, env=TOOL_ENV)
+    return proc.returncode, (proc.stdout + proc.stderr).strip()
+
+
+def cs_state():
+    cs = bpy.context.scene.custom_sampling
+    return {"running": cs.is_rendering, "fraction": round(cs.progress, 4), "text": cs.progress_text,
+            "render_job": bpy.app.is_job_running("RENDER")}
+
+
+_SNAPSHOT = []  # the add-on's own snapshot function, kept so it outlives disabling the add-on
+
+
+def snapshot():
+    if not _SNAPSHOT:
+        from custom_sampling.blender.scene_state import snapshot as snap
+
+        _SNAPSHOT.append(snap)
+    return {k: repr(v) for k, v in _SNAPSHOT[0](bpy.context.scene).items()}
+
+
+def our_handlers():
+    lists = ("render_complete", "render_cancel", "depsgraph_update_post", "load_post", "render_pre")
+    return {name: [f.__module__ for f in getattr(bpy.app.handlers, name)
+                   if getattr(f, "__module__", "").startswith(MODULE)] for name in lists}
+
+
+def temp_subpasses():
+    shm = "/dev/shm" if os.path.isdir("/dev/shm") else "/tmp"
+    return sorted(f for f in os.listdir(shm) if f.startswith(f"cs_{os.getpid()}_"))
+
+
+def image_editors_showing(name):
+    found = []
+    for win in bpy.context.window_manager.windows:
+        for area in win.screen.areas:
+            if area.type == "IMAGE_EDITOR" and area.spaces.active.image is not None:
+                found.append(area.spaces.active.image.name)
+    return name in found, found
+
+
+# -- steps: each returns the delay before the next one, or a (delay, same step) retry -------------
+def step_setup():
+    # A fresh user folder shows the first-run splash over the window centre; Esc closes it.
+    bpy.context.preferences.view.show_splash = False
+    xdotool("mousemove", "700", "500")
+    RESULTS["splash_closed"] = xdotool("key", "Escape")
+    mod = addon_utils.enable(MODULE, default_set=True)
+    log("enabled add-on", module=getattr(mod, "__file__", None))
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.render.resolution_x, scene.render.resolution_y = 96, 72
+    scene.render.resolution_percentage = 100
+    scene.cycles.samples = 4
+    cs = scene.custom_sampling
+    cs.output_path = os.path.join(ART, "cancelled.exr")
+    cs.cache_dir = os.path.join(ART, "cache")
+    cs.subpasses, cs.samples = 24, 2
+    cs.filter = "lanczos"  # the preview then shows a negative lobe
+    # Turn the big 3D viewport into a Properties editor on the Render tab, so the panel is large.
+    win = main_window()
+    view3d = max((a for a in win.screen.areas if a.type == "VIEW_3D"), key=lambda a: a.width * a.height)
+    view3d.type = "PROPERTIES"  # its tabs exist once it has been drawn: see step_render_tab
+    for area in win.screen.areas:
+        area.tag_redraw()
+    RESULTS["has_sample_subset"] = hasattr(scene.cycles, "use_sample_subset")
+    RESULTS["panel_registered"] = hasattr(bpy.types, "CUSTOMSAMPLING_PT_render")
+    return 1.5
+
+
+def step_render_tab():
+    for area in main_window().screen.areas:
+        if area.type == "PROPERTIES":
+            area.spaces.active.context = "RENDER"
+            area.tag_redraw()
+    return 1.0
+
+
+def step_full_area():
+    # Maximise the Properties editor (Ctrl+Space) so the whole Custom Sampling panel fits.
+    with bpy.context.temp_override(**ui_context()):
+        bpy.ops.screen.screen_full_area()
+    return 1.0
+
+
+def step_scroll_to_panel():
+    # Our panel comes after Cycles' own: scroll to the end of the region.
+    ctx = ui_context()
+    with bpy.context.temp_override(**ctx):
+        for _ in range(100):
+            bpy.ops.view2d.scroll_down(deltax=0, deltay=40)
+    ctx["area"].tag_redraw()
+    return 1.0
+
+
+def step_panel_screenshot():
+    screenshot("01_panel.png")
+    RESULTS["before"] = snapshot()
+    RESULTS["display_before"] = bpy.context.preferences.view.render_display_type
+    RESULTS["images_before"] = sorted(bpy.data.images.keys())
+    return 0.2
+
+
+def step_start_cancel_run():
+    with bpy.context.temp_override(**ui_context()):
+        ret = bpy.ops.custom_sampling.render("INVOKE_DEFAULT")
+    log("invoked render", ret=sorted(ret), state=cs_state())
+    RESULTS["cancel_run_invoke"] = sorted(ret)
+    STATE["deadline"] = time.monotonic() + 60
+    return 0.2
+
+
+def step_wait_mid_render():
+    s = cs_state()
+    RESULTS["progress"].append(s)
+    cs = bpy.context.scene.custom_sampling
+    done = round(s["fraction"] * cs.subpasses)
+    if s["running"] and done >= 2 and s["render_job"]:
+        screenshot("02_progress.png")
+        RESULTS["mid_render"] = s
+        return 0.0
+    if not s["running"] and time.monotonic() > STATE["deadline"] - 55:
+        RESULTS["errors"].append(f"render stopped before it could be cancelled: {s}")
+        return 0.0
+    if time.monotonic() > STATE["deadline"]:
+        RESULTS["errors"].append("timed out waiting for the render to reach subpass 2")
+        return 0.0
+    return RETRY(0.05)
+
+
+def step_press_escape():
+    # No window manager runs, so keys go to the window under the pointer: put it on the main
+    # window's left edge (the Properties tabs), away from the render window Blender centres.
+    rc1, out1 = xdotool("mousemove", "40", "400")
+    rc2, out2 = xdotool("key", "Escape")
+    RESULTS["escape"] = {"mousemove": [rc1, out1], "key": [rc2, out2], "state": cs_state()}
+    log("pressed Esc", **RESULTS["escape"])
+    STATE["deadline"] = time.monotonic() + 60
+    return 0.2
+
+
+def step_wait_cancelled():
+    s = cs_state()
+    RESULTS["progress"].append(s)
+    if s["running"] or s["render_job"]:
+        if time.monotonic() > STATE["deadline"]:
+            RESULTS["errors"].append("Esc did not stop the render within 60 s")
+            return 0.0
+        return RETRY(0.1)
+    RESULTS["after_cancel"] = s
+    RESULTS["after"] = snapshot()
+    RESULTS["display_after_cancel"] = bpy.context.preferences.view.render_display_type
+    RESULTS["images_after_cancel"] = sorted(bpy.data.images.keys())
+    RESULTS["cancel_exr_exists"] = os.path.exists(os.path.join(ART, "cancelled.exr"))
+    log("cancelled", state=s)
+    return 1.0
+
+
+def step_cancel_screenshot():
+    screenshot("03_cancelled.png")
+    return 0.2
+
+
+def step_start_full_run():
+    cs = bpy.context.scene.custom_sampling
+    cs.subpasses, cs.samples = 4, 2
+    cs.seed = 1  # other offsets than the cancelled run, so nothing comes from its cache
+    cs.output_path = os.path.join(ART, "result.exr")
+    xdotool("mousemove", "700", "550")  # the result window opens under the pointer
+    with bpy.context.temp_override(**ui_context()):
+        ret = bpy.ops.custom_sampling.render("INVOKE_DEFAULT")
+    RESULTS["full_run_invoke"] = sorted(ret)
+    log("invoked full render", ret=sorted(ret))
+    STATE["deadline"] = time.monotonic() + 90
+    return 0.3
+
+
+def step_wait_full():
+    s = cs_state()
+    RESULTS["progress"].append(s)
+    if s["running"] or s["render_job"]:
+        if time.monotonic() > STATE["deadline"]:
+            RESULTS["errors"].append("the full render did not finish within 90 s")
+            return 0.0
+        return RETRY(0.2)
+    img = bpy.data.images.get("Custom Sampling Result")
+    shown, editors = image_editors_showing("Custom Sampling Result")
+    RESULTS["full"] = {
+        "state": s, "image": None if img is None else {"size": list(img.size), "is_float": img.is_float},
+        "shown_in_image_editor": shown, "image_editors": editors,
+        "exr_exists": os.path.exists(os.path.join(ART, "result.exr")),
+        "scene_restored": snapshot() == RESULTS["before"],
+    }
+    log("full render done", **RESULTS["full"])
+    for win in bpy.context.window_manager.windows:
+        for area in win.screen.areas:
+            area.tag_redraw()
+    return 1.5
+
+
+def step_result_screenshot():
+    screenshot("04_result.png")
+    return 0.0
+
+
+def step_start_disable_run():
+    cs = bpy.context.scene.custom_sampling
+    cs.subpasses, cs.samples, cs.seed = 24, 2, 2
+    cs.output_path = os.path.join(ART, "disabled.exr")
+    RESULTS["before_disable"] = snapshot()
+    with bpy.context.temp_override(**ui_context()):
+        ret = bpy.ops.custom_sampling.render("INVOKE_DEFAULT")
+    RESULTS["disable_run_invoke"] = sorted(ret)
+    STATE["deadline"] = time.monotonic() + 60
+    return 0.2
+
+
+def step_disable_mid_render():
+    s = cs_state()
+    if not (s["running"] and s["render_job"] and s["fraction"] > 0):
+        if time.monotonic() > STATE["deadline"]:
+            RESULTS["errors"].append(f"the third render never got going: {s}")
+            return 0.0
+        return RETRY(0.05)
+    # Disabling the add-on mid-render must stop it, restore the scene and leave nothing behind.
+    addon_utils.disable(MODULE, default_set=True)
+    RESULTS["disable"] = {
+        "state_at_disable": s,
+        "scene_property": hasattr(bpy.types.Scene, "custom_sampling"),
+        "panel_registered": hasattr(bpy.types, "CUSTOMSAMPLING_PT_render"),
+        "handlers": our_handlers(),
+        "display": bpy.context.preferences.view.render_display_type,
+        "scene_restored": snapshot() == RESULTS["before_disable"],
+    }
+    log("disabled mid-render", **RESULTS["disable"])
+    STATE["deadline"] = time.monotonic() + 60
+    return 0.2
+
+
+def step_wait_job_gone():
+    if bpy.app.is_job_running("RENDER"):
+        if time.monotonic() > STATE["deadline"]:
+            RESULTS["errors"].append("the render job never ended after disabling")
+            return 0.0
+        return RETRY(0.1)
+    RESULTS["disable"]["temp_files_left"] = temp_subpasses()
+    RESULTS["disable"]["scene_restored_after_job"] = snapshot() == RESULTS["before_disable"]
+    RESULTS["disable"]["exr_exists"] = os.path.exists(os.path.join(ART, "disabled.exr"))
+    return 0.0
+
+
+class RETRY(float):
+    """A delay that repeats the current step."""
+
+
+STEPS = [step_setup, step_render_tab, step_full_area, step_scroll_to_panel, step_panel_screenshot, step_start_cancel_run,
+         step_wait_mid_render, step_press_escape, step_wait_cancelled, step_cancel_screenshot,
+         step_start_full_run, step_wait_full, step_result_screenshot, step_start_disable_run,
+         step_disable_mid_render, step_wait_job_gone]
+STATE = {"i": 0, "deadline": 0.0}
+
+
+def tick():
+    try:
+        if STATE["i"] >= len(STEPS):
+            return finish()
+        step = STEPS[STATE["i"]]
+        delay = step()
+        if not isinstance(delay, RETRY):
+            STATE["i"] += 1
+        if RESULTS["errors"] and not isinstance(delay, RETRY):
+            # Keep going only for screenshots of what went wrong, then stop.
+            if step.__name__ not in ("step_cancel_screenshot", "step_result_screenshot"):
+                screenshot(f"error_after_{step.__name__}.png")
+            return finish()
+        return max(float(delay), 0.01)
+    except Exception:  # noqa: BLE001 - recorded, then Blender quits
+        RESULTS["errors"].append(traceback.format_exc())
+        return finish()
+
+
+def finish():
+    RESULTS["done"] = True
+    save_results()
+    bpy.app.timers.register(lambda: bpy.ops.wm.quit_blender() and None, first_interval=0.5)
+    return None
+
+
+bpy.app.timers.register(tick, first_interval=2.0)

@@ -1,0 +1,352 @@
+"""The add-on's Blender layer (properties, operators, previews) in the bpy module, on tiny scenes."""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import scenes  # noqa: E402
+import addon  # noqa: E402
+from addon.blender import operators, previews, properties  # noqa: E402
+from addon.blender.scene_state import snapshot  # noqa: E402
+from addon.core import exr_io, filters, patterns  # noqa: E402
+from addon.core.reconstruct import NEGATIVE_POLICIES  # noqa: E402
+from addon.core.settings import SamplingSettings  # noqa: E402
+
+OUR_CLASSES = ("CustomSamplingSettings", "CUSTOMSAMPLING_OT_render", "CUSTOMSAMPLING_OT_refilter",
+               "CUSTOMSAMPLING_OT_preset", "CUSTOMSAMPLING_PT_render", "CUSTOMSAMPLING_PT_pattern",
+               "CUSTOMSAMPLING_PT_reconstruction", "CUSTOMSAMPLING_PT_output")
+HANDLER_LISTS = ("render_complete", "render_cancel", "depsgraph_update_post", "load_post",
+                 "frame_change_post", "render_pre", "render_post")
+
+
+def _ours(fn) -> bool:
+    return getattr(fn, "__module__", "").startswith("addon.")
+
+
+def _our_handlers():
+    return {name: [f for f in getattr(bpy.app.handlers, name) if _ours(f)] for name in HANDLER_LISTS}
+
+
+def _registered_names():
+    from addon import blender
+
+    return {cls.__name__ for cls in blender.classes if cls.is_registered}
+
+
+def _operator_exists(name) -> bool:
+    try:
+        getattr(bpy.ops.custom_sampling, name).get_rna_type()
+    except KeyError:
+        return False
+    return True
+
+
+@pytest.fixture(scope="module")
+def registered():
+    addon.register()
+    yield
+    addon.unregister()
+
+
+@pytest.fixture
+def scene(registered, tmp_path):
+    scene = scenes.checker_scene(32, 24)
+    cs = scene.custom_sampling
+    cs.subpasses, cs.samples = 4, 1
+    cs.output_path = str(tmp_path / "result.exr")
+    cs.cache_dir = str(tmp_path / "cache")
+    return scene
+
+
+# -- register / unregister ---------------------------------------------------------------------
+def test_register_and_unregister_twice_leave_nothing_behind():
+    assert not hasattr(bpy.types.Scene, "custom_sampling")
+    before = _our_handlers()
+    for _ in range(2):
+        addon.register()
+        assert _registered_names() == set(OUR_CLASSES)
+        assert all(_operator_exists(n) for n in ("render", "refilter", "preset"))
+        assert hasattr(bpy.context.scene, "custom_sampling")
+        assert bpy.ops.custom_sampling.render.poll()
+        assert previews.SLOTS._collection is not None
+        assert _our_handlers()["depsgraph_update_post"], "the cache probe's handler is missing"
+        addon.unregister()
+        assert not hasattr(bpy.types.Scene, "custom_sampling")
+        assert _registered_names() == set()
+        assert not any(_operator_exists(n) for n in ("render", "refilter", "preset"))
+        assert _our_handlers() == before == {name: [] for name in HANDLER_LISTS}
+        assert previews.SLOTS._collection is None
+        assert operators.CUSTOMSAMPLING_OT_render._active is None
+        assert not properties.STATUS.running
+
+
+def test_the_package_root_imports_without_bpy():
+    # Blender's add-on list reads bl_info without register(); the core is tested in plain Python.
+    code = ("import sys; sys.modules['bpy'] = None; import addon; "
+            "assert addon.bl_info['name'] == 'Custom Sampling'; "
+            "assert addon.bl_info['blender'] <= (3, 4, 0); print('ok')")
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+# -- properties ---------------------------------------------------------------------------------
+def _props():
+    rna = properties.CustomSamplingSettings.bl_rna
+    return {p.identifier: p for p in rna.properties if p.identifier not in ("rna_type", "name")}
+
+
+def test_every_property_has_a_description_limits_and_a_sane_default(registered):
+    props = _props()
+    for ident, p in props.items():
+        assert p.description.strip(), f"{ident} has no description"
+        if p.type in ("INT", "FLOAT"):
+            assert math.isfinite(p.hard_min) and math.isfinite(p.hard_max), ident
+            assert p.hard_min <= p.default <= p.hard_max, ident
+        elif p.type == "ENUM":
+            assert p.default in p.enum_items.keys(), ident
+
+
+def test_defaults_are_the_core_defaults(registered):
+    cs = bpy.context.scene.custom_sampling
+    core = SamplingSettings()
+    got = properties.to_settings(cs)
+    for field in ("pattern", "subpasses", "samples", "seed", "filter", "negative"):
+        assert getattr(got, field) == getattr(core, field), field
+    assert cs.radius == pytest.approx(filters.FILTERS[core.filter].default_radius)
+    assert got.make_filter().params == pytest.approx(core.make_filter().params, abs=1e-6)
+    assert cs.use_cache is True
+    assert cs.output_path.startswith("//") and cs.output_path.endswith(".exr")
+
+
+def test_limits_match_the_core_and_assignments_are_clamped(registered):
+    from addon.core.settings import MAX_SAMPLES, MAX_SUBPASSES
+
+    props = _props()
+    assert (props["subpasses"].hard_min, props["subpasses"].hard_max) == (1, MAX_SUBPASSES)
+    assert (props["samples"].hard_min, props["samples"].hard_max) == (1, MAX_SAMPLES)
+    assert props["seed"].hard_min == 0
+    assert props["radius"].hard_max == pytest.approx(filters.MAX_RADIUS)
+    cs = bpy.context.scene.custom_sampling
+    cs.subpasses = 10**6
+    assert cs.subpasses == MAX_SUBPASSES
+    cs.subpasses = 16
+    for registry, table in ((filters.FILTERS, properties.FILTER_PARAMS),
+                            (patterns.PATTERNS, properties.PATTERN_PARAMS)):
+        for owner, cls in registry.items():
+            by_name = dict(table.get(owner, []))
+            for par in cls.parameters:
+                p = props[by_name[par.name]]
+                assert p.hard_min == pytest.approx(max(par.minimum, -1e6), rel=1e-6), (owner, par.name)
+                assert p.hard_max == pytest.approx(min(par.maximum, 1e6), rel=1e-6), (owner, par.name)
+                assert p.default == pytest.approx(par.default, rel=1e-6), (owner, par.name)
+                assert p.description == par.description
+
+
+def test_enum_items_match_the_core_registries(registered):
+    props = _props()
+    for ident, registry in (("pattern", patterns.PATTERNS), ("filter", filters.FILTERS)):
+        items = props[ident].enum_items
+        assert list(items.keys()) == list(registry), ident
+        for name, cls in registry.items():
+            assert items[name].name == cls.label
+            assert items[name].description == cls.description
+    assert list(props["negative"].enum_items.keys()) == list(NEGATIVE_POLICIES)
+
+
+def test_only_the_chosen_filters_parameters_map_to_properties():
+    table = {name: [p for p, _ in pairs] for name, pairs in properties.FILTER_PARAMS.items()}
+    assert table["mitchell"] == ["b", "c"]
+    assert table["lanczos"] == ["tau"]
+    assert table["gaussian"] == ["sigma"]
+    for name in ("cycles-gaussian", "cycles-blackman-harris"):
+        assert table[name] == ["cycles_width"]
+        assert not properties.uses_radius(name)
+    assert "box" not in table and properties.uses_radius("box")
+
+
+def test_choosing_a_filter_resets_its_radius_and_settings_follow(registered):
+    cs = bpy.context.scene.custom_sampling
+    cs.filter = "lanczos"
+    assert cs.radius == pytest.approx(3.0)
+    cs.lanczos_tau = 2.0
+    s = properties.to_settings(cs)
+    assert (s.filter, s.radius, s.filter_params) == ("lanczos", pytest.approx(3.0), {"tau": 2.0})
+    cs.filter = "box"
+    assert cs.radius == pytest.approx(0.5)
+    cs.filter = "cycles-gaussian"
+    cs.cycles_width = 2.0
+    s = properties.to_settings(cs)
+    assert s.radius is None and s.make_filter().radius == pytest.approx(3.0)
+    cs.filter = "lanczos"
+    assert cs.lanczos_tau == pytest.approx(2.0), "switching filters lost the user's tau"
+    properties.from_settings(cs, SamplingSettings())
+    assert properties.to_settings(cs).filter == SamplingSettings().filter
+
+
+@pytest.mark.parametrize("preset, filter_name, radius, params", [
+    ("MATCH_CYCLES", "cycles-blackman-harris", None, {"cycles_width": 1.5}),
+    ("SHARP", "mitchell", 2.0, {"b": 1 / 3, "c": 1 / 3}),
+    ("CRISP", "lanczos", 3.0, {"tau": 3.0}),
+    ("SMOOTH", "gaussian", 1.5, {"sigma": 0.5}),
+])
+def test_presets(registered, preset, filter_name, radius, params):
+    cs = bpy.context.scene.custom_sampling
+    cs.filter, cs.radius = "triangle", 5.0
+    assert bpy.ops.custom_sampling.preset(preset=preset) == {"FINISHED"}
+    s = properties.to_settings(cs)
+    assert s.filter == filter_name
+    assert s.radius == (None if radius is None else pytest.approx(radius))
+    assert s.filter_params == pytest.approx(params, abs=1e-6)
+    assert set(properties.PRESETS) == {"MATCH_CYCLES", "SHARP", "CRISP", "SMOOTH"}
+
+
+def test_panels_show_only_for_cycles(scene):
+    from addon.blender import panels
+
+    assert all(cls.poll(bpy.context) for cls in panels.classes)
+    scene.render.engine = "BLENDER_WORKBENCH"
+    assert not any(cls.poll(bpy.context) for cls in panels.classes)
+    assert {cls.bl_parent_id for cls in panels.classes[1:]} == {"CUSTOMSAMPLING_PT_render"}
+    assert [cls.bl_label for cls in panels.classes[1:]] == ["Pattern", "Reconstruction", "Output"]
+    assert all((cls.bl_space_type, cls.bl_context) == ("PROPERTIES", "render") for cls in panels.classes)
+
+
+# -- previews -----------------------------------------------------------------------------------
+def test_pattern_drawing_puts_a_dot_at_each_offset():
+    img = previews.draw_points([[0.25, 0.75]], size=64)
+    assert img.shape == (64, 64, 4)
+    lit = np.argwhere(img[..., 0] > 0.9)  # POINT is orange: red near 1, the background is dark
+    assert len(lit) > 0
+    cy, cx = lit.mean(axis=0)
+    assert (cx, cy) == pytest.approx((16, 48), abs=1.0)  # x right, y down like raster rows
+
+
+def test_profile_drawing_shows_negative_lobes_only_where_the_filter_has_them():
+    def red(img):
+        return np.sum((img[..., 0] > 0.8) & (img[..., 2] < 0.5))
+
+    lanczos = filters.make("lanczos")
+    gauss = filters.make("gaussian")
+    assert red(previews.draw_profile(lanczos.evaluate, lanczos.radius)) > 0
+    assert red(previews.draw_profile(gauss.evaluate, gauss.radius)) == 0
+
+
+def test_previews_follow_the_choice(registered):
+    cs = bpy.context.scene.custom_sampling
+    cs.subpasses, cs.seed, cs.filter = 16, 0, "mitchell"
+    previews.pattern_icon(cs)
+    previews.filter_icon(cs)
+    first_pattern = previews.SLOTS.pixels("pattern").copy()
+    first_filter = previews.SLOTS.pixels("filter").copy()
+    assert first_pattern.shape == (previews.SIZE, previews.SIZE, 4)
+    # Previews hold 8-bit pixels.
+    np.testing.assert_allclose(first_pattern[::-1], previews.draw_points(properties.to_settings(cs).offsets()),
+                               atol=0.6 / 255)
+    previews.pattern_icon(cs)  # unchanged choice: same picture, no rebuild
+    np.testing.assert_array_equal(previews.SLOTS.pixels("pattern"), first_pattern)
+    cs.seed = 7
+    previews.pattern_icon(cs)
+    assert not np.array_equal(previews.SLOTS.pixels("pattern"), first_pattern)
+    cs.filter = "lanczos"
+    previews.filter_icon(cs)
+    assert not np.array_equal(previews.SLOTS.pixels("filter"), first_filter)
+    assert len(previews.SLOTS._collection) == 2, "old previews were not released"
+
+
+# -- operators ----------------------------------------------------------------------------------
+def test_render_operator_exec_renders_the_image_and_the_exr(scene, tmp_path):
+    before = snapshot(scene)
+    assert bpy.ops.custom_sampling.render() == {"FINISHED"}
+    assert snapshot(scene) == before, "the scene was not restored"
+    img = bpy.data.images[operators.RESULT_IMAGE]
+    assert img.is_float and tuple(img.size) == (32, 24)
+    pixels, channels, meta = exr_io.read_exr(tmp_path / "result.exr")
+    assert pixels.shape == (24, 32, 4) and channels[:4] == ("R", "G", "B", "A")
+    flat = np.empty(32 * 24 * 4, np.float32)
+    img.pixels.foreach_get(flat)
+    np.testing.assert_allclose(flat.reshape(24, 32, 4)[::-1], pixels, atol=1e-6)
+    assert 0.05 < float(pixels[..., :3].mean()) < 0.95  # a checkerboard, not black or white
+    assert meta["subpasses"] == 4 and meta["filter"] == "mitchell"
+    assert properties.STATUS.text.startswith("Done") and not properties.STATUS.running
+
+
+def test_refilter_is_greyed_out_without_a_cache_and_instant_with_one(scene, tmp_path):
+    cs = scene.custom_sampling
+    assert not bpy.ops.custom_sampling.refilter.poll()
+    ok, why = operators.PROBE.status(bpy.context)
+    assert not ok and "render first" in why
+    assert bpy.ops.custom_sampling.render() == {"FINISHED"}
+    assert bpy.ops.custom_sampling.refilter.poll()
+    cs.filter = "gaussian"
+    before = snapshot(scene)
+    assert bpy.ops.custom_sampling.refilter() == {"FINISHED"}
+    assert snapshot(scene) == before
+    _, _, meta = exr_io.read_exr(tmp_path / "result.exr")
+    assert meta["filter"] == "gaussian"
+    assert meta["subpasses_rendered"] == 0 and meta["subpasses_cached"] == 4
+    cs.seed = 3  # other offsets: nothing cached for them
+    assert not bpy.ops.custom_sampling.refilter.poll()
+    cs.use_cache = False
+    ok, why = operators.PROBE.status(bpy.context)
+    assert not ok and "Use Cache" in why
+
+
+def _break_no_camera(scene, tmp_path):
+    scene.camera = None
+
+
+def _break_panoramic(scene, tmp_path):
+    scene.camera.data.type = "PANO"
+
+
+def _break_engine(scene, tmp_path):
+    scene.render.engine = "BLENDER_WORKBENCH"
+
+
+def _break_missing_folder(scene, tmp_path):
+    scene.custom_sampling.output_path = str(tmp_path / "no" / "such" / "folder" / "x.exr")
+
+
+def _break_output_is_folder(scene, tmp_path):
+    scene.custom_sampling.output_path = str(tmp_path)
+
+
+def _break_relative_unsaved(scene, tmp_path):
+    scene.custom_sampling.output_path = "//result.exr"
+
+
+@pytest.mark.parametrize("breaker, message", [
+    (_break_no_camera, "no active camera"),
+    (_break_panoramic, "PANO"),
+    (_break_engine, "CYCLES"),
+    (_break_missing_folder, "does not exist"),
+    (_break_output_is_folder, "is a folder"),
+    (_break_relative_unsaved, "not saved"),
+])
+def test_errors_are_reported_and_cancel_cleanly(scene, tmp_path, breaker, message):
+    breaker(scene, tmp_path)
+    before = snapshot(scene)
+    images = set(bpy.data.images.keys())
+    op = operators.CUSTOMSAMPLING_OT_render
+    # A report({'ERROR'}) makes bpy.ops raise with the message; the operator returned CANCELLED.
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.custom_sampling.render()
+    assert snapshot(scene) == before
+    assert set(bpy.data.images.keys()) == images
+    assert not (tmp_path / "result.exr").exists()
+    assert op._active is None and not properties.STATUS.running
+    assert properties.STATUS.text.startswith("Failed") and message in properties.STATUS.text
+
+
+def test_invoke_without_a_window_falls_back_to_the_blocking_render(scene, tmp_path):
+    assert bpy.ops.custom_sampling.render("INVOKE_DEFAULT") == {"FINISHED"}
+    assert (tmp_path / "result.exr").is_file()
+    assert _our_handlers()["render_complete"] == [], "the modal path's handlers leaked"
