@@ -129,7 +129,7 @@ def step_setup():
     cs = scene.custom_sampling
     cs.output_path = os.path.join(ART, "cancelled.exr")
     cs.cache_dir = os.path.join(ART, "cache")
-    cs.subpasses, cs.samples = 24, 2
+    cs.subpasses, cs.samples = 24, 32  # slow enough per subpass that Esc lands mid-render
     cs.filter = "lanczos"  # the preview then shows a negative lobe
     # Turn the big 3D viewport into a Properties editor on the Render tab, so the panel is large.
     win = main_window()
@@ -279,7 +279,7 @@ def step_result_screenshot():
 
 def step_start_disable_run():
     cs = bpy.context.scene.custom_sampling
-    cs.subpasses, cs.samples, cs.seed = 24, 2, 2
+    cs.subpasses, cs.samples, cs.seed = 24, 32, 2
     cs.output_path = os.path.join(ART, "disabled.exr")
     RESULTS["before_disable"] = snapshot()
     with bpy.context.temp_override(**ui_context()):
