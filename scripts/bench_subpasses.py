@@ -30,7 +30,9 @@ def native_render(bpy, scene, samples: int, path: str) -> float:
     c.use_sample_subset = False
     c.use_adaptive_sampling = False
     c.use_denoising = False
-    r.use_persistent_data = True
+    # Off, as in a user's plain render: with it on, a render that changes only the sample count
+    # was seen to return the previous image in 0.02 s instead of rendering.
+    r.use_persistent_data = False
     r.use_compositing = False
     r.image_settings.file_format = "OPEN_EXR"
     r.image_settings.color_depth = "32"

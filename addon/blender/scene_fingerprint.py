@@ -62,16 +62,22 @@ def _hash_struct(h, struct, depth: int, ids: list) -> None:
                 h.update(str(len(value)).encode())
                 continue
             for item in value:
+                # Internal attributes (".select_vert", ...) can hold uninitialised memory.
+                if str(getattr(item, "name", "")).startswith("."):
+                    continue
                 if isinstance(item, bpy.types.ID):
                     h.update(item.name_full.encode())
                     ids.append(item)
                 else:
                     _hash_struct(h, item, depth - 1, ids)
         else:
-            try:
-                value = tuple(value) if getattr(prop, "is_array", False) or prop.type == "ENUM" and prop.is_enum_flag else value
-            except TypeError:
-                pass
+            if prop.type == "ENUM" and prop.is_enum_flag:
+                value = tuple(sorted(value))  # a set: its order follows the per-process hash seed
+            elif getattr(prop, "is_array", False):
+                try:
+                    value = tuple(value)
+                except TypeError:
+                    pass
             h.update(repr(value).encode())
 
 

@@ -1,0 +1,583 @@
+"""Build the test scenes for comparing sampling patterns and filters, and save them to blend/.
+
+    python scripts/make_scenes.py --out blend/ [--only zone_plate,text]
+    blender -b -P scripts/make_scenes.py -- --out blend/
+
+Every scene is procedural (no image files), deterministic (fixed names, no unseeded randomness)
+and small (saved compressed, well under 1 MB).  Tests build them in-process with
+``build(name, resolution=(32, 24))``.
+
+View transforms: the emission-only test cards (checker_horizon, zone_plate, fence, text) use
+"Standard", because their emission values are meant as display values in [0, 1] and Standard maps
+1.0 to white and 0.0 to black, so aliasing shows at its full contrast; AgX would turn white into
+light grey and desaturate the sky.  ``interior`` has HDR emitters thousands of times brighter than
+the walls and uses "AgX" (Blender's default), which rolls highlights off the way an artist expects
+instead of clipping them flat.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
+
+import bpy
+
+DEFAULT_RESOLUTION = (640, 480)
+Vec = Tuple[float, float, float]
+
+
+# -- scene and render set-up ------------------------------------------------------------------
+def _reset(name: str, samples: int, view_transform: str, max_bounces: int):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.name = name
+    r = scene.render
+    r.engine = "CYCLES"
+    r.resolution_x, r.resolution_y = DEFAULT_RESOLUTION
+    r.resolution_percentage = 100
+    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+    r.film_transparent = False
+    r.use_persistent_data = True
+    c = scene.cycles
+    c.device = "CPU"
+    c.samples = samples
+    c.preview_samples = min(samples, 16)
+    c.use_adaptive_sampling = False  # every pixel gets the same samples: fair comparisons
+    c.use_denoising = False
+    c.use_preview_denoising = False
+    c.seed = 0
+    c.max_bounces = max_bounces
+    for layer in scene.view_layers:
+        layer.cycles.use_denoising = False
+    scene.view_settings.view_transform = view_transform
+    scene.view_settings.look = "None"
+    scene.view_settings.exposure = 0.0
+    scene.view_settings.gamma = 1.0
+    scene.frame_start = scene.frame_end = scene.frame_current = 1
+    return scene
+
+
+def _node_tree(block):
+    """Blender 5.0 gives new materials and worlds a node tree; older versions need use_nodes
+    (deprecated in 5.0, hence not set when the tree is already there)."""
+    if block.node_tree is None:
+        block.use_nodes = True
+    return block.node_tree
+
+
+def _world(scene, build: Callable) -> None:
+    """World whose Background colour comes from ``build(nodes, links) -> colour socket``."""
+    world = bpy.data.worlds.new(f"{scene.name} world")
+    nt = _node_tree(world)
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputWorld")
+    bg = nt.nodes.new("ShaderNodeBackground")
+    bg.inputs["Strength"].default_value = 1.0
+    colour = build(nt.nodes, nt.links)
+    if isinstance(colour, tuple):
+        bg.inputs["Color"].default_value = colour
+    else:
+        nt.links.new(colour, bg.inputs["Color"])
+    nt.links.new(bg.outputs["Background"], out.inputs["Surface"])
+    scene.world = world
+
+
+def _emission(name: str, build: Optional[Callable] = None, colour=(1, 1, 1, 1), strength=1.0):
+    """Emission-only material: camera rays end on it, so it renders with no path-tracing noise.
+
+    ``build(nodes, links)`` returns the socket feeding the colour; without it the colour is flat.
+    """
+    mat = bpy.data.materials.new(name)
+    nt = _node_tree(mat)
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    emit = nt.nodes.new("ShaderNodeEmission")
+    emit.inputs["Strength"].default_value = strength
+    emit.inputs["Color"].default_value = colour
+    if build is not None:
+        nt.links.new(build(nt.nodes, nt.links), emit.inputs["Color"])
+    nt.links.new(emit.outputs["Emission"], out.inputs["Surface"])
+    return mat
+
+
+def _principled(name: str, colour=(0.8, 0.8, 0.8, 1), roughness=0.5, metallic=0.0,
+                build: Optional[Callable] = None):
+    """Principled BSDF; ``build(nodes, links)`` may return a socket for the base colour."""
+    mat = bpy.data.materials.new(name)
+    bsdf = _node_tree(mat).nodes["Principled BSDF"]
+    bsdf.inputs["Base Color"].default_value = colour
+    bsdf.inputs["Roughness"].default_value = roughness
+    bsdf.inputs["Metallic"].default_value = metallic
+    if build is not None:
+        mat.node_tree.links.new(build(mat.node_tree.nodes, mat.node_tree.links), bsdf.inputs["Base Color"])
+    return mat
+
+
+def _math(nodes, links, op: str, a, b=None):
+    """A Math node; each operand is a socket or a number."""
+    node = nodes.new("ShaderNodeMath")
+    node.operation = op
+    for i, v in enumerate((a, b)):
+        if v is None:
+            continue
+        if isinstance(v, (int, float)):
+            node.inputs[i].default_value = v
+        else:
+            links.new(v, node.inputs[i])
+    return node.outputs[0]
+
+
+def _object(scene, name: str, data, location: Vec = (0, 0, 0), rotation: Vec = (0, 0, 0), material=None):
+    obj = bpy.data.objects.new(name, data)
+    obj.location = location
+    obj.rotation_euler = rotation
+    if material is not None:
+        data.materials.append(material)
+    scene.collection.objects.link(obj)
+    return obj
+
+
+def _mesh(name: str, verts: Sequence[Vec], faces: Sequence[Sequence[int]], smooth=False):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([tuple(v) for v in verts], [], [tuple(f) for f in faces])
+    mesh.update()
+    # Selection state does not render, and Blender 5.0.1's from_pydata leaves `.select_edge`
+    # typed INT32_2D over uninitialised memory, which made identical builds fingerprint apart.
+    for attr in [a.name for a in mesh.attributes if a.name.startswith(".select_")]:
+        mesh.attributes.remove(mesh.attributes[attr])
+    if smooth:
+        mesh.shade_smooth()
+    return mesh
+
+
+def _camera(scene, location: Vec, rotation: Vec, lens=50.0, ortho_scale=None, clip_end=1000.0):
+    data = bpy.data.cameras.new("Camera")
+    if ortho_scale is not None:
+        data.type = "ORTHO"
+        data.ortho_scale = ortho_scale
+    else:
+        data.lens = lens
+    data.sensor_fit = "AUTO"
+    data.clip_start = 0.05
+    data.clip_end = clip_end
+    cam = _object(scene, "Camera", data, location, rotation)
+    scene.camera = cam
+    return cam
+
+
+# -- geometry helpers -------------------------------------------------------------------------
+class MeshBuilder:
+    """Collects many boxes and tubes into one mesh (one object keeps the file and sync small)."""
+
+    def __init__(self):
+        self.verts: List[Vec] = []
+        self.faces: List[Tuple[int, ...]] = []
+
+    def box(self, lo: Vec, hi: Vec) -> None:
+        base = len(self.verts)
+        self.verts += [(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        for f in ((0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)):
+            self.faces.append(tuple(base + i for i in f))
+
+    def quad(self, corners: Sequence[Vec]) -> None:
+        base = len(self.verts)
+        self.verts += list(corners)
+        self.faces.append(tuple(range(base, base + len(corners))))
+
+    def frame_2d(self, x0: float, y0: float, x1: float, y1: float, width: float, z: float) -> None:
+        """A rectangular outline (UI border) of line ``width``, lying in the plane ``z``."""
+        w = width
+        self.quad([(x0, y0, z), (x1, y0, z), (x1, y0 + w, z), (x0, y0 + w, z)])
+        self.quad([(x0, y1 - w, z), (x1, y1 - w, z), (x1, y1, z), (x0, y1, z)])
+        self.quad([(x0, y0 + w, z), (x0 + w, y0 + w, z), (x0 + w, y1 - w, z), (x0, y1 - w, z)])
+        self.quad([(x1 - w, y0 + w, z), (x1, y0 + w, z), (x1, y1 - w, z), (x1 - w, y1 - w, z)])
+
+    def tube(self, points: Sequence[Vec], radius: float, sides: int = 6) -> None:
+        """A round tube along a polyline; rings are perpendicular to each segment's direction."""
+        base = len(self.verts)
+        for i, p in enumerate(points):
+            a = points[max(i - 1, 0)]
+            b = points[min(i + 1, len(points) - 1)]
+            d = _normalise(tuple(bb - aa for aa, bb in zip(a, b)))
+            u = _normalise(_cross(d, (0.0, 0.0, 1.0) if abs(d[2]) < 0.9 else (1.0, 0.0, 0.0)))
+            v = _cross(d, u)
+            for s in range(sides):
+                t = 2 * math.pi * s / sides
+                c, sn = math.cos(t) * radius, math.sin(t) * radius
+                self.verts.append(tuple(p[j] + c * u[j] + sn * v[j] for j in range(3)))
+        for i in range(len(points) - 1):
+            for s in range(sides):
+                a, b = base + i * sides + s, base + i * sides + (s + 1) % sides
+                self.faces.append((a, b, b + sides, a + sides))
+
+    def mesh(self, name: str, smooth=False):
+        return _mesh(name, self.verts, self.faces, smooth)
+
+
+def _normalise(v: Vec) -> Vec:
+    n = math.sqrt(sum(x * x for x in v)) or 1.0
+    return tuple(x / n for x in v)
+
+
+def _cross(a: Vec, b: Vec) -> Vec:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+# -- the scenes -------------------------------------------------------------------------------
+def checker_horizon(scene) -> None:
+    """An emissive checkerboard plane receding to the horizon under a flat sky."""
+    _world(scene, lambda nodes, links: (0.55, 0.7, 0.95, 1.0))
+
+    def checker(nodes, links):
+        coord = nodes.new("ShaderNodeTexCoord")
+        tex = nodes.new("ShaderNodeTexChecker")
+        tex.inputs["Scale"].default_value = 1.0  # one-metre squares in object space
+        tex.inputs["Color1"].default_value = (0.9, 0.9, 0.9, 1)
+        tex.inputs["Color2"].default_value = (0.02, 0.02, 0.02, 1)
+        links.new(coord.outputs["Object"], tex.inputs["Vector"])
+        return tex.outputs["Color"]
+
+    size = 4000.0  # far enough that the board meets the sky at the horizon, not at an edge
+    plane = _mesh("Checkerboard", [(-size, -size, 0), (size, -size, 0), (size, size, 0), (-size, size, 0)],
+                  [(0, 1, 2, 3)])
+    # Rotated off the camera axis so the squares' edges run diagonally across the pixel grid.
+    _object(scene, "Checkerboard", plane, rotation=(0, 0, math.radians(20)),
+            material=_emission("Checker", checker))
+    _camera(scene, (0.3, -2.0, 1.6), (math.radians(80), 0, 0), lens=35.0, clip_end=10000.0)
+
+
+def zone_plate(scene, k: float = 670.0) -> None:
+    """An emissive zone plate 0.5 + 0.5 sin(k r²) seen straight on by an orthographic camera.
+
+    The local frequency k·r/π reaches the 640-px Nyquist limit at r = 0.75 (the top and bottom
+    edges, 240 px from the centre), so the corners carry up to 1.7× Nyquist: aliasing shows as
+    phantom ring centres whose strength depends on the pattern and the filter.
+    """
+    _world(scene, lambda nodes, links: (0.0, 0.0, 0.0, 1.0))
+
+    def plate(nodes, links):
+        coord = nodes.new("ShaderNodeTexCoord")
+        r2 = nodes.new("ShaderNodeVectorMath")
+        r2.operation = "DOT_PRODUCT"
+        links.new(coord.outputs["Object"], r2.inputs[0])
+        links.new(coord.outputs["Object"], r2.inputs[1])
+        phase = _math(nodes, links, "MULTIPLY", r2.outputs["Value"], k)
+        wave = _math(nodes, links, "SINE", phase)
+        grey = _math(nodes, links, "MULTIPLY_ADD", wave, 0.5)
+        grey.node.inputs[2].default_value = 0.5  # a*b + c
+        return grey
+
+    mat = _emission("Zone plate", plate)
+    plane = _mesh("Zone plate", [(-2, -2, 0), (2, -2, 0), (2, 2, 0), (-2, 2, 0)], [(0, 1, 2, 3)])
+    _object(scene, "Zone plate", plane, material=mat)
+    _camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=2.0)
+
+
+def _fake_lit(name: str, colour: Vec, light: Vec = (0.4, -0.5, 0.75), ambient=0.3):
+    """Emission that imitates a sunlit diffuse surface from the shading normal: shaded, noise-free."""
+    def build(nodes, links):
+        geo = nodes.new("ShaderNodeNewGeometry")
+        dot = nodes.new("ShaderNodeVectorMath")
+        dot.operation = "DOT_PRODUCT"
+        links.new(geo.outputs["Normal"], dot.inputs[0])
+        dot.inputs[1].default_value = _normalise(light)
+        lit = _math(nodes, links, "MAXIMUM", dot.outputs["Value"], 0.0)
+        shade = _math(nodes, links, "MULTIPLY_ADD", lit, 1.0 - ambient)
+        shade.node.inputs[2].default_value = ambient
+        mix = nodes.new("ShaderNodeMix")
+        mix.data_type = "RGBA"
+        mix.blend_type = "MULTIPLY"
+        mix.inputs["Factor"].default_value = 1.0
+        mix.inputs["A"].default_value = (*colour, 1.0)
+        links.new(shade, mix.inputs["B"])
+        return mix.outputs["Result"]
+    return _emission(name, build)
+
+
+def _sky_gradient(nodes, links):
+    """Bright near the horizon, deeper blue overhead (ray direction z from Generated coordinates)."""
+    coord = nodes.new("ShaderNodeTexCoord")
+    sep = nodes.new("ShaderNodeSeparateXYZ")
+    links.new(coord.outputs["Generated"], sep.inputs[0])
+    ramp = nodes.new("ShaderNodeValToRGB")
+    ramp.color_ramp.elements[0].position = 0.0
+    ramp.color_ramp.elements[0].color = (0.95, 0.97, 1.0, 1)
+    ramp.color_ramp.elements[1].position = 0.6
+    ramp.color_ramp.elements[1].color = (0.35, 0.55, 0.95, 1)
+    links.new(sep.outputs["Z"], ramp.inputs["Fac"])
+    return ramp.outputs["Color"]
+
+
+def _catenary(x0: float, x1: float, y: float, z: float, sag: float, n=40) -> List[Vec]:
+    xm, half = (x0 + x1) / 2, (x1 - x0) / 2
+    return [(x, y, z - sag * (1 - ((x - xm) / half) ** 2)) for x in
+            (x0 + (x1 - x0) * i / (n - 1) for i in range(n))]
+
+
+def fence(scene) -> None:
+    """A railing with thin balusters receding along a path, power lines and a lattice mast, all
+    against a bright sky: sub-pixel geometry that aliases into moiré and broken lines."""
+    _world(scene, _sky_gradient)
+    ground = _mesh("Ground", [(-500, -500, 0), (500, -500, 0), (500, 500, 0), (-500, 500, 0)], [(0, 1, 2, 3)])
+    _object(scene, "Ground", ground, material=_emission("Ground", colour=(0.16, 0.2, 0.08, 1)))
+
+    rail = MeshBuilder()
+    x = -1.2  # the railing runs along +y, left of the camera
+    for i in range(41):  # posts every 2 m
+        y = 2.0 * i
+        rail.box((x - 0.04, y - 0.04, 0.0), (x + 0.04, y + 0.04, 1.05))
+    for z in (1.0, 0.5):
+        rail.box((x - 0.03, 0.0, z - 0.025), (x + 0.03, 80.0, z + 0.025))
+    for i in range(400):  # balusters every 0.2 m: they converge to sub-pixel spacing with distance
+        y = 0.1 + 0.2 * i
+        rail.tube([(x, y, 0.0), (x, y, 1.0)], 0.008, sides=4)
+    _object(scene, "Railing", rail.mesh("Railing", smooth=True), material=_fake_lit("Painted metal", (0.08, 0.09, 0.1)))
+
+    wires = MeshBuilder()
+    for j, (z, sag) in enumerate(((7.0, 0.9), (7.6, 1.0), (8.2, 1.1), (9.0, 0.6))):
+        wires.tube(_catenary(-40.0, 40.0, 25.0 + 0.7 * j, z, sag), 0.012)
+    mast_x, mast_y, top = 6.0, 25.0, 10.0
+    legs = [(mast_x + dx, mast_y + dy) for dx, dy in ((-0.4, -0.4), (0.4, -0.4), (0.4, 0.4), (-0.4, 0.4))]
+    for lx, ly in legs:
+        wires.tube([(lx, ly, 0.0), (lx, ly, top)], 0.03)
+    for level in range(10):  # cross-braced lattice, each brace a thin diagonal
+        z0, z1 = level * top / 10, (level + 1) * top / 10
+        for a in range(4):
+            (ax, ay), (bx, by) = legs[a], legs[(a + 1) % 4]
+            wires.tube([(ax, ay, z0), (bx, by, z1)], 0.012, sides=4)
+            wires.tube([(bx, by, z0), (ax, ay, z1)], 0.012, sides=4)
+    _object(scene, "Wires and mast", wires.mesh("Wires and mast", smooth=True),
+            material=_fake_lit("Dark steel", (0.05, 0.05, 0.06)))
+    # Eye below the rail top, so the far railing and its balusters stand against the sky.
+    _camera(scene, (0.0, -3.0, 0.55), (math.radians(99), 0, math.radians(-10)), lens=28.0)
+
+
+def interior(scene) -> None:
+    """A path-traced room: textured walls and floor, glossy and metallic objects, an area light,
+    and tiny very bright emitters (a few pixels wide or less) that make fireflies and filter ringing."""
+    _world(scene, lambda nodes, links: (0.02, 0.02, 0.025, 1.0))
+    c = scene.cycles
+    c.diffuse_bounces, c.glossy_bounces, c.transmission_bounces = 2, 4, 2
+    c.transparent_max_bounces = 4
+    # Caustics from the tiny emitters off the glossy floor never converge in a reference render.
+    c.caustics_reflective = False
+    c.caustics_refractive = False
+
+    def bricks(nodes, links):
+        coord = nodes.new("ShaderNodeTexCoord")
+        tex = nodes.new("ShaderNodeTexBrick")
+        tex.inputs["Scale"].default_value = 3.0
+        tex.inputs["Color1"].default_value = (0.55, 0.25, 0.15, 1)
+        tex.inputs["Color2"].default_value = (0.4, 0.18, 0.1, 1)
+        tex.inputs["Mortar"].default_value = (0.75, 0.72, 0.68, 1)
+        # The brick texture is 2-D in x, y; the back wall lies in x, z.
+        sep = nodes.new("ShaderNodeSeparateXYZ")
+        swap = nodes.new("ShaderNodeCombineXYZ")
+        links.new(coord.outputs["Object"], sep.inputs[0])
+        links.new(sep.outputs["X"], swap.inputs["X"])
+        links.new(sep.outputs["Z"], swap.inputs["Y"])
+        links.new(swap.outputs[0], tex.inputs["Vector"])
+        return tex.outputs["Color"]
+
+    def floor_checker(nodes, links):
+        coord = nodes.new("ShaderNodeTexCoord")
+        tex = nodes.new("ShaderNodeTexChecker")
+        tex.inputs["Scale"].default_value = 2.0
+        tex.inputs["Color1"].default_value = (0.7, 0.68, 0.62, 1)
+        tex.inputs["Color2"].default_value = (0.08, 0.08, 0.09, 1)
+        links.new(coord.outputs["Object"], tex.inputs["Vector"])
+        return tex.outputs["Color"]
+
+    def plaster(nodes, links):
+        coord = nodes.new("ShaderNodeTexCoord")
+        noise = nodes.new("ShaderNodeTexNoise")
+        noise.inputs["Scale"].default_value = 4.0
+        noise.inputs["Detail"].default_value = 6.0
+        links.new(coord.outputs["Object"], noise.inputs["Vector"])
+        ramp = nodes.new("ShaderNodeValToRGB")
+        ramp.color_ramp.elements[0].color = (0.55, 0.6, 0.65, 1)
+        ramp.color_ramp.elements[1].color = (0.8, 0.8, 0.75, 1)
+        links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
+        return ramp.outputs["Color"]
+
+    w, d, h = 3.0, 3.0, 2.8  # half width, half depth, height
+    room = [
+        ("Floor", [(-w, -d, 0), (w, -d, 0), (w, d, 0), (-w, d, 0)], _principled("Tiles", roughness=0.25, build=floor_checker)),
+        ("Ceiling", [(-w, -d, h), (-w, d, h), (w, d, h), (w, -d, h)], _principled("Ceiling", (0.8, 0.8, 0.8, 1), 0.8)),
+        ("Back wall", [(-w, d, 0), (w, d, 0), (w, d, h), (-w, d, h)], _principled("Bricks", roughness=0.7, build=bricks)),
+        ("Left wall", [(-w, -d, 0), (-w, d, 0), (-w, d, h), (-w, -d, h)], _principled("Plaster", roughness=0.6, build=plaster)),
+        ("Right wall", [(w, d, 0), (w, -d, 0), (w, -d, h), (w, d, h)], _principled("Plaster right", roughness=0.6, build=plaster)),
+        ("Front wall", [(w, -d, 0), (-w, -d, 0), (-w, -d, h), (w, -d, h)], _principled("Front", (0.6, 0.6, 0.6, 1), 0.8)),
+    ]
+    for name, verts, mat in room:
+        _object(scene, name, _mesh(name, verts, [(0, 1, 2, 3)]), material=mat)
+
+    table = MeshBuilder()
+    table.box((-0.9, 0.6, 0.7), (0.9, 1.6, 0.76))
+    for lx, ly in ((-0.85, 0.65), (0.8, 0.65), (-0.85, 1.5), (0.8, 1.5)):
+        table.box((lx, ly, 0.0), (lx + 0.05, ly + 0.05, 0.7))
+    _object(scene, "Table", table.mesh("Table"), material=_principled("Varnished wood", (0.25, 0.12, 0.05, 1), 0.15))
+
+    _sphere(scene, "Chrome ball", (-0.35, 1.0, 0.96), 0.2, _principled("Chrome", (0.95, 0.95, 0.95, 1), 0.03, 1.0))
+    _sphere(scene, "Red ball", (0.3, 1.2, 0.91), 0.15, _principled("Red lacquer", (0.6, 0.03, 0.02, 1), 0.08))
+    cube = MeshBuilder()
+    cube.box((-0.12, -0.12, -0.12), (0.12, 0.12, 0.12))
+    _object(scene, "Black cube", cube.mesh("Black cube"), (0.55, 0.85, 0.88), (0, 0, math.radians(30)),
+            _principled("Black gloss", (0.02, 0.02, 0.02, 1), 0.02))
+
+    lamp = bpy.data.lights.new("Ceiling light", "AREA")
+    lamp.energy = 60.0
+    lamp.size = 0.8
+    _object(scene, "Ceiling light", lamp, (0.0, 0.3, h - 0.01))
+    # Tiny, very bright emitters: LEDs on the back wall and the table, a few mm wide.
+    for i, (loc, colour) in enumerate((((-1.6, d - 0.02, 1.6), (1.0, 0.2, 0.1, 1)),
+                                       ((-1.5, d - 0.02, 1.6), (0.2, 1.0, 0.2, 1)),
+                                       ((1.4, d - 0.02, 2.0), (0.3, 0.5, 1.0, 1)),
+                                       ((0.0, 0.7, 0.78), (1.0, 0.9, 0.7, 1)))):
+        _sphere(scene, f"LED {i}", loc, 0.008, _emission(f"LED {i}", colour=colour, strength=3000.0), 8, 4)
+    _camera(scene, (0.4, -1.3, 1.45), (math.radians(74), 0, math.radians(6)), lens=26.0)
+
+
+def _sphere(scene, name: str, location: Vec, radius: float, material, segments=32, rings=16):
+    verts = [(0.0, 0.0, radius)]
+    for i in range(1, rings):
+        t = math.pi * i / rings
+        for j in range(segments):
+            p = 2 * math.pi * j / segments
+            verts.append((radius * math.sin(t) * math.cos(p), radius * math.sin(t) * math.sin(p), radius * math.cos(t)))
+    verts.append((0.0, 0.0, -radius))
+    faces = [(0, 1 + j, 1 + (j + 1) % segments) for j in range(segments)]
+    for i in range(rings - 2):
+        a, b = 1 + i * segments, 1 + (i + 1) * segments
+        faces += [(a + j, b + j, b + (j + 1) % segments, a + (j + 1) % segments) for j in range(segments)]
+    last = len(verts) - 1
+    a = 1 + (rings - 2) * segments
+    faces += [(a + (j + 1) % segments, a + j, last) for j in range(segments)]
+    return _object(scene, name, _mesh(name, verts, faces, smooth=True), location, material=material)
+
+
+def text(scene) -> None:
+    """High-contrast text and UI-like edges, white on black and black on white, seen straight on."""
+    _world(scene, lambda nodes, links: (0.0, 0.0, 0.0, 1.0))
+    white = _emission("White", colour=(1, 1, 1, 1))
+    black = _emission("Black", colour=(0, 0, 0, 1))
+
+    def label(name, body, location, size, material, rotation=0.0):
+        curve = bpy.data.curves.new(name, "FONT")
+        curve.body = body
+        curve.size = size
+        curve.space_line = 1.1
+        curve.align_x = "LEFT"
+        return _object(scene, name, curve, location, (0, 0, rotation), material)
+
+    # Left half: white on black, large to small, one line slightly rotated off the pixel grid.
+    label("Title", "Custom Sampling", (-3.8, 2.2, 0.01), 0.55, white)
+    label("Body", "The quick brown fox jumps\nover the lazy dog 0123456789\nAaBbCcGgQqRrSs @#%&", (-3.8, 1.3, 0.01), 0.22, white)
+    label("Small", "tiny type: il1| IIll11 ,.;:\"'`", (-3.8, 0.2, 0.01), 0.13, white)
+    label("Rotated", "Rotated 3 degrees: WWW MMM", (-3.8, -0.5, 0.01), 0.2, white, math.radians(3))
+
+    # Right half: a light "dialog" with dark text, thin borders, check boxes and a slider.
+    panel = MeshBuilder()
+    panel.quad([(0.4, -2.6, 0.0), (3.8, -2.6, 0.0), (3.8, 2.6, 0.0), (0.4, 2.6, 0.0)])
+    _object(scene, "Dialog", panel.mesh("Dialog"), material=white)
+    ui = MeshBuilder()
+    ui.frame_2d(0.6, -2.4, 3.6, 2.4, 0.02, 0.01)  # about 1.6 px at 640x480
+    for i in range(4):
+        y = 1.2 - 0.55 * i
+        ui.frame_2d(0.8, y, 1.05, y + 0.25, 0.015, 0.01)
+        if i % 2 == 0:  # a tick mark in every other check box
+            ui.quad([(0.86, y + 0.06, 0.01), (0.99, y + 0.06, 0.01), (0.99, y + 0.19, 0.01), (0.86, y + 0.19, 0.01)])
+    ui.quad([(0.8, -1.3, 0.01), (3.4, -1.3, 0.01), (3.4, -1.27, 0.01), (0.8, -1.27, 0.01)])  # slider track
+    ui.frame_2d(2.0, -1.45, 2.15, -1.12, 0.015, 0.01)  # slider handle
+    ui.frame_2d(0.8, -2.2, 2.0, -1.75, 0.02, 0.01)  # buttons
+    ui.frame_2d(2.2, -2.2, 3.4, -1.75, 0.02, 0.01)
+    for i in range(12):  # ~1 px hairlines 17.1 px apart at 640x480: each next one 0.1 px further off-grid
+        x = 0.8 + 0.21375 * i
+        ui.quad([(x, 1.55, 0.01), (x + 0.012, 1.55, 0.01), (x + 0.012, 1.95, 0.01), (x, 1.95, 0.01)])
+    _object(scene, "Widgets", ui.mesh("Widgets"), material=black)
+    label("Dialog title", "Sampling options", (0.8, 2.05, 0.02), 0.2, black)
+    for i, word in enumerate(("Best candidate", "Poisson disk", "Jittered", "Halton")):
+        label(f"Option {i}", word, (1.2, 1.25 - 0.55 * i, 0.02), 0.18, black)
+    label("Slider label", "Filter radius 1.5 px", (0.8, -1.05, 0.02), 0.14, black)
+    label("OK", "Render", (1.05, -2.08, 0.02), 0.2, black)
+    label("Cancel", "Cancel", (2.45, -2.08, 0.02), 0.2, black)
+    _camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=8.0)
+
+
+# name -> (builder, default samples, view transform, max bounces)
+SCENES: Dict[str, Tuple[Callable, int, str, int]] = {
+    "checker_horizon": (checker_horizon, 16, "Standard", 0),
+    "zone_plate": (zone_plate, 16, "Standard", 0),
+    "fence": (fence, 16, "Standard", 0),
+    "interior": (interior, 128, "AgX", 8),
+    "text": (text, 16, "Standard", 0),
+}
+
+
+def build(name: str, resolution: Optional[Tuple[int, int]] = None, samples: Optional[int] = None):
+    """Replace the open file with scene ``name`` and return it (in-process; nothing is saved)."""
+    if name not in SCENES:
+        raise ValueError(f"{name!r} is not a scene; choose one of {sorted(SCENES)}")
+    builder, default_samples, view, bounces = SCENES[name]
+    scene = _reset(name, samples or default_samples, view, bounces)
+    builder(scene)
+    if resolution is not None:
+        scene.render.resolution_x, scene.render.resolution_y = resolution
+    bpy.context.view_layer.update()
+    return scene
+
+
+def save(name: str, out_dir: Path) -> Path:
+    build(name)
+    path = out_dir.resolve() / f"{name}.blend"
+    bpy.context.preferences.filepaths.save_version = 0  # no .blend1 backups next to committed files
+    # compress: keeps every file far below 1 MB; relative_remap has nothing to remap (no images).
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), compress=True, check_existing=False)
+    return path
+
+
+# -- command line -----------------------------------------------------------------------------
+def script_argv(argv=None) -> List[str]:
+    """Arguments after '--' inside Blender (`blender -b -P make_scenes.py -- ...`), else sys.argv[1:]."""
+    argv = sys.argv if argv is None else argv
+    if "--" in argv:
+        return argv[argv.index("--") + 1:]
+    return argv[1:]
+
+
+def parse_only(text: Optional[str]) -> List[str]:
+    if not text:
+        return list(SCENES)
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    for n in names:
+        if n not in SCENES:
+            raise ValueError(f"--only {n!r} is not a scene; choose from {sorted(SCENES)}")
+    return names
+
+
+def main(argv: Optional[Iterable[str]] = None) -> int:
+    parser = argparse.ArgumentParser(prog="make_scenes.py", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default="blend", help="folder for the .blend files (default blend/)")
+    parser.add_argument("--only", metavar="NAME[,NAME]", help=f"build only these, from {sorted(SCENES)}")
+    args = parser.parse_args(script_argv(argv))
+    try:
+        names = parse_only(args.only)
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {args.out!r} exists and is not a folder")
+        out.mkdir(parents=True, exist_ok=True)
+    except ValueError as exc:
+        print(f"make_scenes.py: error: {exc}", file=sys.stderr)
+        return 2
+    for name in names:
+        path = save(name, out)
+        print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    code = main()
+    if code:
+        sys.exit(code)
