@@ -205,3 +205,25 @@ def test_film_transparency_reconstructs_alpha():
     alpha = out.pixels[..., 3]
     assert alpha.min() == 0.0 and alpha.max() == pytest.approx(1.0)
     assert ((alpha > 0.05) & (alpha < 0.95)).any(), "edge pixels should have fractional coverage"
+
+
+def test_every_persistent_data_subpass_equals_a_fresh_render_of_its_subset():
+    """Persistent data must not hand back stale pixels: with it on, a render that changed only
+    ``sample_offset`` was seen to return the previous image, so compare each subpass with a
+    fresh (non-persistent) Cycles render of the same shift and sample subset."""
+    from addon.core.camera_shift import offset_to_shift
+
+    scene = scenes.lit_scene(48, 36)
+    offsets = np.array([[0.5, 0.5], [0.3, 0.7], [0.3, 0.7], [0.9, 0.1]])
+    subs = []
+    render(scene, offsets, samples=2, on_subpass=lambda k, img: subs.append(img.copy()))
+    c, r, cam = scene.cycles, scene.render, scene.camera.data
+    c.pixel_filter_type, c.filter_width = "GAUSSIAN", 0.01
+    c.samples, c.use_sample_subset, c.sample_subset_length = 8, True, 2
+    r.use_persistent_data = False
+    for k, o in enumerate(offsets):
+        cam.shift_x, cam.shift_y = offset_to_shift(o, 48, 36)
+        c.sample_offset = 2 * k
+        fresh = native(scene, "GAUSSIAN", 0.01, 8)
+        assert np.array_equal(subs[k], fresh), k
+    assert not np.array_equal(subs[1], subs[2]), "same offset, different subset: noise must differ"
