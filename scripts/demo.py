@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     run("comparison sheet", [
         ROOT / "scripts" / "compare.py", scene, "--patterns", "jittered,best-candidate",
         "--filters", "box,mitchell,lanczos", "--subpasses", 16, "--samples", 1,
-        "--reference-subpasses", 64, "--resolution", args.compare_resolution,
+        "--reference-subpasses", 256, "--resolution", args.compare_resolution,
         "--out", out / "compare", "--cache", out / "cache"])
     run("pattern and spectrum", [
         ROOT / "scripts" / "patterns.py", "--pattern", "best-candidate", "-n", 1024, "--seed", 0,
