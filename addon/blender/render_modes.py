@@ -1,0 +1,68 @@
+"""The render modes behind ``--mode`` and the panel: one name -> one callable with the signature of
+``subpass_renderer.render_blocking(scene, settings, **kw) -> RenderOutput``.
+
+* ``shift`` (default): camera-shift subpasses, same offsets in every pixel; works everywhere.
+* ``camera``: the OSL offset camera, one render per slot, offsets varying from pixel to pixel.
+* ``atlas``: the OSL offset camera with G slots side by side per render (fewer renders).
+
+``camera`` and ``atlas`` need Blender 4.5+ custom cameras, CPU or OptiX, and an image-plane
+pattern (``image_plane_patterns.IMAGE_PLANE_PATTERNS``).
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+MODE_NAMES = ("shift", "camera", "atlas")
+DEFAULT_MODE = "shift"
+
+
+def _shift(scene, settings, **kw):
+    from .subpass_renderer import render_blocking
+
+    return render_blocking(scene, settings, **kw)
+
+
+def _per_pixel(fn_name):
+    def run(scene, settings, adaptive=None, **kw):
+        from . import per_pixel_renderer
+
+        if adaptive is not None:
+            raise ValueError(f"adaptive={adaptive!r}: adaptive subpasses exist only in mode 'shift'")
+        for key in ("cache_dir", "refilter_only", "noise_probe"):
+            if kw.get(key):
+                raise ValueError(f"{key}={kw[key]!r} is not supported in mode "
+                                 f"{'camera' if fn_name == 'render_camera_mode' else 'atlas'!r}")
+        return getattr(per_pixel_renderer, fn_name)(scene, settings, **kw)
+
+    run.__name__ = fn_name
+    return run
+
+
+MODES = {
+    "shift": _shift,
+    "camera": _per_pixel("render_camera_mode"),
+    "atlas": _per_pixel("render_atlas"),
+}
+
+
+def get(mode: str):
+    if mode not in MODES:
+        raise ValueError(f"{mode!r} is not a render mode; choose one of {list(MODE_NAMES)}")
+    return MODES[mode]
+
+
+def mode_unavailable_reason(scene, mode: str = "camera") -> Optional[str]:
+    """Why ``mode`` cannot run for ``scene`` in this Blender (for greying out the panel), or None."""
+    get(mode)
+    if mode == "shift":
+        return None
+    from .osl_camera import custom_camera_unavailable, unsupported_camera_features
+
+    reason = custom_camera_unavailable()
+    if reason:
+        return reason
+    if scene is not None and scene.camera is not None and scene.camera.type == "CAMERA":
+        bad = unsupported_camera_features(scene)
+        if bad:
+            return "the OSL camera cannot reproduce " + "; ".join(bad)
+    return None

@@ -1,0 +1,229 @@
+"""Streaming weighted-average reconstruction from slots whose offsets vary from pixel to pixel.
+
+Camera-shift subpasses give every pixel the same offset, so ``reconstruct.Accumulator`` can use
+one separable kernel per subpass.  An image-plane pattern (``image_plane_patterns``) gives pixel q
+of slot k its own offset o_k(q); the sample sits at q + o_k(q) and weighs
+
+    f(p + 0.5 - q - o_k(q))      in output pixel p,
+
+so each integer tap d = p - q has a per-pixel weight map g(d_x + 0.5 - o_x) * g(d_y + 0.5 - o_y)
+instead of a scalar.  A slot costs (2m + 1)^2 element-wise passes over the image (m = ceil(radius)
++ 1), all float64, O(image) memory whatever the number of slots.
+
+Same conventions and stability policy as ``reconstruct`` (see its docstring): rows top-down,
+offsets in [0, 1)^2 with y down; a sample with a NaN/Inf/float32-overflowing channel gets zero
+weight and is counted; weight-sum guard with the box fallback (each sample lies inside its own
+pixel square, so the fallback is the mean of the pixel's own usable samples); uncovered pixels are
+0; negative policy keep / clamp / compress.  With the same offset in every pixel the result equals
+``Accumulator``'s up to rounding (tested to 1e-12 relative).
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+
+from .filters import Filter, make
+from .reconstruct import (
+    FLOAT32_LIMIT,
+    FLOAT32_MAX,
+    GUARD_RATIO,
+    NEGATIVE_POLICIES,
+    TINY_WEIGHT,
+    _YMAX,
+    _as_int,
+    _compress_inplace,
+    rangeexpand,
+)
+
+
+def check_offsets(offsets, height: int, width: int) -> np.ndarray:
+    """Validate an (H, W, 2) per-pixel offset map in [0, 1)^2; return it as float64."""
+    arr = np.asarray(offsets, dtype=np.float64)
+    if arr.shape != (height, width, 2):
+        raise ValueError(f"offsets shape {arr.shape} must be {(height, width, 2)}")
+    if not np.all((arr >= 0.0) & (arr < 1.0)):
+        bad = arr[~((arr >= 0.0) & (arr < 1.0))]
+        raise ValueError(f"offsets must lie in [0, 1); found {bad.flat[0]!r}")
+    return arr
+
+
+class PerPixelAccumulator:
+    """Streaming reconstruction of an (H, W, C) image from slots with per-pixel offsets.
+
+    ``add(image, offsets)`` adds one slot (``offsets`` is (H, W, 2)), ``result()`` may be called
+    at any time.  Counters as in ``Accumulator``: ``slots``, ``nonfinite_count``, and from the
+    latest ``result()``: ``guard_count``, ``uncovered_count``, ``clamp_count``.
+    """
+
+    def __init__(self, height, width, channels, filter, negative: str = "keep",
+                 alpha_channel: Optional[int] = None) -> None:
+        self.height = _as_int("height", height)
+        self.width = _as_int("width", width)
+        self.channels = _as_int("channels", channels)
+        if isinstance(filter, str):
+            filter = make(filter)
+        if not isinstance(filter, Filter):
+            raise ValueError(f"filter={filter!r} must be a Filter (see filters.make) or its name")
+        if negative not in NEGATIVE_POLICIES:
+            raise ValueError(f"negative={negative!r} is not a negative policy; choose one of "
+                             f"{list(NEGATIVE_POLICIES)}")
+        if alpha_channel is not None:
+            alpha_channel = _as_int("alpha_channel", alpha_channel, minimum=0)
+            if alpha_channel >= self.channels:
+                raise ValueError(f"alpha_channel={alpha_channel!r} must be < channels={self.channels}")
+        self.filter, self.negative, self.alpha_channel = filter, negative, alpha_channel
+        # Outputs within `margin` pixels outside the frame are accumulated and dropped, so that
+        # every shifted slice stays in bounds.
+        m = self._margin = int(math.ceil(filter.radius)) + 1
+        shape = (self.height + 2 * m, self.width + 2 * m)
+        self._num = np.zeros(shape + (self.channels,))
+        self._wsum = np.zeros(shape)
+        self._fallback = bool(filter.negative_lobes)
+        if self._fallback:
+            self._wabs = np.zeros(shape)
+            self._box = np.zeros((self.height, self.width, self.channels))
+            self._count = np.zeros((self.height, self.width))
+        self.slots = 0
+        self.nonfinite_count = 0
+        self.guard_count = self.clamp_count = self.uncovered_count = 0
+        self._guard_mask = np.zeros((self.height, self.width), dtype=bool)
+        self._uncovered_mask = np.zeros((self.height, self.width), dtype=bool)
+
+    def __repr__(self) -> str:
+        return (f"PerPixelAccumulator({self.height}x{self.width}x{self.channels}, {self.filter!r}, "
+                f"negative={self.negative!r}, slots={self.slots})")
+
+    def add(self, image, offsets) -> None:
+        """Add one slot: pixel q of ``image`` was sampled at q + ``offsets[q]``."""
+        image = np.asarray(image)
+        if image.dtype not in (np.float32, np.float64):
+            raise ValueError(f"image dtype {image.dtype} must be float32 or float64")
+        if image.shape != (self.height, self.width, self.channels):
+            raise ValueError(f"image shape {image.shape} differs from "
+                             f"{(self.height, self.width, self.channels)}")
+        off = check_offsets(offsets, self.height, self.width)
+        with np.errstate(under="ignore"):
+            self._add(image, off)
+        self.slots += 1
+
+    def _add(self, image: np.ndarray, off: np.ndarray) -> None:
+        values = image.astype(np.float64)
+        ok = np.all(np.abs(values) <= FLOAT32_MAX, axis=2)
+        usable = ok.astype(np.float64)
+        if not ok.all():
+            self.nonfinite_count += int(ok.size - np.count_nonzero(ok))
+            values[~ok] = 0.0
+        if self.negative == "compress":
+            a = self.alpha_channel
+            if a is None:
+                _compress_inplace(values)
+            else:
+                _compress_inplace(values[..., :a])
+                _compress_inplace(values[..., a + 1:])
+        if self._fallback:
+            self._box += values
+            self._count += usable
+        m, H, W = self._margin, self.height, self.width
+        # Only taps with |d + 0.5 - o| <= radius for some o in [0, 1) can be non-zero; the filter
+        # evaluation dominates the cost, so the others are not evaluated at all.
+        r = self.filter.radius
+        d = np.arange(max(-m, math.floor(-r - 0.5)), min(m, math.ceil(r + 0.5)) + 1)
+        # gx[i] = g(d_i + 0.5 - o_x) per pixel, zero for rejected samples (weights only once).
+        gx = self._taps(d, off[..., 0])
+        gy = self._taps(d, off[..., 1])
+        gx = gx * usable[None]
+        for j, dy in enumerate(d):
+            if not gy[j].any():
+                continue
+            for i, dx in enumerate(d):
+                w = gx[i] * gy[j]
+                if not w.any():
+                    continue
+                rows = slice(m + dy, m + dy + H)
+                cols = slice(m + dx, m + dx + W)
+                self._num[rows, cols] += w[..., None] * values
+                self._wsum[rows, cols] += w
+                if self._fallback:
+                    self._wabs[rows, cols] += np.abs(w)
+
+    def _taps(self, d: np.ndarray, o: np.ndarray) -> np.ndarray:
+        """g(d + 0.5 - o) for every tap d and pixel: (len(d), H, W).  Image-plane patterns repeat
+        a few tiles, so an offset map holds few distinct values; the filter (the costly part) is
+        then evaluated once per distinct value and gathered (the same numbers, bit for bit)."""
+        flat = o.ravel()
+        if flat.size >= 4096:
+            values, inverse = np.unique(flat, return_inverse=True)
+            if values.size * 4 <= flat.size:
+                g = self.filter.evaluate((d + 0.5)[:, None] - values[None, :])
+                return g[:, inverse].reshape((len(d),) + o.shape)
+        return self.filter.evaluate((d + 0.5)[:, None, None] - o[None])
+
+    def weight_sum(self) -> np.ndarray:
+        return self._interior(self._wsum).copy()
+
+    def guard_mask(self) -> np.ndarray:
+        return self._guard_mask.copy()
+
+    def uncovered_mask(self) -> np.ndarray:
+        return self._uncovered_mask.copy()
+
+    def _interior(self, a: np.ndarray) -> np.ndarray:
+        m = self._margin
+        return a[m:m + self.height, m:m + self.width]
+
+    def result(self, dtype=np.float32) -> np.ndarray:
+        dtype = np.dtype(dtype)
+        if dtype not in (np.float32, np.float64):
+            raise ValueError(f"dtype={dtype!r} must be float32 or float64")
+        with np.errstate(under="ignore"):
+            return self._result().astype(dtype)
+
+    def _result(self) -> np.ndarray:
+        wsum = self._interior(self._wsum)
+        wabs = self._interior(self._wabs) if self._fallback else wsum
+        covered = wabs >= TINY_WEIGHT
+        good = covered & (wsum > GUARD_RATIO * wabs)
+        out = np.zeros((self.height, self.width, self.channels))
+        np.divide(self._interior(self._num), wsum[..., None], out=out, where=good[..., None])
+        fallback = np.zeros_like(good)
+        if self._fallback:
+            fallback = covered & ~good & (self._count > 0)
+            np.divide(self._box, self._count[..., None], out=out, where=fallback[..., None])
+        self._guard_mask = fallback
+        self._uncovered_mask = ~good & ~fallback
+        self.guard_count = int(np.count_nonzero(fallback))
+        self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
+        changed = np.zeros(out.shape, dtype=bool)
+        if self.negative == "compress":
+            a = self.alpha_channel
+            idx = [slice(None)] if a is None else [slice(None, a), slice(a + 1, None)]
+            for s in idx:
+                v = out[..., s]
+                changed[..., s] |= (v > _YMAX) | (v < -_YMAX)
+                out[..., s] = rangeexpand(np.clip(v, -_YMAX, _YMAX))
+        if self.negative in ("clamp", "compress"):
+            changed |= out < 0.0
+            np.maximum(out, 0.0, out=out)
+        changed |= (out >= FLOAT32_LIMIT) | (out <= -FLOAT32_LIMIT)
+        np.clip(out, -FLOAT32_MAX, FLOAT32_MAX, out=out)
+        self.clamp_count = int(np.count_nonzero(changed))
+        return out
+
+
+def reference_per_pixel(height, width, channels, filt, slots):
+    """Brute force (every sample against every output pixel, f in 2-D) for tests: ``slots`` is a
+    list of (image, offsets (H, W, 2)); returns (image, weight_sum) without the guard policy."""
+    H, W = height, width
+    num = np.zeros((H, W, channels))
+    wsum = np.zeros((H, W))
+    py, px = np.mgrid[0:H, 0:W]
+    for image, off in slots:
+        sx = (np.arange(W)[None, :] + off[..., 0]).ravel()
+        sy = (np.arange(H)[:, None] + off[..., 1]).ravel()
+        f = filt.evaluate((px.ravel() + 0.5)[:, None] - sx[None, :],
+                          (py.ravel() + 0.5)[:, None] - sy[None, :])
+        wsum += f.sum(axis=1).reshape(H, W)
+        num += (f @ np.asarray(image, np.float64).reshape(-1, channels)).reshape(H, W, channels)
+    return num / wsum[..., None], wsum

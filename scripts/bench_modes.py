@@ -1,0 +1,227 @@
+"""Benchmark and evidence for the render modes (shift / camera / atlas) against native Cycles.
+
+    .venv/bin/python scripts/bench_modes.py overhead [--size 640x480] [--k 1,4,16,64]
+    .venv/bin/python scripts/bench_modes.py evidence [--size 160x120] [--k 1,4,16] [--ref-spp 1024]
+
+``overhead``: wall time of each mode for K slots x 1 sample against one native Cycles render of
+K samples (same scene, persistent data on, a warm-up render first), as ratio = mode / native, and
+the Python-side memory peak (tracemalloc: accumulator, offsets, slot images) and the atlas film.
+
+``evidence``: on checker_horizon and zone_plate, at K samples per pixel: image-plane best
+candidate and Poisson disk (atlas mode), pixel-periodic best candidate (camera shift), per-pixel
+jitter (atlas mode) and native Cycles (Blackman-Harris 1.5, the same filter we reconstruct with),
+against a native reference at ``--ref-spp``.  RMSE, mean FLIP (LDR) and the aliasing peak of the
+error spectrum (max / median radial power of the luminance error).  Also the seed's side-by-side
+(jitter vs best candidate at 1 and 4 samples/pixel).  Writes bench_out/modes/.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import bpy  # noqa: E402
+
+from addon.blender import per_pixel_renderer as ppr  # noqa: E402
+from addon.blender.scene_state import SceneStateGuard  # noqa: E402
+from addon.blender.subpass_renderer import fast_temp_dir, render_blocking  # noqa: E402
+from addon.core import exr_io  # noqa: E402
+from addon.core.settings import SamplingSettings  # noqa: E402
+
+OUT = ROOT / "bench_out" / "modes"
+FILTER = "cycles-blackman-harris"  # matches Cycles' default pixel filter, for the native runs
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+def load(name: str, size):
+    bpy.ops.wm.open_mainfile(filepath=str(ROOT / "blend" / f"{name}.blend"))
+    scene = bpy.context.scene
+    scene.render.resolution_x, scene.render.resolution_y = size
+    scene.render.resolution_percentage = 100
+    scene.cycles.device = "CPU"
+    return scene
+
+
+def native(scene, samples: int, seed: int = 0):
+    tmp = Path(fast_temp_dir()) / "cs_bench_native.exr"
+    with SceneStateGuard(scene):
+        c, r = scene.cycles, scene.render
+        c.pixel_filter_type, c.filter_width, c.samples = "BLACKMAN_HARRIS", 1.5, samples
+        c.use_sample_subset, c.sample_offset, c.seed = False, 0, seed
+        c.use_adaptive_sampling = c.use_denoising = False
+        c.time_limit = 0.0
+        for layer in scene.view_layers:
+            layer.cycles.use_denoising = False
+        r.use_persistent_data = True
+        r.use_compositing = r.use_sequencer = r.use_multiview = r.use_stamp = False
+        r.use_border, r.use_file_extension = False, False
+        im = r.image_settings
+        if hasattr(im, "media_type"):
+            im.media_type = "IMAGE"
+        im.file_format, im.color_depth, im.exr_codec, im.color_mode = "OPEN_EXR", "32", "NONE", "RGBA"
+        r.filepath = str(tmp)
+        t = time.perf_counter()
+        bpy.ops.render.render(write_still=True)
+        dt = time.perf_counter() - t
+    img = exr_io.read_exr(tmp)[0][..., :4].copy()
+    tmp.unlink()
+    return img, dt
+
+
+def run_mode(mode, scene, settings, **kw):
+    tracemalloc.start()
+    t = time.perf_counter()
+    if mode == "shift":
+        out = render_blocking(scene, settings, **kw)
+    elif mode == "camera":
+        out = ppr.render_camera_mode(scene, settings, **kw)
+    else:
+        out = ppr.render_atlas(scene, settings, **kw)
+    dt = time.perf_counter() - t
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return out, dt, peak
+
+
+def overhead(args):
+    size = tuple(int(v) for v in args.size.split("x"))
+    rows = []
+    scene = load(args.scene, size)
+    native(scene, 1)  # warm-up: scene sync and BVH once, as persistent data keeps them
+    for k in args.k:
+        st = SamplingSettings(pattern="best-candidate", subpasses=k, samples=1, filter=FILTER)
+        # Offsets are generated outside the timing: they are cached per (pattern, K, size).
+        off = ppr.slot_offsets(st, *size)
+        _, t_native = native(scene, k)
+        row = {"K": k, "native_s": round(t_native, 3)}
+        for mode in args.modes:
+            kw = {"offsets": off} if mode != "shift" else {}
+            out, dt, peak = run_mode(mode, scene, st, **kw)
+            row[f"{mode}_s"] = round(dt, 3)
+            row[f"{mode}_ratio"] = round(dt / t_native, 3)
+            row[f"{mode}_py_peak_MB"] = round(peak / 2**20, 1)
+            row[f"{mode}_renders"] = out.rendered
+            if mode == "atlas":
+                g = out.metadata["atlas_group"]
+                row["atlas_group"] = g
+                row["atlas_film_MB"] = round(g * size[0] * size[1] * 4 * 4 / 2**20, 1)
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / f"overhead_{args.scene}_{size[0]}x{size[1]}.json").write_text(json.dumps(rows, indent=1))
+
+
+def aliasing_peak(err_lum: np.ndarray) -> float:
+    """max / median of the radially averaged power of the error (DC and its ring excluded)."""
+    e = err_lum - err_lum.mean()
+    p = np.abs(np.fft.fftshift(np.fft.fft2(e))) ** 2
+    h, w = p.shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    # 2-D peaks (moire is directional), normalised by the median power at the same radius.
+    rr = np.hypot((yy - h // 2) / h, (xx - w // 2) / w)
+    bins = np.minimum((rr * 2 * 32).astype(int), 32)
+    med = np.array([np.median(p[bins == b]) if np.any(bins == b) else 1.0 for b in range(33)])
+    ratio = p / np.maximum(med[bins], 1e-30)
+    ratio[rr < 2.0 / min(h, w)] = 0.0
+    return float(ratio.max())
+
+
+def display(img):
+    x = np.clip(img[..., :3], 0, 1)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055).astype(np.float32)
+
+
+def measure(test, ref):
+    import flip_evaluator
+
+    d = test[..., :3].astype(np.float64) - ref[..., :3]
+    _, flip, _ = flip_evaluator.evaluate(display(ref), display(test), "LDR", applyMagma=False)
+    return {"rmse": float(np.sqrt(np.mean(d ** 2))), "flip": float(flip),
+            "alias_peak": aliasing_peak(d @ LUMA)}
+
+
+def evidence(args):
+    size = tuple(int(v) for v in args.size.split("x"))
+    OUT.mkdir(parents=True, exist_ok=True)
+    results, images = [], {}
+    for name in args.scenes:
+        scene = load(name, size)
+        ref, _ = native(scene, args.ref_spp, seed=977)
+        for k in args.k:
+            methods = {
+                "image-plane best-candidate (atlas)": ("atlas", "best-candidate"),
+                "image-plane poisson-disk (atlas)": ("atlas", "poisson-disk"),
+                "per-pixel jitter (atlas)": ("atlas", "jittered"),
+                "pixel-periodic best-candidate (shift)": ("shift", "best-candidate"),
+                "pixel-periodic jittered (shift)": ("shift", "jittered"),
+            }
+            for label, (mode, pattern) in methods.items():
+                st = SamplingSettings(pattern=pattern, subpasses=k, samples=1, filter=FILTER)
+                out, dt, _ = run_mode(mode, scene, st)
+                m = measure(out.pixels, ref)
+                images[(name, k, label)] = out.pixels
+                results.append({"scene": name, "K": k, "method": label, "seconds": round(dt, 2), **m})
+                print(json.dumps(results[-1]), flush=True)
+            img, dt = native(scene, k)
+            images[(name, k, "native Cycles")] = img
+            results.append({"scene": name, "K": k, "method": "native Cycles", "seconds": round(dt, 2),
+                            **measure(img, ref)})
+            print(json.dumps(results[-1]), flush=True)
+        images[(name, 0, "reference")] = ref
+    (OUT / "evidence.json").write_text(json.dumps(results, indent=1))
+    sheet(images, args)
+
+
+def sheet(images, args):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for name in args.scenes:
+        ks = [k for k in (1, 4) if k in args.k]
+        cols = ["per-pixel jitter (atlas)", "image-plane best-candidate (atlas)",
+                "pixel-periodic best-candidate (shift)", "native Cycles"]
+        fig, axes = plt.subplots(len(ks), len(cols) + 1, figsize=(3.2 * (len(cols) + 1), 2.6 * len(ks)),
+                                 squeeze=False)
+        for i, k in enumerate(ks):
+            for j, c in enumerate(cols):
+                ax = axes[i, j]
+                ax.imshow(display(images[(name, k, c)]), interpolation="nearest")
+                ax.set_title(f"{c.split(' (')[0]}\n{k} sample{'s' if k > 1 else ''}/pixel", fontsize=8)
+                ax.axis("off")
+            axes[i, -1].imshow(display(images[(name, 0, "reference")]), interpolation="nearest")
+            axes[i, -1].set_title("reference", fontsize=8)
+            axes[i, -1].axis("off")
+        fig.tight_layout()
+        fig.savefig(OUT / f"sheet_{name}.png", dpi=110)
+        plt.close(fig)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    o = sub.add_parser("overhead")
+    o.add_argument("--scene", default="checker_horizon")
+    o.add_argument("--size", default="640x480")
+    o.add_argument("--k", type=lambda s: [int(v) for v in s.split(",")], default=[1, 4, 16, 64])
+    o.add_argument("--modes", type=lambda s: s.split(","), default=["shift", "camera", "atlas"])
+    e = sub.add_parser("evidence")
+    e.add_argument("--scenes", type=lambda s: s.split(","), default=["checker_horizon", "zone_plate"])
+    e.add_argument("--size", default="160x120")
+    e.add_argument("--k", type=lambda s: [int(v) for v in s.split(",")], default=[1, 4, 16])
+    e.add_argument("--ref-spp", type=int, default=1024)
+    args = p.parse_args(argv)
+    overhead(args) if args.cmd == "overhead" else evidence(args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,97 @@
+"""Image-plane (per-pixel) patterns and the per-pixel reconstruction: pure NumPy, no Blender."""
+import numpy as np
+import pytest
+
+from addon.core import image_plane_patterns as ip
+from addon.core.filters import make
+from addon.core.reconstruct import Accumulator
+from addon.core.reconstruct_per_pixel import PerPixelAccumulator, reference_per_pixel
+
+
+def _hex(k):
+    return np.sqrt(2.0 / (np.sqrt(3.0) * k))
+
+
+@pytest.mark.parametrize("name", ip.IMAGE_PLANE_PATTERNS)
+def test_tile_contract(name):
+    t = ip.make_tile(name, 3, tile=8, seed=5)
+    assert t.shape == (3, 8, 8, 2)
+    assert np.all((t >= 0) & (t < 1))
+    assert np.array_equal(t, ip.make_tile(name, 3, tile=8, seed=5))  # same seed, same bits
+
+
+@pytest.mark.parametrize("name", ["best-candidate", "poisson-disk"])
+def test_spacing_beats_jitter_and_is_progressive(name):
+    k = 4
+    tile = ip.make_tile(name, k, tile=16, seed=1)
+    jit = ip.make_tile("jittered", k, tile=16, seed=1)
+    rho = ip.min_spacing(tile, toroidal_tile=16) / _hex(k)
+    assert rho > 0.35
+    assert rho > 5 * ip.min_spacing(jit, toroidal_tile=16) / _hex(k)
+    # Every prefix of rounds is itself a well-spaced pattern (progressive).
+    for j in (1, 2):
+        assert ip.min_spacing(tile[:j], toroidal_tile=16) / _hex(j) > 0.3
+
+
+def test_repetition_is_broken_by_shifts_and_tile_choice():
+    plain = ip.pixel_offsets("best-candidate", 64, 64, 2, seed=0, tile=16, tiles=1, shift=False)
+    mixed = ip.pixel_offsets("best-candidate", 64, 64, 2, seed=0, tile=16)
+    assert ip.repetition_peak(plain, 16) > 1e3
+    assert ip.repetition_peak(mixed, 16) < 10
+
+
+def test_pixel_offsets_shape_and_errors():
+    o = ip.pixel_offsets("poisson-disk", 20, 12, 2, seed=3, tile=8)
+    assert o.shape == (2, 12, 20, 2)
+    with pytest.raises(ValueError, match="'nope'"):
+        ip.make_tile("nope", 1)
+    with pytest.raises(ValueError, match="tile=7"):
+        ip.make_tile("best-candidate", 1, tile=7)
+    with pytest.raises(ValueError, match="k=0"):
+        ip.make_tile("best-candidate", 0)
+
+
+@pytest.mark.parametrize("filt", ["mitchell", "gaussian", "box", "lanczos"])
+def test_constant_offsets_equal_accumulator(filt):
+    rng = np.random.default_rng(0)
+    H, W, C = 9, 11, 3
+    f = make(filt)
+    acc, per = Accumulator(H, W, C, f), PerPixelAccumulator(H, W, C, f)
+    for o in rng.random((3, 2)):
+        img = rng.random((H, W, C)).astype(np.float32)
+        acc.add(img, tuple(o))
+        per.add(img, np.broadcast_to(o, (H, W, 2)))
+    a, b = acc.result(np.float64), per.result(np.float64)
+    assert np.max(np.abs(a - b) / np.maximum(np.abs(a), 1e-3)) < 1e-12
+
+
+@pytest.mark.parametrize("filt", ["mitchell", "triangle", "gaussian"])
+def test_matches_brute_force(filt):
+    rng = np.random.default_rng(1)
+    H, W, C = 7, 8, 2
+    f = make(filt)
+    per = PerPixelAccumulator(H, W, C, f)
+    slots = []
+    for _ in range(3):
+        img, off = rng.random((H, W, C)), rng.random((H, W, 2))
+        per.add(img, off)
+        slots.append((img, off))
+    ref, wsum = reference_per_pixel(H, W, C, f, slots)
+    assert np.allclose(per.result(np.float64), ref, rtol=1e-12, atol=1e-12)
+    assert np.allclose(per.weight_sum(), wsum, rtol=1e-12)
+
+
+def test_constant_image_stays_constant_and_nan_is_rejected():
+    H, W = 6, 7
+    per = PerPixelAccumulator(H, W, 1, "mitchell")
+    offs = ip.pixel_offsets("best-candidate", W, H, 4, seed=2, tile=4)
+    for k in range(4):
+        img = np.full((H, W, 1), 2.5, np.float32)
+        if k == 0:
+            img[3, 3] = np.nan
+        per.add(img, offs[k])
+    out = per.result(np.float64)
+    assert per.nonfinite_count == 1
+    assert np.allclose(out, 2.5, rtol=1e-12)
+    with pytest.raises(ValueError, match="offsets"):
+        per.add(np.zeros((H, W, 1)), np.ones((H, W, 2)))

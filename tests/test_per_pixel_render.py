@@ -1,0 +1,160 @@
+"""Real Cycles renders through the OSL offset camera (tiny images, few samples)."""
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import scenes  # noqa: E402
+from addon.blender import osl_camera, per_pixel_renderer as ppr, render_modes  # noqa: E402
+from addon.blender.scene_state import snapshot  # noqa: E402
+from addon.core.exr_io import read_exr  # noqa: E402
+from addon.core.settings import SamplingSettings  # noqa: E402
+
+pytestmark = pytest.mark.skipif(osl_camera.custom_camera_unavailable() is not None,
+                                reason="no custom cameras in this Blender")
+
+
+def _native(scene, tmp_path, samples=1, seed=0):
+    """Blender's own camera under the same point filter, as the reference."""
+    c, r = scene.cycles, scene.render
+    c.pixel_filter_type, c.filter_width = "GAUSSIAN", 0.01
+    c.samples, c.use_denoising, c.seed = samples, False, seed
+    c.use_adaptive_sampling = False
+    r.image_settings.file_format, r.image_settings.color_depth = "OPEN_EXR", "32"
+    r.filepath = str(tmp_path / f"native_{seed}.exr")
+    r.use_file_extension = False
+    bpy.ops.render.render(write_still=True)
+    return read_exr(r.filepath)[0][..., :4]
+
+
+def _camera_state(scene):
+    cam = scene.camera.data
+    return ({a: getattr(cam, a) for a in osl_camera.CAMERA_ATTRS + ("shift_x", "lens")},
+            dict(cam.cycles_custom.items()), len(bpy.data.texts))
+
+
+def _slots(fn, scene, settings, offsets, **kw):
+    got = {}
+    out = fn(scene, settings, offsets=offsets, on_slot=lambda k, im: got.__setitem__(k, im.copy()),
+             **kw)
+    return out, got
+
+
+@pytest.mark.parametrize("fn,kw", [(ppr.render_camera_mode, {}), (ppr.render_atlas, {"group": 3})])
+def test_samples_land_on_per_pixel_offsets(fn, kw):
+    W, H = 16, 12
+    scene = scenes.coordinate_scene(W, H)  # ortho scale 8: 0.5 world units per pixel
+    off = np.random.default_rng(0).random((3, H, W, 2))
+    before, cam_before = snapshot(scene), _camera_state(scene)
+    _, got = _slots(fn, scene, SamplingSettings(subpasses=3, samples=1), off, **kw)
+    assert snapshot(scene) == before and _camera_state(scene) == cam_before
+    yy, xx = np.mgrid[0:H, 0:W]
+    for k in range(3):
+        ex = (xx + off[k, ..., 0] - W / 2) * 0.5 + scenes.OFFSET
+        ey = (H / 2 - yy - off[k, ..., 1]) * 0.5 + scenes.OFFSET
+        assert np.abs(got[k][..., 0] - ex).max() / 0.5 < 1e-4  # pixels
+        assert np.abs(got[k][..., 1] - ey).max() / 0.5 < 1e-4
+
+
+@pytest.mark.parametrize("setup", ["persp-auto", "persp-vertical-shift", "ortho-shift", "portrait"])
+def test_centre_offsets_reproduce_blender_camera(setup, tmp_path):
+    W, H = (12, 20) if setup == "portrait" else (20, 12)
+    scene = scenes.coordinate_scene(W, H)
+    cam = scene.camera.data
+    if setup.startswith("persp") or setup == "portrait":
+        cam.type, cam.lens, cam.clip_start = "PERSP", 35.0, 0.5
+        scene.camera.rotation_euler = (0.3, 0.1, 0.2)
+    if setup == "persp-vertical-shift":
+        cam.sensor_fit, cam.sensor_height, cam.shift_x, cam.shift_y = "VERTICAL", 20.0, 0.07, -0.05
+        scene.render.pixel_aspect_x = 1.25
+    if setup == "ortho-shift":
+        cam.shift_x, cam.shift_y = 0.1, 0.2
+    native = _native(scene, tmp_path)
+    _, got = _slots(ppr.render_camera_mode, scene, SamplingSettings(subpasses=1, samples=1),
+                    np.full((1, H, W, 2), 0.5))
+    # Emission = hit position: a 1e-3 world-unit match is far below a pixel here.
+    assert np.abs(got[0][..., :3] - native[..., :3]).max() < 2e-3
+
+
+def test_depth_of_field_matches_within_noise(tmp_path):
+    W, H = 32, 24
+    scene = scenes.checker_scene(W, H)
+    cam = scene.camera.data
+    cam.type, cam.lens = "PERSP", 30.0
+    cam.dof.use_dof, cam.dof.focus_distance, cam.dof.aperture_fstop = True, 6.0, 0.5
+    scene.camera.location = (0, -4, 8)
+    scene.camera.rotation_euler = (0.5, 0, 0)
+    n = 32
+    native_a = _native(scene, tmp_path, n, seed=1)
+    native_b = _native(scene, tmp_path, n, seed=2)
+    sharp = native_a.copy()
+    cam.dof.use_dof = False
+    sharp = _native(scene, tmp_path, n, seed=1)
+    cam.dof.use_dof = True
+    _, got = _slots(ppr.render_camera_mode, scene, SamplingSettings(subpasses=1, samples=n),
+                    np.full((1, H, W, 2), 0.5))
+    noise = np.abs(native_a - native_b)[..., :3].mean()
+    diff = np.abs(got[0] - native_a)[..., :3].mean()
+    blur = np.abs(sharp - native_a)[..., :3].mean()
+    assert blur > 3 * noise  # the test can tell DOF from no DOF
+    assert diff < 1.5 * noise + 1e-3
+
+
+def test_render_camera_mode_reconstructs_and_atlas_agrees():
+    W, H = 32, 24
+    scene = scenes.checker_scene(W, H)
+    st = SamplingSettings(pattern="best-candidate", subpasses=4, samples=1, filter="gaussian")
+    cam_out = ppr.render_camera_mode(scene, st)
+    atlas_out = ppr.render_atlas(scene, st, group=4)
+    assert cam_out.rendered == 4 and atlas_out.rendered == 1
+    assert cam_out.pixels.shape == (H, W, 4) and np.isfinite(cam_out.pixels).all()
+    # The checker is pure emission, so both modes see the very same samples.
+    assert np.abs(cam_out.pixels - atlas_out.pixels).max() < 1e-5
+    # Reconstruction of a 0/1 checker: values inside [0, 1], edges anti-aliased (grey pixels).
+    v = cam_out.pixels[..., 0]
+    assert v.min() > -0.05 and v.max() < 1.05
+    assert np.count_nonzero((v > 0.1) & (v < 0.9)) > W  # edges got intermediate values
+    assert cam_out.metadata["mode"] == "camera" and atlas_out.metadata["mode"] == "atlas"
+
+
+def test_unsupported_camera_named_and_scene_restored():
+    scene = scenes.coordinate_scene(8, 6)
+    scene.camera.data.type = "PANO"
+    before = snapshot(scene)
+    with pytest.raises(ValueError, match="PANO"):
+        ppr.render_camera_mode(scene, SamplingSettings(subpasses=1, samples=1))
+    assert snapshot(scene) == before and scene.camera.data.type == "PANO"
+    scene.camera.data.type = "ORTHO"
+    scene.render.use_motion_blur = True
+    with pytest.raises(ValueError, match="motion blur"):
+        ppr.render_camera_mode(scene, SamplingSettings(subpasses=1, samples=1))
+
+
+def test_render_modes_registry():
+    assert set(render_modes.MODES) == {"shift", "camera", "atlas"}
+    scene = scenes.coordinate_scene(8, 6)
+    assert render_modes.mode_unavailable_reason(scene, "camera") is None
+    assert render_modes.mode_unavailable_reason(scene, "shift") is None
+    with pytest.raises(ValueError, match="'warp'"):
+        render_modes.get("warp")
+
+
+@pytest.mark.parametrize("clip_start,clip_end", [(0.1, 5.0), (11.0, 100.0), (0.1, 100.0)])
+def test_clipping_matches_blender(clip_start, clip_end, tmp_path):
+    scene = scenes.coordinate_scene(8, 6)  # the plane is 10 units in front of the camera
+    scene.camera.data.clip_start, scene.camera.data.clip_end = clip_start, clip_end
+    native = _native(scene, tmp_path)
+    _, got = _slots(ppr.render_camera_mode, scene, SamplingSettings(subpasses=1, samples=1),
+                    np.full((1, 6, 8, 2), 0.5))
+    assert np.abs(got[0] - native).max() < 1e-4
+
+
+def test_render_modes_camera_runs_like_render_blocking():
+    scene = scenes.checker_scene(16, 12)
+    st = SamplingSettings(pattern="poisson-disk", subpasses=2, samples=1, filter="gaussian")
+    scene.frame_end = 5
+    out = render_modes.get("camera")(scene, st, cache_dir=None, refilter_only=False, frame=3,
+                                     noise_probe=False, progress=None)
+    assert out.metadata["frame"] == 3 and scene.frame_current == 1
+    with pytest.raises(ValueError, match="cache_dir"):
+        render_modes.get("atlas")(scene, st, cache_dir="/tmp/x")
