@@ -107,3 +107,15 @@ def test_corrupt_or_foreign_cache_files_are_refused(tmp_path):
     (tmp_path / "afile").write_text("x")
     with pytest.raises(CacheError, match="not a folder"):
         SubpassCache(tmp_path / "afile")
+
+
+def test_written_files_get_the_umask_default_mode(tmp_path):
+    import os
+    import stat
+
+    mask = os.umask(0o022)
+    try:
+        path = exr_io.write_exr(tmp_path / "m.exr", np.zeros((2, 2, 4), np.float32))
+        assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    finally:
+        os.umask(mask)

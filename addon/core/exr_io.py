@@ -96,6 +96,9 @@ def write_exr(
     try:
         with OpenEXR.File(header, data) as f:
             f.write(tmp)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp's 0600 would make renders owner-only
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
