@@ -24,9 +24,11 @@ bench: $(STAMP)
 	$(PY) scripts/bench_patterns.py
 	$(PY) scripts/bench_reconstruct.py
 	$(PY) scripts/bench_subpasses.py
+	$(PY) scripts/benchmark.py
 
 stress: $(STAMP)
 	$(PY) scripts/stress.py
+	$(PY) scripts/stress_render.py
 
 clean:
 	rm -rf $(VENV) out bench_out .pytest_cache
