@@ -2,6 +2,13 @@
 
     blender -b scene.blend -P scripts/render.py -- --pattern best-candidate --subpasses 16 --out out.exr
     python scripts/render.py scene.blend --filter lanczos --lanczos-tau 3 --out out.exr --png out.png
+    python scripts/render.py scene.blend --subpasses 64 --adaptive --target-error 0.005 --subpass-map n.png
+
+--adaptive renders the first subpasses everywhere, then later ones only over the tiles whose error
+estimate is still above --target-error (or, with --time-budget, the tiles with the largest errors
+until the time is spent); --subpass-map writes how many subpasses each pixel got.  With --cache,
+changing only the filter re-filters without rendering (add --refilter to make sure nothing renders),
+and a scene found to be noise-free renders one sample per subpass (--no-noise-probe turns that off).
 
 The .blend on disk is never modified; --resolution, --percentage and --frames change the loaded
 scene in memory only.  User errors exit with status 2 and one message, no traceback.
@@ -15,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from addon.core import cli  # noqa: E402
+from addon.core import adaptivity, cli  # noqa: E402
 
 
 def script_argv(argv=None):
@@ -40,7 +47,54 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--cache", metavar="DIR", help="subpass cache folder: reuse subpasses already rendered")
     g.add_argument("--refilter", action="store_true", help="reconstruct from the cache only; never render")
     g.add_argument("--quiet", action="store_true", help="no progress lines")
+    g.add_argument("--noise-probe", action=argparse.BooleanOptionalAction, default=True,
+                   help="probe subpass 0 under two seeds; identical means noise-free: 1 sample per subpass "
+                        "(default on)")
+    a = p.add_argument_group("adaptive (render later subpasses only where tiles still need them)")
+    a.add_argument("--adaptive", action="store_true", help="turn adaptive subpasses on")
+    stop = a.add_mutually_exclusive_group()
+    stop.add_argument("--target-error", type=float, metavar="E",
+                      help=f"stop a tile when its estimated RMS error is below E (linear colour; "
+                           f"default {adaptivity.DEFAULT_TARGET_ERROR})")
+    stop.add_argument("--time-budget", type=float, metavar="SECONDS",
+                      help="instead of a target: spend this long on the frame, worst tiles first")
+    a.add_argument("--tile-size", type=int, default=adaptivity.DEFAULT_TILE_SIZE, metavar="PX",
+                   help=f"tile side in pixels (default {adaptivity.DEFAULT_TILE_SIZE})")
+    a.add_argument("--min-subpasses", type=int, default=adaptivity.DEFAULT_MIN_SUBPASSES, metavar="K0",
+                   help=f"subpasses every pixel gets first (default {adaptivity.DEFAULT_MIN_SUBPASSES})")
+    a.add_argument("--patience", type=int, default=adaptivity.DEFAULT_PATIENCE, metavar="R",
+                   help=f"rounds in a row a tile must look done before it stops (default "
+                        f"{adaptivity.DEFAULT_PATIENCE}; 2 is faster, and risks missing sub-pixel detail)")
+    a.add_argument("--patience-near", type=int, default=adaptivity.DEFAULT_PATIENCE_NEAR, metavar="R",
+                   help=f"the same for a tile next to one still sampling (default {adaptivity.DEFAULT_PATIENCE_NEAR})")
+    a.add_argument("--merge", default="auto", metavar="HOW",
+                   help=f"how tiles become render borders, one of {sorted(adaptivity.MERGE_STRATEGIES)} (default auto)")
+    a.add_argument("--subpass-map", metavar="PATH",
+                   help="write the subpasses each pixel got: .png as colours, else EXR (channel Y)")
     return p
+
+
+def adaptive_from_args(args):
+    """``AdaptiveSettings`` from the flags, None without --adaptive; ValueError naming a bad value."""
+    given = [f for f in ("target_error", "time_budget", "subpass_map") if getattr(args, f) is not None]
+    if not args.adaptive:
+        if given:
+            flag = "--" + given[0].replace("_", "-")
+            raise ValueError(f"{flag} needs --adaptive")
+        return None
+    if args.tile_size < 4:
+        raise ValueError(f"--tile-size {args.tile_size!r} must be at least 4 pixels")
+    try:
+        return adaptivity.AdaptiveSettings(target_error=args.target_error, time_budget=args.time_budget,
+                                           tile_size=args.tile_size, min_subpasses=args.min_subpasses,
+                                           patience=args.patience, patience_near=args.patience_near,
+                                           merge=args.merge)
+    except ValueError as exc:
+        text = str(exc)
+        for field in ("target_error", "time_budget", "tile_size", "min_subpasses", "patience_near", "patience",
+                      "merge"):
+            text = text.replace(f"{field}=", f"--{field.replace('_', '-')} ")
+        raise ValueError(text) from None
 
 
 def open_scene(blend):
@@ -69,11 +123,17 @@ def main(argv=None) -> int:
     args = parser.parse_args(script_argv(argv))
     try:
         settings = cli.settings_from_args(args)
+        adaptive = adaptive_from_args(args)
         frames = cli.parse_frames(args.frames) if args.frames else None
         if args.refilter and not args.cache:
             raise ValueError("--refilter needs --cache DIR (the subpasses to re-filter)")
         from addon.blender.output import check_writable, frame_path, write_exr, write_png_preview
-        from addon.blender.subpass_renderer import render_blocking
+        from addon.blender.subpass_renderer import cache_report, render_blocking
+
+        if adaptive is not None:
+            from addon.blender.adaptive_renderer import check_adaptive_pattern, write_count_map
+
+            check_adaptive_pattern(settings.pattern)
 
         scene = open_scene(args.blend)
         apply_overrides(scene, args)
@@ -83,6 +143,8 @@ def main(argv=None) -> int:
             check_writable(frame_path(args.out, frame, many))
             if args.png:
                 check_writable(frame_path(args.png, frame, many))
+            if args.subpass_map:
+                check_writable(frame_path(args.subpass_map, frame, many))
 
         def progress(p):
             if not args.quiet:
@@ -92,12 +154,26 @@ def main(argv=None) -> int:
 
         for frame in frames:
             t = time.perf_counter()
-            out = render_blocking(scene, settings, cache_dir=args.cache, refilter_only=args.refilter,
-                                  progress=progress, frame=frame)
+            if args.cache and adaptive is None and not args.quiet and frame == scene.frame_current:
+                print(f"cache: {cache_report(scene, settings, args.cache, args.noise_probe).message()}", flush=True)
+            out = render_blocking(scene, settings, adaptive=adaptive, cache_dir=args.cache,
+                                  refilter_only=args.refilter, progress=progress, frame=frame,
+                                  noise_probe=args.noise_probe)
+            for note in out.notes:
+                print(note, flush=True)
             exr = write_exr(frame_path(args.out, frame, many), out.pixels, out.metadata)
             msg = f"wrote {exr}"
             if args.png:
                 msg += f" and {write_png_preview(scene, out.pixels, frame_path(args.png, frame, many))}"
+            if out.subpass_counts is not None:
+                ad = out.metadata["adaptive"]
+                print(f"adaptive: {ad['mean_subpasses']:.2f} subpasses per pixel on average "
+                      f"(min {ad['min_subpasses_got']}, max {ad['max_subpasses_got']}), "
+                      f"{ad['work_fraction']:.0%} of the uniform work"
+                      f"{', replayed from the cache' if ad['replayed'] else ''}", flush=True)
+                if args.subpass_map:
+                    msg += " and " + str(write_count_map(frame_path(args.subpass_map, frame, many),
+                                                         out.subpass_counts, settings.subpasses))
             print(f"{msg} ({out.rendered} rendered, {out.cached} from cache, "
                   f"{time.perf_counter() - t:.2f} s)", flush=True)
     except KeyboardInterrupt:

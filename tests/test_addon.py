@@ -350,3 +350,67 @@ def test_invoke_without_a_window_falls_back_to_the_blocking_render(scene, tmp_pa
     assert bpy.ops.custom_sampling.render("INVOKE_DEFAULT") == {"FINISHED"}
     assert (tmp_path / "result.exr").is_file()
     assert _our_handlers()["render_complete"] == [], "the modal path's handlers leaked"
+
+
+# -- skipping what the scene does not need ---------------------------------------------------------
+def test_the_panel_says_what_the_cache_holds_and_when_a_pattern_re_renders(scene):
+    cs = scene.custom_sampling
+    ctx = bpy.context
+    assert operators.PROBE.report(ctx).startswith("Nothing cached yet")
+    assert bpy.ops.custom_sampling.render() == {"FINISHED"}
+    assert operators.PROBE.report(ctx) == "All 4 subpasses cached: filter changes re-filter without rendering"
+    cs.subpasses = 6  # best-candidate is progressive: the first 4 are reused
+    operators.PROBE.invalidate()
+    assert operators.PROBE.report(ctx) == "4 of 6 subpasses cached; rendering the other 2"
+    cs.pattern, cs.subpasses = "jittered", 4
+    assert bpy.ops.custom_sampling.render() == {"FINISHED"}
+    cs.subpasses = 6
+    operators.PROBE.invalidate()
+    assert "'jittered' is not progressive" in operators.PROBE.report(ctx)
+
+
+def test_adaptive_render_from_the_panel_makes_the_subpass_image_and_refilters(scene, tmp_path):
+    cs = scene.custom_sampling
+    cs.use_adaptive, cs.target_error, cs.tile_size, cs.subpasses = True, 0.0, 8, 6
+    cs.patience, cs.patience_near = 2, 6
+    assert bpy.ops.custom_sampling.render() == {"FINISHED"}
+    assert "adaptive:" in properties.STATUS.text
+    counts = bpy.data.images[operators.COUNTS_IMAGE]
+    assert tuple(counts.size) == (32, 24)
+    _, _, meta = exr_io.read_exr(tmp_path / "result.exr")
+    assert meta["adaptive"]["mode"] == "target" and meta["adaptive"]["tile_size"] == 8
+    operators.PROBE.invalidate()
+    assert bpy.ops.custom_sampling.refilter.poll()
+    cs.filter = "gaussian"
+    assert bpy.ops.custom_sampling.refilter() == {"FINISHED"}
+    _, _, meta = exr_io.read_exr(tmp_path / "result.exr")
+    assert meta["filter"] == "gaussian" and meta["adaptive"]["replayed"] and meta["subpasses_rendered"] == 0
+    cs.adaptive_mode = "BUDGET"
+    assert properties.to_adaptive(cs).time_budget == pytest.approx(cs.time_budget)
+    cs.pattern = "jittered"
+    with pytest.raises(RuntimeError, match="not progressive"):
+        bpy.ops.custom_sampling.render()
+
+
+def test_live_refilter_reconstructs_from_the_cache_after_a_filter_edit(scene, tmp_path):
+    cs = scene.custom_sampling
+    assert bpy.ops.custom_sampling.render() == {"FINISHED"}
+    cs.filter = "lanczos"  # background mode: the timer is not started, so tick it by hand
+    operators.LIVE.scene_name = scene.name
+    assert operators.LIVE.tick() is None and operators.LIVE.last_error is None
+    _, _, meta = exr_io.read_exr(tmp_path / "result.exr")
+    assert meta["filter"] == "lanczos" and meta["subpasses_rendered"] == 0
+    assert properties.STATUS.text.startswith("Re-filtered")
+
+
+def test_noise_probe_from_the_panel_reports_one_sample_per_subpass(scene, tmp_path):
+    cs = scene.custom_sampling
+    cs.samples = 4  # the checker scene is emission only
+    assert bpy.ops.custom_sampling.render() == {"FINISHED"}
+    assert "noise-free scene: using 1 sample per subpass" in properties.STATUS.text
+    _, _, meta = exr_io.read_exr(tmp_path / "result.exr")
+    assert meta["samples_per_subpass"] == 1 and meta["noise_free"] is True
+    cs.noise_probe = False
+    cs.use_cache = False
+    assert bpy.ops.custom_sampling.render() == {"FINISHED"}
+    assert exr_io.read_exr(tmp_path / "result.exr")[2]["samples_per_subpass"] == 4

@@ -1,10 +1,15 @@
 """Render, Re-filter and Preset operators.
 
-``custom_sampling.render`` has two drivers over the same ``SubpassRender`` engine:
-``execute`` renders with blocking renders (scripts, background mode, tests) and ``invoke`` starts
-a modal operator that renders one subpass per step with ``render.render('INVOKE_DEFAULT')`` so
+``custom_sampling.render`` has two drivers over the same engine (``SubpassRender``, or
+``AdaptiveRender`` when Adaptive is on): ``execute`` renders with blocking renders (scripts,
+background mode, tests) and ``invoke`` starts a modal operator that renders one task (a subpass,
+a partial subpass or a noise-probe render) per step with ``render.render('INVOKE_DEFAULT')`` so
 the UI stays live and Esc can cancel.  Either way the scene is restored by the engine's context
 manager, on success, error and cancel alike.
+
+Changing the filter never renders: when everything the current settings need is cached, Render
+re-filters at once instead of starting the modal job, and with Live Re-filter on, editing a
+reconstruction setting re-filters by itself (debounced by a timer).
 
 No ``from __future__ import annotations``: Blender needs the operator properties evaluated.
 """
@@ -18,10 +23,12 @@ from bpy.types import Operator
 
 from . import properties
 from .output import check_writable, write_exr
-from .subpass_renderer import (RenderCancelled, RenderError, SubpassRender, check_scene,
-                               missing_subpasses, render_blocking)
+from .subpass_renderer import (RenderCancelled, RenderError, cache_report, check_scene, effective_settings,
+                               make_job, missing_subpasses, render_blocking)
 
 RESULT_IMAGE = "Custom Sampling Result"
+COUNTS_IMAGE = "Custom Sampling Subpasses"  # adaptive renders: subpasses per pixel, as colours
+LIVE_REFILTER_DELAY = 0.3  # seconds of quiet after the last edit before re-filtering
 TIMER_STEP = 0.1  # seconds between modal steps; a subpass render is rarely shorter
 # A render job that stops without a complete/cancel handler (should not happen) is given this
 # long for the handler to arrive before its output is checked anyway.
@@ -29,14 +36,31 @@ HANDLER_GRACE = 2.0
 
 
 # -- shared request/result steps ---------------------------------------------------------------
+class Request:
+    """Everything a render needs, validated before anything starts."""
+
+    def __init__(self, context):
+        scene = context.scene
+        check_scene(scene)
+        cs = scene.custom_sampling
+        self.scene = scene
+        self.settings = properties.to_settings(cs)
+        self.adaptive = properties.to_adaptive(cs)
+        self.noise_probe = bool(cs.noise_probe)
+        self.out = str(check_writable(properties.resolve_output(scene)))
+        self.cache = properties.resolve_cache_dir(cs)
+
+    def __repr__(self):
+        return f"Request({self.scene.name!r}, {self.settings!r}, adaptive={self.adaptive!r})"
+
+    def kwargs(self) -> dict:
+        return dict(adaptive=self.adaptive, cache_dir=self.cache, noise_probe=self.noise_probe)
+
+
 def _request(context):
-    """Everything a render needs, validated before anything starts: (scene, settings, exr, cache)."""
-    scene = context.scene
-    check_scene(scene)
-    cs = scene.custom_sampling
-    settings = properties.to_settings(cs)
-    out = str(check_writable(properties.resolve_output(scene)))
-    return scene, settings, out, properties.resolve_cache_dir(cs)
+    """(scene, settings, exr, cache) of the current request (see ``Request`` for the rest)."""
+    req = Request(context)
+    return req.scene, req.settings, req.out, req.cache
 
 
 def store_result(pixels: np.ndarray):
@@ -82,9 +106,28 @@ def show_result(context, img) -> bool:
     return True
 
 
+def store_counts(counts: np.ndarray, k_max: int):
+    """Subpasses per pixel as the colour image "Custom Sampling Subpasses" (dark: few, bright: many)."""
+    from .adaptive_renderer import count_colours
+
+    rgba = count_colours(counts, k_max)
+    h, w = counts.shape
+    img = bpy.data.images.get(COUNTS_IMAGE)
+    if img is not None and (img.source != "GENERATED" or not img.is_float or tuple(img.size) != (w, h)):
+        bpy.data.images.remove(img)
+        img = None
+    if img is None:
+        img = bpy.data.images.new(COUNTS_IMAGE, w, h, alpha=True, float_buffer=True)
+    img.pixels.foreach_set(np.ascontiguousarray(rgba[::-1], np.float32).ravel())
+    img.update()
+    return img
+
+
 def _deliver(context, scene, result, out_path: str):
     write_exr(out_path, result.pixels, result.metadata)
     img = store_result(result.pixels)
+    if result.subpass_counts is not None:
+        store_counts(result.subpass_counts, int(result.metadata.get("subpasses", 1)))
     show_result(context, img)
     return img
 
@@ -97,8 +140,16 @@ def _error_text(exc: Exception) -> str:
 
 
 def _summary(result, out_path: str, seconds: float) -> str:
-    return (f"Custom Sampling: {result.rendered} subpasses rendered, {result.cached} from cache, "
+    what = "renders" if "adaptive" in result.metadata else "subpasses"
+    text = (f"Custom Sampling: {result.rendered} {what} rendered, {result.cached} from cache, "
             f"{seconds:.1f} s; saved {out_path}")
+    ad = result.metadata.get("adaptive")
+    if ad:
+        text += (f"; adaptive: {ad['mean_subpasses']:.1f} subpasses per pixel on average "
+                 f"({ad['min_subpasses_got']}-{ad['max_subpasses_got']}, image {COUNTS_IMAGE!r})")
+    for note in result.notes:
+        text += f"; {note}"
+    return text
 
 
 def _format_eta(seconds: float) -> str:
@@ -111,6 +162,12 @@ def _format_eta(seconds: float) -> str:
 def progress_text(p) -> str:
     src = " (cached)" if p.from_cache else ""
     return f"Subpass {p.subpass} of {p.total}{src}, ETA {_format_eta(p.eta)}"
+
+
+def _task_text(job, task) -> str:
+    if task.probe >= 0:
+        return "Noise probe: is the scene deterministic?"
+    return f"Subpass {len(job.done)} of {job.settings.subpasses}, rendering"
 
 
 def _redraw_properties(context) -> None:
@@ -169,30 +226,73 @@ class _CacheProbe:
         self.generation = 0  # bumped on every depsgraph update (any scene edit)
         self._key = None
         self._answer = (False, "")
+        self._report_key = None
+        self._report = ""
 
     def invalidate(self):
         self.generation += 1
 
-    def status(self, context):
-        """(True, "") when every subpass of the current settings is cached, else (False, why)."""
+    def _request(self, context):
         scene = context.scene
         cs = scene.custom_sampling
+        settings = properties.to_settings(cs)
+        adaptive = properties.to_adaptive(cs)
+        cache_dir = properties.resolve_cache_dir(cs)
+        key = (scene.name, repr(settings), repr(adaptive), cs.noise_probe, scene.frame_current, cache_dir,
+               self.generation)
+        return scene, cs, settings, adaptive, cache_dir, key
+
+    def status(self, context):
+        """(True, "") when every subpass of the current settings is cached, else (False, why)."""
+        cs = context.scene.custom_sampling
         if not cs.use_cache:
             return False, "Turn on Use Cache and render once: re-filtering reuses cached subpasses"
         try:
-            settings = properties.to_settings(cs)
+            scene, cs, settings, adaptive, cache_dir, key = self._request(context)
         except ValueError as exc:
             return False, str(exc)
-        cache_dir = properties.resolve_cache_dir(cs)
-        key = (scene.name, repr(settings), scene.frame_current, cache_dir, self.generation)
         if key != self._key:
-            self._key, self._answer = key, self._probe(scene, settings, cache_dir)
+            self._key, self._answer = key, self._probe(scene, settings, cache_dir, adaptive, cs.noise_probe)
         return self._answer
 
-    @staticmethod
-    def _probe(scene, settings, cache_dir):
+    def report(self, context) -> str:
+        """One line for the panel: what the cache holds for these settings, what would render."""
+        cs = context.scene.custom_sampling
+        if not cs.use_cache:
+            return ""
         try:
-            missing = missing_subpasses(scene, settings, cache_dir)
+            scene, cs, settings, adaptive, cache_dir, key = self._request(context)
+        except ValueError:
+            return ""
+        if key != self._report_key:
+            self._report_key = key
+            try:
+                if adaptive is not None:
+                    ok, why = self.status(context)
+                    self._report = ("Adaptive render cached: filter changes re-filter without rendering"
+                                    if ok else "Adaptive: the tiles decide; cached subpasses are reused")
+                else:
+                    text = cache_report(scene, settings, cache_dir, cs.noise_probe).message()
+                    self._report = text[0].upper() + text[1:]
+            except (ValueError, OSError) as exc:
+                self._report = str(exc)
+        return self._report
+
+    @staticmethod
+    def _probe(scene, settings, cache_dir, adaptive=None, noise_probe=False):
+        try:
+            if adaptive is not None:
+                from .adaptive_renderer import missing_renders
+
+                eff = effective_settings(scene, settings, cache_dir, noise_probe)
+                missing = missing_renders(scene, eff, adaptive, cache_dir)
+                if missing is None:
+                    return False, ("No adaptive render with these scene, sampling and adaptive settings "
+                                   "is cached; render first")
+                if missing:
+                    return False, f"No valid cache: {missing} partial subpasses are gone; render first"
+                return True, ""
+            missing = missing_subpasses(scene, settings, cache_dir, noise_probe)
         except (ValueError, OSError) as exc:
             return False, str(exc)
         if missing:
@@ -206,6 +306,66 @@ PROBE = _CacheProbe()
 
 def _on_depsgraph_update(*_args):
     PROBE.invalidate()
+
+
+def refilter_now(context) -> str:
+    """Reconstruct from the cache with the current filter, deliver, and return the summary."""
+    t0 = time.perf_counter()
+    req = Request(context)
+    if req.cache is None:
+        raise RenderError("re-filtering needs Use Cache (the subpasses to re-filter)")
+    result = render_blocking(req.scene, req.settings, refilter_only=True, **req.kwargs())
+    _deliver(context, req.scene, result, req.out)
+    msg = _summary(result, req.out, time.perf_counter() - t0)
+    properties.STATUS.reset(msg.replace("Custom Sampling: ", "Re-filtered: "))
+    return msg
+
+
+class _LiveRefilter:
+    """A one-shot timer, restarted by every edit, so a slider drag re-filters once at the end."""
+
+    def __init__(self):
+        self.scene_name = None
+        self.last_error = None
+
+    def schedule(self, cs) -> bool:
+        if not cs.live_refilter or properties.STATUS.running or bpy.app.background:
+            return False
+        if bpy.data.images.get(RESULT_IMAGE) is None:
+            return False  # nothing rendered yet, nothing to update
+        self.cancel()
+        scene = cs.id_data
+        self.scene_name = scene.name if scene is not None else None
+        bpy.app.timers.register(self.tick, first_interval=LIVE_REFILTER_DELAY)
+        return True
+
+    def cancel(self) -> None:
+        if bpy.app.timers.is_registered(self.tick):
+            bpy.app.timers.unregister(self.tick)
+
+    def tick(self):
+        """Re-filter now if the cache has every subpass; returns None (do not repeat)."""
+        context = bpy.context
+        if properties.STATUS.running or context.scene is None or context.scene.name != self.scene_name:
+            return None
+        ok, _why = PROBE.status(context)
+        if not ok:
+            return None
+        try:
+            refilter_now(context)
+            self.last_error = None
+        except (ValueError, OSError, RuntimeError) as exc:
+            self.last_error = str(exc)
+            properties.STATUS.reset(f"Re-filter failed: {exc}")
+        _redraw_properties(context)
+        return None
+
+
+LIVE = _LiveRefilter()
+
+
+def schedule_live_refilter(cs) -> bool:
+    return LIVE.schedule(cs)
 
 
 # -- operators ---------------------------------------------------------------------------------
@@ -236,10 +396,10 @@ class CUSTOMSAMPLING_OT_render(Operator):
         t0 = time.perf_counter()
         wm = context.window_manager
         try:
-            scene, settings, out, cache = _request(context)
+            req = Request(context)
             properties.STATUS.reset()
             if context.window is not None:
-                wm.progress_begin(0, settings.subpasses)
+                wm.progress_begin(0, req.settings.subpasses)
 
             def progress(p):
                 properties.STATUS.fraction = p.subpass / p.total
@@ -248,11 +408,11 @@ class CUSTOMSAMPLING_OT_render(Operator):
                     wm.progress_update(p.subpass)
 
             try:
-                result = render_blocking(scene, settings, cache_dir=cache, progress=progress)
+                result = render_blocking(req.scene, req.settings, progress=progress, **req.kwargs())
             finally:
                 if context.window is not None:
                     wm.progress_end()
-            _deliver(context, scene, result, out)
+            _deliver(context, req.scene, result, req.out)
         except RenderCancelled as exc:
             properties.STATUS.reset(f"Cancelled: {exc}")
             self.report({"WARNING"}, f"Custom Sampling {exc}; scene restored")
@@ -263,7 +423,7 @@ class CUSTOMSAMPLING_OT_render(Operator):
             return {"CANCELLED"}
         finally:
             PROBE.invalidate()
-        msg = _summary(result, out, time.perf_counter() - t0)
+        msg = _summary(result, req.out, time.perf_counter() - t0)
         properties.STATUS.reset(msg.replace("Custom Sampling: ", "Done: "))
         self.report({"INFO"}, msg)
         return {"FINISHED"}
@@ -272,14 +432,19 @@ class CUSTOMSAMPLING_OT_render(Operator):
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
             return self.execute(context)
+        ok, _why = PROBE.status(context)
+        if ok:
+            # Everything is cached (only the filter changed): re-filter now, no render job.
+            return self.execute(context)
         try:
-            scene, settings, out, cache = _request(context)
-            job = SubpassRender(scene, settings, cache_dir=cache, progress=self._on_progress)
+            req = Request(context)
+            job = make_job(req.scene, req.settings, progress=self._on_progress, **req.kwargs())
             job.__enter__()
         except (ValueError, OSError, RuntimeError) as exc:
             properties.STATUS.reset(f"Failed: {exc}")
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
+        settings, out = req.settings, req.out
         self._job, self._out, self._t0 = job, out, time.perf_counter()
         # Without a render window per subpass, focus stays on this window, so Esc reaches Blender's
         # render job and this operator (a render window that takes the focus swallows it), and
@@ -287,7 +452,7 @@ class CUSTOMSAMPLING_OT_render(Operator):
         view = context.preferences.view
         self._display = view.render_display_type
         view.render_display_type = "NONE"
-        self._k = None  # the subpass whose render job is running
+        self._task = None  # the task whose render job is running
         self._stopped_at = None  # when the render job was first seen stopped without a handler
         self._cancel = False
         self._closed = False
@@ -351,42 +516,41 @@ class CUSTOMSAMPLING_OT_render(Operator):
 
     def _step(self, context):
         job = self._job
-        if self._k is not None:
+        if self._task is not None:
             if not self._render_finished():
                 self._set_status(context, properties.STATUS.text)  # keeps the status bar up
                 return {"PASS_THROUGH"}
-            k, self._k = self._k, None
+            task, self._task = self._task, None
             if FLAGS.cancelled:
                 # Esc in Blender's own render job cancels it; treat that as cancelling ours too.
                 self._cancel = True
             else:
-                job.collect(k)
+                job.collect_task(task)
                 self._set_status(context, properties.STATUS.text)
         if self._cancel:
             return self._close(context, f"Cancelled after {len(job.done)} of {job.settings.subpasses} "
                                         "subpasses; scene restored", cancelled=True)
         deadline = time.perf_counter() + TIMER_STEP
         while True:
-            pending = job.pending()
-            if not pending:
+            task = job.next_task()
+            if task is None:
                 return self._finish(context)
-            k = pending[0]
-            if not job.is_cached(k):
+            if not job.task_cached(task):
                 break
-            job.load_cached(k)
+            job.load_task(task)
             if time.perf_counter() > deadline:  # stay responsive while a big cache loads
                 self._set_status(context, properties.STATUS.text)
                 return {"PASS_THROUGH"}
-        job.prepare(k)
+        job.prepare_task(task)
         FLAGS.reset()
         self._stopped_at = None
         started = bpy.ops.render.render("INVOKE_DEFAULT", write_still=True, scene=job.scene.name)
         if "RUNNING_MODAL" not in started:
-            raise RenderError(f"Blender did not start the render of subpass {k} ({sorted(started)}); "
+            raise RenderError(f"Blender did not start the render of {task} ({sorted(started)}); "
                               "is another render running?")
-        self._k = k
-        if not properties.STATUS.text.startswith("Subpass"):
-            self._set_status(context, f"Subpass {len(job.done)} of {job.settings.subpasses}, rendering")
+        self._task = task
+        if task.probe >= 0 or not properties.STATUS.text.startswith("Subpass"):
+            self._set_status(context, _task_text(job, task))
         return {"PASS_THROUGH"}
 
     def _restore_display(self, context):
@@ -463,18 +627,11 @@ class CUSTOMSAMPLING_OT_refilter(Operator):
         return ok
 
     def execute(self, context):
-        t0 = time.perf_counter()
         try:
-            scene, settings, out, cache = _request(context)
-            if cache is None:
-                raise RenderError("re-filtering needs Use Cache (the subpasses to re-filter)")
-            result = render_blocking(scene, settings, cache_dir=cache, refilter_only=True)
-            _deliver(context, scene, result, out)
+            msg = refilter_now(context)
         except (ValueError, OSError, RuntimeError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        msg = _summary(result, out, time.perf_counter() - t0)
-        properties.STATUS.reset(msg.replace("Custom Sampling: ", "Re-filtered: "))
         self.report({"INFO"}, msg)
         return {"FINISHED"}
 
@@ -511,6 +668,7 @@ def register_handlers():
 
 
 def unregister_handlers():
+    LIVE.cancel()
     CUSTOMSAMPLING_OT_render.stop_active()
     _remove_render_handlers()
     while _on_depsgraph_update in bpy.app.handlers.depsgraph_update_post:

@@ -1,4 +1,9 @@
-"""Properties > Render > Custom Sampling, with Pattern, Reconstruction and Output subpanels."""
+"""Properties > Render > Custom Sampling, with Pattern, Reconstruction and Output subpanels.
+
+The Pattern subpanel also holds what decides how many subpasses each part of the frame gets
+(the noise probe and Adaptive); the main panel says what the cache already holds, so the user
+knows before pressing Render whether it will render or only re-filter.
+"""
 from bpy.types import Panel
 
 from . import operators, previews, properties
@@ -33,6 +38,23 @@ def _draw_preview(layout, icon_id, error, caption):
     col.label(text=caption)
 
 
+def _draw_adaptive(layout, cs):
+    box = layout.box()
+    box.prop(cs, "use_adaptive")
+    col = box.column()
+    col.active = cs.use_adaptive
+    if cs.use_adaptive and not properties.patterns.PATTERNS[cs.pattern].progressive:
+        col.label(text=f"{cs.pattern!r} is not progressive: choose another pattern", icon="ERROR")
+    col.prop(cs, "adaptive_mode")
+    col.prop(cs, "target_error" if cs.adaptive_mode == "TARGET" else "time_budget")
+    col.prop(cs, "min_subpasses")
+    col.prop(cs, "patience")
+    col.prop(cs, "patience_near")
+    col.prop(cs, "tile_size")
+    col.prop(cs, "merge")
+    col.label(text=f"Subpasses per pixel: image {operators.COUNTS_IMAGE!r}", icon="IMAGE_DATA")
+
+
 class CUSTOMSAMPLING_PT_render(_CyclesOnly, Panel):
     bl_label = "Custom Sampling"
     bl_order = 100  # below Cycles' own render panels
@@ -56,6 +78,10 @@ class CUSTOMSAMPLING_PT_render(_CyclesOnly, Panel):
             layout.label(text=cs.progress_text, icon="INFO")
         else:
             layout.label(text=f"{cs.subpasses} subpasses x {cs.samples} samples = {total} samples per pixel")
+        if not cs.is_rendering:
+            report = operators.PROBE.report(context)
+            if report:
+                layout.label(text=report, icon="FILE_CACHE")
 
 
 class CUSTOMSAMPLING_PT_pattern(_CyclesOnly, Panel):
@@ -73,8 +99,10 @@ class CUSTOMSAMPLING_PT_pattern(_CyclesOnly, Panel):
         col.prop(cs, "samples")
         col.prop(cs, "seed")
         _draw_param_props(col, cs, properties.PATTERN_PARAMS.get(cs.pattern, []))
+        col.prop(cs, "noise_probe")
         icon_id, error = previews.pattern_icon(cs)
         _draw_preview(layout, icon_id, error, f"{cs.subpasses} offsets in one pixel")
+        _draw_adaptive(layout, cs)
 
 
 class CUSTOMSAMPLING_PT_reconstruction(_CyclesOnly, Panel):
@@ -94,6 +122,7 @@ class CUSTOMSAMPLING_PT_reconstruction(_CyclesOnly, Panel):
             col.prop(cs, "radius")
         _draw_param_props(col, cs, properties.FILTER_PARAMS.get(cs.filter, []))
         col.prop(cs, "negative")
+        col.prop(cs, "live_refilter")
         icon_id, error = previews.filter_icon(cs)
         _draw_preview(layout, icon_id, error, "Profile; ticks at the pixel edges")
 

@@ -19,7 +19,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy.types import PropertyGroup
 
-from ..core import filters, patterns
+from ..core import adaptivity, filters, patterns
 from ..core.reconstruct import NEGATIVE_POLICIES
 from ..core.settings import MAX_SAMPLES, MAX_SUBPASSES, SamplingSettings
 
@@ -81,8 +81,10 @@ def _finite(value, fallback):
     return value if math.isfinite(value) else fallback
 
 
-def _param_property(p, label):
+def _param_property(p, label, update=None):
     common = dict(name=label, description=p.description)
+    if update is not None:
+        common["update"] = update
     if p.kind is int:
         return IntProperty(default=int(p.default), min=int(max(p.minimum, -_INT_MAX)),
                            max=int(min(p.maximum, _INT_MAX)), **common)
@@ -134,10 +136,26 @@ class RenderStatus:
 STATUS = RenderStatus()
 
 
+def _on_reconstruction_changed(self, context):
+    # Changing how subpasses are filtered never needs a render: re-filter from the cache, after
+    # a short pause so that dragging a slider re-filters once, not at every step.
+    from . import operators
+
+    operators.schedule_live_refilter(self)
+
+
 def _on_filter_changed(self, context):
     # A radius only makes sense for the filter it was chosen for: Lanczos-3 needs 3, box 0.5.
     if uses_radius(self.filter):
         self.radius = min(max(default_radius(self.filter), RADIUS_MIN), RADIUS_MAX)
+    _on_reconstruction_changed(self, context)
+
+
+ADAPTIVE_MODE_ITEMS = [
+    ("TARGET", "Error Target", "Stop each tile once its estimated error is below the target"),
+    ("BUDGET", "Time Budget", "Spend a fixed time on the frame, on the tiles with the largest errors first"),
+]
+MERGE_ITEMS = [(name.upper(), name.title(), text) for name, text in adaptivity.MERGE_STRATEGIES.items()]
 
 
 class CustomSamplingSettings(PropertyGroup):
@@ -168,11 +186,61 @@ class CustomSamplingSettings(PropertyGroup):
     radius: FloatProperty(
         name="Radius", default=default_radius(_default("filter", FILTER_ITEMS)), min=RADIUS_MIN,
         max=RADIUS_MAX, soft_max=RADIUS_SOFT_MAX, precision=3, step=5, subtype="PIXEL",
+        update=_on_reconstruction_changed,
         description="Filter radius in pixels; choosing a filter resets it to that filter's own",
     )
     negative: EnumProperty(
         name="Negative Lobes", items=NEGATIVE_ITEMS, default=_default("negative", NEGATIVE_ITEMS),
+        update=_on_reconstruction_changed,
         description="What to do with negative values that sharpening filters (Mitchell, Lanczos) produce",
+    )
+    live_refilter: BoolProperty(
+        name="Live Re-filter", default=True,
+        description="When a filter setting changes and every subpass is cached, re-filter at once (no render)",
+    )
+    noise_probe: BoolProperty(
+        name="Noise Probe", default=True,
+        description="Render subpass 0 under two seeds first; if identical the scene is noise-free and "
+                    "each subpass uses 1 sample",
+    )
+    use_adaptive: BoolProperty(
+        name="Adaptive", default=False,
+        description="After the first subpasses, render later ones only over the tiles whose error "
+                    "estimate still asks for them",
+    )
+    adaptive_mode: EnumProperty(
+        name="Stop At", items=ADAPTIVE_MODE_ITEMS, default="TARGET",
+        description="What decides when a tile stops getting subpasses",
+    )
+    target_error: FloatProperty(
+        name="Target Error", default=adaptivity.DEFAULT_TARGET_ERROR, min=0.0, max=10.0, soft_max=0.1,
+        precision=4, step=0.01,
+        description="Estimated RMS error per tile (linear colour, 1.0 = white) below which a tile stops",
+    )
+    time_budget: FloatProperty(
+        name="Time Budget", default=60.0, min=0.1, max=1e6, soft_max=3600.0, precision=1, unit="TIME_ABSOLUTE",
+        description="Seconds for the whole frame; tiles with the largest errors get the time first",
+    )
+    tile_size: IntProperty(
+        name="Tile Size", default=adaptivity.DEFAULT_TILE_SIZE, min=4, max=adaptivity.MAX_TILE_SIZE, soft_max=64,
+        subtype="PIXEL", description="Side of the square tiles whose errors decide where to keep sampling",
+    )
+    min_subpasses: IntProperty(
+        name="First Subpasses", default=adaptivity.DEFAULT_MIN_SUBPASSES, min=2, max=MAX_SUBPASSES,
+        soft_max=16, description="Subpasses every pixel gets before any tile may stop",
+    )
+    patience: IntProperty(
+        name="Patience", default=adaptivity.DEFAULT_PATIENCE, min=1, max=64, soft_max=16,
+        description="Rounds in a row a tile must look done before it stops; 2 is faster and may miss "
+                    "sub-pixel detail in flat-looking areas",
+    )
+    patience_near: IntProperty(
+        name="Patience Near Detail", default=adaptivity.DEFAULT_PATIENCE_NEAR, min=1, max=64, soft_max=32,
+        description="The same, for a tile next to one that is still sampling",
+    )
+    merge: EnumProperty(
+        name="Regions", items=MERGE_ITEMS, default="AUTO",
+        description="How the tiles that still need samples are grouped into render borders",
     )
     output_path: StringProperty(
         name="Output", default="//custom_sampling.exr", subtype="FILE_PATH", maxlen=1024,
@@ -203,8 +271,10 @@ class CustomSamplingSettings(PropertyGroup):
     )
 
 
-for _prop, (_p, _label) in {**_PATTERN_PARAM_PROPS, **_FILTER_PARAM_PROPS}.items():
+for _prop, (_p, _label) in _PATTERN_PARAM_PROPS.items():
     CustomSamplingSettings.__annotations__[_prop] = _param_property(_p, _label)
+for _prop, (_p, _label) in _FILTER_PARAM_PROPS.items():
+    CustomSamplingSettings.__annotations__[_prop] = _param_property(_p, _label, _on_reconstruction_changed)
 del _prop, _p, _label
 
 
@@ -253,6 +323,18 @@ def to_settings(cs) -> SamplingSettings:
         pattern=cs.pattern, subpasses=cs.subpasses, samples=cs.samples, seed=cs.seed,
         filter=cs.filter, radius=cs.radius if uses_radius(cs.filter) else None,
         filter_params=filter_params(cs), pattern_params=pattern_params(cs), negative=cs.negative,
+    )
+
+
+def to_adaptive(cs):
+    """The validated ``AdaptiveSettings``, or None when Adaptive is off."""
+    if not cs.use_adaptive:
+        return None
+    budget = cs.adaptive_mode == "BUDGET"
+    return adaptivity.AdaptiveSettings(
+        target_error=None if budget else cs.target_error, time_budget=cs.time_budget if budget else None,
+        tile_size=cs.tile_size, min_subpasses=cs.min_subpasses, patience=cs.patience,
+        patience_near=cs.patience_near, merge=cs.merge.lower(),
     )
 
 

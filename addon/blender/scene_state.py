@@ -20,6 +20,28 @@ CYCLES_ATTRS = (
     "sample_subset_length", "use_adaptive_sampling", "use_denoising", "time_limit", "seed",
 )
 CAMERA_ATTRS = ("shift_x", "shift_y")
+# Kept off the list on purpose: the shadow catcher pass changes how Cycles computes Combined
+# (approximate catcher without it), the Grease Pencil one moves strokes out of Combined when
+# on (and into it when off), and light groups / AOVs cannot be switched off, only deleted.
+KEEP_PASSES = {"use_pass_combined", "use_pass_shadow_catcher", "use_pass_grease_pencil"}
+# Cycles-only extra outputs of a view layer that cost render time and never reach the EXR.
+LAYER_CYCLES_EXTRA = ("pass_debug_sample_count", "pass_render_time", "denoising_store_passes")
+
+
+def view_layer_pass_attrs(layer) -> Tuple[str, ...]:
+    """Every data pass of ``layer`` other than Combined (Blender version dependent, so from RNA)."""
+    return tuple(p.identifier for p in layer.bl_rna.properties
+                 if p.identifier.startswith("use_pass_") and p.identifier not in KEEP_PASSES
+                 and not p.is_readonly)
+
+
+def view_layer_cycles_pass_attrs(layer) -> Tuple[str, ...]:
+    cyc = getattr(layer, "cycles", None)
+    if cyc is None:
+        return ()
+    return tuple(p.identifier for p in cyc.bl_rna.properties
+                 if (p.identifier.startswith("use_pass_") or p.identifier in LAYER_CYCLES_EXTRA)
+                 and p.identifier not in KEEP_PASSES and not p.is_readonly)
 
 
 def _owners(scene) -> List[Tuple[str, Any, Tuple[str, ...]]]:
@@ -29,7 +51,9 @@ def _owners(scene) -> List[Tuple[str, Any, Tuple[str, ...]]]:
         ("cycles", scene.cycles, CYCLES_ATTRS),
     ]
     for layer in scene.view_layers:
-        owners.append((f"view_layers[{layer.name!r}].cycles", layer.cycles, ("use_denoising",)))
+        owners.append((f"view_layers[{layer.name!r}].cycles", layer.cycles,
+                       ("use_denoising",) + view_layer_cycles_pass_attrs(layer)))
+        owners.append((f"view_layers[{layer.name!r}]", layer, view_layer_pass_attrs(layer)))
     if scene.camera is not None:
         owners.append(("camera", scene.camera.data, CAMERA_ATTRS))
     return owners

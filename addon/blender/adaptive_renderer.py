@@ -1,0 +1,372 @@
+"""Adaptive subpasses in Cycles: after K0 full subpasses, render the rest only where tiles need them.
+
+The decisions are ``core.adaptivity``'s (tile error estimates, retirement, rectangle planning);
+this module renders the rectangles it asks for with a render border and crop, through the same
+task protocol as ``SubpassRender``, so ``render_blocking`` and the modal operator drive both.
+
+Cache.  A subpass over the whole frame goes into the same cache entry as a uniform render's, so
+uniform and adaptive renders of a scene share them.  A partial subpass is keyed by its rectangle
+(the render's cache fields plus ``region``); a request for a rectangle is also served by cropping
+a cached full subpass of the same index, since a border render with crop is bit-identical to that
+region of a full render.  The schedule - each round's rectangles and each tile's final count - is
+saved beside the cache, keyed by everything except the filter.  A later render with the same
+scene, sampling and adaptive settings replays it: the same samples in the same order, so changing
+the filter re-filters an adaptive render without rendering, too.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from ..core import patterns
+from ..core.adaptivity import (AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings, ReplaySampler,
+                               filter_reach, overhead_pixels, pixel_kernel, rect_area)
+from ..core.subpass_cache import SubpassCache
+from .subpass_renderer import Progress, RenderError, SubpassRender, Task
+
+SCHEDULE_DIR = "adaptive_schedules"
+SCHEDULE_VERSION = 1
+# Samples are rendered this far around the active tiles: at least the filter's reach, and 3 so
+# that re-filtering a schedule with any filter up to Lanczos-3 still gives every pixel its whole
+# support (a wider margin costs more pixels on every partial render).
+MIN_ADAPTIVE_MARGIN = 3
+
+
+def check_adaptive_pattern(pattern: str) -> None:
+    """Adaptive rendering stops tiles at different prefixes, so every prefix must be a good pattern."""
+    cls = patterns.PATTERNS[pattern]
+    if not cls.progressive:
+        good = sorted(n for n, c in patterns.PATTERNS.items() if c.progressive)
+        raise RenderError(f"pattern {pattern!r} is not progressive (its first n offsets are not a good "
+                          f"pattern of n), so adaptive sampling cannot stop tiles early; choose one of {good}")
+
+
+class AdaptiveRender(SubpassRender):
+    """``SubpassRender`` whose rounds after the first K0 cover only the tiles that still need samples.
+
+    ``sampler`` holds the decisions (``counts``, ``history``); ``finish()`` adds the per-pixel
+    subpass counts (``RenderOutput.subpass_counts``) and an ``adaptive`` metadata block.
+    """
+
+    def __init__(self, scene, settings, adaptive: AdaptiveSettings, **kwargs):
+        super().__init__(scene, settings, **kwargs)
+        if not isinstance(adaptive, AdaptiveSettings):
+            raise RenderError(f"adaptive={adaptive!r} must be AdaptiveSettings")
+        if kwargs.get("offsets") is None:
+            check_adaptive_pattern(settings.pattern)
+        self.adaptive = adaptive
+        x0, y0, x1, y1 = self.rect
+        bx0, by0, bx1, by1 = self.border
+        self.region = (bx0 - x0, by0 - y0, bx1 - x0, by1 - y0)  # the output, in accumulator pixels
+        self.reach = filter_reach(self.filter.radius)
+        self.adaptive_margin = max(MIN_ADAPTIVE_MARGIN, self.reach)
+        self.sampler: AdaptiveSampler = self._new_sampler()
+        self.adaptive_acc = AdaptiveAccumulation(self.accumulator, self.sampler, self.offsets)
+        self.replayed = False
+        self.renders = 0  # tasks rendered or loaded
+        self.pixel_subpasses = 0
+        self._queue: List[Task] = []
+        self._rounds: List[List[tuple]] = []
+        self._region_entries: Dict[tuple, object] = {}
+        self._round_started = None
+        self._full_rounds: List[float] = []
+        self._partial_rounds: List[tuple] = []  # (modelled share of a full round, seconds)
+
+    def _new_sampler(self, schedule=None) -> AdaptiveSampler:
+        x0, y0, x1, y1 = self.rect
+        args = (y1 - y0, x1 - x0, self.settings.subpasses, self.adaptive, self.adaptive_margin, self.region)
+        kernel = pixel_kernel(self.filter, self.reach)
+        if schedule is None:
+            return AdaptiveSampler(*args, support=self.reach, kernel=kernel)
+        return ReplaySampler(*args, schedule["rounds"], np.array(schedule["counts"]), support=self.reach,
+                             kernel=kernel)
+
+    # -- cache and schedule ---------------------------------------------------------------
+    def _schedule_path(self) -> Optional[Path]:
+        if self.cache_dir is None:
+            return None
+        fields = {**self._cache_fields(), "subpasses": self.settings.subpasses,
+                  "adaptive_settings": self.adaptive.to_metadata(), "version": SCHEDULE_VERSION}
+        key = hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:32]
+        return Path(self.cache_dir).expanduser() / SCHEDULE_DIR / f"{key}.json"
+
+    def _load_schedule(self) -> Optional[dict]:
+        path = self._schedule_path()
+        if path is None or not path.is_file():
+            return None
+        try:
+            schedule = json.loads(path.read_text())
+            sampler = self._new_sampler(schedule)
+        except (OSError, ValueError, KeyError, TypeError):
+            return None  # a damaged or foreign schedule: decide afresh
+        if schedule.get("margin", -1) < self.reach:
+            return None
+        return {"schedule": schedule, "sampler": sampler}
+
+    def _save_schedule(self) -> None:
+        path = self._schedule_path()
+        if path is None or self.replayed:
+            return
+        path.parent.mkdir(parents=True, exist_ok=True)
+        data = {"rounds": [[list(r) for r in plan] for plan in self._rounds],
+                "counts": self.sampler.counts.tolist(), "margin": self.adaptive_margin,
+                "tile_size": self.adaptive.tile_size, "region": list(self.region)}
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f)
+        os.replace(tmp, path)
+
+    def _open_cache(self) -> None:
+        if self.cache_dir is not None:
+            self.cache_entry = SubpassCache(self.cache_dir).entry(self._cache_fields())
+            found = self._load_schedule()
+            if found is not None:
+                self.sampler = found["sampler"]
+                self.adaptive_acc = AdaptiveAccumulation(self.accumulator, self.sampler, self.offsets)
+                self.replayed = True
+        if self.refilter_only:
+            self._check_refilter()
+
+    def _check_refilter(self) -> None:
+        if not self.replayed:
+            where = ("no cache folder was given" if self.cache_entry is None else
+                     "no adaptive render with these scene, sampling and adaptive settings is cached")
+            raise RenderError(f"cannot re-filter without rendering: {where}")
+        x0, y0 = self.rect[:2]
+        missing = [(k, r) for k, plan in enumerate(self.sampler.rounds) for r in plan
+                   if not self._task_in_cache(Task(k, (r[0] + x0, r[1] + y0, r[2] + x0, r[3] + y0)))]
+        if missing:
+            raise RenderError(f"cannot re-filter without rendering: {len(missing)} partial subpasses of "
+                              f"the cached adaptive render are gone from {str(self.cache_entry.path)!r}")
+
+    def _region_entry(self, rect):
+        rect = tuple(rect)
+        if rect not in self._region_entries:
+            fields = {**self._cache_fields(), "region": list(rect)}
+            self._region_entries[rect] = SubpassCache(self.cache_dir).entry(fields)
+        return self._region_entries[rect]
+
+    def _is_full(self, task: Task) -> bool:
+        return tuple(task.rect) == tuple(self.rect)
+
+    def _task_in_cache(self, task: Task) -> bool:
+        if self.cache_entry is None:
+            return False
+        k = task.subpass
+        if self.is_cached(k):
+            return True
+        return not self._is_full(task) and self._region_entry(task.rect).has(k, self.offsets[k])
+
+    def _load_from_cache(self, task: Task) -> None:
+        t = time.perf_counter()
+        k = task.subpass
+        if self.is_cached(k):
+            image = self.cache_entry.load(k, self.offsets[k])
+            x0, y0 = self.rect[:2]
+            a, b, c, d = task.rect
+            image = image[b - y0:d - y0, a - x0:c - x0]
+        else:
+            image = self._region_entry(task.rect).load(k, self.offsets[k])
+        self.timings["cache"] += time.perf_counter() - t
+        self.cached += 1
+        self._deliver(task, image[:, :, :4])
+        self._report(from_cache=True)
+
+    def _store(self, task: Task, path: Path) -> None:
+        if self.cache_entry is None:
+            return
+        t = time.perf_counter()
+        entry = self.cache_entry if self._is_full(task) else self._region_entry(task.rect)
+        entry.store_file(task.subpass, self.offsets[task.subpass], path)
+        self.timings["cache"] += time.perf_counter() - t
+
+    # -- tasks ----------------------------------------------------------------------------
+    def pending(self) -> List[int]:
+        if self.sampler.done and not self._queue:
+            return []
+        return list(range(self.sampler.round, self.settings.subpasses))
+
+    def next_task(self) -> Optional[Task]:
+        if self._probe_todo:
+            return super().next_task()
+        if not self._queue:
+            if self.sampler.done:
+                return None
+            k = self.sampler.round
+            x0, y0 = self.rect[:2]
+            plan = self.sampler.plan()
+            self._rounds.append(plan)
+            self._queue = [Task(k, (a + x0, b + y0, c + x0, d + y0)) for a, b, c, d in plan]
+            self._round_started = time.perf_counter()
+        return self._queue[0]
+
+    def _deliver(self, task: Task, image: np.ndarray) -> None:
+        if not self._queue or task != self._queue[0]:
+            raise RenderError(f"{task} delivered out of order (expected "
+                              f"{self._queue[0] if self._queue else 'nothing'})")
+        if self.on_subpass is not None:
+            self.on_subpass(task.subpass, image)
+        x0, y0 = self.rect[:2]
+        a, b, c, d = task.rect
+        t = time.perf_counter()
+        self.adaptive_acc.add(task.subpass, (a - x0, b - y0, c - x0, d - y0), image)
+        self.timings["reconstruct"] += time.perf_counter() - t
+        self._queue.pop(0)
+        self.renders += 1
+        self.pixel_subpasses += rect_area(task.rect)
+        if not self._queue:
+            t = time.perf_counter()
+            full_round = self.sampler.plan_fraction >= 1.0
+            fraction = self.sampler.plan_fraction
+            self.adaptive_acc.end_round(elapsed=time.perf_counter() - self._t0)
+            self.timings["reconstruct"] += time.perf_counter() - t
+            self.done.append(task.subpass)
+            if not self.replayed and not full_round:
+                self._partial_rounds.append((fraction, time.perf_counter() - self._round_started))
+                self._measure_partial_worth()
+            if full_round and not self.replayed:
+                self._full_rounds.append(t - self._round_started)
+                if self.adaptive.overhead_pixels is None:
+                    # The cost per pixel of the scene sets how many pixels one render's overhead
+                    # is worth; from the median full round, which is mostly Cycles time.
+                    self.sampler.overhead_pixels = overhead_pixels(
+                        float(np.median(self._full_rounds)) / rect_area(self.rect))
+
+    def _measure_partial_worth(self) -> None:
+        """What a partial round really costs beyond its modelled share of a full one (pieces,
+        freezes, bookkeeping, many small renders), as a share of a full round; a partial round
+        is only planned while its modelled share plus that stays below 1.  Timing decides which
+        renders run, never the image: a full render adds the same samples over the active tiles."""
+        if self.adaptive.merge != "auto" or not self._full_rounds or not self._partial_rounds:
+            return
+        full = float(np.median(self._full_rounds))
+        extra = float(np.median([(sec - f * full) / full for f, sec in self._partial_rounds[-4:]]))
+        self.sampler.partial_worth = min(0.95, max(0.2, 1.0 - extra))
+
+    def _report(self, from_cache: bool) -> None:
+        if self.progress is None or self._queue:
+            return  # one line per finished round, not per rectangle
+        elapsed = time.perf_counter() - self._t0
+        s, k = self.adaptive, self.sampler.round
+        if self.sampler.done:
+            eta = 0.0
+        elif s.mode == "budget":
+            eta = max(0.0, s.time_budget - elapsed)
+        else:
+            last = self.sampler.history[-1].seconds if self.sampler.history else 0.0
+            eta = last * (self.settings.subpasses - k)  # an upper bound: tiles keep retiring
+        self.progress(Progress(k, self.settings.subpasses, elapsed, eta, self.frame, from_cache))
+
+    # -- result ---------------------------------------------------------------------------
+    def _final_image(self) -> np.ndarray:
+        if not self.sampler.done or self._queue:
+            raise RenderError(f"adaptive render stopped in round {self.sampler.round}")
+        self._save_schedule()
+        return self.adaptive_acc.result()
+
+    def _subpass_counts(self) -> np.ndarray:
+        return self.adaptive_acc.subpass_counts()
+
+    def _extra_metadata(self) -> dict:
+        g = self.sampler.grid
+        counts = self.sampler.counts
+        px = g.pixels
+        full = float(px.sum()) * self.settings.subpasses
+        hist = self.sampler.history
+        return {"adaptive": {
+            **self.adaptive.to_metadata(),
+            "replayed": self.replayed,
+            "tiles": list(g.shape),
+            "rounds": len(hist),
+            "renders": self.renders,
+            "mean_subpasses": round(float((counts * px).sum() / px.sum()), 4),
+            "min_subpasses_got": int(counts.min()),
+            "max_subpasses_got": int(counts.max()),
+            # Pixel-subpasses of the output the adaptive render computed, against a uniform one.
+            "work_fraction": round(float((counts * px).sum()) / full, 4),
+            "rendered_pixel_fraction": round(self.pixel_subpasses / (self.rect_pixels() * self.settings.subpasses), 4),
+            "active_tiles_per_round": [h.active_tiles for h in hist],
+            "overhead_pixels_used": self.sampler.overhead_pixels,
+            "partial_worth_used": round(self.sampler.partial_worth, 3),
+            "final_threshold": None if not hist or hist[-1].threshold is None else float(hist[-1].threshold),
+        }}
+
+    def rect_pixels(self) -> int:
+        return rect_area(self.rect)
+
+
+def missing_renders(scene, settings, adaptive: AdaptiveSettings, cache_dir) -> Optional[int]:
+    """How many renders a re-filter of this adaptive render lacks: None when none is cached at all."""
+    job = AdaptiveRender(scene, settings, adaptive, cache_dir=cache_dir)
+    job.cache_entry = SubpassCache(cache_dir).entry(job._cache_fields())
+    found = job._load_schedule()
+    if found is None:
+        return None
+    x0, y0 = job.rect[:2]
+    return sum(1 for k, plan in enumerate(found["sampler"].rounds) for r in plan
+               if not job._task_in_cache(Task(k, (r[0] + x0, r[1] + y0, r[2] + x0, r[3] + y0))))
+
+
+# -- the debug image: subpasses per pixel ------------------------------------------------------------
+# Dark blue (few subpasses) through teal and green to yellow (all K), in display sRGB: ordered by
+# lightness, so it reads without a legend and survives conversion to grey.
+_RAMP = np.array([[0.05, 0.03, 0.33], [0.13, 0.40, 0.56], [0.12, 0.65, 0.52], [0.55, 0.80, 0.25],
+                  [0.99, 0.90, 0.14]])
+
+
+def count_display_colours(counts: np.ndarray, k_max: int) -> np.ndarray:
+    """(H, W, 3) display sRGB in [0, 1]: counts 1..k_max along the ramp, 0 (outside) black."""
+    counts = np.asarray(counts, dtype=np.float64)
+    t = np.clip((counts - 1.0) / max(1, k_max - 1), 0.0, 1.0) * (len(_RAMP) - 1)
+    i = np.minimum(t.astype(int), len(_RAMP) - 2)
+    f = (t - i)[..., None]
+    rgb = _RAMP[i] * (1 - f) + _RAMP[i + 1] * f
+    rgb[counts <= 0] = 0.0
+    return rgb
+
+
+def count_colours(counts: np.ndarray, k_max: int) -> np.ndarray:
+    """The same colours as linear RGBA float32, for a Blender float image."""
+    srgb = count_display_colours(counts, k_max)
+    lin = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
+    out = np.ones(srgb.shape[:2] + (4,), np.float32)
+    out[..., :3] = lin
+    return out
+
+
+def _png_bytes(rgb8: np.ndarray) -> bytes:
+    import struct
+    import zlib
+
+    h, w, _ = rgb8.shape
+    raw = b"".join(b"\x00" + rgb8[y].tobytes() for y in range(h))
+
+    def chunk(tag, data):
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+
+
+def write_count_map(path, counts: np.ndarray, k_max: int, metadata: Optional[dict] = None) -> Path:
+    """The per-pixel subpass counts: ``.png`` as colours (see ``count_display_colours``), anything
+    else as an EXR whose single channel ``Y`` holds the counts themselves."""
+    from ..core import exr_io
+
+    path = Path(path)
+    if path.suffix.lower() == ".png":
+        rgb8 = np.round(count_display_colours(counts, k_max) * 255).astype(np.uint8)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else ".")
+        with os.fdopen(fd, "wb") as f:
+            f.write(_png_bytes(rgb8))
+        os.replace(tmp, path)
+        return path
+    return exr_io.write_exr(path, np.asarray(counts, np.float32)[..., None], ("Y",),
+                            {"subpasses": k_max, **(metadata or {})})

@@ -1,0 +1,866 @@
+"""Spatial adaptivity: which tiles still need subpasses, and which rectangles to render for them.
+
+Pure NumPy (no ``bpy``): the Blender layer renders the rectangles this module asks for and hands
+the pixels back.  Round k renders subpass k of the progressive pattern over the tiles still
+active.  Tiles only ever leave the active set, so every pixel sees a prefix 0..n-1 of the
+pattern: its reconstruction is exactly the uniform one with n subpasses.
+
+Why a prefix is exact: output pixel p with a filter of radius r reads the samples of pixels q
+with |q - p| < r + 0.5 in each axis.  Each round renders the active tiles dilated by a margin
+m >= that reach, so a pixel of an active tile gets every sample it reads; when its tile retires,
+its value is frozen (``AdaptiveAccumulation``).  Renders may overlap (merged rectangles), but
+only the part of each that no earlier render of the round covered, and that an active tile
+reads, is added (``split_pieces``): every sample enters the accumulator once, and pixels
+rendered beyond the dilated tiles (a bounding box over retired tiles) are not added at all.
+
+The error estimate.  Each pixel keeps two running means: of its even- and of its odd-numbered
+subpass values, two independent estimates from well-spread halves of the progressive pattern.
+Their difference, filtered the way the reconstruction filter spreads a pixel's error into its
+neighbours, squared, times 1/4 (the variance of the mean of both halves, for iid halves),
+averaged over a tile, is the tile's estimated squared error.  This measures directly whether the
+result still depends on which samples were taken - spatial (edges, texture, aliasing) and
+path-tracing noise together.  The two are deliberately not separated: every subpass adds N
+Cycles samples as well as a position, so a tile that is flat but noisy still gains from more
+subpasses, and stopping it for being "only noise" would lose exactly the RMSE the user asked for.
+A per-pixel spread of the values (an iid model) was tried first and rejected: for a stratified
+pattern it stays put while the real error keeps falling, so tiles never stopped at useful
+targets.  Exact zeros are kept exact (shifted adds, running means), so a target of 0 stops only
+tiles that are flat within the filter's reach: the image then equals the uniform one.
+
+Every pixel of a frame shares the subpass offsets, so a tile's error is coherent and its
+estimate is one draw rather than an average over its pixels; a tile therefore stops only after
+``patience`` rounds in a row below the target, and never before ``min_subpasses``.
+
+Time budget.  With a budget instead of a target, the threshold is re-chosen every round: assume
+each tile's error falls as 1/sqrt(n), estimate the cost of one more round per active pixel from
+the round just rendered, and pick the smallest threshold whose predicted remaining cost fits
+what is left of the budget.  Tiles already below it retire now.
+"""
+from __future__ import annotations
+
+import math
+import numbers
+import time
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .reconstruct import Accumulator
+
+Rect = Tuple[int, int, int, int]  # (x0, y0, x1, y1), half-open pixels, rows top-down
+
+MERGE_STRATEGIES = {
+    "auto": "Merge render rectangles where the cost model says one bigger render is cheaper",
+    "regions": "One render per disjoint rectangle of the pixels that need samples (no wasted pixels)",
+    "bbox": "One render of the bounding box of everything that needs samples",
+}
+DEFAULT_TARGET_ERROR = 0.005
+DEFAULT_TILE_SIZE = 16
+# Two halves need two values.  Measured on flat_and_detail (640x480, K = 16): K0 = 2 rendered 0.25
+# of the uniform work against 0.36 for K0 = 4, at the same RMSE.
+DEFAULT_MIN_SUBPASSES = 2
+# Every pixel of a frame shares the subpass offsets, so a tile's error is coherent and its
+# estimate one draw, not an average: a lucky run of rounds (both halves missing the same thin
+# wire, the same alias, the same rare bright path) must not stop a tile.  And a tile that looks
+# flat may hold a feature no offset has hit yet: text.blend's tiny type at 640x480, K = 16, target
+# 0, measured RMSE against the uniform render's (flat_and_detail: share of the uniform work):
+#   patience 2, near 6: +6.9 % (0.33)    3, 8: +4.9 % (0.39)    4, 8: +2.1 % (0.44)
+#   4, 12: +0.4 % (0.47)                 6, 12: +0.3 % (0.56)
+# The default is the first one within 1 %; 2 and 6 is the fast choice for scenes known to have
+# no sub-pixel detail in flat-looking areas.
+DEFAULT_PATIENCE = 4
+DEFAULT_PATIENCE_NEAR = 12
+# Fixed cost of one render through the pipeline (border set-up, Cycles start, EXR write and read,
+# Python): measured 2 ms for an 8x8 border on a 2-core CPU, against 0.8 us (emission, N = 1) to
+# 65 us (interior, N = 4) per pixel.  The renderer turns it into pixel-equivalents from the first
+# full subpasses (see ``overhead_pixels``).
+RENDER_OVERHEAD_SECONDS = 0.002
+DEFAULT_OVERHEAD_PIXELS = 1024.0  # before anything was measured: between the two cases above
+MAX_TILE_SIZE = 1024
+# A partial round is rendered only if the model says it costs at most this share of a full one:
+# its pieces, freezes and bookkeeping cost time the pixel model does not see.  This is the start;
+# the renderer replaces it with what it measures (``AdaptiveSampler.partial_worth``): on text.blend
+# at 640x480 (56 ms per emission subpass) a partial round's extra cost was half a full round.
+PARTIAL_WORTH = 0.85
+# Greedy merging costs O(n^2) per merge; beyond this many tile rectangles the planner keeps them
+# as they are (and still compares with the exact cover and the bounding box).
+MAX_MERGE_RECTS = 400
+RGB = 3
+
+
+def _number(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise ValueError(f"{name}={value!r} must be a finite number")
+    return float(value)
+
+
+def _integer(name: str, value, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= value <= hi:
+        raise ValueError(f"{name}={value!r} must be an integer between {lo} and {hi}")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class AdaptiveSettings:
+    """When a tile stops getting subpasses: an error target or a time budget, not both."""
+
+    target_error: Optional[float] = None  # estimated RMS error per tile, linear colour units
+    time_budget: Optional[float] = None  # seconds for the whole frame
+    tile_size: int = DEFAULT_TILE_SIZE
+    min_subpasses: int = DEFAULT_MIN_SUBPASSES  # K0: every tile gets at least these
+    patience: int = DEFAULT_PATIENCE  # rounds running a tile must be below the target to stop
+    patience_near: int = DEFAULT_PATIENCE_NEAR  # the same, for a tile next to one still sampling
+    merge: str = "auto"
+    overhead_pixels: Optional[float] = None  # None: measured by the renderer (see ``overhead_pixels``)
+
+    def __post_init__(self):
+        if self.target_error is not None and self.time_budget is not None:
+            raise ValueError(
+                f"target_error={self.target_error!r} and time_budget={self.time_budget!r}: "
+                "give an error target or a time budget, not both"
+            )
+        if self.target_error is None and self.time_budget is None:
+            object.__setattr__(self, "target_error", DEFAULT_TARGET_ERROR)
+        if self.target_error is not None:
+            e = _number("target_error", self.target_error)
+            if e < 0:
+                raise ValueError(f"target_error={self.target_error!r} must be >= 0")
+            object.__setattr__(self, "target_error", e)
+        if self.time_budget is not None:
+            t = _number("time_budget", self.time_budget)
+            if t <= 0:
+                raise ValueError(f"time_budget={self.time_budget!r} must be > 0 seconds")
+            object.__setattr__(self, "time_budget", t)
+        object.__setattr__(self, "tile_size", _integer("tile_size", self.tile_size, 1, MAX_TILE_SIZE))
+        object.__setattr__(self, "min_subpasses",
+                           _integer("min_subpasses", self.min_subpasses, 2, 1 << 16))
+        object.__setattr__(self, "patience", _integer("patience", self.patience, 1, 1 << 16))
+        object.__setattr__(self, "patience_near", _integer("patience_near", self.patience_near, 1, 1 << 16))
+        if self.merge not in MERGE_STRATEGIES:
+            raise ValueError(f"merge={self.merge!r} is not a merge strategy; choose one of "
+                             f"{sorted(MERGE_STRATEGIES)}")
+        if self.overhead_pixels is not None:
+            o = _number("overhead_pixels", self.overhead_pixels)
+            if o < 0:
+                raise ValueError(f"overhead_pixels={self.overhead_pixels!r} must be >= 0")
+            object.__setattr__(self, "overhead_pixels", o)
+
+    @property
+    def mode(self) -> str:
+        return "budget" if self.time_budget is not None else "target"
+
+    def to_metadata(self) -> Dict[str, object]:
+        return {"mode": self.mode, "target_error": self.target_error, "time_budget": self.time_budget,
+                "tile_size": self.tile_size, "min_subpasses": self.min_subpasses, "patience": self.patience,
+                "patience_near": self.patience_near,
+                "merge": self.merge,
+                "overhead_pixels": self.overhead_pixels}
+
+
+def overhead_pixels(seconds_per_pixel: float, overhead_seconds: float = RENDER_OVERHEAD_SECONDS) -> float:
+    """A render's fixed cost in pixel-equivalents, rounded to a power of two so that timing
+    jitter between two runs of the same scene does not change the plan (and the cache keys)."""
+    if not (seconds_per_pixel > 0 and math.isfinite(seconds_per_pixel)):
+        return DEFAULT_OVERHEAD_PIXELS
+    px = overhead_seconds / seconds_per_pixel
+    return float(2.0 ** round(math.log2(min(max(px, 1.0), 1 << 24))))
+
+
+# -- rectangles ---------------------------------------------------------------------------------
+def rect_area(r: Rect) -> int:
+    return max(0, r[2] - r[0]) * max(0, r[3] - r[1])
+
+
+def _runs(row: np.ndarray) -> List[Tuple[int, int]]:
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], row.view(np.int8), [0]))))
+    return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
+
+
+def mask_to_rects(mask: np.ndarray) -> List[Rect]:
+    """Disjoint rectangles whose union is exactly ``mask`` (rows top-down), in a stable order.
+
+    Rows are grouped into bands of identical rows; a run of one band that continues with the same
+    x-extent in the next band extends the same rectangle, so a union of dilated tiles becomes a
+    handful of rectangles rather than one per row.
+    """
+    mask = np.ascontiguousarray(mask, dtype=bool)
+    if mask.ndim != 2:
+        raise ValueError(f"mask must be 2-D, got shape {mask.shape}")
+    h = mask.shape[0]
+    if h == 0 or not mask.any():
+        return []
+    change = np.flatnonzero(np.any(mask[1:] != mask[:-1], axis=1)) + 1
+    starts = [0] + change.tolist()
+    ends = starts[1:] + [h]
+    out: List[Rect] = []
+    open_rects: Dict[Tuple[int, int], int] = {}
+    for y0, y1 in zip(starts, ends):
+        now: Dict[Tuple[int, int], int] = {}
+        for run in _runs(mask[y0]):
+            now[run] = open_rects.pop(run, y0)
+        out += [(x0, top, x1, y0) for (x0, x1), top in open_rects.items()]
+        open_rects = now
+    out += [(x0, top, x1, h) for (x0, x1), top in open_rects.items()]
+    return sorted(out, key=lambda r: (r[1], r[0]))
+
+
+def _bbox(rects: Sequence[Rect]) -> Rect:
+    return (min(r[0] for r in rects), min(r[1] for r in rects),
+            max(r[2] for r in rects), max(r[3] for r in rects))
+
+
+def _contains(outer: Rect, inner: Rect) -> bool:
+    return outer[0] <= inner[0] and outer[1] <= inner[1] and inner[2] <= outer[2] and inner[3] <= outer[3]
+
+
+def plan_cost(rects: Sequence[Rect], overhead_pixels: float) -> float:
+    """Modelled cost of rendering ``rects``, in pixel-equivalents: overhead + area per render
+    (pixels where renders overlap are rendered, and paid for, twice)."""
+    return float(sum(overhead_pixels + rect_area(r) for r in rects))
+
+
+def merge_rects(rects: Sequence[Rect], overhead_pixels: float) -> List[Rect]:
+    """Greedily replace two renders by their bounding box while that is cheaper; a box also
+    swallows any render it contains.  The union never shrinks, so the cover stays a cover."""
+    rects = [tuple(int(v) for v in r) for r in rects]
+    while len(rects) > 1:
+        a = np.array(rects, dtype=np.int64)
+        cost = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + overhead_pixels
+        bw = np.maximum.outer(a[:, 2], a[:, 2]) - np.minimum.outer(a[:, 0], a[:, 0])
+        bh = np.maximum.outer(a[:, 3], a[:, 3]) - np.minimum.outer(a[:, 1], a[:, 1])
+        saving = cost[:, None] + cost[None, :] - (bw * bh + overhead_pixels)
+        np.fill_diagonal(saving, -np.inf)
+        i, j = np.unravel_index(int(np.argmax(saving)), saving.shape)
+        if saving[i, j] <= 0:
+            break
+        box = _bbox([rects[i], rects[j]])
+        rects = sorted([r for r in rects if not _contains(box, r)] + [box], key=lambda r: (r[1], r[0]))
+    return rects
+
+
+def plan_rects(needed: np.ndarray, cover: Sequence[Rect], strategy: str,
+               overhead_pixels: float, full: Optional[Rect] = None, worth: float = None) -> List[Rect]:
+    """Render rectangles whose union contains every ``needed`` pixel, by ``strategy``.
+
+    ``regions`` is the exact disjoint cover of ``needed`` (nothing rendered twice or in vain,
+    but a staircase of tiles becomes many renders); ``bbox`` one box; ``auto`` merges ``cover``
+    (the dilated rectangles of active tiles, which may overlap) by the cost model and keeps the
+    cheapest of the three - or ``full`` (the whole frame), unless that plan costs at most
+    ``worth`` (default PARTIAL_WORTH) of it.
+    """
+    if strategy not in MERGE_STRATEGIES:
+        raise ValueError(f"merge={strategy!r} is not a merge strategy; choose one of {sorted(MERGE_STRATEGIES)}")
+    exact = mask_to_rects(needed)
+    if not exact:
+        return []
+    if strategy == "regions":
+        return exact
+    box = [_bbox(exact)]
+    if strategy == "bbox":
+        return box
+    merged = merge_rects(cover, overhead_pixels) if len(cover) <= MAX_MERGE_RECTS else list(cover)
+    best = min((merged, exact, box), key=lambda p: (plan_cost(p, overhead_pixels), len(p)))
+    worth = PARTIAL_WORTH if worth is None else worth
+    if full is not None and plan_cost(best, overhead_pixels) > worth * plan_cost([full], overhead_pixels):
+        return [full]  # a partial round also costs pieces, freezes and bookkeeping: not worth it
+    return best
+
+
+def split_pieces(plan: Sequence[Rect], shape: Tuple[int, int],
+                 needed: Optional[np.ndarray] = None) -> List[List[Rect]]:
+    """For each render of ``plan`` (in order) the disjoint rectangles of it that no earlier render
+    covered: adding only those puts every sample into the accumulator exactly once.  With
+    ``needed``, only needed pixels are added: a sample nobody active reads would only move
+    retired pixels, which then have to be stored first (a full-frame result each time)."""
+    covered = np.zeros(shape, dtype=bool) if needed is None else ~needed
+    out = []
+    for x0, y0, x1, y1 in plan:
+        fresh = ~covered[y0:y1, x0:x1]
+        out.append([(a + x0, b + y0, c + x0, d + y0) for a, b, c, d in mask_to_rects(fresh)])
+        covered[y0:y1, x0:x1] = True
+    return out
+
+
+# -- tiles and per-pixel statistics -----------------------------------------------------------------
+class TileGrid:
+    """Square tiles over ``region`` (x0, y0, x1, y1) of a height x width frame; edge tiles are cut."""
+
+    def __init__(self, height: int, width: int, tile_size: int, region: Optional[Rect] = None):
+        self.height, self.width = int(height), int(width)
+        self.size = int(tile_size)
+        rx0, ry0, rx1, ry1 = region if region is not None else (0, 0, self.width, self.height)
+        if not (0 <= rx0 < rx1 <= self.width and 0 <= ry0 < ry1 <= self.height):
+            raise ValueError(f"region={region!r} must lie inside the {self.width}x{self.height} frame")
+        self.region = (int(rx0), int(ry0), int(rx1), int(ry1))
+        self.xs = np.arange(rx0, rx1, self.size)  # left edge of each tile column
+        self.ys = np.arange(ry0, ry1, self.size)
+        self.shape = (len(self.ys), len(self.xs))
+        rw, rh = rx1 - rx0, ry1 - ry0
+        self.tile_w = np.minimum(self.size, rx1 - self.xs)
+        self.tile_h = np.minimum(self.size, ry1 - self.ys)
+        self.pixels = np.multiply.outer(self.tile_h, self.tile_w)
+        self._col = np.arange(rw) // self.size  # tile column of each region column
+        self._row = np.arange(rh) // self.size
+
+    def __repr__(self):
+        return f"TileGrid({self.width}x{self.height}, tile={self.size}, region={self.region}, tiles={self.shape})"
+
+    def expand(self, tiles: np.ndarray, window: Optional[Rect] = None) -> np.ndarray:
+        """A per-tile array as a per-pixel array over the region, or over ``window`` of it
+        (x0, y0, x1, y1 relative to the region's corner)."""
+        rx0, ry0, rx1, ry1 = self.region
+        x0, y0, x1, y1 = window if window is not None else (0, 0, rx1 - rx0, ry1 - ry0)
+        t = self.size
+        ty0, tx0 = y0 // t, x0 // t
+        sub = tiles[ty0:(y1 - 1) // t + 1, tx0:(x1 - 1) // t + 1]
+        big = np.repeat(np.repeat(sub, t, axis=0), t, axis=1)
+        return big[y0 - ty0 * t:y1 - ty0 * t, x0 - tx0 * t:x1 - tx0 * t]
+
+    def reduce_sum(self, pixels: np.ndarray) -> np.ndarray:
+        """Per-tile sums of a per-pixel (region-sized, optionally with trailing axes) array,
+        or of a tile-aligned window of it starting at a tile corner."""
+        s = np.add.reduceat(pixels, np.arange(0, pixels.shape[0], self.size), axis=0)
+        return np.add.reduceat(s, np.arange(0, pixels.shape[1], self.size), axis=1)
+
+    def tile_window(self, tiles: np.ndarray) -> Optional[Tuple[int, int, int, int]]:
+        """(ty0, tx0, ty1, tx1): the bounding box of the true tiles, or None."""
+        rows, cols = np.flatnonzero(tiles.any(axis=1)), np.flatnonzero(tiles.any(axis=0))
+        if rows.size == 0:
+            return None
+        return int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1
+
+    def pixel_window(self, ty0: int, tx0: int, ty1: int, tx1: int) -> Rect:
+        """Region-relative pixel bounds of a block of tiles."""
+        rx0, ry0, rx1, ry1 = self.region
+        t = self.size
+        return tx0 * t, ty0 * t, min(tx1 * t, rx1 - rx0), min(ty1 * t, ry1 - ry0)
+
+    def pixel_mask(self, tiles: np.ndarray, margin: int = 0) -> np.ndarray:
+        """Frame-sized mask of the given tiles, dilated by ``margin`` pixels and clipped."""
+        mask = np.zeros((self.height, self.width), dtype=bool)
+        box = self.tile_window(tiles)
+        if box is None:
+            return mask
+        rx0, ry0 = self.region[:2]
+        x0, y0, x1, y1 = self.pixel_window(*box)
+        # Only the tiles' bounding box (plus the margin) can change: dilate just that window.
+        fx0, fy0 = max(0, rx0 + x0 - margin), max(0, ry0 + y0 - margin)
+        fx1, fy1 = min(self.width, rx0 + x1 + margin), min(self.height, ry0 + y1 + margin)
+        mask[ry0 + y0:ry0 + y1, rx0 + x0:rx0 + x1] = self.expand(tiles, (x0, y0, x1, y1))
+        mask[fy0:fy1, fx0:fx1] = dilate(mask[fy0:fy1, fx0:fx1], margin)
+        return mask
+
+
+def dilate(a: np.ndarray, radius: int) -> np.ndarray:
+    """Square (Chebyshev) dilation of a mask, or running maximum of an array, by ``radius``
+    pixels, clipped at the frame edge."""
+    out = a.copy()
+    for axis in (0, 1):
+        src = out.copy()
+        n = src.shape[axis]
+        for d in range(1, min(radius, n - 1) + 1):
+            lo = [slice(None)] * a.ndim
+            hi = [slice(None)] * a.ndim
+            lo[axis], hi[axis] = slice(d, None), slice(None, n - d)
+            np.maximum(out[tuple(lo)], src[tuple(hi)], out=out[tuple(lo)])
+            np.maximum(out[tuple(hi)], src[tuple(lo)], out=out[tuple(hi)])
+    return out
+
+
+class PixelStats:
+    """Per pixel, the running means of its even- and odd-numbered subpass values (float64, RGB).
+
+    The two halves are independent estimates of the same pixel, each from a well-spread subset
+    of the progressive pattern; how far apart they are is how much the result still depends on
+    which samples were taken.  Every pixel updated in a round gets exactly one value in it, so
+    all of them share one count, the round number + 1.  Means, not sums: a constant pixel stays
+    exactly constant (x - mean is exactly 0), which a target of 0 relies on.
+    """
+
+    def __init__(self, height: int, width: int, channels: int = RGB):
+        # float32: a constant pixel stays exact all the same, and the estimate needs no more.
+        self.means = np.zeros((2, height, width, channels), np.float32)
+        self.channels = channels
+
+    def update(self, y0: int, x0: int, values: np.ndarray, where: np.ndarray, n: int) -> None:
+        h, w = where.shape
+        half = (n - 1) % 2
+        count = (n + 1) // 2 if half == 0 else n // 2  # values in this half, the new one included
+        mean = self.means[half, y0:y0 + h, x0:x0 + w]
+        step = np.subtract(values[..., :self.channels], mean, dtype=np.float32)
+        step *= np.float32(1.0 / count) if count > 1 else np.float32(1.0)
+        if where.all():
+            mean += step
+        else:
+            np.add(mean, step, out=mean, where=where[..., None])
+
+    def difference(self, window: Optional[Rect] = None) -> np.ndarray:
+        """Per pixel and channel, the even half's mean minus the odd half's."""
+        x0, y0, x1, y1 = window if window is not None else (0, 0, self.means.shape[2], self.means.shape[1])
+        return self.means[0, y0:y1, x0:x1] - self.means[1, y0:y1, x0:x1]
+
+
+def smooth(a: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Separable convolution of an (h, w, ...) array with a centred odd 1-D kernel; at the edges
+    the taps that fall outside are left out and the rest renormalised, as the reconstruction does
+    at the frame edge.  Computed in the input's float type (float32 for the estimates: half the
+    memory traffic, and the estimate needs no more).
+
+    Shifted adds, not FFTs or running sums: a window of exact zeros stays exactly 0.
+    """
+    r = len(kernel) // 2
+    src = np.asarray(a)
+    if src.dtype not in (np.float32, np.float64):
+        src = src.astype(np.float64)
+    for axis in (0, 1):
+        n = src.shape[axis]
+        out = src * src.dtype.type(kernel[r])
+        tmp = np.empty_like(src)
+        norm = np.full(n, kernel[r])
+        for d in range(1, min(r, n - 1) + 1):
+            lo = [slice(None)] * src.ndim
+            hi = [slice(None)] * src.ndim
+            lo[axis], hi[axis] = slice(d, None), slice(None, n - d)
+            lo, hi = tuple(lo), tuple(hi)
+            for dst, part, w in ((lo, hi, kernel[r - d]), (hi, lo, kernel[r + d])):
+                t = tmp[dst]
+                np.multiply(src[part], src.dtype.type(w), out=t)
+                np.add(out[dst], t, out=out[dst])
+            norm[d:] += kernel[r - d]
+            norm[:n - d] += kernel[r + d]
+        if not np.allclose(norm, 1.0, rtol=0, atol=0):
+            shape = [1] * src.ndim
+            shape[axis] = n
+            inv = (1.0 / np.where(norm != 0, norm, 1.0)).astype(src.dtype).reshape(shape)
+            np.multiply(out, inv, out=out)
+        src = out
+    return src
+
+
+def pixel_kernel(filter_, reach: int) -> np.ndarray:
+    """How much of a pixel's error reaches a neighbour d pixels away through the reconstruction
+    filter: |f(d + 0.5 - o)| averaged over the sample offset o in [0, 1), for d = -reach..reach,
+    summing to 1.  Averaged over offsets, not taken at o = 0.5, because a filter can be 0 at a
+    whole-pixel distance it still reads (Mitchell at 2), and a flat tile beside an edge must see
+    the edge's error there."""
+    d = np.arange(-reach, reach + 1, dtype=np.float64)
+    o = (np.arange(64) + 0.5) / 64
+    k = np.abs(np.asarray(filter_.evaluate((d[:, None] + 0.5 - o[None, :]).ravel()), dtype=np.float64))
+    k = k.reshape(len(d), len(o)).mean(axis=1)
+    total = k.sum()
+    return k / total if total > 0 else np.eye(1, len(d), reach).ravel()
+
+
+def filter_reach(radius: float) -> int:
+    """How many pixels away a filter of ``radius`` reads samples: |q - p| < radius + 0.5."""
+    return max(0, math.ceil(radius + 0.5) - 1)
+
+
+# -- the sampler: the per-round decisions ---------------------------------------------------------------
+@dataclass
+class RoundReport:
+    subpass: int
+    active_tiles: int  # tiles that got this subpass
+    retired_tiles: int  # tiles that stop after it
+    rects: int
+    rendered_pixels: int
+    needed_pixels: int  # pixels of the dilated active tiles (the rest of rendered_pixels is waste)
+    seconds: float
+    threshold: Optional[float]
+
+
+class AdaptiveSampler:
+    """Decides, round by round, which tiles get subpass k and the rectangles that render them.
+
+    ``plan()`` gives the disjoint rectangles (frame pixels) of the current round, ``observe``
+    takes each rendered rectangle, ``end_round`` makes the decisions and returns the tiles that
+    retire.  ``counts`` is the number of subpasses each tile has received.  ``margin`` is how far
+    around the active tiles samples are rendered (>= the filter's reach), ``support`` how far a
+    pixel's error estimate looks at its neighbours (the filter's reach, see ``filter_reach``).
+    """
+
+    def __init__(self, height: int, width: int, subpasses: int, settings: AdaptiveSettings,
+                 margin: int, region: Optional[Rect] = None, support: Optional[int] = None,
+                 kernel: Optional[np.ndarray] = None):
+        self.settings = settings
+        self.subpasses = _integer("subpasses", subpasses, 1, 1 << 20)
+        self.margin = _integer("margin", margin, 0, 1 << 12)
+        # A pixel's reconstruction reads its neighbours within the filter support: a flat tile
+        # next to an edge is not done while the edge's samples still move its border pixels, so
+        # a pixel's error is the mean over its support.
+        self.support = self.margin if support is None else _integer("support", support, 0, self.margin)
+        if kernel is None:  # a tent over the support, when the caller does not give its filter's
+            kernel = np.concatenate([np.arange(1, self.support + 2), np.arange(self.support, 0, -1)]).astype(float)
+        kernel = np.asarray(kernel, dtype=np.float64)
+        if kernel.ndim != 1 or len(kernel) != 2 * self.support + 1:
+            raise ValueError(f"kernel of length {kernel.shape} must have 2 * support + 1 = "
+                             f"{2 * self.support + 1} taps")
+        self.kernel = kernel / kernel.sum()
+        # The estimate (targets above 0) skips taps under 5 % of the centre: they move it by
+        # about 1 % and cost two full-frame passes each (a target of 0 uses the exact test).
+        keep = np.abs(self.kernel) >= 0.05 * abs(self.kernel[self.support])
+        lo = int(np.argmax(keep))
+        self._estimate_kernel = self.kernel[lo:len(self.kernel) - lo] / self.kernel[lo:len(self.kernel) - lo].sum()
+        self.grid = TileGrid(height, width, settings.tile_size, region)
+        self.counts = np.zeros(self.grid.shape, dtype=np.int64)
+        self.active = np.ones(self.grid.shape, dtype=bool)
+        rx0, ry0, rx1, ry1 = self.grid.region
+        self.stats = PixelStats(ry1 - ry0, rx1 - rx0)
+        self.round = 0
+        self.history: List[RoundReport] = []
+        self._plan: Optional[List[Rect]] = None
+        self._needed = None  # (round, mask): the dilated active tiles, computed once per round
+        self._pieces: Dict[Rect, List[Rect]] = {}
+        self._observed = 0
+        self._round_seconds = 0.0
+        self._elapsed = 0.0
+        self.last_errors = np.full(self.grid.shape, np.inf)
+        self.threshold: Optional[float] = settings.target_error
+        self.partial_worth = PARTIAL_WORTH  # see plan_rects; the renderer may measure it
+        self.plan_fraction = 1.0  # modelled cost of this round's plan over a full round's
+        self._streak = np.zeros(self.grid.shape, dtype=np.int64)
+        self._estimated = np.zeros(self.grid.shape, dtype=bool)  # estimated at least once
+        # Pixel-equivalents of one render's fixed cost; the renderer may measure it (set once).
+        self.overhead_pixels = (DEFAULT_OVERHEAD_PIXELS if settings.overhead_pixels is None
+                                else settings.overhead_pixels)
+
+    def __repr__(self):
+        return (f"AdaptiveSampler(round={self.round}/{self.subpasses}, active={int(self.active.sum())}"
+                f"/{self.active.size} tiles, {self.settings.mode})")
+
+    @property
+    def done(self) -> bool:
+        return self.round >= self.subpasses or not self.active.any()
+
+    def needed_mask(self) -> np.ndarray:
+        """Frame pixels whose samples the active tiles read in this round."""
+        if self._needed is None or self._needed[0] != self.round:
+            self._needed = (self.round, self.grid.pixel_mask(self.active, self.margin))
+        return self._needed[1]
+
+    def _all_active(self) -> bool:
+        """Every tile active and the tiles' dilation covers the whole frame: one full render."""
+        if not self.active.all():
+            return False
+        g, m = self.grid, self.margin
+        rx0, ry0, rx1, ry1 = g.region
+        return rx0 - m <= 0 and ry0 - m <= 0 and rx1 + m >= g.width and ry1 + m >= g.height
+
+    def cover(self) -> List[Rect]:
+        """The active tiles as few tile rectangles, each dilated by the margin (may overlap)."""
+        g, m = self.grid, self.margin
+        rx0, ry0 = g.region[:2]
+        out = []
+        for tx0, ty0, tx1, ty1 in mask_to_rects(self.active):
+            x0, y0, x1, y1 = g.pixel_window(ty0, tx0, ty1, tx1)
+            out.append((max(0, rx0 + x0 - m), max(0, ry0 + y0 - m),
+                        min(g.width, rx0 + x1 + m), min(g.height, ry0 + y1 + m)))
+        return out
+
+    def plan(self) -> List[Rect]:
+        """This round's render rectangles (frame pixels); their union holds every needed pixel."""
+        if self.done:
+            return []
+        if self._plan is None:
+            full = (0, 0, self.grid.width, self.grid.height)
+            if self._all_active():  # the first rounds, and scenes with detail everywhere
+                self._set_plan([full])
+            else:
+                self._set_plan(plan_rects(self.needed_mask(), self.cover(), self.settings.merge,
+                                          self.overhead_pixels, full if self.settings.merge == "auto" else None,
+                                          self.partial_worth))
+            self.plan_fraction = (plan_cost(self._plan, self.overhead_pixels)
+                                  / plan_cost([full], self.overhead_pixels))
+        return list(self._plan)
+
+    def _set_plan(self, plan: List[Rect]) -> None:
+        self._plan = [tuple(int(v) for v in r) for r in plan]
+        shape = (self.grid.height, self.grid.width)
+        if self._all_active():
+            self._pieces = {self._plan[0]: [self._plan[0]]}
+        else:
+            self._pieces = dict(zip(self._plan, split_pieces(self._plan, shape, self.needed_mask())))
+
+    def pieces(self, rect: Rect) -> List[Rect]:
+        """The parts of render ``rect`` to add: disjoint from every earlier render of the round."""
+        rect = tuple(int(v) for v in rect)
+        if self._plan is None or rect not in self._pieces:
+            raise ValueError(f"rect {rect!r} is not in this round's plan {self._plan!r}")
+        return list(self._pieces[rect])
+
+    def observe(self, rect: Rect, image: np.ndarray, seconds: float = 0.0) -> None:
+        """Take one rendered rectangle of the current round (image rows = rect rows)."""
+        x0, y0 = rect[:2]
+        rx0, ry0, rx1, ry1 = self.grid.region
+        for px0, py0, px1, py1 in self.pieces(rect):
+            ix0, iy0, ix1, iy1 = max(px0, rx0), max(py0, ry0), min(px1, rx1), min(py1, ry1)
+            if ix0 >= ix1 or iy0 >= iy1:
+                continue
+            window = (ix0 - rx0, iy0 - ry0, ix1 - rx0, iy1 - ry0)
+            act = np.ones((iy1 - iy0, ix1 - ix0), bool) if self.active.all() else self.grid.expand(self.active, window)
+            if act.any():
+                values = image[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
+                self.stats.update(iy0 - ry0, ix0 - rx0, values, act, self.round + 1)
+        self._observed += 1
+        self._round_seconds += float(seconds)
+
+    def _candidates(self) -> np.ndarray:
+        """Active tiles whose estimate can change a decision this round.
+
+        With an error target, a tile last estimated above 4x the target cannot get below it by
+        the next round (an estimate falls about as 1/sqrt(n), at best as 1/n), so it is only
+        re-estimated every 4th round; a budget compares all tiles, so it estimates them all.
+        """
+        s = self.settings
+        if s.mode != "target" or self.round % 4 == 0:
+            return self.active.copy()
+        return self.active & (~self._estimated | ~(self.last_errors > 4.0 * s.target_error))
+
+    def tile_errors(self) -> np.ndarray:
+        """Estimated RMS error of each active tile's current estimate; retired tiles keep the
+        estimate they retired with (inf where it cannot be told yet)."""
+        errors = self.last_errors.copy()
+        want = self._candidates()
+        box = self.grid.tile_window(want)
+        if box is None or self.counts[self.active].min() < 2:
+            return errors  # one value per pixel tells nothing about the error yet
+        g, sup = self.grid, self.support
+        rx0, ry0, rx1, ry1 = g.region
+        x0, y0, x1, y1 = g.pixel_window(*box)
+        ty0, tx0, ty1, tx1 = box
+        # The window grown by the support, so pixels at its edge see all their neighbours.
+        wx0, wy0 = max(0, x0 - sup), max(0, y0 - sup)
+        wx1, wy1 = min(rx1 - rx0, x1 + sup), min(ry1 - ry0, y1 + sup)
+        diff = self.stats.difference((wx0, wy0, wx1, wy1))
+        block = errors[ty0:ty1, tx0:tx1]
+        sel = want[ty0:ty1, tx0:tx1]
+        if self.settings.mode == "target" and self.settings.target_error == 0.0:
+            # A target of 0 only asks "is anything within the filter's reach not flat?": exact,
+            # and a fraction of the cost of the estimate.
+            varied = dilate(np.any(diff != 0, axis=-1), sup)[y0 - wy0:y1 - wy0, x0 - wx0:x1 - wx0]
+            hit = g.reduce_sum(varied.astype(np.int32)) > 0
+            block[sel] = np.where(hit, np.inf, 0.0)[sel]
+            self._estimated |= want
+            return errors
+        # Filter the halves' difference the way the reconstruction filters the samples, then
+        # square: pixel-to-pixel errors (noise, fine aliasing) average out as they do in the
+        # image, errors shared by neighbours do not, and a flat pixel next to an edge inherits
+        # the part of the edge's error its filter reads.  Var(mean of n) = Var(A - B) na nb / n^2,
+        # 1/4 for even n and just below for odd n; 1/4 is used (slightly cautious).
+        d = smooth(diff, self._estimate_kernel)
+        d *= d
+        c = d.shape[-1]
+        per_pixel = d[..., 0] if c == 1 else np.add(d[..., 0], d[..., 1])
+        for i in range(2, c):
+            per_pixel += d[..., i]
+        per_pixel = per_pixel[y0 - wy0:y1 - wy0, x0 - wx0:x1 - wx0].astype(np.float64) * (0.25 / c)
+        with np.errstate(invalid="ignore"):
+            mse = g.reduce_sum(per_pixel) / g.pixels[ty0:ty1, tx0:tx1]
+        block[sel] = np.sqrt(mse)[sel]
+        self._estimated |= want
+        return errors
+
+    def end_round(self, elapsed: float = 0.0) -> np.ndarray:
+        """Close the current round; return the (tiles) mask of tiles that stop after it.
+
+        ``elapsed`` is the wall time since the frame started (budget mode plans with it).
+        """
+        if self._plan is None or self._observed != len(self._plan):
+            raise ValueError(f"round {self.round}: {self._observed} of "
+                             f"{0 if self._plan is None else len(self._plan)} rectangles observed")
+        round_wall = max(0.0, float(elapsed) - self._elapsed)
+        self._elapsed = float(elapsed)
+        plan = self._plan
+        needed = self.grid.width * self.grid.height if self._all_active() else int(self.needed_mask().sum())
+        active_px = float(self.grid.pixels[self.active].sum())
+        self.counts[self.active] += 1
+        errors = self.tile_errors()
+        self.last_errors = errors
+        retire = self._decide(errors, self._elapsed, round_wall / active_px if active_px else 0.0)
+        if self.round + 1 >= self.subpasses:
+            retire = np.ones_like(self.active)  # nothing goes past the last subpass
+        retire &= self.active
+        self.history.append(RoundReport(
+            self.round, int(self.active.sum()), int(retire.sum()), len(plan),
+            int(sum(rect_area(r) for r in plan)), needed, round_wall, self.threshold))
+        self.active &= ~retire
+        self.round += 1
+        self._plan, self._observed, self._round_seconds = None, 0, 0.0
+        return retire
+
+    def _decide(self, errors: np.ndarray, elapsed: float, seconds_per_pixel: float) -> np.ndarray:
+        s = self.settings
+        n = self.counts
+        if s.mode == "target":
+            below = errors <= s.target_error
+            # A tile must be below the target in `patience` rounds running: a lucky round (both
+            # halves missing the same rare bright path or the same alias) does not stop it.
+            self._streak = np.where(below, self._streak + 1, 0)
+            # Detail clusters: a quiet tile beside one that keeps sampling is likelier to hold a
+            # feature every sample so far has missed (tiny type beside text) than one inside a
+            # large flat area, so it needs a longer run of quiet rounds.
+            busy = self.active & (self._streak < s.patience)
+            near = dilate(busy, 1) & ~busy
+            need = np.where(near, max(s.patience, s.patience_near), s.patience)
+            return (n >= s.min_subpasses) & (self._streak >= need)
+        left = s.time_budget - elapsed
+        if left <= 0:
+            self.threshold = math.inf
+            return np.ones_like(self.active)
+        if n[self.active].min(initial=s.min_subpasses) < s.min_subpasses:
+            # Still in the first K0 rounds: all or nothing, as long as a full round still fits.
+            round_cost = seconds_per_pixel * float(self.grid.pixels[self.active].sum())
+            self.threshold = math.inf if round_cost > left else None
+            return np.full_like(self.active, round_cost > left)
+        act = self.active
+        self.threshold = budget_threshold(errors[act], n[act], self.grid.pixels[act], self.subpasses,
+                                          seconds_per_pixel, left)
+        return (n >= s.min_subpasses) & ~(errors > self.threshold)
+
+
+class ReplaySampler(AdaptiveSampler):
+    """Repeats a recorded schedule: the same rectangles per round, tiles retiring at the recorded
+    counts.  Re-filtering an adaptive render this way adds exactly the same samples in the same
+    order, so it gives the same image as the render did (for any filter that reaches no further
+    than the recorded margin)."""
+
+    def __init__(self, height: int, width: int, subpasses: int, settings: AdaptiveSettings,
+                 margin: int, region: Optional[Rect], rounds: Sequence[Sequence[Rect]],
+                 final_counts, support: Optional[int] = None, kernel=None):
+        super().__init__(height, width, subpasses, settings, margin, region, support, kernel)
+        self.rounds = [[tuple(int(v) for v in r) for r in plan] for plan in rounds]
+        self.final_counts = np.asarray(final_counts, dtype=np.int64)
+        if self.final_counts.shape != self.grid.shape:
+            raise ValueError(f"schedule has {self.final_counts.shape} tiles, the frame {self.grid.shape}")
+        if len(self.rounds) > self.subpasses or self.final_counts.max(initial=0) > len(self.rounds) \
+                or self.final_counts.min(initial=1) < 1:
+            raise ValueError(f"schedule of {len(self.rounds)} rounds does not fit counts "
+                             f"{self.final_counts.min(initial=0)}..{self.final_counts.max(initial=0)} "
+                             f"and K={self.subpasses}")
+
+    @property
+    def done(self) -> bool:
+        return self.round >= len(self.rounds) or not self.active.any()
+
+    def plan(self) -> List[Rect]:
+        if self.done:
+            return []
+        if self._plan is None:
+            plan = self.rounds[self.round]
+            covered = np.zeros((self.grid.height, self.grid.width), dtype=bool)
+            for x0, y0, x1, y1 in plan:
+                covered[y0:y1, x0:x1] = True
+            if (self.needed_mask() & ~covered).any():
+                raise ValueError(f"schedule round {self.round} does not cover its active tiles")
+            self._set_plan(plan)
+        return list(self._plan)
+
+    def _decide(self, errors, elapsed, seconds_per_pixel):
+        return self.counts >= self.final_counts
+
+
+def rounds_needed(errors: np.ndarray, counts: np.ndarray, threshold: float, k_max: int) -> np.ndarray:
+    """More subpasses each tile needs to reach ``threshold`` if its error falls as 1/sqrt(n)."""
+    counts = np.asarray(counts, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        want = np.ceil(counts * (np.asarray(errors) / threshold) ** 2)
+    want = np.where(np.asarray(errors) <= threshold, counts, want)  # also 0/0 and inf/inf
+    want = np.where(np.isnan(want), k_max, want)
+    return np.clip(want, counts, k_max) - counts
+
+
+def budget_threshold(errors: np.ndarray, counts: np.ndarray, pixels: np.ndarray, k_max: int,
+                     seconds_per_pixel: float, seconds_left: float) -> float:
+    """Smallest error threshold whose predicted remaining cost fits in ``seconds_left``."""
+    errors = np.asarray(errors, dtype=np.float64)
+    pixels = np.asarray(pixels, dtype=np.float64)
+    finite = errors[np.isfinite(errors) & (errors > 0)]
+
+    def cost(t):
+        return float((rounds_needed(errors, counts, t, k_max) * pixels).sum()) * seconds_per_pixel
+
+    if finite.size == 0 or cost(0.0) <= seconds_left:
+        return 0.0
+    lo, hi = math.log(finite.min()) - 8.0, math.log(finite.max()) + 1e-9
+    if cost(math.exp(hi)) > seconds_left:
+        return math.exp(hi)
+    for _ in range(60):  # bisection on log(threshold); cost only falls as the threshold rises
+        mid = 0.5 * (lo + hi)
+        if cost(math.exp(mid)) <= seconds_left:
+            hi = mid
+        else:
+            lo = mid
+    return math.exp(hi)
+
+
+# -- accumulation with frozen tiles ---------------------------------------------------------------------
+class AdaptiveAccumulation:
+    """An ``Accumulator`` fed by an ``AdaptiveSampler``: a retired tile keeps its value then.
+
+    ``add(k, rect, image)`` adds one rendered rectangle of round k (frame pixels of the
+    accumulator), ``end_round`` retires tiles, ``result`` gives the image and ``subpass_counts``
+    how many subpasses each pixel got.  A retired tile's value is stored (one ``result()``) only
+    when a later sample is about to reach it; a tile no later sample reaches - most of a flat
+    background - is read from the final result, which saves a full-frame result per round.
+    """
+
+    def __init__(self, accumulator: Accumulator, sampler: AdaptiveSampler, offsets):
+        self.acc = accumulator
+        self.sampler = sampler
+        self.offsets = np.asarray(offsets, dtype=np.float64).reshape(-1, 2)
+        g = sampler.grid
+        if (accumulator.height, accumulator.width) != (g.height, g.width):
+            raise ValueError(f"accumulator {accumulator.width}x{accumulator.height} and tile grid "
+                             f"{g.width}x{g.height} differ")
+        self.reach = filter_reach(accumulator.filter.radius)
+        self.frozen = np.zeros((accumulator.height, accumulator.width, accumulator.channels), np.float32)
+        self.frozen_mask = np.zeros((accumulator.height, accumulator.width), dtype=bool)
+        self.pending = np.zeros((accumulator.height, accumulator.width), dtype=bool)  # retired, not stored
+        self.freezes = 0
+        self.result_seconds = 0.0
+
+    def __repr__(self):
+        return f"AdaptiveAccumulation({self.sampler!r}, {self.freezes} freezes)"
+
+    def _freeze_if_reached(self, piece: Rect) -> None:
+        x0, y0, x1, y1 = piece
+        r, (h, w) = self.reach, self.pending.shape
+        if not self.pending[max(0, y0 - r):min(h, y1 + r), max(0, x0 - r):min(w, x1 + r)].any():
+            return
+        t = time.perf_counter()
+        np.copyto(self.frozen, self.acc.result(), where=self.pending[..., None])
+        self.frozen_mask |= self.pending
+        self.pending[:] = False
+        self.freezes += 1
+        self.result_seconds += time.perf_counter() - t
+
+    def add(self, k: int, rect: Rect, image: np.ndarray, seconds: float = 0.0) -> None:
+        if k != self.sampler.round:
+            raise ValueError(f"subpass {k} given during round {self.sampler.round}")
+        x0, y0 = rect[:2]
+        for piece in self.sampler.pieces(rect):
+            self._freeze_if_reached(piece)
+            px0, py0, px1, py1 = piece
+            self.acc.add(image[py0 - y0:py1 - y0, px0 - x0:px1 - x0], tuple(self.offsets[k]), region=piece)
+        self.sampler.observe(rect, image, seconds)
+
+    def end_round(self, elapsed: float = 0.0) -> np.ndarray:
+        retired = self.sampler.end_round(elapsed)
+        if retired.any():
+            self.pending |= self.sampler.grid.pixel_mask(retired)
+        return retired
+
+    def result(self) -> np.ndarray:
+        """Stored tiles at their value when they retired; the rest (and the margin) live."""
+        out = self.acc.result()
+        np.copyto(out, self.frozen, where=self.frozen_mask[..., None])
+        return out
+
+    def subpass_counts(self) -> np.ndarray:
+        """Subpasses per pixel of the accumulator frame (0 outside the tiled region)."""
+        g = self.sampler.grid
+        counts = np.zeros((g.height, g.width), dtype=np.int32)
+        rx0, ry0, rx1, ry1 = g.region
+        counts[ry0:ry1, rx0:rx1] = g.expand(self.sampler.counts)
+        return counts

@@ -1,0 +1,419 @@
+"""Benchmark "skip what a scene doesn't need": adaptive vs uniform at equal error, and the rest.
+
+    python scripts/bench_adaptive.py                      # everything, ~7-10 minutes on 2 cores
+    python scripts/bench_adaptive.py --scenes flat_and_detail,zone_plate --no-refilter
+
+For every scene, side by side in one process:
+
+* a converged reference (jittered, many subpasses; path-traced scenes under another Cycles seed,
+  so its noise does not correlate with the tested renders'),
+* a uniform render of --max-subpasses subpasses, timed subpass by subpass, so the uniform
+  curve time(k), RMSE(k) is known for every k (each prefix of a progressive pattern *is* the
+  uniform render with k subpasses),
+* adaptive renders (K_max = --max-subpasses) over a sweep of error targets.
+
+"Time to the uniform method's RMSE" compares the uniform time at K = --subpasses with the
+cheapest adaptive run whose RMSE is at most the uniform RMSE there (and a log-log interpolation
+between the two adaptive runs that bracket it).  The uniform render is timed twice, before and
+after the adaptive runs, and the mean is used: the machine is shared, so both sides see the same
+load.  The work ratio (pixel-subpasses) is reported too, since it does not depend on the load.
+
+Also measured: the render-border strategies (one render per region, one bounding box, or the
+cost model's choice) on the flat-and-detail scene; the noise probe on it (N = 4 requested);
+re-filtering a 1920x1080, K = 16 render from the cache with three filters.
+
+Writes bench_out/adaptive/results.json, results.md, curves.png and one subpass map per scene.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+import bpy  # noqa: E402
+
+from addon.blender import subpass_renderer as sr  # noqa: E402
+from addon.blender.adaptive_renderer import write_count_map  # noqa: E402
+from addon.core.adaptivity import AdaptiveSettings  # noqa: E402
+from addon.core.reconstruct import Accumulator  # noqa: E402
+from addon.core.settings import SamplingSettings  # noqa: E402
+
+# name -> (resolution, samples per subpass N, reference subpasses, reference N)
+SCENES = {
+    "flat_and_detail": ((640, 480), 1, 256, 1),
+    "flat_and_detail@1280": ((1280, 960), 1, 64, 1),  # the same scene, bigger: less fixed cost per pixel
+    "checker_horizon": ((640, 480), 1, 128, 1),
+    "zone_plate": ((640, 480), 1, 128, 1),
+    "fence": ((640, 480), 1, 128, 1),
+    "text": ((640, 480), 1, 128, 1),
+    "interior": ((128, 96), 4, 128, 4),
+}
+REFERENCE_SEED_OFFSET = 7919  # the reference's Cycles noise must not be the tested renders'
+# Adaptive targets as multiples of the uniform render's RMSE at K, each with K_max = K and 2K.
+# 0 stops only tiles whose estimate is exactly 0 (flat within the filter's reach): the image is
+# then the uniform one wherever anything varies.
+TARGET_FACTORS = (0.0, 0.5, 1.0, 2.0)
+# "Equal error": at most this much above the uniform RMSE.  The tested renders share Cycles'
+# noise only with themselves, so on a path-traced scene two renders of the same quality differ
+# by a fraction of a percent; a strict <= would pick winners by that noise.
+TOLERANCE = 0.01
+# The chosen adaptive run and the uniform one are timed again, interleaved, this many times; the
+# medians count (the machine is shared, a single pair can be off by a factor of 2 either way).
+REPEATS = 3
+# Also tried at target 0: the fast patience (a tile stops after 3 quiet subpasses, 7 beside
+# detail) instead of the default (5 and 13), which can miss sub-pixel detail (text.blend).
+FAST = {"patience": 2, "patience_near": 6}
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="bench_adaptive.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenes", default=",".join(SCENES), help=f"comma-separated, from {sorted(SCENES)}")
+    p.add_argument("--subpasses", type=int, default=16, metavar="K", help="uniform K to match (default 16)")
+    p.add_argument("--max-subpasses", type=int, default=32, metavar="KMAX",
+                   help="uniform curve length and adaptive K_max (default 32)")
+    p.add_argument("--scale", type=float, default=1.0, help="multiply every scene's resolution")
+    p.add_argument("--out", default=str(ROOT / "bench_out" / "adaptive"))
+    p.add_argument("--no-refilter", action="store_true", help="skip the 1080p re-filter timing")
+    p.add_argument("--no-strategies", action="store_true", help="skip the border-strategy comparison")
+    args = p.parse_args(argv)
+    names = [n.strip() for n in args.scenes.split(",") if n.strip()]
+    for n in names:
+        if n not in SCENES:
+            p.error(f"--scenes: {n!r} is not one of {sorted(SCENES)}")
+    if not 1 <= args.subpasses <= args.max_subpasses:
+        p.error(f"--subpasses {args.subpasses} must be between 1 and --max-subpasses {args.max_subpasses}")
+    args.names = names
+    return args
+
+
+def open_scene(name, resolution):
+    name = name.split("@")[0]
+    if name == "flat_and_detail" and not (ROOT / "blend" / "flat_and_detail.blend").is_file():
+        import make_adaptive_scene
+
+        make_adaptive_scene.main(["--out", str(ROOT / "blend")])
+    bpy.ops.wm.open_mainfile(filepath=str(ROOT / "blend" / f"{name}.blend"))
+    scene = bpy.context.scene
+    scene.render.resolution_x, scene.render.resolution_y = resolution
+    scene.render.resolution_percentage = 100
+    return scene
+
+
+def rmse(image, ref):
+    return float(np.sqrt(np.mean((image[..., :3].astype(np.float64) - ref[..., :3]) ** 2)))
+
+
+def rmse_compressed(image, ref):
+    """RMSE of x / (1 + x): bounded, so a few HDR fireflies cannot stand for the whole image."""
+    a = np.maximum(image[..., :3].astype(np.float64), 0.0)
+    b = np.maximum(ref[..., :3].astype(np.float64), 0.0)
+    return float(np.sqrt(np.mean((a / (1 + a) - b / (1 + b)) ** 2)))
+
+
+def reference(scene, n_ref, samples, cache):
+    s = SamplingSettings(pattern="jittered", subpasses=n_ref, samples=samples, seed=1)
+    seed = scene.cycles.seed
+    scene.cycles.seed = seed + REFERENCE_SEED_OFFSET
+    try:
+        t = time.perf_counter()
+        out = sr.render_blocking(scene, s, cache_dir=cache)
+        return out.pixels, time.perf_counter() - t
+    finally:
+        scene.cycles.seed = seed
+
+
+def uniform_curve(scene, settings, ref):
+    """Time and RMSE of every prefix k of one uniform render (the timing excludes the scoring)."""
+    times, images = [], []
+
+    def progress(p):
+        times.append(p.elapsed)
+
+    t0 = time.perf_counter()
+    out = sr.render_blocking(scene, settings, progress=progress,
+                             on_subpass=lambda k, img: images.append(img.copy()))
+    total = time.perf_counter() - t0
+    acc = Accumulator(*images[0].shape, settings.make_filter(), alpha_channel=3)
+    offsets = settings.offsets()
+    curve = []
+    for k, img in enumerate(images):
+        acc.add(img, tuple(offsets[k]))
+        curve.append({"k": k + 1, "seconds": times[k], "rmse": rmse(acc.result(), ref)})
+    # The set-up before the first subpass (fingerprint, settings) belongs to every k.
+    setup = total - times[-1]
+    for row in curve:
+        row["seconds"] = round(row["seconds"] + setup, 4)
+    return curve, out
+
+
+def time_uniform(scene, settings):
+    t = time.perf_counter()
+    out = sr.render_blocking(scene, settings)
+    return time.perf_counter() - t, out
+
+
+def adaptive_run(scene, settings, ad, ref):
+    t = time.perf_counter()
+    out = sr.render_blocking(scene, settings, adaptive=ad)
+    seconds = time.perf_counter() - t
+    meta = out.metadata["adaptive"]
+    return {"target_error": ad.target_error, "k_max": settings.subpasses, "seconds": round(seconds, 4),
+            "rmse": rmse(out.pixels, ref), "rmse_compressed": rmse_compressed(out.pixels, ref),
+            "work_fraction": meta["work_fraction"], "renders": meta["renders"],
+            "mean_subpasses": meta["mean_subpasses"], "rounds": meta["rounds"]}, out
+
+
+def equal_error(target, target_c, runs):
+    """Cheapest adaptive run whose RMSE - linear and compressed - is at most the uniform one's
+    (within TOLERANCE), and a log-log interpolation with the next cheaper run."""
+    runs = sorted(runs, key=lambda r: r["seconds"])
+    ok = [r for r in runs if r["rmse"] <= target * (1 + TOLERANCE)
+          and r["rmse_compressed"] <= target_c * (1 + TOLERANCE)]
+    if not ok:
+        return None, None
+    best = ok[0]
+    cheaper = [r for r in runs if r["seconds"] < best["seconds"] and r["rmse"] > target]
+    interp = best["seconds"]
+    if cheaper:
+        lo = cheaper[-1]
+        a = (math.log(target) - math.log(lo["rmse"])) / (math.log(best["rmse"]) - math.log(lo["rmse"]))
+        interp = math.exp(math.log(lo["seconds"]) + a * (math.log(best["seconds"]) - math.log(lo["seconds"])))
+    return best, interp
+
+
+def bench_scene(name, args, cache, out_dir):
+    (w, h), n, n_ref, n_ref_samples = SCENES[name]
+    res = (max(8, round(w * args.scale)), max(8, round(h * args.scale)))
+    scene = open_scene(name, res)
+    print(f"[{name}] {res[0]}x{res[1]}, N = {n}: reference ({n_ref} x {n_ref_samples})", flush=True)
+    ref, ref_s = reference(scene, n_ref, n_ref_samples, cache)
+    k, k_max = args.subpasses, args.max_subpasses
+    long = SamplingSettings(subpasses=k_max, samples=n)
+    at_k = SamplingSettings(subpasses=k, samples=n)
+    curve, _ = uniform_curve(scene, long, ref)
+    t_before, u_out = time_uniform(scene, at_k)
+    target = rmse(u_out.pixels, ref)
+    target_c = rmse_compressed(u_out.pixels, ref)
+    print(f"[{name}] uniform K={k}: {t_before:.2f} s, RMSE {target:.5g} (compressed {target_c:.5g})", flush=True)
+    runs, outs = [], {}
+    variants = [(kk, f, "default") for kk in sorted({k, k_max}) for f in TARGET_FACTORS] + [(k, 0.0, "fast")]
+    for kk, f, kind in variants:
+        ad = AdaptiveSettings(target_error=target * f, **(FAST if kind == "fast" else {}))
+        row, out = adaptive_run(scene, SamplingSettings(subpasses=kk, samples=n), ad, ref)
+        row["factor"], row["settings"] = f, kind
+        runs.append(row)
+        outs[(kk, f, kind)] = out
+        print(f"[{name}] adaptive{' (fast)' if kind == 'fast' else ''} K_max={kk} E = {ad.target_error:.4g}: {row['seconds']:.2f} s, "
+              f"RMSE {row['rmse']:.5g} (compressed {row['rmse_compressed']:.5g}), "
+              f"work {row['work_fraction'] * kk / k:.2f} of uniform K={k}", flush=True)
+    t_after, _ = time_uniform(scene, at_k)
+    t_uniform = 0.5 * (t_before + t_after)
+    # The headline uses the default settings only; the fast run is reported beside it.
+    best, interp = equal_error(target, target_c, [r for r in runs if r["settings"] == "default"])
+    repeats = None
+    if best is not None:
+        # Re-time the pair, interleaved, and use the medians.
+        chosen = AdaptiveSettings(target_error=best["target_error"])
+        s_best = SamplingSettings(subpasses=best["k_max"], samples=n)
+        ts_u, ts_a = [t_before, t_after], [best["seconds"]]
+        for _ in range(REPEATS - 1):
+            ts_a.append(adaptive_run(scene, s_best, chosen, ref)[0]["seconds"])
+            ts_u.append(time_uniform(scene, at_k)[0])
+        repeats = {"uniform_seconds": [round(t, 4) for t in ts_u], "adaptive_seconds": ts_a}
+        t_uniform = float(np.median(ts_u))
+        interp *= float(np.median(ts_a)) / best["seconds"]
+        best = {**best, "seconds": float(np.median(ts_a))}
+    result = {
+        "resolution": list(res), "samples_per_subpass": n, "reference": {"subpasses": n_ref, "samples": n_ref_samples,
+                                                                         "seconds": round(ref_s, 2)},
+        "uniform_curve": curve, "uniform_k": k, "uniform_seconds": [round(t_before, 4), round(t_after, 4)],
+        "uniform_rmse": target, "uniform_rmse_compressed": target_c, "tolerance": TOLERANCE, "adaptive": runs,
+        "repeats": repeats,
+    }
+    if best is None:
+        result["equal_error"] = None
+        print(f"[{name}] no adaptive run reached RMSE {target:.5g}", flush=True)
+    else:
+        out = outs[(best["k_max"], best["factor"], best["settings"])]
+        write_count_map(out_dir / f"{name}_subpasses.png", out.subpass_counts, best["k_max"])
+        result["equal_error"] = {
+            "rmse_target": target, "adaptive_rmse": best["rmse"], "adaptive_rmse_compressed": best["rmse_compressed"],
+            "adaptive_seconds": best["seconds"],
+            "adaptive_target_error": best["target_error"], "adaptive_settings": best["settings"],
+            "interpolated_seconds": round(interp, 4),
+            "speedup": round(t_uniform / best["seconds"], 3), "speedup_interpolated": round(t_uniform / interp, 3),
+            "adaptive_k_max": best["k_max"], "work_ratio": round(k / (best["work_fraction"] * best["k_max"]), 3),
+        }
+        e = result["equal_error"]
+        print(f"[{name}] equal RMSE (medians of {REPEATS}): uniform {t_uniform:.2f} s, adaptive {best['seconds']:.2f} s "
+              f"-> {e['speedup']:.2f}x (interpolated {e['speedup_interpolated']:.2f}x, work {e['work_ratio']:.2f}x)",
+              flush=True)
+    return result
+
+
+def bench_strategies(args):
+    (w, h), n, *_ = SCENES["flat_and_detail"]
+    scene = open_scene("flat_and_detail", (round(w * args.scale), round(h * args.scale)))
+    s = SamplingSettings(subpasses=args.subpasses, samples=n)
+    rows = {m: {"seconds": []} for m in ("regions", "bbox", "auto")}
+    t_u, u = time_uniform(scene, s)
+    uniform_s = [t_u]
+    for _ in range(REPEATS):
+        for merge in rows:
+            t = time.perf_counter()
+            out = sr.render_blocking(scene, s, adaptive=AdaptiveSettings(target_error=0.0, merge=merge))
+            rows[merge]["seconds"].append(round(time.perf_counter() - t, 4))
+            meta = out.metadata["adaptive"]
+            rows[merge].update({"renders": meta["renders"], "rendered_pixel_fraction": meta["rendered_pixel_fraction"],
+                                "identical_to_uniform": bool(np.array_equal(out.pixels, u.pixels))})
+        uniform_s.append(time_uniform(scene, s)[0])
+    for merge, row in rows.items():
+        row["median_seconds"] = float(np.median(row["seconds"]))
+        print(f"[strategies] {merge}: {row['median_seconds']:.2f} s (median of {REPEATS}), {row['renders']} renders, "
+              f"{row['rendered_pixel_fraction']:.2f} of the pixels", flush=True)
+    return {"uniform_seconds": [round(t, 4) for t in uniform_s], "uniform_median_seconds": float(np.median(uniform_s)),
+            "target_error": 0.0, **rows}
+
+
+def bench_probe(args):
+    (w, h), *_ = SCENES["flat_and_detail"]
+    scene = open_scene("flat_and_detail", (round(w * args.scale), round(h * args.scale)))
+    s = SamplingSettings(subpasses=args.subpasses, samples=4)
+    t_off, off = time_uniform(scene, s)
+    t = time.perf_counter()
+    on = sr.render_blocking(scene, s, noise_probe=True)
+    t_on = time.perf_counter() - t
+    print(f"[probe] N = 4 requested: {t_off:.2f} s without the probe, {t_on:.2f} s with it ({on.notes})", flush=True)
+    return {"requested_samples": 4, "seconds_without": round(t_off, 4), "seconds_with": round(t_on, 4),
+            "notes": on.notes, "max_abs_difference": float(np.abs(on.pixels - off.pixels).max())}
+
+
+def bench_refilter(cache):
+    scene = open_scene("checker_horizon", (1920, 1080))
+    s = SamplingSettings(subpasses=16, samples=1)
+    t = time.perf_counter()
+    first = sr.render_blocking(scene, s, cache_dir=cache)
+    render_s = time.perf_counter() - t
+    rows = {"render_seconds": round(render_s, 3), "rendered": first.rendered}
+    for f in ("mitchell", "lanczos", "gaussian"):
+        t = time.perf_counter()
+        out = sr.render_blocking(scene, SamplingSettings(subpasses=16, samples=1, filter=f), cache_dir=cache,
+                                 refilter_only=True)
+        rows[f] = {"seconds": round(time.perf_counter() - t, 3),
+                   "reconstruct": round(out.timings["reconstruct"], 3), "cache_read": round(out.timings["cache"], 3)}
+        print(f"[refilter 1080p K=16] {f}: {rows[f]['seconds']:.2f} s (render was {render_s:.1f} s)", flush=True)
+    return rows
+
+
+def plot(results, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(results)
+    cols = min(3, len(names))
+    rows = math.ceil(len(names) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.8 * rows), squeeze=False)
+    for ax, name in zip(axes.ravel(), names):
+        r = results[name]
+        c = r["uniform_curve"]
+        ax.loglog([p["seconds"] for p in c], [p["rmse"] for p in c], "-o", ms=3, label="uniform (k = 1..)")
+        a = sorted(r["adaptive"], key=lambda x: x["seconds"])
+        ax.loglog([p["seconds"] for p in a], [p["rmse"] for p in a], "-s", ms=4, label="adaptive (target sweep)")
+        ax.axhline(r["uniform_rmse"], color="grey", lw=0.8, ls="--", label=f"uniform K={r['uniform_k']} RMSE")
+        e = r.get("equal_error")
+        title = name
+        if e:
+            title += f": {e['speedup']:.2f}x at equal RMSE"
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("seconds")
+        ax.set_ylabel("RMSE (linear RGB)")
+        ax.legend(fontsize=7)
+    for ax in axes.ravel()[len(names):]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def markdown(report) -> str:
+    lines = ["# Adaptive vs uniform at equal RMSE", "",
+             f"Uniform K = {report['args']['subpasses']}; adaptive K_max = {report['args']['subpasses']} or "
+             f"{report['args']['max_subpasses']}, targets 0, 0.5, 1, 2 x the uniform RMSE; the cheapest adaptive "
+             f"run whose RMSE (linear and compressed) is within {TOLERANCE:.0%} of the uniform one counts.  "
+             f"Times are wall-clock seconds on this machine, medians of {REPEATS} interleaved runs of the pair.", "",
+             "| scene | size | N | uniform s | uniform RMSE | adaptive s | adaptive RMSE | run | speedup | interpolated | work ratio |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in report["scenes"].items():
+        e = r["equal_error"]
+        u = (float(np.median(r["repeats"]["uniform_seconds"])) if r.get("repeats")
+             else sum(r["uniform_seconds"]) / 2)
+        if e is None:
+            lines.append(f"| {name} | {r['resolution'][0]}x{r['resolution'][1]} | {r['samples_per_subpass']} | {u:.2f} | "
+                         f"{r['uniform_rmse']:.4g} | - | - | - | not reached | - | - |")
+            continue
+        lines.append(f"| {name} | {r['resolution'][0]}x{r['resolution'][1]} | {r['samples_per_subpass']} | {u:.2f} | "
+                     f"{r['uniform_rmse']:.4g} | {e['adaptive_seconds']:.2f} | {e['adaptive_rmse']:.4g} | "
+                     f"{e['adaptive_settings']} K={e['adaptive_k_max']} E={e['adaptive_target_error']:.3g} | "
+                     f"{e['speedup']:.2f}x | {e['speedup_interpolated']:.2f}x | {e['work_ratio']:.2f}x |")
+        fast = next((a for a in r["adaptive"] if a.get("settings") == "fast"), None)
+        if fast is not None:
+            u_rmse = r["uniform_rmse"]
+            lines.append(f"| {name} (fast patience, target 0) | | | | | {fast['seconds']:.2f} | {fast['rmse']:.4g} "
+                         f"({fast['rmse'] / u_rmse - 1:+.1%}) | fast K={fast['k_max']} E=0 | "
+                         f"{u / fast['seconds']:.2f}x (single run) | | {r['uniform_k'] / (fast['work_fraction'] * fast['k_max']):.2f}x |")
+    if "strategies" in report:
+        s = report["strategies"]
+        lines += ["", "## Render borders (flat_and_detail, target 0, K = 16)", "",
+                  f"uniform: median {s['uniform_median_seconds']:.2f} s", "",
+                  "| strategy | median seconds | renders | pixels rendered | = uniform |", "|---|---|---|---|---|"]
+        for m in ("regions", "bbox", "auto"):
+            lines.append(f"| {m} | {s[m]['median_seconds']:.2f} | {s[m]['renders']} | {s[m]['rendered_pixel_fraction']:.2f} | "
+                         f"{s[m]['identical_to_uniform']} |")
+    if "probe" in report:
+        p = report["probe"]
+        lines += ["", f"Noise probe (flat_and_detail, N = 4 asked): {p['seconds_without']:.2f} s without, "
+                      f"{p['seconds_with']:.2f} s with; {p['notes']}"]
+    if "refilter_1080p" in report:
+        f = report["refilter_1080p"]
+        lines += ["", f"Re-filter 1920x1080, K = 16 (render {f['render_seconds']:.1f} s): " + ", ".join(
+            f"{k} {v['seconds']:.2f} s" for k, v in f.items() if isinstance(v, dict))]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = out / "cache"
+    t0 = time.perf_counter()
+    report = {"args": {"subpasses": args.subpasses, "max_subpasses": args.max_subpasses, "scale": args.scale},
+              "blender": bpy.app.version_string, "scenes": {}}
+    for name in args.names:
+        report["scenes"][name] = bench_scene(name, args, cache, out)
+        (out / "results.json").write_text(json.dumps(report, indent=1))
+    if not args.no_strategies:
+        report["strategies"] = bench_strategies(args)
+        report["probe"] = bench_probe(args)
+    if not args.no_refilter:
+        report["refilter_1080p"] = bench_refilter(cache / "refilter")
+    report["total_seconds"] = round(time.perf_counter() - t0, 1)
+    (out / "results.json").write_text(json.dumps(report, indent=1))
+    (out / "results.md").write_text(markdown(report))
+    plot(report["scenes"], out / "curves.png")
+    print(markdown(report))
+    print(f"wrote {out / 'results.json'}, results.md, curves.png ({report['total_seconds']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

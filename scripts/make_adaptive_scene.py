@@ -1,0 +1,181 @@
+"""Build blend/flat_and_detail.blend: large flat regions and one detailed region, for adaptivity.
+
+    python scripts/make_adaptive_scene.py [--out blend/]
+    blender -b -P scripts/make_adaptive_scene.py -- --out blend/
+
+An orthographic camera looks straight down on three emission-only planes: a flat backdrop, a
+flat floor whose top edge is tilted 3 degrees off the pixel rows (one long anti-aliased edge),
+and a small square panel carrying a zone plate 0.5 + 0.5 sin(k r^2) that reaches the Nyquist
+limit at its corners (the detail: about 7 % of the frame).  Everything is emission, so the
+render has no Monte Carlo noise and what more subpasses buy is spatial only: flat tiles are
+exact after the first subpass, the panel and the edges need all of them.
+
+Deterministic (fixed names, no randomness) and saved compressed, far below 1 MB.  Tests build it
+in-process with ``build(resolution=(96, 72))``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+from typing import Iterable, List, Optional, Tuple
+
+import bpy
+
+NAME = "flat_and_detail"
+DEFAULT_RESOLUTION = (640, 480)
+ORTHO_SCALE = 4.0  # frame width in world units
+PANEL = (0.95, 0.45, 0.45)  # centre x, centre y, half size: the detailed square, upper right
+# sin(k r^2) has the local frequency k r / pi cycles per unit: this k puts the 640-px Nyquist
+# limit (80 cycles per unit) at the panel's corners, r = half * sqrt 2.
+ZONE_K = math.pi * (DEFAULT_RESOLUTION[0] / ORTHO_SCALE / 2) / (PANEL[2] * math.sqrt(2))
+
+
+def _reset(resolution: Tuple[int, int]):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.name = NAME
+    r = scene.render
+    r.engine = "CYCLES"
+    r.resolution_x, r.resolution_y = resolution
+    r.resolution_percentage = 100
+    r.film_transparent = False
+    r.use_persistent_data = True
+    c = scene.cycles
+    c.device = "CPU"
+    c.samples = 16
+    c.use_adaptive_sampling = False
+    c.use_denoising = False
+    c.seed = 0
+    c.max_bounces = 0  # camera rays end on emission: nothing to bounce
+    for layer in scene.view_layers:
+        layer.cycles.use_denoising = False
+    # Emission values are display values in [0, 1]; Standard shows edges at full contrast.
+    scene.view_settings.view_transform = "Standard"
+    scene.view_settings.look = "None"
+    scene.frame_start = scene.frame_end = scene.frame_current = 1
+    return scene
+
+
+def _tree(block):
+    if block.node_tree is None:  # Blender < 5.0 creates materials and worlds without nodes
+        block.use_nodes = True
+    return block.node_tree
+
+
+def _emission(name: str, colour, build=None):
+    mat = bpy.data.materials.new(name)
+    nt = _tree(mat)
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    emit = nt.nodes.new("ShaderNodeEmission")
+    emit.inputs["Strength"].default_value = 1.0
+    emit.inputs["Color"].default_value = colour
+    if build is not None:
+        nt.links.new(build(nt.nodes, nt.links), emit.inputs["Color"])
+    nt.links.new(emit.outputs["Emission"], out.inputs["Surface"])
+    return mat
+
+
+def _math(nodes, links, op, a, b=None, c=None):
+    node = nodes.new("ShaderNodeMath")
+    node.operation = op
+    for i, v in enumerate((a, b, c)):
+        if v is None:
+            continue
+        if isinstance(v, (int, float)):
+            node.inputs[i].default_value = v
+        else:
+            links.new(v, node.inputs[i])
+    return node.outputs[0]
+
+
+def _quad(scene, name, half_w, half_h, location, material, rotation_z=0.0):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([(-half_w, -half_h, 0), (half_w, -half_h, 0), (half_w, half_h, 0), (-half_w, half_h, 0)],
+                     [], [(0, 1, 2, 3)])
+    mesh.update()
+    # Selection attributes do not render and can hold uninitialised memory (Blender 5.0.1), which
+    # would make identical builds hash apart.
+    for attr in [a.name for a in mesh.attributes if a.name.startswith(".select_")]:
+        mesh.attributes.remove(mesh.attributes[attr])
+    mesh.materials.append(material)
+    obj = bpy.data.objects.new(name, mesh)
+    obj.location = location
+    obj.rotation_euler = (0, 0, rotation_z)
+    scene.collection.objects.link(obj)
+    return obj
+
+
+def _zone_plate(nodes, links):
+    coord = nodes.new("ShaderNodeTexCoord")
+    r2 = nodes.new("ShaderNodeVectorMath")
+    r2.operation = "DOT_PRODUCT"
+    links.new(coord.outputs["Object"], r2.inputs[0])
+    links.new(coord.outputs["Object"], r2.inputs[1])
+    wave = _math(nodes, links, "SINE", _math(nodes, links, "MULTIPLY", r2.outputs["Value"], ZONE_K))
+    return _math(nodes, links, "MULTIPLY_ADD", wave, 0.5, 0.5)
+
+
+def build(resolution: Optional[Tuple[int, int]] = None):
+    """Replace the open file with the scene and return it (in-process; nothing is saved)."""
+    scene = _reset(tuple(resolution or DEFAULT_RESOLUTION))
+    world = bpy.data.worlds.new(f"{NAME} world")
+    nt = _tree(world)
+    nt.nodes.clear()
+    bg = nt.nodes.new("ShaderNodeBackground")
+    bg.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+    out = nt.nodes.new("ShaderNodeOutputWorld")
+    nt.links.new(bg.outputs["Background"], out.inputs["Surface"])
+    scene.world = world
+    _quad(scene, "Backdrop", 4.0, 4.0, (0, 0, -0.02), _emission("Backdrop", (0.20, 0.24, 0.32, 1)))
+    # The floor's top edge crosses the frame 3 degrees off the pixel rows, a third of the way up.
+    _quad(scene, "Floor", 4.0, 2.0, (0, -2.0 - 0.5, -0.01), _emission("Floor", (0.62, 0.52, 0.40, 1)),
+          rotation_z=math.radians(3.0))
+    cx, cy, half = PANEL
+    _quad(scene, "Panel", half, half, (cx, cy, 0), _emission("Zone plate", (1, 1, 1, 1), _zone_plate))
+    cam_data = bpy.data.cameras.new("Camera")
+    cam_data.type = "ORTHO"
+    cam_data.ortho_scale = ORTHO_SCALE
+    cam = bpy.data.objects.new("Camera", cam_data)
+    cam.location = (0, 0, 5)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    bpy.context.view_layer.update()
+    return scene
+
+
+def save(out_dir: Path) -> Path:
+    build()
+    path = out_dir.resolve() / f"{NAME}.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), compress=True, check_existing=False)
+    return path
+
+
+def script_argv(argv=None) -> List[str]:
+    argv = sys.argv if argv is None else argv
+    if "--" in argv:
+        return argv[argv.index("--") + 1:]
+    return argv[1:]
+
+
+def main(argv: Optional[Iterable[str]] = None) -> int:
+    parser = argparse.ArgumentParser(prog="make_adaptive_scene.py", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "blend"),
+                        help="folder for flat_and_detail.blend (default: the repository's blend/)")
+    args = parser.parse_args(script_argv(argv))
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        print(f"make_adaptive_scene.py: error: --out {args.out!r} exists and is not a folder", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    path = save(out)
+    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    code = main()
+    if code:
+        sys.exit(code)

@@ -1,0 +1,309 @@
+"""Adaptive subpasses, the noise probe and the per-subpass Cycles settings, against real Cycles.
+
+Tiny renders (<= 96x72, 1-4 samples).  The flat-and-detail scene is built in-process by
+scripts/make_adaptive_scene.py, the same builder that writes blend/flat_and_detail.blend.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import scenes  # noqa: E402
+from addon.blender import adaptive_renderer as ar  # noqa: E402
+from addon.blender import subpass_renderer as sr  # noqa: E402
+from addon.blender.scene_state import snapshot, view_layer_pass_attrs  # noqa: E402
+from addon.core import exr_io  # noqa: E402
+from addon.core.adaptivity import AdaptiveSettings  # noqa: E402
+from addon.core.settings import SamplingSettings  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+import make_adaptive_scene  # noqa: E402
+
+K = 8
+# The fast patience settings: at K = 8 the default ones would let few tiles stop.
+FAST = dict(patience=2, patience_near=6)
+FIRST_STOP = max(AdaptiveSettings().min_subpasses, 1 + FAST["patience"])  # earliest stop
+
+
+def flat_scene(w=96, h=72):
+    return make_adaptive_scene.build((w, h))
+
+
+def settings(**kw):
+    return SamplingSettings(**{"subpasses": K, "samples": 1, "filter": "mitchell", **kw})
+
+
+def adaptive(**kw):
+    return AdaptiveSettings(**{"target_error": 0.0, "tile_size": 8, **FAST, **kw})
+
+
+class RenderLog:
+    """Every Cycles render's border (as frame pixels) and the settings that matter during it."""
+
+    def __init__(self, scene):
+        self.scene = scene
+        self.renders = []
+
+    def __enter__(self):
+        bpy.app.handlers.render_pre.append(self._pre)
+        return self
+
+    def __exit__(self, *exc):
+        bpy.app.handlers.render_pre.remove(self._pre)
+
+    def _pre(self, *_args):
+        r, c = self.scene.render, self.scene.cycles
+        layer = self.scene.view_layers[0]
+        self.renders.append({
+            "border": sr.border_rect(self.scene),
+            "motion_blur": r.use_motion_blur, "dof": self.scene.camera.data.dof.use_dof,
+            "layer_motion_blur": layer.use_motion_blur,
+            "passes": {a: getattr(layer, a) for a in view_layer_pass_attrs(layer)},
+            "combined": layer.use_pass_combined, "denoise": c.use_denoising,
+            "compositing": r.use_compositing, "sequencer": r.use_sequencer,
+            "persistent": r.use_persistent_data, "offset": c.sample_offset, "seed": c.seed,
+            "subset": c.sample_subset_length,
+        })
+
+
+# -- adaptive = uniform where tiles stay active -------------------------------------------------
+def test_adaptive_equals_uniform_wherever_every_tile_stayed_active(tmp_path):
+    scene = flat_scene()
+    uniform = sr.render_blocking(scene, settings())
+    with RenderLog(scene) as log:
+        # "regions": at 96x72 the cost model would rather render whole frames (see the next test).
+        out = sr.render_blocking(scene, settings(), adaptive=adaptive(merge="regions"))
+    counts = out.subpass_counts
+    assert counts.shape == (72, 96) and counts.min() == FIRST_STOP and counts.max() == K
+    assert 0.05 < (counts == K).mean() < 0.7, "the flat regions should stop, the detail should not"
+    # Flat tiles with no detail within the filter's reach are exact after the first subpasses,
+    # so at a zero target the whole adaptive image is the uniform one, bit for bit.
+    np.testing.assert_array_equal(out.pixels, uniform.pixels)
+    assert len(log.renders) == out.rendered >= K
+    meta = out.metadata["adaptive"]
+    assert meta["work_fraction"] < 0.8 and meta["min_subpasses_got"] == FIRST_STOP
+    # The partial renders really were partial.
+    borders = [r["border"] for r in log.renders]
+    assert sum(b != (0, 0, 96, 72) for b in borders) > 0
+
+
+def test_tiles_marked_done_get_no_further_samples_and_keep_their_prefix():
+    scene = scenes.lit_scene(64, 48)  # path traced: tiles stop at different counts
+    s = settings(samples=2)
+    ad = adaptive(target_error=0.02, merge="regions")
+    job_log = []
+    with ar.AdaptiveRender(scene, s, ad) as job:
+        while (task := job.next_task()) is not None:
+            job_log.append((task, job.sampler.active.copy()))
+            job.prepare_task(task)
+            bpy.ops.render.render(write_still=True)
+            job.collect_task(task)
+        out = job.finish()
+        sampler = job.sampler
+    final = sampler.counts
+    assert len(np.unique(final)) >= 2, np.unique(final)
+    for task, active in job_log:
+        needed = sampler.grid.pixel_mask(active, sampler.margin)
+        x0, y0, x1, y1 = task.rect
+        assert needed[y0:y1, x0:x1].all(), f"{task} rendered pixels that no active tile reads"
+        assert not (active & (final <= task.subpass)).any()
+    # Every pixel is the uniform render with its own number of subpasses (a prefix).
+    for n in np.unique(out.subpass_counts):
+        where = out.subpass_counts == n
+        ref = sr.render_blocking(scene, settings(samples=2, subpasses=int(n)))
+        np.testing.assert_allclose(out.pixels[where], ref.pixels[where], rtol=1e-6, atol=1e-6)
+
+
+def test_auto_renders_whole_frames_when_partial_rounds_would_not_pay():
+    scene = flat_scene(48, 36)  # tiny: the fixed cost of each render outweighs the pixels saved
+    with RenderLog(scene) as log:
+        out = sr.render_blocking(scene, settings(), adaptive=adaptive(overhead_pixels=4096.0))
+    assert all(r["border"] == (0, 0, 48, 36) for r in log.renders) and len(log.renders) == K
+    assert out.metadata["adaptive"]["work_fraction"] < 1.0  # tiles still stopped (and froze)
+    np.testing.assert_array_equal(out.pixels, sr.render_blocking(scene, settings()).pixels)
+
+
+def test_non_progressive_patterns_are_refused_for_adaptive():
+    scene = flat_scene(32, 24)
+    with pytest.raises(sr.RenderError, match="'jittered' is not progressive"):
+        sr.render_blocking(scene, settings(pattern="jittered"), adaptive=adaptive())
+
+
+# -- cache and re-filter ---------------------------------------------------------------------------
+def test_adaptive_cache_refilters_without_rendering_and_shares_full_subpasses(tmp_path):
+    scene = flat_scene()
+    ad = adaptive(merge="regions")
+    first = sr.render_blocking(scene, settings(), adaptive=ad, cache_dir=tmp_path)
+    assert first.rendered > 0 and first.cached == 0
+    # Same filter: the schedule is replayed from the cache, bit for bit, nothing rendered.
+    again = sr.render_blocking(scene, settings(), adaptive=ad, cache_dir=tmp_path, refilter_only=True)
+    assert again.rendered == 0 and again.metadata["adaptive"]["replayed"]
+    np.testing.assert_array_equal(again.pixels, first.pixels)
+    # Another filter re-filters the same samples: where all subpasses went, that is the uniform
+    # render with that filter.
+    lanczos = sr.render_blocking(scene, settings(filter="lanczos"), adaptive=ad, cache_dir=tmp_path,
+                                 refilter_only=True)
+    assert lanczos.rendered == 0
+    full = lanczos.subpass_counts == K
+    ref = sr.render_blocking(scene, settings(filter="lanczos"))
+    np.testing.assert_allclose(lanczos.pixels[full], ref.pixels[full], atol=1e-6)
+    # The full subpasses the adaptive render made are the uniform cache's too.
+    uniform = sr.render_blocking(scene, settings(), cache_dir=tmp_path)
+    assert uniform.cached == FIRST_STOP and uniform.rendered == K - FIRST_STOP
+
+
+def test_refilter_of_an_adaptive_render_that_was_never_made_is_an_error(tmp_path):
+    scene = flat_scene(32, 24)
+    with pytest.raises(sr.RenderError, match="cannot re-filter"):
+        sr.render_blocking(scene, settings(), adaptive=adaptive(), cache_dir=tmp_path, refilter_only=True)
+
+
+# -- noise probe -------------------------------------------------------------------------------------
+def test_noise_probe_triggers_on_an_emission_only_scene(tmp_path):
+    scene = scenes.checker_scene(32, 24)
+    with RenderLog(scene) as log:
+        out = sr.render_blocking(scene, settings(samples=4), noise_probe=True, cache_dir=tmp_path)
+    assert out.notes == [sr.NOISE_FREE_NOTE]
+    assert out.metadata["noise_free"] is True and out.metadata["samples_per_subpass"] == 1
+    assert out.metadata["requested_samples_per_subpass"] == 4
+    # Two probe renders (one sample, two seeds), then K - 1 subpasses: probe 1 *is* subpass 0.
+    assert len(log.renders) == 2 + K - 1
+    assert [r["seed"] for r in log.renders[:2]] == [scene.cycles.seed, scene.cycles.seed + 1]
+    assert all(r["subset"] == 1 for r in log.renders)
+    np.testing.assert_array_equal(out.pixels, sr.render_blocking(scene, settings(samples=1)).pixels)
+    # The verdict is remembered with the cache: the next render does not probe again.
+    with RenderLog(scene) as log:
+        again = sr.render_blocking(scene, settings(samples=4), noise_probe=True, cache_dir=tmp_path)
+    assert len(log.renders) == 0 and again.cached == K and again.notes == [sr.NOISE_FREE_NOTE]
+    assert sr.missing_subpasses(scene, settings(samples=4), tmp_path, noise_probe=True) == []
+
+
+def test_noise_probe_does_not_trigger_on_a_path_traced_scene():
+    scene = scenes.lit_scene(32, 24)
+    with RenderLog(scene) as log:
+        out = sr.render_blocking(scene, settings(samples=2, subpasses=4), noise_probe=True)
+    assert out.notes == [] and out.metadata["noise_free"] is False
+    assert out.metadata["samples_per_subpass"] == 2 and len(log.renders) == 2 + 4
+    # The probe leaves no trace in the result.
+    np.testing.assert_array_equal(out.pixels, sr.render_blocking(scene, settings(samples=2, subpasses=4)).pixels)
+    assert scene.cycles.seed == 0
+
+
+def test_noise_probe_with_adaptive_on_the_flat_and_detail_scene():
+    scene = flat_scene(64, 48)
+    out = sr.render_blocking(scene, settings(samples=4), adaptive=adaptive(), noise_probe=True)
+    assert out.notes == [sr.NOISE_FREE_NOTE]
+    ref = sr.render_blocking(scene, settings(samples=1))
+    np.testing.assert_array_equal(out.pixels, ref.pixels)
+
+
+# -- no wasted Cycles work per subpass -----------------------------------------------------------------
+def test_unused_passes_denoising_and_compositing_are_off_while_motion_blur_and_dof_stay():
+    scene = scenes.lit_scene(32, 24)
+    layer = scene.view_layers[0]
+    for attr in ("use_pass_z", "use_pass_normal", "use_pass_mist", "use_pass_diffuse_direct",
+                 "use_pass_cryptomatte_object"):
+        setattr(layer, attr, True)
+    layer.cycles.denoising_store_passes = True
+    scene.render.use_motion_blur = True
+    scene.camera.data.dof.use_dof = True
+    scene.camera.data.dof.focus_distance = 6.0
+    scene.cycles.use_denoising = True
+    scene.render.use_compositing = True
+    scene.render.use_persistent_data = False
+    before = snapshot(scene)
+    assert before["view_layers['ViewLayer'].use_pass_z"] is True  # the guard knows the passes
+    with RenderLog(scene) as log:
+        out = sr.render_blocking(scene, settings(samples=1, subpasses=2))
+    for r in log.renders:
+        assert not any(r["passes"].values()), r["passes"]
+        assert r["combined"] and r["motion_blur"] and r["dof"] and r["layer_motion_blur"]
+        assert not r["denoise"] and not r["compositing"] and not r["sequencer"] and r["persistent"]
+    assert snapshot(scene) == before
+    # Combined does not depend on the other passes.
+    for attr in ("use_pass_z", "use_pass_normal", "use_pass_mist", "use_pass_diffuse_direct"):
+        setattr(layer, attr, False)
+    np.testing.assert_array_equal(sr.render_blocking(scene, settings(samples=1, subpasses=2)).pixels, out.pixels)
+
+
+# -- command line ---------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def flat_blend(tmp_path_factory):
+    path = tmp_path_factory.mktemp("scene") / "flat.blend"
+    flat_scene(64, 48)
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "render.py"), *map(str, args)],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_cli_adaptive_writes_the_subpass_map_and_refilters_from_the_cache(flat_blend, tmp_path):
+    cache = tmp_path / "cache"
+    common = [flat_blend, "--subpasses", K, "--samples", 4, "--adaptive", "--target-error", 0.001,
+              "--tile-size", 8, "--patience", 2, "--patience-near", 6, "--cache", cache]
+    p = run_cli(*common, "--out", tmp_path / "a.exr", "--subpass-map", tmp_path / "n.png", "--quiet")
+    assert p.returncode == 0, p.stderr
+    assert sr.NOISE_FREE_NOTE in p.stdout and "subpasses per pixel on average" in p.stdout
+    assert (tmp_path / "n.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    meta = exr_io.read_exr(tmp_path / "a.exr")[2]
+    assert meta["adaptive"]["mode"] == "target" and meta["noise_free"] is True
+    p = run_cli(*common, "--filter", "gaussian", "--refilter", "--out", tmp_path / "b.exr",
+                "--subpass-map", tmp_path / "n.exr")
+    assert p.returncode == 0, p.stderr
+    assert "0 rendered" in p.stdout and "replayed from the cache" in p.stdout
+    counts, names, _ = exr_io.read_exr(tmp_path / "n.exr")
+    assert names == ("Y",) and counts.min() == FIRST_STOP and counts.max() == K
+    p = run_cli(flat_blend, "--subpasses", 4, "--samples", 1, "--adaptive", "--time-budget", 30,
+                "--out", tmp_path / "c.exr", "--quiet")
+    assert p.returncode == 0, p.stderr
+    assert exr_io.read_exr(tmp_path / "c.exr")[2]["adaptive"]["time_budget"] == 30.0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--adaptive", "--target-error", "-1"], "--target-error -1.0 must be >= 0"),
+    (["--adaptive", "--time-budget", "0"], "--time-budget 0.0 must be > 0"),
+    (["--adaptive", "--target-error", "1", "--time-budget", "3"], "not allowed with"),
+    (["--target-error", "0.1"], "--target-error needs --adaptive"),
+    (["--adaptive", "--merge", "union"], "--merge 'union'"),
+    (["--adaptive", "--tile-size", "2"], "--tile-size 2"),
+    (["--adaptive", "--min-subpasses", "1"], "--min-subpasses 1"),
+    (["--adaptive", "--patience", "0"], "--patience 0"),
+    (["--adaptive", "--pattern", "jittered"], "'jittered' is not progressive"),
+])
+def test_cli_bad_adaptive_input_exits_2_with_one_line(flat_blend, tmp_path, args, message):
+    p = run_cli(flat_blend, "--out", tmp_path / "x.exr", *args)
+    assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
+    assert message in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "x.exr").exists()
+
+
+def test_cli_says_when_a_pattern_change_of_k_re_renders(flat_blend, tmp_path):
+    cache = tmp_path / "cache"
+    base = [flat_blend, "--samples", 1, "--cache", cache, "--out", tmp_path / "x.exr"]
+    assert run_cli(*base, "--subpasses", 4).returncode == 0
+    p = run_cli(*base, "--subpasses", 6)
+    assert "4 of 6 subpasses cached" in p.stdout and "(2 rendered, 4 from cache" in p.stdout
+    assert run_cli(*base, "--subpasses", 4, "--pattern", "jittered").returncode == 0
+    p = run_cli(*base, "--subpasses", 6, "--pattern", "jittered")
+    assert "'jittered' is not progressive" in p.stdout and "(6 rendered, 0 from cache" in p.stdout
+
+
+def test_the_saved_scene_is_small_and_rebuilds_to_the_same_fingerprint():
+    path = ROOT / "blend" / "flat_and_detail.blend"
+    assert path.is_file() and path.stat().st_size < 1 << 20
+    from addon.blender.scene_fingerprint import scene_fingerprint
+
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    on_disk = scene_fingerprint(bpy.context.scene)
+    make_adaptive_scene.build()
+    assert scene_fingerprint(bpy.context.scene) == on_disk

@@ -1,0 +1,389 @@
+"""Spatial adaptivity (pure NumPy): rectangles, tiles, decisions, and exactness of the prefixes.
+
+The renderer is replaced by an analytic scene sampled at (q + o_k) with per-subpass noise that
+depends only on (k, pixel), so a partial render is exactly a crop of the full one - the property
+Cycles' border renders have (verified in the Blender tests).
+"""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings as hsettings, strategies as st
+
+from addon.core import adaptivity as ad
+from addon.core import patterns
+from addon.core.reconstruct import Accumulator
+
+H, W = 48, 64
+K = 16
+# The decision mechanics are tested with the fast settings (they stop tiles soonest, so a 16-
+# subpass run shows the most); a tile's error can be told from 2 subpasses on, and it must stay
+# below the target for `patience` rounds: the earliest a tile can stop.
+FAST = dict(patience=2, patience_near=6)
+FIRST_STOP = max(ad.DEFAULT_MIN_SUBPASSES, 1 + FAST["patience"])
+OFFSETS = patterns.generate("best-candidate", K, seed=0)
+
+
+def scene_value(x, y):
+    """Flat grey with a detailed disc (rings near Nyquist) in the upper right."""
+    d = (x - 46.0) ** 2 + (y - 14.0) ** 2
+    return np.where(d < 11.0 ** 2, 0.5 + 0.5 * np.sin(d * 0.4), 0.3)
+
+
+def render(k, rect=(0, 0, W, H), noise=0.0, noisy_rows=None):
+    x0, y0, x1, y1 = rect
+    ys, xs = np.mgrid[0:H, 0:W]
+    ox, oy = OFFSETS[k]
+    v = scene_value(xs + ox, ys + oy)
+    if noise:
+        n = noise * np.random.default_rng(1000 + k).standard_normal((H, W))
+        if noisy_rows is not None:
+            n[~noisy_rows] = 0.0
+        v = v + n
+    img = np.repeat(v[..., None], 4, axis=2).astype(np.float32)
+    img[..., 3] = 1.0
+    return img[y0:y1, x0:x1]
+
+
+def uniform(n, filt="mitchell", **kw):
+    acc = Accumulator(H, W, 4, filt, alpha_channel=3)
+    for k in range(n):
+        acc.add(render(k, **kw), tuple(OFFSETS[k]))
+    return acc.result()
+
+
+def run_adaptive(settings, filt="mitchell", margin=3, k_max=K, log=None, clock=None, **kw):
+    reach = ad.filter_reach(Accumulator(1, 1, 1, filt).filter.radius)
+    sampler = ad.AdaptiveSampler(H, W, k_max, settings, margin=margin, support=reach)
+    aa = ad.AdaptiveAccumulation(Accumulator(H, W, 4, filt, alpha_channel=3), sampler, OFFSETS[:k_max])
+    elapsed = 0.0
+    while not sampler.done:
+        k = sampler.round
+        for rect in sampler.plan():
+            if log is not None:
+                log.append((k, rect, sampler.active.copy()))
+            aa.add(k, rect, render(k, rect, **kw))
+            if clock is not None:
+                elapsed += clock(rect)
+        aa.end_round(elapsed)
+    return aa
+
+
+def tile_pixels(grid, tiles):
+    return grid.pixel_mask(tiles)
+
+
+# -- rectangles -------------------------------------------------------------------------------------
+masks = st.integers(0, 2**31 - 1).map(
+    lambda seed: np.random.default_rng(seed).random((13, 17)) < np.random.default_rng(seed + 1).random())
+
+
+@hsettings(max_examples=60, deadline=None)
+@given(masks)
+def test_mask_to_rects_is_an_exact_disjoint_cover(mask):
+    rects = ad.mask_to_rects(mask)
+    count = np.zeros(mask.shape, int)
+    for x0, y0, x1, y1 in rects:
+        assert 0 <= x0 < x1 <= mask.shape[1] and 0 <= y0 < y1 <= mask.shape[0]
+        count[y0:y1, x0:x1] += 1
+    assert np.array_equal(count, mask.astype(int))
+    assert rects == ad.mask_to_rects(mask.copy()), "not deterministic"
+
+
+def test_mask_to_rects_keeps_a_union_of_squares_to_few_rectangles():
+    mask = np.zeros((40, 40), bool)
+    mask[5:15, 5:35] = True
+    mask[15:30, 20:35] = True
+    assert len(ad.mask_to_rects(mask)) == 2
+    assert ad.mask_to_rects(np.zeros((3, 3), bool)) == []
+
+
+@hsettings(max_examples=40, deadline=None)
+@given(masks, st.sampled_from(sorted(ad.MERGE_STRATEGIES)), st.sampled_from([0.0, 4.0, 50.0, 1e4]))
+def test_every_strategy_covers_the_needed_pixels_and_pieces_add_each_sample_once(mask, strategy, overhead):
+    cover = ad.mask_to_rects(mask)  # stands in for the dilated tile rectangles
+    plan = ad.plan_rects(mask, cover, strategy, overhead)
+    union = np.zeros(mask.shape, bool)
+    for x0, y0, x1, y1 in plan:
+        union[y0:y1, x0:x1] = True
+    assert not (mask & ~union).any()
+    if strategy == "regions":
+        assert plan == ad.mask_to_rects(mask)
+    if strategy == "bbox":
+        assert len(plan) <= 1
+    if strategy == "auto" and plan:
+        worst = min(ad.plan_cost(ad.mask_to_rects(mask), overhead), ad.plan_cost(plan_bbox(mask), overhead))
+        assert ad.plan_cost(plan, overhead) <= worst
+    count = np.zeros(mask.shape, int)
+    for render, pieces in zip(plan, ad.split_pieces(plan, mask.shape)):
+        for px0, py0, px1, py1 in pieces:
+            assert render[0] <= px0 and render[1] <= py0 and px1 <= render[2] and py1 <= render[3]
+            count[py0:py1, px0:px1] += 1
+    assert np.array_equal(count, union.astype(int))
+
+
+def plan_bbox(mask):
+    return ad.plan_rects(mask, [], "bbox", 0.0)
+
+
+def test_auto_prefers_the_whole_frame_unless_a_partial_round_saves_enough():
+    mask = np.zeros((40, 40), bool)
+    mask[:, :36] = True  # 90 % of the frame
+    full = (0, 0, 40, 40)
+    assert ad.plan_rects(mask, ad.mask_to_rects(mask), "auto", 0.0, full) == [full]
+    mask[:, 20:] = False  # half: worth a partial render
+    assert ad.plan_rects(mask, ad.mask_to_rects(mask), "auto", 0.0, full) == [(0, 0, 20, 40)]
+    assert ad.plan_rects(mask, ad.mask_to_rects(mask), "regions", 0.0, full) == [(0, 0, 20, 40)]
+
+
+def test_merging_pays_off_only_when_the_overhead_is_worth_more_than_the_gap():
+    a, b = (0, 0, 10, 10), (12, 0, 22, 10)  # a 2-pixel gap, 20 wasted pixels if merged
+    assert ad.merge_rects([a, b], overhead_pixels=10.0) == [a, b]
+    assert ad.merge_rects([a, b], overhead_pixels=30.0) == [(0, 0, 22, 10)]
+    # A box swallows what it contains.
+    assert ad.merge_rects([a, b, (5, 2, 8, 4)], overhead_pixels=30.0) == [(0, 0, 22, 10)]
+
+
+# -- tiles ---------------------------------------------------------------------------------------------
+def test_dilate_matches_brute_force():
+    rng = np.random.default_rng(3)
+    a = rng.random((20, 23))
+    for r in (0, 1, 2, 5):
+        want = np.array([[a[max(0, y - r):y + r + 1, max(0, x - r):x + r + 1].max() for x in range(23)]
+                         for y in range(20)])
+        assert np.array_equal(ad.dilate(a, r), want)
+        assert np.array_equal(ad.dilate(a > 0.9, r), want > 0.9)
+
+
+def test_tile_grid_sums_and_masks_with_cut_edge_tiles():
+    g = ad.TileGrid(30, 41, 8, region=(3, 2, 38, 27))
+    assert g.shape == (4, 5) and g.pixels.sum() == 35 * 25
+    rng = np.random.default_rng(0)
+    v = rng.random((25, 35))
+    sums = g.reduce_sum(v)
+    for ty in range(4):
+        for tx in range(5):
+            assert sums[ty, tx] == pytest.approx(v[ty * 8:ty * 8 + 8, tx * 8:tx * 8 + 8].sum())
+    tiles = np.zeros(g.shape, bool)
+    tiles[1, 2] = True
+    mask = g.pixel_mask(tiles, margin=2)
+    want = np.zeros((30, 41), bool)
+    want[2 + 8 - 2:2 + 16 + 2, 3 + 16 - 2:3 + 24 + 2] = True
+    assert np.array_equal(mask, want)
+    assert np.array_equal(g.expand(tiles, (14, 6, 30, 20)), g.expand(tiles)[6:20, 14:30])
+
+
+def test_smooth_matches_brute_force_with_renormalised_edges():
+    rng = np.random.default_rng(5)
+    a = rng.standard_normal((9, 11, 2))
+    k = np.array([0.1, 0.2, 0.4, 0.2, 0.1])
+    got = ad.smooth(a, k)
+    w = np.outer(k, k)
+    for y in range(9):
+        for x in range(11):
+            num, den = 0.0, 0.0
+            for dy in range(-2, 3):
+                for dx in range(-2, 3):
+                    if 0 <= y + dy < 9 and 0 <= x + dx < 11:
+                        num = num + w[dy + 2, dx + 2] * a[y + dy, x + dx]
+                        den += w[dy + 2, dx + 2]
+            np.testing.assert_allclose(got[y, x], num / den, rtol=1e-12)
+    zeros = np.zeros((6, 6, 3))
+    zeros[0, 0] = 1.0
+    out = ad.smooth(zeros, k)
+    assert (out[3:, :] == 0).all() and (out[:, 3:] == 0).all(), "exact zeros must stay exact"
+
+
+def test_pixel_kernel_reaches_every_pixel_the_filter_reads():
+    from addon.core import filters
+
+    for name in sorted(filters.FILTERS):
+        f = filters.make(name)
+        r = ad.filter_reach(f.radius)
+        k = ad.pixel_kernel(f, r)
+        assert len(k) == 2 * r + 1 and k.sum() == pytest.approx(1.0)
+        assert (k > 0).all(), (name, k)  # Mitchell is 0 at distance 2 but still reads it
+        assert np.allclose(k, k[::-1])
+
+
+def test_filter_reach():
+    # |q - p| < r + 0.5: box (0.5) reads only its own pixel, Mitchell (2) two on each side.
+    assert [ad.filter_reach(r) for r in (0.5, 1.0, 1.5, 2.0, 2.25, 3.0)] == [0, 1, 1, 2, 2, 3]
+
+
+# -- settings ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(target_error=0.1, time_budget=5.0), "not both"),
+    (dict(target_error=-1.0), "target_error=-1.0"),
+    (dict(target_error=float("nan")), "target_error=nan"),
+    (dict(time_budget=0.0), "time_budget=0.0"),
+    (dict(time_budget="5"), "time_budget='5'"),
+    (dict(tile_size=0), "tile_size=0"),
+    (dict(min_subpasses=1), "min_subpasses=1"),
+    (dict(patience=0), "patience=0"),
+    (dict(patience_near=0), "patience_near=0"),
+    (dict(merge="union"), "merge='union'"),
+    (dict(overhead_pixels=-3.0), "overhead_pixels=-3.0"),
+])
+def test_bad_settings_name_the_value(kwargs, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(")):
+        ad.AdaptiveSettings(**kwargs)
+
+
+def test_default_is_an_error_target():
+    s = ad.AdaptiveSettings()
+    assert s.mode == "target" and s.target_error == ad.DEFAULT_TARGET_ERROR
+    assert ad.AdaptiveSettings(**FAST, time_budget=3).mode == "budget"
+    assert ad.overhead_pixels(1e-6) == 2048.0 and ad.overhead_pixels(0.0) == ad.DEFAULT_OVERHEAD_PIXELS
+
+
+# -- the decisions, end to end ------------------------------------------------------------------------
+def test_noise_free_flat_tiles_stop_at_k0_and_the_image_equals_uniform():
+    aa = run_adaptive(ad.AdaptiveSettings(**FAST, target_error=0.0, tile_size=8))
+    counts = aa.subpass_counts()
+    assert counts.min() == FIRST_STOP and counts.max() == K
+    assert (counts == K).mean() < 0.5, "the flat background should have stopped early"
+    # Tiles next to the disc keep going: their border pixels read the disc's samples.
+    np.testing.assert_array_equal(aa.result(), uniform(K))
+
+
+@pytest.mark.parametrize("merge", sorted(ad.MERGE_STRATEGIES))
+def test_every_pixel_is_the_uniform_prefix_of_its_own_count(merge):
+    aa = run_adaptive(ad.AdaptiveSettings(**FAST, target_error=0.015, tile_size=8, merge=merge), noise=0.05)
+    counts = aa.subpass_counts()
+    out = aa.result()
+    seen = np.unique(counts)
+    assert len(seen) >= 3, seen  # a real mix of counts, or the test proves nothing
+    for n in seen:
+        where = counts == n
+        np.testing.assert_allclose(out[where], uniform(n, noise=0.05)[where], rtol=0, atol=2e-6)
+    # Where every tile stayed active to the end, adaptive equals uniform.
+    full = counts == K
+    assert full.any()
+    np.testing.assert_allclose(out[full], uniform(K, noise=0.05)[full], rtol=0, atol=2e-6)
+
+
+def test_tiles_marked_done_get_no_further_samples():
+    log = []
+    s = ad.AdaptiveSettings(**FAST, target_error=0.015, tile_size=8, merge="regions")
+    aa = run_adaptive(s, noise=0.05, log=log)
+    sampler = aa.sampler
+    final = sampler.counts
+    for k, rect, active in log:
+        needed = sampler.grid.pixel_mask(active, sampler.margin)
+        x0, y0, x1, y1 = rect
+        assert needed[y0:y1, x0:x1].all(), f"round {k} rendered pixels no active tile reads"
+        done = sampler.grid.pixel_mask(final <= k)  # tiles retired before round k
+        assert not (done[y0:y1, x0:x1] & ~needed[y0:y1, x0:x1]).any()
+        assert not (active & (final <= k)).any()
+    # And their output stays what it was when they stopped: the uniform prefix of that count.
+    out = aa.result()
+    for n in np.unique(final):
+        where = aa.subpass_counts() == n
+        np.testing.assert_allclose(out[where], uniform(n, noise=0.05)[where], atol=2e-6)
+
+
+def test_partial_subpasses_keep_the_accumulator_exact():
+    """Subpasses over a region dilated by the reach equal full subpasses inside the region."""
+    region = (20, 6, 52, 30)
+    m = ad.filter_reach(2.0)
+    grown = (region[0] - m, region[1] - m, region[2] + m, region[3] + m)
+    full = Accumulator(H, W, 4, "mitchell", alpha_channel=3)
+    part = Accumulator(H, W, 4, "mitchell", alpha_channel=3)
+    for k in range(8):
+        full.add(render(k, noise=0.1), tuple(OFFSETS[k]))
+        if k < 2:  # the first subpasses are full, as in an adaptive render
+            part.add(render(k, noise=0.1), tuple(OFFSETS[k]))
+        else:
+            part.add(render(k, grown, noise=0.1), tuple(OFFSETS[k]), region=grown)
+    x0, y0, x1, y1 = region
+    np.testing.assert_allclose(part.result()[y0:y1, x0:x1], full.result()[y0:y1, x0:x1], rtol=0, atol=1e-6)
+    # One pixel less of margin and the edge of the region is no longer exact.
+    short = Accumulator(H, W, 4, "mitchell", alpha_channel=3)
+    for k in range(8):
+        r = (grown[0] + 1, grown[1] + 1, grown[2] - 1, grown[3] - 1)
+        short.add(render(k, r, noise=0.1), tuple(OFFSETS[k]), region=r)
+    assert np.abs(short.result()[y0:y1, x0:x1] - full.result()[y0:y1, x0:x1]).max() > 1e-3
+
+
+def test_noise_keeps_noisy_tiles_going_and_lets_quiet_ones_stop():
+    rows = np.zeros((H, W), bool)
+    rows[:, :24] = True  # the left part is noisy, the flat right part is not
+    aa = run_adaptive(ad.AdaptiveSettings(**FAST, target_error=0.01, tile_size=8), noise=0.6, noisy_rows=rows)
+    counts = aa.subpass_counts()
+    assert counts[:, :16].min() == K
+    assert (counts[40:, 48:] == FIRST_STOP).all()  # flat, quiet, no busy neighbour tile
+    assert (counts[32:48, 32:40] > FIRST_STOP).all()  # quiet, but beside tiles still sampling
+
+
+def test_a_bigger_target_stops_sooner_and_costs_error():
+    work, errors = [], []
+    ref = uniform(K, noise=0.05)
+    for e in (0.0, 0.01, 0.05, 0.2):
+        aa = run_adaptive(ad.AdaptiveSettings(**FAST, target_error=e, tile_size=8), noise=0.05)
+        work.append(aa.subpass_counts().sum())
+        errors.append(float(np.sqrt(np.mean((aa.result() - ref) ** 2))))
+    assert work == sorted(work, reverse=True) and work[0] > work[-1]
+    assert errors == sorted(errors) and errors[0] == 0.0
+
+
+def test_time_budget_stops_in_time_and_spends_it_where_the_error_is():
+    per_pixel = 1e-4  # modelled seconds per rendered pixel
+
+    def clock(rect):
+        return 0.001 + per_pixel * ad.rect_area(rect)
+
+    full_round = clock((0, 0, W, H))
+    budget = 5.5 * full_round
+    aa = run_adaptive(ad.AdaptiveSettings(**FAST, time_budget=budget, tile_size=8), noise=0.05, clock=clock)
+    spent = sum(h.seconds for h in aa.sampler.history)
+    assert spent <= budget + full_round
+    counts = aa.subpass_counts()
+    assert counts.max() > 6 and counts.min() >= ad.DEFAULT_MIN_SUBPASSES
+    # The detailed disc got more subpasses than the flat corner.
+    assert counts[14, 46] > counts[40, 5]
+    # A budget too short for the first rounds still gives every pixel at least one subpass.
+    tiny = run_adaptive(ad.AdaptiveSettings(**FAST, time_budget=0.5 * full_round, tile_size=8), clock=clock)
+    assert tiny.subpass_counts().min() >= 1 and tiny.sampler.round <= 2
+
+
+def test_budget_threshold_fits_the_budget():
+    errors = np.array([0.1, 0.05, 0.01])
+    counts = np.array([4, 4, 4])
+    pixels = np.array([64, 64, 64])
+    t = ad.budget_threshold(errors, counts, pixels, 64, 1.0, seconds_left=500.0)
+    cost = (ad.rounds_needed(errors, counts, t, 64) * pixels).sum()
+    assert cost <= 500.0
+    assert (ad.rounds_needed(errors, counts, t * 0.9, 64) * pixels).sum() > 500.0
+    assert ad.budget_threshold(errors, counts, pixels, 64, 1.0, seconds_left=1e9) == 0.0
+
+
+def test_replaying_a_schedule_gives_the_same_image_bit_for_bit():
+    log = []
+    s = ad.AdaptiveSettings(**FAST, target_error=0.015, tile_size=8)
+    aa = run_adaptive(s, noise=0.05, log=log)
+    rounds = [[] for _ in range(aa.sampler.round)]
+    for k, rect, _ in log:
+        rounds[k].append(rect)
+    sampler = ad.ReplaySampler(H, W, K, s, 3, None, rounds, aa.sampler.counts, support=2)
+    again = ad.AdaptiveAccumulation(Accumulator(H, W, 4, "mitchell", alpha_channel=3), sampler, OFFSETS)
+    while not sampler.done:
+        k = sampler.round
+        for rect in sampler.plan():
+            again.add(k, rect, render(k, rect, noise=0.05))
+        again.end_round()
+    np.testing.assert_array_equal(again.result(), aa.result())
+    np.testing.assert_array_equal(again.subpass_counts(), aa.subpass_counts())
+    with pytest.raises(ValueError, match="does not cover"):
+        bad = ad.ReplaySampler(H, W, K, s, 3, None, [[(0, 0, 8, 8)]] + rounds[1:], aa.sampler.counts)
+        bad.plan()
+
+
+def test_rectangles_outside_the_plan_and_incomplete_rounds_are_refused():
+    sampler = ad.AdaptiveSampler(H, W, K, ad.AdaptiveSettings(**FAST, tile_size=8), margin=3)
+    sampler.plan()
+    with pytest.raises(ValueError, match="not in this round's plan"):
+        sampler.observe((0, 0, 3, 3), np.zeros((3, 3, 4), np.float32))
+    with pytest.raises(ValueError, match="0 of 1 rectangles"):
+        sampler.end_round()
+    assert "round=0/16" in repr(sampler)
