@@ -37,6 +37,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="render.py", description=__doc__.split("\n\n")[0])
     p.add_argument("blend", nargs="?", help="scene to open (omit when Blender already opened one)")
     cli.add_sampling_arguments(p)
+    from addon.blender.render_modes import DEFAULT_MODE, MODE_NAMES  # imports no bpy
+
+    p.add_argument("--mode", choices=MODE_NAMES, default=DEFAULT_MODE,
+                   help="shift: camera-shift subpasses, the same offsets in every pixel (default, "
+                        "works everywhere); camera: OSL camera with offsets varying per pixel, one "
+                        "render per slot; atlas: the same with many slots side by side per render")
     g = p.add_argument_group("scene and output")
     g.add_argument("--resolution", metavar="WxH", help="override the render resolution, e.g. 640x480")
     g.add_argument("--percentage", type=int, help="override the resolution percentage (1-10000)")
@@ -128,7 +134,8 @@ def main(argv=None) -> int:
         if args.refilter and not args.cache:
             raise ValueError("--refilter needs --cache DIR (the subpasses to re-filter)")
         from addon.blender.output import check_writable, frame_path, write_exr, write_png_preview
-        from addon.blender.subpass_renderer import cache_report, render_blocking
+        from addon.blender import render_modes
+        from addon.blender.subpass_renderer import cache_report
 
         if adaptive is not None:
             from addon.blender.adaptive_renderer import check_adaptive_pattern, write_count_map
@@ -156,9 +163,10 @@ def main(argv=None) -> int:
             t = time.perf_counter()
             if args.cache and adaptive is None and not args.quiet and frame == scene.frame_current:
                 print(f"cache: {cache_report(scene, settings, args.cache, args.noise_probe).message()}", flush=True)
-            out = render_blocking(scene, settings, adaptive=adaptive, cache_dir=args.cache,
+            out = render_modes.get(args.mode)(scene, settings, adaptive=adaptive, cache_dir=args.cache,
                                   refilter_only=args.refilter, progress=progress, frame=frame,
-                                  noise_probe=args.noise_probe)
+                                  # The probe picks N for camera-shift subpasses only.
+                                  noise_probe=args.noise_probe and args.mode == "shift")
             for note in out.notes:
                 print(note, flush=True)
             exr = write_exr(frame_path(args.out, frame, many), out.pixels, out.metadata)

@@ -141,3 +141,15 @@ def test_cli_missing_blend_and_refilter_without_subpasses(tmp_path, blend):
     assert p.returncode == 2 and "does not exist" in p.stderr
     p = run_cli(blend, "--cache", tmp_path / "empty", "--refilter", "--out", tmp_path / "x.exr")
     assert p.returncode == 2 and "cannot re-filter" in p.stderr and not (tmp_path / "x.exr").exists()
+
+
+def test_cli_per_pixel_modes_render_and_refuse_what_they_cannot_do(blend, tmp_path):
+    cam, atlas = tmp_path / "camera.exr", tmp_path / "atlas.exr"
+    for mode, out in (("camera", cam), ("atlas", atlas)):
+        p = run_cli(blend, "--mode", mode, "--subpasses", 4, "--samples", 1, "--out", out, "--quiet")
+        assert p.returncode == 0, p.stderr
+    a, b = exr_io.read_exr(cam)[0], exr_io.read_exr(atlas)[0]
+    assert a.shape == (24, 32, 4) and np.isfinite(a).all()
+    np.testing.assert_allclose(a, b, atol=1e-5)  # same offsets, one render per slot vs one atlas
+    p = run_cli(blend, "--mode", "camera", "--cache", tmp_path / "c", "--out", tmp_path / "x.exr")
+    assert p.returncode == 2 and "not supported in mode 'camera'" in p.stderr
