@@ -235,8 +235,20 @@ def step_cancel_screenshot():
     return 0.2
 
 
+def _writable(cs):
+    """Blender refuses ID writes while it finishes a cancelled render job (seen on a loaded
+    machine); wait for that instead of failing the run."""
+    try:
+        cs.seed = cs.seed
+        return True
+    except AttributeError:
+        return False
+
+
 def step_start_full_run():
     cs = bpy.context.scene.custom_sampling
+    if not _writable(cs) and time.monotonic() < STATE["deadline"]:
+        return RETRY(0.2)
     cs.subpasses, cs.samples = 4, 2
     cs.seed = 1  # other offsets than the cancelled run, so nothing comes from its cache
     cs.output_path = os.path.join(ART, "result.exr")
@@ -279,6 +291,8 @@ def step_result_screenshot():
 
 def step_start_disable_run():
     cs = bpy.context.scene.custom_sampling
+    if not _writable(cs) and time.monotonic() < STATE["deadline"]:
+        return RETRY(0.2)
     cs.subpasses, cs.samples, cs.seed = 24, 32, 2
     cs.output_path = os.path.join(ART, "disabled.exr")
     RESULTS["before_disable"] = snapshot()
