@@ -203,6 +203,7 @@ def test_film_transparency_reconstructs_alpha():
     scene.render.film_transparent = True
     out = render(scene, subpasses=8, pattern="jittered", filter="box")
     alpha = out.pixels[..., 3]
+    assert out.stats["uncovered_pixels"] == 0 and out.metadata["uncovered_pixels"] == 0
     assert alpha.min() == 0.0 and alpha.max() == pytest.approx(1.0)
     assert ((alpha > 0.05) & (alpha < 0.95)).any(), "edge pixels should have fractional coverage"
 

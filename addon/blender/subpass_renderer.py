@@ -626,6 +626,7 @@ class SubpassRender:
             "nonfinite_samples": int(acc.nonfinite_count),
             "guard_pixels": int(acc.guard_count),
             "clamped": int(acc.clamp_count),
+            "uncovered_pixels": int(acc.uncovered_count),  # no sample reached them: they are 0
         }
         metadata = {
             **self.settings.to_metadata(),
