@@ -9,9 +9,10 @@ Why a prefix is exact: output pixel p with a filter of radius r reads the sample
 with |q - p| < r + 0.5 in each axis.  Each round renders the active tiles dilated by a margin
 m >= that reach, so a pixel of an active tile gets every sample it reads; when its tile retires,
 its value is frozen (``AdaptiveAccumulation``).  Renders may overlap (merged rectangles), but
-only the part of each that no earlier render of the round covered, and that an active tile
-reads, is added (``split_pieces``): every sample enters the accumulator once, and pixels
-rendered beyond the dilated tiles (a bounding box over retired tiles) are not added at all.
+only the part of each that no earlier render of the round covered is added (``split_pieces``):
+every sample enters the accumulator once.  Samples beyond the dilated tiles (a bounding box, a
+full-frame round) reach only retired pixels, and those are stored before the first such sample
+arrives: they cost time, never exactness.
 
 The error estimate.  Each pixel keeps two running means: of its even- and of its odd-numbered
 subpass values, two independent estimates from well-spread halves of the progressive pattern.
@@ -564,10 +565,15 @@ class AdaptiveSampler:
             return []
         if self._plan is None:
             full = (0, 0, self.grid.width, self.grid.height)
-            if self._all_active():  # the first rounds, and scenes with detail everywhere
+            cover = None if self._all_active() else self.cover()
+            if cover is None or (self.settings.merge == "auto" and plan_cost(cover, self.overhead_pixels)
+                                 > self.partial_worth * plan_cost([full], self.overhead_pixels)
+                                 and sum(rect_area(r) for r in cover) >= full[2] * full[3]):
+                # The first rounds, detail everywhere, or active tiles whose dilation alone covers
+                # the frame: one full render, without building pixel masks for a partial plan.
                 self._set_plan([full])
             else:
-                self._set_plan(plan_rects(self.needed_mask(), self.cover(), self.settings.merge,
+                self._set_plan(plan_rects(self.needed_mask(), cover, self.settings.merge,
                                           self.overhead_pixels, full if self.settings.merge == "auto" else None,
                                           self.partial_worth))
             self.plan_fraction = (plan_cost(self._plan, self.overhead_pixels)
@@ -577,10 +583,13 @@ class AdaptiveSampler:
     def _set_plan(self, plan: List[Rect]) -> None:
         self._plan = [tuple(int(v) for v in r) for r in plan]
         shape = (self.grid.height, self.grid.width)
-        if self._all_active():
+        if len(self._plan) == 1 and self._plan[0] == (0, 0, self.grid.width, self.grid.height):
+            # Adding the whole frame (not only what active tiles read) costs one store of newly
+            # retired tiles per round; adding only the needed pixels measured slower (text.blend:
+            # 311 small adds instead of 18).
             self._pieces = {self._plan[0]: [self._plan[0]]}
         else:
-            self._pieces = dict(zip(self._plan, split_pieces(self._plan, shape, self.needed_mask())))
+            self._pieces = dict(zip(self._plan, split_pieces(self._plan, shape)))
 
     def pieces(self, rect: Rect) -> List[Rect]:
         """The parts of render ``rect`` to add: disjoint from every earlier render of the round."""
@@ -672,7 +681,8 @@ class AdaptiveSampler:
         round_wall = max(0.0, float(elapsed) - self._elapsed)
         self._elapsed = float(elapsed)
         plan = self._plan
-        needed = self.grid.width * self.grid.height if self._all_active() else int(self.needed_mask().sum())
+        full_plan = plan == [(0, 0, self.grid.width, self.grid.height)]
+        needed = self.grid.width * self.grid.height if full_plan else int(self.needed_mask().sum())
         active_px = float(self.grid.pixels[self.active].sum())
         self.counts[self.active] += 1
         errors = self.tile_errors()
