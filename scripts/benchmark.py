@@ -48,7 +48,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from addon.core import filters, patterns  # noqa: E402
-from addon.core.cli import parse_resolution  # noqa: E402
+from addon.core.cli import parse_names, parse_resolution  # noqa: E402
 from addon.core.settings import MAX_SUBPASSES, SamplingSettings  # noqa: E402
 
 BLEND = ROOT / "blend"
@@ -101,17 +101,7 @@ class Plan:
 
 
 def _names(text: Optional[str], registry, what: str, flag: str, default: Sequence[str]) -> List[str]:
-    if text is None:
-        return list(default)
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    if not names:
-        raise ValueError(f"{flag} {text!r} names no {what}")
-    for n in names:
-        if n not in registry:
-            raise ValueError(f"{flag}: {n!r} is not a {what}; choose one of {sorted(registry)}")
-    if len(set(names)) != len(names):
-        raise ValueError(f"{flag} {text!r} names a {what} twice")
-    return names
+    return list(default) if text is None else parse_names(text, registry, what, flag)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -91,16 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def parse_names(text: str, registry, what: str, flag: str) -> List[str]:
-    names = [n.strip() for n in (text or "").split(",") if n.strip()]
-    if not names:
-        raise ValueError(f"{flag} {text!r} names no {what}")
-    for n in names:
-        if n not in registry:
-            raise ValueError(f"{flag}: {n!r} is not a {what}; choose one of {sorted(registry)}")
-    if len(set(names)) != len(names):
-        raise ValueError(f"{flag} {text!r} names a {what} twice")
-    return names
+parse_names = cli.parse_names
 
 
 def parse_crop(text: Optional[str], width: int, height: int) -> Optional[Tuple[int, int, int, int]]:
@@ -771,27 +762,6 @@ class Comparison:
 
 
 # -- scene loading ----------------------------------------------------------------------------
-def open_scene(blend: Optional[str]):
-    import bpy
-
-    if blend:
-        path = Path(blend)
-        if not path.is_file():
-            raise ValueError(f"scene file {blend!r} does not exist")
-        bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
-    return bpy.context.scene
-
-
-def apply_overrides(scene, args) -> None:
-    r = scene.render
-    if args.resolution:
-        r.resolution_x, r.resolution_y = cli.parse_resolution(args.resolution)
-    if args.percentage is not None:
-        if not 1 <= args.percentage <= 10000:
-            raise ValueError(f"--percentage {args.percentage!r} must be between 1 and 10000")
-        r.resolution_percentage = args.percentage
-    r.use_border = False  # every method is compared on the whole frame
-
 
 def run(args) -> dict:
     t0 = time.perf_counter()
@@ -800,8 +770,11 @@ def run(args) -> dict:
     parse_names(args.patterns, patterns.PATTERNS, "pattern", "--patterns")
     parse_names(args.filters, filters.FILTERS, "filter", "--filters")
     out = Path(args.out)
+    from addon.blender.scene_loading import apply_size_overrides, open_scene
+
     scene = open_scene(args.blend)
-    apply_overrides(scene, args)
+    apply_size_overrides(scene, args.resolution, args.percentage)
+    scene.render.use_border = False  # every method is compared on the whole frame
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(args.cache) if args.cache else out / "cache"
     if cache.exists() and not cache.is_dir():

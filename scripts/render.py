@@ -103,26 +103,6 @@ def adaptive_from_args(args):
         raise ValueError(text) from None
 
 
-def open_scene(blend):
-    import bpy
-
-    if blend:
-        path = Path(blend)
-        if not path.is_file():
-            raise ValueError(f"scene file {blend!r} does not exist")
-        bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
-    return bpy.context.scene
-
-
-def apply_overrides(scene, args) -> None:
-    r = scene.render
-    if args.resolution:
-        r.resolution_x, r.resolution_y = cli.parse_resolution(args.resolution)
-    if args.percentage is not None:
-        if not 1 <= args.percentage <= 10000:
-            raise ValueError(f"--percentage {args.percentage!r} must be between 1 and 10000")
-        r.resolution_percentage = args.percentage
-
 
 def main(argv=None) -> int:
     parser = build_parser()
@@ -142,8 +122,10 @@ def main(argv=None) -> int:
 
             check_adaptive_pattern(settings.pattern)
 
+        from addon.blender.scene_loading import apply_size_overrides, open_scene
+
         scene = open_scene(args.blend)
-        apply_overrides(scene, args)
+        apply_size_overrides(scene, args.resolution, args.percentage)
         frames = frames or [scene.frame_current]
         many = len(frames) > 1
         for frame in frames:

@@ -68,10 +68,7 @@ def write_png_preview(scene, pixels: np.ndarray, path) -> Path:
             im.color_depth = "8"
             im.color_management = "FOLLOW_SCENE"
             image.save_render(tmp, scene=scene)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp's 0600 would make the preview owner-only
-        os.replace(tmp, path)
+        exr_io.publish(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -32,9 +32,9 @@ from ..core.camera_shift import effective_resolution
 from ..core.reconstruct_per_pixel import PerPixelAccumulator
 from ..core.settings import SamplingSettings
 from .osl_camera import OffsetCamera, custom_camera_unavailable, write_offsets_exr
-from .scene_state import SceneStateGuard, view_layer_cycles_pass_attrs, view_layer_pass_attrs
-from .subpass_renderer import (POINT_FILTER_WIDTH, Progress, RenderCancelled, RenderError,
-                               RenderOutput, fast_temp_dir)
+from .scene_state import SceneStateGuard
+from .subpass_renderer import (Progress, RenderCancelled, RenderError, RenderOutput,
+                               apply_point_sampling, fast_temp_dir)
 
 # Bounds the atlas render: G·W·H·4 floats for Cycles' film plus our copy, ~64 MB at this size.
 DEFAULT_ATLAS_PIXELS = 1 << 22
@@ -81,35 +81,8 @@ def _check(scene) -> None:
 
 
 def _apply_point_sampling(scene, settings: SamplingSettings) -> None:
-    """Cycles settings shared with the camera-shift renderer (see subpass_renderer)."""
-    r, c = scene.render, scene.cycles
-    c.pixel_filter_type = "GAUSSIAN"
-    c.filter_width = POINT_FILTER_WIDTH
-    c.use_adaptive_sampling = False  # the slots must keep equal sample counts
-    c.use_denoising = False
-    c.time_limit = 0.0
-    for layer in scene.view_layers:
-        layer.cycles.use_denoising = False
-        for owner, attrs in ((layer, view_layer_pass_attrs(layer)),
-                             (layer.cycles, view_layer_cycles_pass_attrs(layer))):
-            for attr in attrs:
-                if getattr(owner, attr):
-                    setattr(owner, attr, False)
-    r.use_persistent_data = True
-    r.use_compositing = False
-    r.use_sequencer = False
-    r.use_single_layer = True
-    r.use_multiview = False
-    r.use_stamp = False
-    r.use_file_extension = False
-    im = r.image_settings
-    if hasattr(im, "media_type"):
-        im.media_type = "IMAGE"
-    im.file_format = "OPEN_EXR"
-    im.color_depth = "32"
-    im.exr_codec = "NONE"
-    im.color_mode = "RGBA"
-    im.color_management = "FOLLOW_SCENE"
+    # Adaptive sampling stays off: the slots must keep equal sample counts.
+    apply_point_sampling(scene, adaptive_sampling=False)
 
 
 def slot_offsets(settings: SamplingSettings, width: int, height: int, tile: int = ipp.DEFAULT_TILE,

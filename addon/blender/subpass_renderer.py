@@ -158,6 +158,40 @@ def check_scene(scene) -> None:
         raise RenderError(f"render size {w}x{h} ({r.resolution_percentage}%) has no pixels")
 
 
+def apply_point_sampling(scene, adaptive_sampling: bool = False) -> None:
+    """Settings every point-sampled render shares (camera-shift subpasses and OSL slots): a point
+    filter, no work the single-layer EXR does not keep, and persistent data across renders."""
+    r, c = scene.render, scene.cycles
+    c.pixel_filter_type = "GAUSSIAN"
+    c.filter_width = POINT_FILTER_WIDTH
+    c.use_adaptive_sampling = adaptive_sampling
+    c.use_denoising = False
+    c.time_limit = 0.0  # a time limit would cut subpasses short by different sample counts
+    for layer in scene.view_layers:
+        layer.cycles.use_denoising = False
+        # Cycles computes every enabled pass for every sample; the EXR keeps Combined only.
+        for owner, attrs in ((layer, view_layer_pass_attrs(layer)),
+                             (layer.cycles, view_layer_cycles_pass_attrs(layer))):
+            for attr in attrs:
+                if getattr(owner, attr):
+                    setattr(owner, attr, False)
+    r.use_persistent_data = True
+    r.use_compositing = False
+    r.use_sequencer = False
+    r.use_single_layer = True  # only the active view layer, as the EXR holds one layer
+    r.use_multiview = False
+    r.use_stamp = False  # stamp burns text into the pixels
+    r.use_file_extension = False
+    im = r.image_settings
+    if hasattr(im, "media_type"):  # Blender 5.0+
+        im.media_type = "IMAGE"
+    im.file_format = "OPEN_EXR"
+    im.color_depth = "32"
+    im.exr_codec = "NONE"
+    im.color_mode = "RGBA"
+    im.color_management = "FOLLOW_SCENE"
+
+
 class SubpassRender:
     """One frame: apply point-sampling settings, render or load each subpass, reconstruct.
 
@@ -285,39 +319,12 @@ class SubpassRender:
                 f"{missing[:8]}{'...' if len(missing) > 8 else ''} for this scene and settings")
 
     def _apply_fixed_settings(self) -> None:
-        r, c = self.scene.render, self.scene.cycles
+        c = self.scene.cycles
         self._base_shift = (self.scene.camera.data.shift_x, self.scene.camera.data.shift_y)
         self._user_seed = c.seed
-        c.pixel_filter_type = "GAUSSIAN"
-        c.filter_width = POINT_FILTER_WIDTH
+        apply_point_sampling(self.scene, adaptive_sampling=self.settings.adaptive_sampling)
         self._apply_samples()
-        c.use_adaptive_sampling = self.settings.adaptive_sampling
-        c.use_denoising = False
-        c.time_limit = 0.0  # a time limit would cut subpasses short by different sample counts
-        for layer in self.scene.view_layers:
-            layer.cycles.use_denoising = False
-            # Cycles computes every enabled pass for every sample; the EXR keeps Combined only.
-            for owner, attrs in ((layer, view_layer_pass_attrs(layer)),
-                                 (layer.cycles, view_layer_cycles_pass_attrs(layer))):
-                for attr in attrs:
-                    if getattr(owner, attr):
-                        setattr(owner, attr, False)
-        r.use_persistent_data = True
-        r.use_compositing = False
-        r.use_sequencer = False
-        r.use_single_layer = True  # only the active view layer, as the EXR holds one layer
-        r.use_multiview = False
-        r.use_stamp = False  # stamp burns text into the pixels
-        r.use_file_extension = False
         self._set_border(self.rect)
-        im = r.image_settings
-        if hasattr(im, "media_type"):  # Blender 5.0+
-            im.media_type = "IMAGE"
-        im.file_format = "OPEN_EXR"
-        im.color_depth = "32"
-        im.exr_codec = "NONE"
-        im.color_mode = "RGBA"
-        im.color_management = "FOLLOW_SCENE"
 
     def _apply_samples(self, subset: Optional[int] = None) -> None:
         s, c = self.settings, self.scene.cycles

@@ -100,3 +100,16 @@ def parse_frames(text: str) -> List[int]:
     if b < a:
         raise ValueError(f"--frames {text!r}: the range ends before it starts")
     return list(range(a, b + 1))
+
+
+def parse_names(text: str, registry, what: str, flag: str) -> List[str]:
+    """A comma-separated list of registry names (``--patterns a,b``), each valid and once."""
+    names = [n.strip() for n in (text or "").split(",") if n.strip()]
+    if not names:
+        raise ValueError(f"{flag} {text!r} names no {what}")
+    for n in names:
+        if n not in registry:
+            raise ValueError(f"{flag}: {n!r} is not a {what}; choose one of {sorted(registry)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"{flag} {text!r} names a {what} twice")
+    return names

@@ -23,6 +23,17 @@ class ExrError(ValueError):
     """A file that is missing, not an EXR, or not the image the caller expects."""
 
 
+def publish(tmp, path) -> None:
+    """Move a finished temp file onto ``path`` with the mode open() would give, atomically.
+
+    mkstemp creates files 0600; without the chmod every render and cache file is owner-only.
+    """
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(tmp, 0o666 & ~mask)
+    os.replace(tmp, path)
+
+
 def _import_openexr():
     try:
         import OpenEXR
@@ -96,10 +107,7 @@ def write_exr(
     try:
         with OpenEXR.File(header, data) as f:
             f.write(tmp)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp's 0600 would make renders owner-only
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -19,7 +19,7 @@ from typing import Any, Dict, List, Mapping
 
 import numpy as np
 
-from .exr_io import read_exr
+from .exr_io import publish, read_exr
 
 MANIFEST = "manifest.json"
 FORMAT = "custom-sampling-subpass-cache"
@@ -43,20 +43,12 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _default_mode() -> int:
-    """What open() would have given: mkstemp's 0600 would make shared caches unreadable."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
 def _atomic_write_text(path: Path, text: str) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
-        os.chmod(tmp, _default_mode())
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -139,8 +131,7 @@ class CacheEntry:
         os.close(fd)
         try:
             shutil.copyfile(exr_path, tmp)
-            os.chmod(tmp, _default_mode())
-            os.replace(tmp, self.path / name)
+            publish(tmp, self.path / name)
         except BaseException:
             if os.path.exists(tmp):
                 os.unlink(tmp)
