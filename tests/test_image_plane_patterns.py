@@ -95,3 +95,52 @@ def test_constant_image_stays_constant_and_nan_is_rejected():
     assert np.allclose(out, 2.5, rtol=1e-12)
     with pytest.raises(ValueError, match="offsets"):
         per.add(np.zeros((H, W, 1)), np.ones((H, W, 2)))
+
+
+def test_tiled_offsets_index_reproduces_the_rolled_tiles():
+    # The index form must give exactly the dense map that rolling each tile by its shift gives
+    # (the renderer's OSL camera and the accumulator use the index form).
+    t = ip.tiled_offsets("poisson-disk", 37, 21, 3, seed=5, tile=8, tiles=3)
+    dense = np.asarray(t)
+    assert dense.shape == t.shape == (3, 21, 37, 2)
+    T = 8
+    for ty in range(t.choice.shape[0]):
+        for tx in range(t.choice.shape[1]):
+            sx, sy = t.shift[ty, tx]
+            rolled = np.roll(t.bank[t.choice[ty, tx]], (sy, sx), axis=(1, 2))
+            want = rolled[:, :min(T, 21 - ty * T), :min(T, 37 - tx * T)]
+            got = dense[:, ty * T:(ty + 1) * T, tx * T:(tx + 1) * T]
+            assert np.array_equal(got, want)
+    assert np.array_equal(t[2], dense[2]) and np.array_equal(t[-1], dense[2])
+    with pytest.raises(IndexError):
+        t[3]
+
+
+@pytest.mark.parametrize("filt", ["mitchell", "cycles-blackman-harris", "lanczos"])
+def test_indexed_add_equals_dense_add(filt):
+    rng = np.random.default_rng(4)
+    H, W, C = 20, 26, 4
+    t = ip.tiled_offsets("best-candidate", W, H, 3, seed=1, tile=4, tiles=2)
+    a = PerPixelAccumulator(H, W, C, filt, alpha_channel=3)
+    b = PerPixelAccumulator(H, W, C, filt, alpha_channel=3)
+    for k in range(3):
+        img = rng.random((H, W, C)).astype(np.float32)
+        if k == 1:
+            img[5, 7, 0] = np.inf
+        a.add(img, t.table(k), index=t.index_map())
+        b.add(img, t[k])
+    assert np.array_equal(a.result(np.float64), b.result(np.float64))
+    assert a.nonfinite_count == b.nonfinite_count == 1
+
+
+def test_indexed_add_rejects_bad_tables():
+    per = PerPixelAccumulator(4, 5, 1, "gaussian")
+    img = np.zeros((4, 5, 1))
+    with pytest.raises(ValueError, match=r"offset table shape \(3,\)"):
+        per.add(img, np.zeros(3), index=np.zeros((4, 5), int))
+    with pytest.raises(ValueError, match="found 1.0"):
+        per.add(img, np.ones((2, 2)), index=np.zeros((4, 5), int))
+    with pytest.raises(ValueError, match=r"index values must lie in \[0, 2\); found 2"):
+        per.add(img, np.zeros((2, 2)), index=np.full((4, 5), 2))
+    with pytest.raises(ValueError, match="integer array of shape"):
+        per.add(img, np.zeros((2, 2)), index=np.zeros((4, 5)))

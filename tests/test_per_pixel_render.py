@@ -7,6 +7,7 @@ bpy = pytest.importorskip("bpy")
 import scenes  # noqa: E402
 from addon.blender import osl_camera, per_pixel_renderer as ppr, render_modes  # noqa: E402
 from addon.blender.scene_state import snapshot  # noqa: E402
+from addon.core import image_plane_patterns as ipp  # noqa: E402
 from addon.core.exr_io import read_exr  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 
@@ -40,13 +41,21 @@ def _slots(fn, scene, settings, offsets, **kw):
     return out, got
 
 
-@pytest.mark.parametrize("fn,kw", [(ppr.render_camera_mode, {}), (ppr.render_atlas, {"group": 3})])
-def test_samples_land_on_per_pixel_offsets(fn, kw):
+@pytest.mark.parametrize("form", ["dense", "tiled"])
+@pytest.mark.parametrize("fn,kw", [(ppr.render_camera_mode, {}), (ppr.render_atlas, {"group": 3}),
+                                   (ppr.render_atlas, {"group": 2})])
+def test_samples_land_on_per_pixel_offsets(fn, kw, form):
+    # dense: offsets through the EXR texture; tiled: compiled into the shader (partial tiles at
+    # the frame's edge, and with group 2 a padded slot in the second render).
     W, H = 16, 12
     scene = scenes.coordinate_scene(W, H)  # ortho scale 8: 0.5 world units per pixel
-    off = np.random.default_rng(0).random((3, H, W, 2))
+    if form == "dense":
+        off = np.random.default_rng(0).random((3, H, W, 2))
+    else:
+        off = ipp.tiled_offsets("best-candidate", W, H, 3, seed=4, tile=8, tiles=2)
     before, cam_before = snapshot(scene), _camera_state(scene)
     _, got = _slots(fn, scene, SamplingSettings(subpasses=3, samples=1), off, **kw)
+    off = np.asarray(off)
     assert snapshot(scene) == before and _camera_state(scene) == cam_before
     yy, xx = np.mgrid[0:H, 0:W]
     for k in range(3):
@@ -115,6 +124,11 @@ def test_render_camera_mode_reconstructs_and_atlas_agrees():
     assert v.min() > -0.05 and v.max() < 1.05
     assert np.count_nonzero((v > 0.1) & (v < 0.9)) > W  # edges got intermediate values
     assert cam_out.metadata["mode"] == "camera" and atlas_out.metadata["mode"] == "atlas"
+    # The default offsets are tiled (compiled into the shader); the same offsets as a dense map
+    # go through the EXR texture and the dense accumulator path: the very same image.
+    dense = np.asarray(ppr.slot_offsets(st, W, H))
+    assert np.array_equal(ppr.render_atlas(scene, st, group=4, offsets=dense).pixels,
+                          atlas_out.pixels)
 
 
 def test_unsupported_camera_named_and_scene_restored():

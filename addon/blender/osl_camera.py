@@ -26,9 +26,9 @@ import numpy as np
 from ..core.camera_shift import effective_resolution, fit_size
 
 SHADER_NAME = "CustomSampling.OffsetCamera.osl"
-TILED_OFFSETS = True
+TILED_OFFSETS = True  # the EXR's layout (OIIO tiles), not the tiled-offset shader below
 
-SHADER_SOURCE = r"""
+SHADER_TEMPLATE = r"""
 // Custom Sampling: Blender's camera, one ray per pixel at a per-pixel offset from an EXR.
 shader offset_camera(
     string offsets = "",
@@ -55,8 +55,7 @@ shader offset_camera(
     cx = clamp(cx, 0.0, atlas_width - 1.0);
     cy_up = clamp(cy_up, 0.0, height - 1.0);
     float row = height - 1.0 - cy_up;
-    color o = texture(offsets, (cx + 0.5) / atlas_width, (row + 0.5) / height,
-                      "interp", "closest", "wrap", "clamp");
+    // OFFSET_LOOKUP: sets color o = (x right, y down, 0) of render pixel (cx, row)
     float px = mod(cx, frame_width);
     // Sample position in raster pixels, y up, from the frame's centre.
     float sx = px + o[0] - 0.5 * frame_width;
@@ -92,6 +91,54 @@ shader offset_camera(
     }
 }
 """
+
+TEXTURE_LOOKUP = """    color o = texture(offsets, (cx + 0.5) / atlas_width, (row + 0.5) / height,
+                      "interp", "closest", "wrap", "clamp");
+"""
+# Measured (320x240, 16 spp, checker_horizon): native 0.22 s, offset camera with the texture
+# lookup 0.55 s, with a constant array 0.36 s: OIIO's texture() costs about 0.25 us a ray.
+SHADER_SOURCE = SHADER_TEMPLATE.replace(
+    "    // OFFSET_LOOKUP: sets color o = (x right, y down, 0) of render pixel (cx, row)\n",
+    TEXTURE_LOOKUP)
+
+
+def _literal(values, fmt: str) -> str:
+    return ",".join(fmt % v for v in np.asarray(values).ravel().tolist())
+
+
+def tiled_shader_source(bank, choice, shift) -> str:
+    """The offset camera with the offsets compiled in as constant arrays, no texture lookup.
+
+    ``bank`` (G, tiles, T, T, 2) holds the tiles of the G slots of one render (slot g is
+    render columns g*W .. g*W + W - 1), ``choice`` (ny, nx) and ``shift`` (ny, nx, 2) say which
+    tile, at which toroidal shift, covers tile position (ty, tx): the layout of
+    ``image_plane_patterns.TiledOffsets``.  Columns past the G slots (padding) get 0.5."""
+    bank = np.asarray(bank, dtype=np.float32)
+    G, tiles, T = bank.shape[:3]
+    ny, nx = np.asarray(choice).shape
+    # "%.9g" round-trips float32, so the shader's offsets equal the EXR path's bit for bit.
+    lookup = f"""    float BANK[{bank.size}] = {{{_literal(bank, "%.9g")}}};
+    int CHOICE[{ny * nx}] = {{{_literal(choice, "%d")}}};
+    int SX[{ny * nx}] = {{{_literal(np.asarray(shift)[..., 0], "%d")}}};
+    int SY[{ny * nx}] = {{{_literal(np.asarray(shift)[..., 1], "%d")}}};
+    int ix = int(px);
+    int iy = int(row);
+    int g = int(cx) / frame_width;
+    color o = color(0.5, 0.5, 0.0);
+    if (g < {G}) {{
+        int t = (iy / {T}) * {nx} + ix / {T};
+        int ly = (iy % {T} - SY[t] + {T}) % {T};
+        int lx = (ix % {T} - SX[t] + {T}) % {T};
+        int i = 2 * (((g * {tiles} + CHOICE[t]) * {T} + ly) * {T} + lx);
+        o = color(BANK[i], BANK[i + 1], 0.0);
+    }}
+"""
+    src = SHADER_TEMPLATE.replace(
+        "    // OFFSET_LOOKUP: sets color o = (x right, y down, 0) of render pixel (cx, row)\n", "")
+    # px is computed after the lookup in the texture version; the tiled one needs it first.
+    marker = "    float px = mod(cx, frame_width);\n"
+    return src.replace(marker, marker + lookup)
+
 
 # Camera settings the OSL camera changes, restored exactly afterwards (type last on restore, so
 # that the user's own custom shader, if any, comes back with its bytecode).
@@ -216,9 +263,11 @@ class OffsetCamera:
     """``with OffsetCamera(scene, offsets_path, frame_width): ...`` turns the active camera into
     the offset camera and restores its type, shader and custom parameters exactly on exit."""
 
-    def __init__(self, scene, offsets_path, frame_width: int, atlas_width: int):
+    def __init__(self, scene, offsets_path, frame_width: int, atlas_width: int,
+                 source: str = SHADER_SOURCE):
         self.scene = scene
         self.offsets_path = offsets_path
+        self.source = source
         self.frame_width = frame_width
         self.atlas_width = atlas_width
         self._text = None
@@ -246,7 +295,7 @@ class OffsetCamera:
 
         _ensure_oslquery()
         self._text = bpy.data.texts.new(SHADER_NAME)
-        self._text.write(SHADER_SOURCE)
+        self._text.write(self.source)
         # Measured: Cycles applies the camera shift to the custom camera's raster position too,
         # which would move the pixel lookup; the shader applies the user's shift itself.
         cam.shift_x = cam.shift_y = 0.0
@@ -255,10 +304,28 @@ class OffsetCamera:
         cam.custom_shader = self._text  # compiles and creates cycles_custom parameters
         if not cam.custom_bytecode:
             raise RuntimeError("the offset camera shader did not compile (see the console)")
+        self._compiled_source = self.source
         for k, v in self.params.items():
             if k not in cam.cycles_custom.keys():
                 raise RuntimeError(f"compiled camera shader lacks parameter {k!r}")
             cam.cycles_custom[k] = v
+
+    def set_source(self, source: str) -> None:
+        """Recompile the camera with another shader source (same parameters), e.g. the next
+        render's ``tiled_shader_source``."""
+        cam = self.scene.camera.data
+        old_hash = cam.custom_bytecode_hash
+        self.source = source
+        self._text.clear()
+        self._text.write(source)
+        cam.custom_shader = self._text  # the assignment recompiles (Cycles' update callback)
+        if cam.custom_bytecode_hash == old_hash and source != self._compiled_source:
+            raise RuntimeError("the offset camera shader did not recompile (see the console)")
+        self._compiled_source = source
+        for k, v in self.params.items():  # recompiling keeps values of unchanged parameters
+            if cam.cycles_custom[k] != v:
+                cam.cycles_custom[k] = v
+        cam.update_tag()
 
     def __exit__(self, exc_type, exc, tb):
         import bpy

@@ -31,7 +31,8 @@ from ..core import image_plane_patterns as ipp
 from ..core.camera_shift import effective_resolution
 from ..core.reconstruct_per_pixel import PerPixelAccumulator
 from ..core.settings import SamplingSettings
-from .osl_camera import OffsetCamera, custom_camera_unavailable, write_offsets_exr
+from .osl_camera import (OffsetCamera, custom_camera_unavailable, tiled_shader_source,
+                         write_offsets_exr)
 from .scene_state import SceneStateGuard
 from .subpass_renderer import (Progress, RenderCancelled, RenderError, RenderOutput,
                                apply_point_sampling, fast_temp_dir)
@@ -86,12 +87,13 @@ def _apply_point_sampling(scene, settings: SamplingSettings) -> None:
 
 
 def slot_offsets(settings: SamplingSettings, width: int, height: int, tile: int = ipp.DEFAULT_TILE,
-                 tiles: int = ipp.DEFAULT_TILES) -> np.ndarray:
-    """(K, H, W, 2) offsets of ``settings.pattern`` as an image-plane pattern."""
+                 tiles: int = ipp.DEFAULT_TILES) -> ipp.TiledOffsets:
+    """(K, H, W, 2) offsets of ``settings.pattern`` as an image-plane pattern, in tiled form
+    (``offsets[k]`` is slot k's dense map)."""
     if settings.pattern not in ipp.IMAGE_PLANE_PATTERNS:
         raise RenderError(f"pattern {settings.pattern!r} has no image-plane version; choose one "
                           f"of {list(ipp.IMAGE_PLANE_PATTERNS)}")
-    return ipp.pixel_offsets(settings.pattern, width, height, settings.subpasses, settings.seed,
+    return ipp.tiled_offsets(settings.pattern, width, height, settings.subpasses, settings.seed,
                              tile=tile, tiles=tiles)
 
 
@@ -113,8 +115,9 @@ def _run(scene, settings: SamplingSettings, offsets, group: int, temp_dir, progr
     K, N = settings.subpasses, settings.samples
     if offsets is None:
         offsets = slot_offsets(settings, W, H)
-    offsets = np.asarray(offsets, dtype=np.float64)
-    if offsets.shape != (K, H, W, 2):
+    if not isinstance(offsets, ipp.TiledOffsets):
+        offsets = np.asarray(offsets, dtype=np.float64)
+    if tuple(offsets.shape) != (K, H, W, 2):
         raise ValueError(f"offsets shape {offsets.shape} must be {(K, H, W, 2)}")
     G = max(1, min(int(group), K))
     renders = -(-K // G)
@@ -123,7 +126,7 @@ def _run(scene, settings: SamplingSettings, offsets, group: int, temp_dir, progr
     tmp = Path(temp_dir or fast_temp_dir())
     tag = f"cs_pp_{os.getpid()}_{uuid.uuid4().hex[:8]}"
     acc = PerPixelAccumulator(H, W, 4, settings.make_filter(), settings.negative, alpha_channel=3)
-    timings = {"cycles": 0.0, "reconstruct": 0.0, "offsets_exr": 0.0}
+    timings = {"cycles": 0.0, "reconstruct": 0.0, "offsets": 0.0}
     t0 = time.perf_counter()
     first_path = tmp / f"{tag}_off_0.exr"
     try:
@@ -148,28 +151,36 @@ def _render_slots(scene, settings, offsets, G, renders, tmp, tag, acc, timings, 
         if G > 1:
             r.resolution_percentage = 100
             r.resolution_x, r.resolution_y = G * W, H
+        # Tiled offsets are compiled into the shader (no texture lookup per ray, see
+        # osl_camera); any other offset map goes through an EXR texture.
+        tiled = isinstance(offsets, ipp.TiledOffsets)
         write_offsets_exr(first_path, np.zeros((H, W * G, 2)) + 0.5)
-        with OffsetCamera(scene, first_path, W, G * W):
+        with OffsetCamera(scene, first_path, W, G * W) as camera:
             cam = scene.camera.data
             for j in range(renders):
                 if cancel is not None and cancel():
                     raise RenderCancelled(f"cancelled after {j} of {renders} renders")
                 ks = list(range(j * G, min(K, (j + 1) * G)))
                 t = time.perf_counter()
-                atlas = np.full((H, G * W, 2), 0.5)
-                for g, k in enumerate(ks):
-                    atlas[:, g * W:(g + 1) * W] = offsets[k]
-                # A new file name per render: OIIO's texture cache keys on the name.
-                opath = tmp / f"{tag}_off_{j + 1}.exr"
-                write_offsets_exr(opath, atlas)
-                cam.cycles_custom["offsets"] = str(opath)
-                cam.update_tag()  # an ID property change alone does not re-sync the camera
+                if tiled:
+                    bank = offsets.bank[:, ks].transpose(1, 0, 2, 3, 4)  # (G, tiles, T, T, 2)
+                    camera.set_source(tiled_shader_source(bank, offsets.choice, offsets.shift))
+                else:
+                    atlas = np.full((H, G * W, 2), 0.5)
+                    for g, k in enumerate(ks):
+                        atlas[:, g * W:(g + 1) * W] = offsets[k]
+                    # A new file name per render: OIIO's texture cache keys on the name.
+                    opath = tmp / f"{tag}_off_{j + 1}.exr"
+                    write_offsets_exr(opath, atlas)
+                    cam.cycles_custom["offsets"] = str(opath)
+                    cam.update_tag()  # an ID property change alone does not re-sync the camera
                 c.sample_offset = j * N
-                timings["offsets_exr"] += time.perf_counter() - t
+                timings["offsets"] += time.perf_counter() - t
                 t = time.perf_counter()
                 image = _render_to(scene, tmp / f"{tag}_img_{j}.exr")
                 timings["cycles"] += time.perf_counter() - t
-                opath.unlink()
+                if not tiled:
+                    opath.unlink()
                 if image.shape[:2] != (H, G * W):
                     raise RenderError(f"render came back {image.shape[1]}x{image.shape[0]}, "
                                       f"expected {G * W}x{H}")
@@ -178,7 +189,10 @@ def _render_slots(scene, settings, offsets, G, renders, tmp, tag, acc, timings, 
                     slot = image[:, g * W:(g + 1) * W]
                     if on_slot is not None:
                         on_slot(k, slot)
-                    acc.add(slot, offsets[k])
+                    if tiled:
+                        acc.add(slot, offsets.table(k), index=offsets.index_map())
+                    else:
+                        acc.add(slot, offsets[k])
                 timings["reconstruct"] += time.perf_counter() - t
                 if progress is not None:
                     el = time.perf_counter() - t0

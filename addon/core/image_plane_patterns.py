@@ -103,27 +103,97 @@ def make_tile(name: str, k: int, tile: int = DEFAULT_TILE, seed=None) -> np.ndar
     return np.ascontiguousarray(pts.transpose(2, 0, 1, 3))
 
 
-def pixel_offsets(name: str, width: int, height: int, k: int, seed=None, tile: int = DEFAULT_TILE,
-                  tiles: int = DEFAULT_TILES, shift: bool = True) -> np.ndarray:
-    """Per-pixel offsets (k, H, W, 2) for an image: tiles of T x T pixels, each tile position
-    taking one of ``tiles`` tiles at a random toroidal shift (``shift=False``, ``tiles=1``: plain
-    repetition, for measurements)."""
+class TiledOffsets:
+    """Per-pixel offsets (k, H, W, 2) kept as what they are made of: a bank of tiles
+    ``bank`` (tiles, k, T, T, 2) and, per tile position (ty, tx), the tile it takes ``choice``
+    (ny, nx) and its toroidal shift ``shift`` (ny, nx, 2) = (sx, sy).
+
+    Pixel (x, y) of slot k has offset ``bank[c, k, (y % T - sy) % T, (x % T - sx) % T]`` with
+    c, sx, sy those of its tile position.  Why keep this form: slot k has at most tiles * T * T
+    distinct offsets, so the reconstruction evaluates the filter once per distinct offset
+    (``table(k)`` + ``index_map()``) and the OSL camera reads them from a small constant array
+    instead of a texture lookup per ray (the lookup was the camera's main cost).
+
+    ``offsets[k]`` is slot k's dense (H, W, 2) map; ``np.asarray(offsets)`` the whole array."""
+
+    def __init__(self, bank, choice, shift, width: int, height: int):
+        self.bank = np.ascontiguousarray(bank, dtype=np.float64)
+        self.choice = np.asarray(choice, dtype=np.int64)
+        self.shift = np.asarray(shift, dtype=np.int64)
+        self.width, self.height = int(width), int(height)
+        n_tiles, k, T, T2, two = self.bank.shape
+        if T != T2 or two != 2:
+            raise ValueError(f"bank shape {self.bank.shape} must be (tiles, k, T, T, 2)")
+        ny, nx = -(-self.height // T), -(-self.width // T)
+        if self.choice.shape != (ny, nx) or self.shift.shape != (ny, nx, 2):
+            raise ValueError(f"choice {self.choice.shape} / shift {self.shift.shape} must be "
+                             f"{(ny, nx)} / {(ny, nx, 2)} for {self.width}x{self.height} px")
+        self.tile = T
+        self._index = None
+
+    @property
+    def shape(self):
+        return (self.bank.shape[1], self.height, self.width, 2)
+
+    def __len__(self) -> int:
+        return self.bank.shape[1]
+
+    def index_map(self) -> np.ndarray:
+        """(H, W) row of each pixel in ``table(k)`` (the same for every slot)."""
+        if self._index is None:
+            T = self.tile
+            yy, xx = np.mgrid[0:self.height, 0:self.width]
+            ty, tx = yy // T, xx // T
+            ly = (yy % T - self.shift[ty, tx, 1]) % T
+            lx = (xx % T - self.shift[ty, tx, 0]) % T
+            self._index = (self.choice[ty, tx] * T + ly) * T + lx
+        return self._index
+
+    def table(self, k: int) -> np.ndarray:
+        """(tiles * T * T, 2) offsets of slot k, indexed by ``index_map()``."""
+        return self.bank[:, k].reshape(-1, 2)
+
+    def __getitem__(self, k) -> np.ndarray:
+        if isinstance(k, slice):
+            return np.stack([self[i] for i in range(*k.indices(len(self)))])
+        k = int(k)
+        if not -len(self) <= k < len(self):
+            raise IndexError(f"slot {k} out of range for {len(self)} slots")
+        return self.table(k % len(self))[self.index_map()]
+
+    def __array__(self, dtype=None, copy=None):
+        out = self[:]
+        return out if dtype is None else out.astype(dtype)
+
+
+def tiled_offsets(name: str, width: int, height: int, k: int, seed=None, tile: int = DEFAULT_TILE,
+                  tiles: int = DEFAULT_TILES, shift: bool = True) -> TiledOffsets:
+    """Per-pixel offsets for an image as ``TiledOffsets``: tiles of T x T pixels, each tile
+    position taking one of ``tiles`` tiles at a random toroidal shift (``shift=False``,
+    ``tiles=1``: plain repetition, for measurements)."""
     width = _check("width", width, 1)
     height = _check("height", height, 1)
     tiles = _check("tiles", tiles, 1, 64)
     rng = as_generator(seed)
-    bank = [make_tile(name, k, tile, rng) for _ in range(tiles)]
+    bank = np.stack([make_tile(name, k, tile, rng) for _ in range(tiles)])
     T = int(tile)
     ny, nx = -(-height // T), -(-width // T)
-    out = np.empty((k, ny * T, nx * T, 2))
+    choice = np.zeros((ny, nx), np.int64)
+    shifts = np.zeros((ny, nx, 2), np.int64)
     for ty in range(ny):
         for tx in range(nx):
-            t = bank[int(rng.integers(tiles))] if tiles > 1 else bank[0]
+            if tiles > 1:
+                choice[ty, tx] = int(rng.integers(tiles))
             if shift:
-                sx, sy = (int(v) for v in rng.integers(T, size=2))
-                t = np.roll(t, (sy, sx), axis=(1, 2))
-            out[:, ty * T:(ty + 1) * T, tx * T:(tx + 1) * T] = t
-    return np.ascontiguousarray(out[:, :height, :width])
+                shifts[ty, tx] = [int(v) for v in rng.integers(T, size=2)]
+    return TiledOffsets(bank, choice, shifts, width, height)
+
+
+def pixel_offsets(name: str, width: int, height: int, k: int, seed=None, tile: int = DEFAULT_TILE,
+                  tiles: int = DEFAULT_TILES, shift: bool = True) -> np.ndarray:
+    """``tiled_offsets`` as a dense (k, H, W, 2) array."""
+    return np.ascontiguousarray(np.asarray(tiled_offsets(name, width, height, k, seed, tile,
+                                                         tiles, shift)))
 
 
 def periodic_offsets(offsets_k2, width: int, height: int) -> np.ndarray:

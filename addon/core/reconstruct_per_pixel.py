@@ -49,6 +49,38 @@ def check_offsets(offsets, height: int, width: int) -> np.ndarray:
     return arr
 
 
+def _axis_taps(filt, x: np.ndarray, o: np.ndarray) -> np.ndarray:
+    """g(x - o) for taps x (n,) and an (H, W) offset map o: (n, H, W).  Image-plane patterns
+    repeat a few tiles, so a map holds few distinct values: the filter (the costly part) is then
+    evaluated once per distinct value and gathered, the same numbers bit for bit."""
+    flat = o.ravel()
+    if flat.size >= 4096:
+        values, inverse = np.unique(flat, return_inverse=True)
+        if values.size * 4 <= flat.size:
+            return np.take(filt.evaluate(x[:, None] - values[None, :]), inverse.reshape(o.shape),
+                           axis=1)
+    return filt.evaluate(x[:, None, None] - o[None])
+
+
+def _check_table(table, index, height: int, width: int):
+    """Validate an (n, 2) offset table and its (H, W) integer index; return them."""
+    t = np.asarray(table, dtype=np.float64)
+    if t.ndim != 2 or t.shape[1] != 2 or t.shape[0] < 1:
+        raise ValueError(f"offset table shape {t.shape} must be (n, 2) with n >= 1")
+    if not np.all((t >= 0.0) & (t < 1.0)):
+        bad = t[~((t >= 0.0) & (t < 1.0))]
+        raise ValueError(f"offsets must lie in [0, 1); found {bad.flat[0]!r}")
+    i = np.asarray(index)
+    if i.shape != (height, width) or not np.issubdtype(i.dtype, np.integer):
+        raise ValueError(f"index must be an integer array of shape {(height, width)}, "
+                         f"got {i.dtype} {i.shape}")
+    lo, hi = int(i.min()), int(i.max())
+    if lo < 0 or hi >= t.shape[0]:
+        raise ValueError(f"index values must lie in [0, {t.shape[0]}); found "
+                         f"{lo if lo < 0 else hi}")
+    return t, i
+
+
 class PerPixelAccumulator:
     """Streaming reconstruction of an (H, W, C) image from slots with per-pixel offsets.
 
@@ -95,23 +127,29 @@ class PerPixelAccumulator:
         return (f"PerPixelAccumulator({self.height}x{self.width}x{self.channels}, {self.filter!r}, "
                 f"negative={self.negative!r}, slots={self.slots})")
 
-    def add(self, image, offsets) -> None:
-        """Add one slot: pixel q of ``image`` was sampled at q + ``offsets[q]``."""
+    def add(self, image, offsets, index=None) -> None:
+        """Add one slot: pixel q of ``image`` was sampled at q + ``offsets[q]``.
+
+        ``offsets`` is an (H, W, 2) map, or, with ``index`` (H, W) of integers, an (n, 2) table
+        of distinct offsets and the row of each pixel in it (``TiledOffsets.table(k)`` and
+        ``.index_map()``): the filter is then evaluated once per table row."""
         image = np.asarray(image)
         if image.dtype not in (np.float32, np.float64):
             raise ValueError(f"image dtype {image.dtype} must be float32 or float64")
         if image.shape != (self.height, self.width, self.channels):
             raise ValueError(f"image shape {image.shape} differs from "
                              f"{(self.height, self.width, self.channels)}")
-        off = check_offsets(offsets, self.height, self.width)
+        if index is None:
+            table = check_offsets(offsets, self.height, self.width)
+        else:
+            table, index = _check_table(offsets, index, self.height, self.width)
         with np.errstate(under="ignore"):
-            self._add(image, off)
+            self._add(image, table, index)
         self.slots += 1
 
-    def _add(self, image: np.ndarray, off: np.ndarray) -> None:
+    def _add(self, image: np.ndarray, table: np.ndarray, index) -> None:
         values = image.astype(np.float64)
         ok = np.all(np.abs(values) <= FLOAT32_MAX, axis=2)
-        usable = ok.astype(np.float64)
         if not ok.all():
             self.nonfinite_count += int(ok.size - np.count_nonzero(ok))
             values[~ok] = 0.0
@@ -124,41 +162,43 @@ class PerPixelAccumulator:
                 _compress_inplace(values[..., a + 1:])
         if self._fallback:
             self._box += values
-            self._count += usable
+            self._count += ok
         m, H, W = self._margin, self.height, self.width
-        # Only taps with |d + 0.5 - o| <= radius for some o in [0, 1) can be non-zero; the filter
-        # evaluation dominates the cost, so the others are not evaluated at all.
+        # Only taps with |d + 0.5 - o| <= radius for some o in [0, 1] can be non-zero.
         r = self.filter.radius
-        d = np.arange(max(-m, math.floor(-r - 0.5)), min(m, math.ceil(r + 0.5)) + 1)
-        # gx[i] = g(d_i + 0.5 - o_x) per pixel, zero for rejected samples (weights only once).
-        gx = self._taps(d, off[..., 0])
-        gy = self._taps(d, off[..., 1])
-        gx = gx * usable[None]
-        for j, dy in enumerate(d):
-            if not gy[j].any():
-                continue
-            for i, dx in enumerate(d):
-                w = gx[i] * gy[j]
-                if not w.any():
-                    continue
-                rows = slice(m + dy, m + dy + H)
-                cols = slice(m + dx, m + dx + W)
-                self._num[rows, cols] += w[..., None] * values
+        d = np.arange(max(-m, math.ceil(-r - 0.5)), min(m, math.floor(r + 0.5)) + 1)
+        # g(d + 0.5 - o) per tap and distinct offset (the filter is the costly part), gathered
+        # per pixel; the x weights carry the rejection of non-finite samples.
+        gx, gy = self._taps(d, table, index)
+        if not ok.all():
+            gx *= ok[None]
+        live_x = [i for i in range(len(d)) if gx[i].any()]
+        live_y = [j for j in range(len(d)) if gy[j].any()]
+        # Scratch buffers reused by every tap: the loop is memory-bound.
+        w = np.empty((H, W))
+        wv = np.empty((H, W, self.channels))
+        for j in live_y:
+            for i in live_x:
+                np.multiply(gx[i], gy[j], out=w)
+                rows = slice(m + d[j], m + d[j] + H)
+                cols = slice(m + d[i], m + d[i] + W)
+                np.multiply(values, w[..., None], out=wv)
+                self._num[rows, cols] += wv
                 self._wsum[rows, cols] += w
                 if self._fallback:
-                    self._wabs[rows, cols] += np.abs(w)
+                    np.abs(w, out=w)
+                    self._wabs[rows, cols] += w
 
-    def _taps(self, d: np.ndarray, o: np.ndarray) -> np.ndarray:
-        """g(d + 0.5 - o) for every tap d and pixel: (len(d), H, W).  Image-plane patterns repeat
-        a few tiles, so an offset map holds few distinct values; the filter (the costly part) is
-        then evaluated once per distinct value and gathered (the same numbers, bit for bit)."""
-        flat = o.ravel()
-        if flat.size >= 4096:
-            values, inverse = np.unique(flat, return_inverse=True)
-            if values.size * 4 <= flat.size:
-                g = self.filter.evaluate((d + 0.5)[:, None] - values[None, :])
-                return g[:, inverse].reshape((len(d),) + o.shape)
-        return self.filter.evaluate((d + 0.5)[:, None, None] - o[None])
+    def _taps(self, d: np.ndarray, table: np.ndarray, index):
+        """g(d + 0.5 - o_x) and g(d + 0.5 - o_y) for every tap d and pixel: two (len(d), H, W).
+        ``index`` None: ``table`` is the (H, W, 2) map itself."""
+        x = d + 0.5
+        if index is None:
+            return (_axis_taps(self.filter, x, table[..., 0]),
+                    _axis_taps(self.filter, x, table[..., 1]))
+        gx = self.filter.evaluate(x[:, None] - table[None, :, 0])
+        gy = self.filter.evaluate(x[:, None] - table[None, :, 1])
+        return np.take(gx, index, axis=1), np.take(gy, index, axis=1)
 
     def weight_sum(self) -> np.ndarray:
         return self._interior(self._wsum).copy()
