@@ -144,3 +144,13 @@ def test_indexed_add_rejects_bad_tables():
         per.add(img, np.zeros((2, 2)), index=np.full((4, 5), 2))
     with pytest.raises(ValueError, match="integer array of shape"):
         per.add(img, np.zeros((2, 2)), index=np.zeros((4, 5)))
+
+
+def test_default_tile_follows_pbrt_rule():
+    # About 4096 points per tile: 64 / sqrt(k) pixels a side, even.
+    assert [ip.default_tile(k) for k in (1, 4, 16, 64, 256)] == [64, 32, 16, 8, 4]
+    assert all(ip.default_tile(k) % 2 == 0 for k in range(1, 300))
+    t = ip.tiled_offsets("best-candidate", 20, 10, 16, seed=0)
+    assert t.tile == 16 and t.bank.shape == (ip.DEFAULT_TILES, 16, 16, 16, 2)
+    with pytest.raises(ValueError, match="k=0"):
+        ip.default_tile(0)

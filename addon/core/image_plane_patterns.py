@@ -30,8 +30,9 @@ import numpy as np
 from .seeding import as_generator
 
 IMAGE_PLANE_PATTERNS = ("best-candidate", "poisson-disk", "jittered", "random")
-DEFAULT_TILE = 32
+DEFAULT_TILE = None  # None: default_tile(k)
 DEFAULT_TILES = 4
+TILE_POINTS = 4096
 MAX_SLOTS = 4096
 
 
@@ -41,6 +42,15 @@ def _check(name, value, lo, hi=None):
         rng = f">= {lo}" if hi is None else f"between {lo} and {hi}"
         raise ValueError(f"{name}={value!r} must be an integer {rng}")
     return int(value)
+
+
+def default_tile(k: int) -> int:
+    """pbrt-v2's rule: a tile of 4096 points spans 64 / sqrt(spp) pixels a side (even, >= 2).
+    Why not one size for all k: generation costs O(T^2 k^2), so a fixed 32-pixel tile took 18 s
+    at k = 64; with about 4096 points per tile it grows only like k (measured 0.26 s at k = 16,
+    T = 16, and 1.0 s at k = 64, T = 8)."""
+    k = _check("k", k, 1, MAX_SLOTS)
+    return max(2, 2 * int(round(np.sqrt(TILE_POINTS / k) / 2)))
 
 
 def _candidates(k: int) -> int:
@@ -70,7 +80,7 @@ def make_tile(name: str, k: int, tile: int = DEFAULT_TILE, seed=None) -> np.ndar
         raise ValueError(f"{name!r} is not an image-plane pattern; choose one of "
                          f"{list(IMAGE_PLANE_PATTERNS)}")
     k = _check("k", k, 1, MAX_SLOTS)
-    T = _check("tile", tile, 2)
+    T = default_tile(k) if tile is None else _check("tile", tile, 2)
     if T % 2:
         raise ValueError(f"tile={tile!r} must be even (the four parity phases must tile the torus)")
     rng = as_generator(seed)
@@ -175,8 +185,8 @@ def tiled_offsets(name: str, width: int, height: int, k: int, seed=None, tile: i
     height = _check("height", height, 1)
     tiles = _check("tiles", tiles, 1, 64)
     rng = as_generator(seed)
-    bank = np.stack([make_tile(name, k, tile, rng) for _ in range(tiles)])
-    T = int(tile)
+    T = default_tile(k) if tile is None else _check("tile", tile, 2)
+    bank = np.stack([make_tile(name, k, T, rng) for _ in range(tiles)])
     ny, nx = -(-height // T), -(-width // T)
     choice = np.zeros((ny, nx), np.int64)
     shifts = np.zeros((ny, nx, 2), np.int64)
