@@ -5,7 +5,10 @@
     blender -b blend/fence.blend -P scripts/compare.py -- --resolution 320x240 --out out/fence
 
 Each pattern is rendered once (K subpasses of N samples, cached) and re-filtered from the cache
-with every filter.  Cycles' native render (Blackman-Harris 1.5 and box) at the same K·N samples
+with every filter.  A ``pattern@mode`` entry (``--patterns jittered,best-candidate@atlas,
+poisson-disk@camera``; no suffix = ``shift``) renders that pattern's image-plane version through
+the OSL offset camera instead: per-pixel renders have no subpass cache, so each is rendered once
+per run and every filter is reconstructed from the same slots as they arrive.  Cycles' native render (Blackman-Harris 1.5 and box) at the same K·N samples
 per pixel is the baseline.  The reference for a filter is a jittered render with many subpasses
 (--reference-subpasses) reconstructed with that same filter, so each method is scored against
 what its own filter converges to, not penalised for being sharper or softer.  Box and the
@@ -60,6 +63,8 @@ def script_argv(argv=None) -> List[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from addon.blender.render_modes import DEFAULT_MODE, MODE_NAMES  # imports no bpy
+
     p = argparse.ArgumentParser(prog="compare.py", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("blend", nargs="?", help="scene to open (omit when Blender already opened one)")
@@ -70,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
         if action.dest in ("pattern", "filter"):
             action.help = argparse.SUPPRESS
     g = p.add_argument_group("comparison")
-    g.add_argument("--patterns", default=DEFAULT_PATTERNS, help=f"comma-separated (default {DEFAULT_PATTERNS})")
+    g.add_argument("--patterns", default=DEFAULT_PATTERNS, help=f"comma-separated, each NAME or NAME@MODE, MODE one of {', '.join(MODE_NAMES)} "
+                        f"(default {DEFAULT_MODE}; see render.py --mode) (default {DEFAULT_PATTERNS})")
     g.add_argument("--filters", default=DEFAULT_FILTERS, help=f"comma-separated (default {DEFAULT_FILTERS})")
     g.add_argument("--reference-subpasses", type=int, default=256, metavar="K",
                    help="subpasses of the jittered reference render (default 256)")
@@ -92,6 +98,65 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 parse_names = cli.parse_names
+
+
+MODE_SEP = "@"
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One tested pattern in one render mode (``best-candidate@atlas``)."""
+
+    pattern: str
+    mode: str
+
+    @property
+    def label(self) -> str:
+        return self.pattern if self.mode == "shift" else f"{self.pattern}{MODE_SEP}{self.mode}"
+
+    @property
+    def per_pixel(self) -> bool:
+        return self.mode != "shift"
+
+
+def parse_methods(text: str) -> List[Spec]:
+    """``--patterns`` entries ``pattern`` or ``pattern@mode``, each valid and once."""
+    from addon.blender.render_modes import DEFAULT_MODE, MODE_NAMES  # imports no bpy
+    from addon.core.image_plane_patterns import IMAGE_PLANE_PATTERNS
+
+    entries = [n.strip() for n in (text or "").split(",") if n.strip()]
+    if not entries:
+        raise ValueError(f"--patterns {text!r} names no pattern")
+    specs = []
+    for entry in entries:
+        name, sep, mode = entry.partition(MODE_SEP)
+        name, mode = name.strip(), mode.strip() if sep else DEFAULT_MODE
+        if name not in patterns.PATTERNS:
+            raise ValueError(f"--patterns: {name!r} is not a pattern; choose one of {sorted(patterns.PATTERNS)}")
+        if mode not in MODE_NAMES:
+            raise ValueError(f"--patterns {entry!r}: {mode!r} is not a render mode; choose one of "
+                             f"{list(MODE_NAMES)}")
+        spec = Spec(name, mode)
+        if spec.per_pixel and name not in IMAGE_PLANE_PATTERNS:
+            raise ValueError(f"--patterns {entry!r}: pattern {name!r} has no image-plane version for mode "
+                             f"{mode!r}; choose one of {list(IMAGE_PLANE_PATTERNS)}")
+        specs.append(spec)
+    labels = [s.label for s in specs]
+    twice = sorted({n for n in labels if labels.count(n) > 1})
+    if twice:
+        raise ValueError(f"--patterns {text!r} names {twice[0]!r} twice")
+    return specs
+
+
+def check_modes_available(specs: Sequence[Spec], scene=None) -> None:
+    """ValueError with ``mode_unavailable_reason`` when a per-pixel mode cannot run (here, on ``scene``)."""
+    from addon.blender.render_modes import mode_unavailable_reason
+
+    for spec in specs:
+        if spec.per_pixel:
+            reason = mode_unavailable_reason(scene, spec.mode)
+            if reason:
+                raise ValueError(f"--patterns {spec.label!r}: mode {spec.mode!r} is unavailable: {reason}")
 
 
 def parse_crop(text: Optional[str], width: int, height: int) -> Optional[Tuple[int, int, int, int]]:
@@ -196,7 +261,7 @@ class Eta:
 # -- rendering --------------------------------------------------------------------------------
 @dataclass
 class Method:
-    name: str  # "pattern + filter", unique
+    name: str  # "pattern + filter" or "pattern@mode + filter", unique
     kind: str  # "custom" | "native" | "reference"
     pattern: Optional[str]
     filter: str
@@ -209,6 +274,8 @@ class Method:
     reference: str = ""  # name of the method it is scored against
     spp: int = 0
     extra: dict = field(default_factory=dict)
+    mode: Optional[str] = "shift"  # render mode; None for Cycles' native renders
+    series: str = ""  # the --patterns entry it belongs to (its contact-sheet row)
 
     @property
     def slug(self) -> str:
@@ -259,6 +326,8 @@ class Renderer:
         self.subpasses_cached = 0
         self.native_rendered = 0
         self.native_cached = 0
+        self.per_pixel_rendered = 0  # Cycles renders of the per-pixel modes (never cached)
+        self.per_pixel_slots = 0
         r = scene.render
         self.size = (r.resolution_x * r.resolution_percentage // 100,
                      r.resolution_y * r.resolution_percentage // 100)
@@ -295,6 +364,48 @@ class Renderer:
         else:
             seconds = self.timings.get(timing_key)
         return out, (math.nan if seconds is None else seconds)
+
+    def per_pixel(self, spec: Spec, settings_list: Sequence[SamplingSettings], label: str):
+        """One per-pixel render of ``spec`` reconstructed with every filter of ``settings_list``.
+
+        The slots stream into one ``PerPixelAccumulator`` per filter as they arrive, so no filter
+        costs a render of its own.  -> (RenderOutput, [pixels], [reconstruct s], render s).
+        """
+        from addon.blender import per_pixel_renderer, render_modes
+        from addon.core.reconstruct_per_pixel import PerPixelAccumulator
+
+        first = settings_list[0]
+        w, h = self.size
+        offsets = per_pixel_renderer.slot_offsets(first, w, h)
+        accs = [PerPixelAccumulator(h, w, 4, s.make_filter(), s.negative, alpha_channel=3)
+                for s in settings_list]
+        rec = [0.0] * len(accs)
+
+        def on_slot(k, image):
+            self.per_pixel_slots += 1
+            for i, acc in enumerate(accs):
+                t = time.perf_counter()
+                acc.add(image, offsets[k])
+                rec[i] += time.perf_counter() - t
+
+        last = [time.perf_counter()]
+
+        def progress(p):
+            now = time.perf_counter()
+            self.eta.advance(first.subpasses * first.samples / p.total, now - last[0])
+            last[0] = now
+            self.eta.log(f"{label}: render {p.subpass}/{p.total} rendered")
+
+        out = render_modes.get(spec.mode)(self.scene, first, offsets=offsets, progress=progress,
+                                          on_slot=on_slot)
+        self.per_pixel_rendered += out.rendered
+        pixels = []
+        for i, acc in enumerate(accs):
+            t = time.perf_counter()
+            pixels.append(np.asarray(acc.result(), dtype=np.float32))
+            rec[i] += time.perf_counter() - t
+        render_s = out.timings["cycles"] + out.timings.get("offsets_exr", 0.0)
+        return out, pixels, rec, render_s
 
     def native(self, filter_type: str, width: float, samples: int, label: str) -> Tuple[np.ndarray, float, bool]:
         """Cycles' own render with its own pixel filter -> (pixels, render seconds, from cache)."""
@@ -538,7 +649,7 @@ def radial_power(analysis, name: str, k: int, seed: int, params: Dict) -> Tuple[
 # -- reports ----------------------------------------------------------------------------------
 def method_row(m: Method, out: Path) -> dict:
     return {
-        "method": m.name, "kind": m.kind, "pattern": m.pattern, "filter": m.filter,
+        "method": m.name, "kind": m.kind, "pattern": m.pattern, "mode": m.mode, "filter": m.filter,
         "reference": m.reference, "samples_per_pixel": m.spp,
         "seconds": _num(m.seconds), "render_seconds": _num(m.render_seconds),
         "reconstruct_seconds": _num(m.reconstruct_seconds),
@@ -546,7 +657,7 @@ def method_row(m: Method, out: Path) -> dict:
         **{k: _num(v) for k, v in m.extra.items() if k in ("rmse", "max_error", "relative_rmse", "display_rmse", "flip")},
         "png": str((out / "images" / f"{m.slug}.png").relative_to(out)),
         "crop_png": str((out / "crops" / f"{m.slug}.png").relative_to(out)),
-        **{k: v for k, v in m.extra.items() if k in ("filter_spec",)},
+        **{k: v for k, v in m.extra.items() if k in ("filter_spec", "atlas_group") and v is not None},
     }
 
 
@@ -582,6 +693,11 @@ def markdown(report: dict) -> str:
         for c in report["cross_checks"]:
             lines.append(f"| {c['filter']} | {c['cycles_filter']} {c['cycles_width']:g} | {c['samples']} | "
                          f"{_fmt(c['rmse'], '.4g')} | {_fmt(c['relative_rmse'], '.4g')} | {_fmt(c['max_error'], '.4g')} |")
+    per_pixel = sorted({m for m in s.get("modes", {}).values() if m != "shift"})
+    if per_pixel:
+        lines += ["", "`pattern@" + "`, `pattern@".join(per_pixel) + "`: per-pixel offsets (the pattern's "
+                  "image-plane version) through the OSL offset camera, rendered once and reconstructed "
+                  "with every filter; no suffix: camera-shift subpasses (mode `shift`)."]
     lines += ["", f"Crop ({report['crop']['source']}): {report['crop']['box']}", ""]
     return "\n".join(lines)
 
@@ -596,11 +712,13 @@ class Comparison:
         self.scene = scene
         self.args = args
         self.out = out
-        self.pattern_names = parse_names(args.patterns, patterns.PATTERNS, "pattern", "--patterns")
+        self.specs = parse_methods(args.patterns)
+        self.pattern_names = [spec.label for spec in self.specs]  # "best-candidate@atlas"
         self.filter_names = parse_names(args.filters, filters.FILTERS, "filter", "--filters")
         self.ref_samples = args.reference_samples or args.samples
         # Validate every combination before rendering anything.
-        self.settings = {(p, f): settings_for(args, p, f) for p in self.pattern_names for f in self.filter_names}
+        self.settings = {(spec.label, f): settings_for(args, spec.pattern, f)
+                         for spec in self.specs for f in self.filter_names}
         self.ref_settings = {f: settings_for(args, REFERENCE_PATTERN, f, args.reference_subpasses, self.ref_samples)
                              for f in self.filter_names}
         self.native_ref_filter = {}  # native label -> filter name its error is measured against
@@ -653,14 +771,35 @@ class Comparison:
                           f"max {stats['max_error']:.4g}")
 
     def run_custom(self) -> None:
-        for p in self.pattern_names:
+        for spec in self.specs:
+            p = spec.label
+            if spec.per_pixel:
+                self._run_per_pixel(spec)
+                continue
             for i, f in enumerate(self.filter_names):
                 s = self.settings[(p, f)]
                 out, render_s = self.renderer.custom(s, f"{p} (K={s.subpasses}, N={s.samples})", i > 0)
-                m = self._method(f"{p} + {f}", "custom", p, f, out, render_s, s)
+                m = self._method(f"{p} + {f}", "custom", spec.pattern, f, out, render_s, s)
                 m.reference = self.references[f].name
+                m.series = p
                 self.methods.append(m)
             self.eta.log(f"{p}: re-filtered with {len(self.filter_names)} filters")
+
+    def _run_per_pixel(self, spec: Spec) -> None:
+        p = spec.label
+        settings_list = [self.settings[(p, f)] for f in self.filter_names]
+        s = settings_list[0]
+        out, images, rec, render_s = self.renderer.per_pixel(spec, settings_list,
+                                                             f"{p} (K={s.subpasses}, N={s.samples})")
+        for i, (f, pixels, rec_s, sf) in enumerate(zip(self.filter_names, images, rec, settings_list)):
+            m = Method(f"{p} + {f}", "custom", spec.pattern, f, pixels, render_s + rec_s, render_s, rec_s,
+                       out.rendered if i == 0 else 0, 0, spp=sf.subpasses * sf.samples,
+                       extra={"filter_spec": repr(sf.make_filter()),
+                              "atlas_group": out.metadata.get("atlas_group")},
+                       mode=spec.mode, series=p)
+            m.reference = self.references[f].name
+            self.methods.append(m)
+        self.eta.log(f"{p}: {out.rendered} Cycles renders, reconstructed with {len(self.filter_names)} filters")
 
     def run_native(self) -> None:
         spp = self.args.subpasses * self.args.samples
@@ -668,7 +807,7 @@ class Comparison:
             pixels, seconds, cached = self.renderer.native(ftype, width, spp, f"Cycles native {label}")
             m = Method(f"cycles native {label}", "native", None, label, pixels, seconds, seconds, 0.0,
                        0 if cached else 1, 1 if cached else 0, spp=spp,
-                       extra={"filter_spec": f"Cycles {ftype} width {width:g}"})
+                       extra={"filter_spec": f"Cycles {ftype} width {width:g}"}, mode=None)
             m.reference = self.references[self.native_ref_filter[label]].name
             self.methods.append(m)
 
@@ -711,14 +850,17 @@ class Comparison:
         heat_rows = [[m for m in row if m.kind != "reference"] for row in rows]
         files["heatmaps"] = sheet([r for r in heat_rows if r], display, self.out / "heatmaps.png",
                                   title + " — |error| vs reference", heat=(heat, vmax))
-        params = {p: self.settings[(p, self.filter_names[0])].pattern_params for p in self.pattern_names}
-        files["patterns"] = pattern_panel(self.pattern_names, self.args.subpasses, self.args.seed, params,
+        # One panel per pattern: the per-pixel modes use the same pattern's image-plane version.
+        params = {}
+        for spec in self.specs:
+            params.setdefault(spec.pattern, self.settings[(spec.label, self.filter_names[0])].pattern_params)
+        files["patterns"] = pattern_panel(list(params), self.args.subpasses, self.args.seed, params,
                                           self.out / "patterns.png")
         self.eta.log("wrote contact sheet, crops, heat maps and pattern panel")
         return self._report(crop, source, files)
 
     def _rows(self) -> List[List[Method]]:
-        rows = [[m for m in self.methods if m.kind == "custom" and m.pattern == p] for p in self.pattern_names]
+        rows = [[m for m in self.methods if m.kind == "custom" and m.series == p] for p in self.pattern_names]
         rows.append([m for m in self.methods if m.kind == "native"])
         rows.append([m for m in self.methods if m.kind == "reference"])
         return rows
@@ -742,6 +884,7 @@ class Comparison:
             "blend": self.args.blend,
             "settings": {"resolution": [self.width, self.height], "subpasses": s.subpasses, "samples": s.samples,
                          "seed": s.seed, "patterns": self.pattern_names, "filters": self.filter_names,
+                         "modes": {spec.label: spec.mode for spec in self.specs},
                          "view_transform": self.scene.view_settings.view_transform,
                          "cycles_seed": self.scene.cycles.seed},
             "reference": {"pattern": REFERENCE_PATTERN, "subpasses": self.args.reference_subpasses,
@@ -751,7 +894,8 @@ class Comparison:
             "cross_checks": self.cross_checks,
             "crop": {"box": list(crop), "source": source, "magnify": self.args.magnify},
             "renders": {"subpasses_rendered": r.subpasses_rendered, "subpasses_cached": r.subpasses_cached,
-                        "native_rendered": r.native_rendered, "native_cached": r.native_cached},
+                        "native_rendered": r.native_rendered, "native_cached": r.native_cached,
+                        "per_pixel_rendered": r.per_pixel_rendered},
             "flip_available": any(m.extra.get("flip") is not None for m in self.methods),
             "files": {k: str(Path(v).relative_to(self.out)) for k, v in files.items()},
         }
@@ -767,14 +911,16 @@ def run(args) -> dict:
     t0 = time.perf_counter()
     check_args(args)
     # Names and flags first: a typo should not wait for a scene to load.
-    parse_names(args.patterns, patterns.PATTERNS, "pattern", "--patterns")
+    specs = parse_methods(args.patterns)
     parse_names(args.filters, filters.FILTERS, "filter", "--filters")
+    check_modes_available(specs)
     out = Path(args.out)
     from addon.blender.scene_loading import apply_size_overrides, open_scene
 
     scene = open_scene(args.blend)
     apply_size_overrides(scene, args.resolution, args.percentage)
     scene.render.use_border = False  # every method is compared on the whole frame
+    check_modes_available(specs, scene)  # what the OSL camera cannot reproduce of this camera
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(args.cache) if args.cache else out / "cache"
     if cache.exists() and not cache.is_dir():
@@ -804,7 +950,9 @@ def main(argv=None) -> int:
     if not args.quiet:
         r = report["renders"]
         print(f"wrote {args.out}: {len(report['methods'])} methods, {r['subpasses_rendered']} subpasses and "
-              f"{r['native_rendered']} native renders rendered, {r['subpasses_cached']} subpasses and "
+              f"{r['native_rendered']} native renders rendered, "
+              + (f"{r['per_pixel_rendered']} per-pixel renders, " if r["per_pixel_rendered"] else "")
+              + f"{r['subpasses_cached']} subpasses and "
               f"{r['native_cached']} native renders from the cache ({report['total_seconds']:.1f} s)", flush=True)
     return 0
 

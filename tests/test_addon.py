@@ -414,3 +414,175 @@ def test_noise_probe_from_the_panel_reports_one_sample_per_subpass(scene, tmp_pa
     cs.use_cache = False
     assert bpy.ops.custom_sampling.render() == {"FINISHED"}
     assert exr_io.read_exr(tmp_path / "result.exr")[2]["samples_per_subpass"] == 4
+
+
+# -- render modes (shift / camera / atlas) ----------------------------------------------------
+from addon.blender import osl_camera, panels, render_modes  # noqa: E402
+from addon.core.image_plane_patterns import IMAGE_PLANE_PATTERNS  # noqa: E402
+
+needs_custom_cameras = pytest.mark.skipif(osl_camera.custom_camera_unavailable() is not None,
+                                          reason="no custom cameras in this Blender")
+
+
+class FakeLayout:
+    """Records what a panel's draw() asks for; ``prop`` checks the property exists."""
+
+    def __init__(self, log, parent=None):
+        self.log, self.parent = log, parent
+        self.enabled = self.active = True
+        self.scale_y = 1.0
+        self.use_property_split = self.use_property_decorate = False
+
+    def greyed(self) -> bool:
+        node = self
+        while node is not None:
+            if not node.enabled:
+                return True
+            node = node.parent
+        return False
+
+    def inactive(self) -> bool:
+        node = self
+        while node is not None:
+            if not node.active or not node.enabled:
+                return True
+            node = node.parent
+        return False
+
+    def _child(self, *_a, **_kw):
+        return FakeLayout(self.log, self)
+
+    row = column = box = split = _child
+
+    def prop(self, data, name, **kw):
+        assert name in data.bl_rna.properties, f"panel draws unknown property {name!r}"
+        self.log.append(("prop", name, self))
+
+    def operator(self, idname, **kw):
+        self.log.append(("operator", idname, self))
+
+    def label(self, text="", icon="NONE", **kw):
+        self.log.append(("label", text, icon, self))
+
+    def operator_menu_enum(self, *a, **kw):
+        self.log.append(("menu", a[0], self))
+
+    def template_icon(self, **kw):
+        self.log.append(("icon", kw.get("icon_value"), self))
+
+    def progress(self, **kw):
+        self.log.append(("progress", kw.get("text"), self))
+
+
+def _draw_all(context):
+    from types import SimpleNamespace
+
+    log = []
+    for cls in panels.classes:
+        cls.draw(SimpleNamespace(layout=FakeLayout(log)), context)
+    return log
+
+
+def _entry(log, kind, name):
+    return next(e for e in log if e[0] == kind and e[1] == name)
+
+
+def _errors(log):
+    return [e[1] for e in log if e[0] == "label" and e[2] == "ERROR"]
+
+
+def test_mode_property_comes_from_the_render_modes_registry(registered):
+    p = _props()["mode"]
+    assert tuple(p.enum_items.keys()) == render_modes.MODE_NAMES
+    assert p.default == render_modes.DEFAULT_MODE
+    for item in p.enum_items:
+        assert item.name and item.description.strip(), item.identifier
+    assert len({item.description for item in p.enum_items}) == len(render_modes.MODE_NAMES)
+    assert properties.to_mode(bpy.context.scene.custom_sampling) == render_modes.DEFAULT_MODE
+
+
+@pytest.mark.parametrize("mode", render_modes.MODE_NAMES)
+def test_every_panel_draws_in_every_mode(scene, mode):
+    cs = scene.custom_sampling
+    cs.mode = mode
+    log = _draw_all(bpy.context)
+    render_btn = _entry(log, "operator", operators.CUSTOMSAMPLING_OT_render.bl_idname)[2]
+    _entry(log, "prop", "mode")
+    reason = render_modes.mode_unavailable_reason(scene, mode)
+    assert render_btn.greyed() == (reason is not None)
+    if reason is None:
+        assert _errors(log) == []
+    per_pixel = mode != "shift"
+    for name in ("use_adaptive", "noise_probe", "use_cache", "cache_dir", "live_refilter"):
+        expected = per_pixel or (name == "cache_dir" and not cs.use_cache)
+        assert _entry(log, "prop", name)[2].inactive() == expected, (mode, name)
+    infos = [e[1] for e in log if e[0] == "label" and e[2] == "INFO"]
+    assert any("Adaptive works in mode 'shift' only" in t for t in infos) == per_pixel
+    assert any("subpass cache works in mode 'shift' only" in t for t in infos) == per_pixel
+
+
+@pytest.mark.parametrize("mode", ["camera", "atlas"])
+def test_the_panel_greys_render_out_and_says_why(scene, mode):
+    cs = scene.custom_sampling
+    cs.mode, cs.pattern = mode, "grid"
+    assert "grid" not in IMAGE_PLANE_PATTERNS
+    log = _draw_all(bpy.context)
+    assert _entry(log, "operator", operators.CUSTOMSAMPLING_OT_render.bl_idname)[2].greyed()
+    assert any("'grid'" in t and "image-plane" in t for t in _errors(log))
+    cs.pattern = "best-candidate"
+    scene.render.use_motion_blur = True  # something the OSL camera cannot reproduce
+    log = _draw_all(bpy.context)
+    assert _entry(log, "operator", operators.CUSTOMSAMPLING_OT_render.bl_idname)[2].greyed()
+    assert any("motion blur" in t for t in _errors(log))
+    cs.mode = "shift"  # the same scene is fine with camera-shift subpasses
+    log = _draw_all(bpy.context)
+    assert not _entry(log, "operator", operators.CUSTOMSAMPLING_OT_render.bl_idname)[2].greyed()
+    assert _errors(log) == []
+
+
+@needs_custom_cameras
+@pytest.mark.parametrize("mode", ["camera", "atlas"])
+def test_render_operator_renders_in_the_per_pixel_modes(scene, tmp_path, mode):
+    cs = scene.custom_sampling
+    cs.mode, cs.pattern = mode, "best-candidate"
+    cs.use_adaptive = True  # greyed out in these modes: ignored, not an error
+    before = snapshot(scene)
+    assert bpy.ops.custom_sampling.render("INVOKE_DEFAULT") == {"FINISHED"}
+    assert snapshot(scene) == before, "the scene was not restored"
+    img = bpy.data.images[operators.RESULT_IMAGE]
+    assert img.is_float and tuple(img.size) == (32, 24)
+    pixels, _, meta = exr_io.read_exr(tmp_path / "result.exr")
+    assert pixels.shape == (24, 32, 4) and np.isfinite(pixels).all()
+    assert 0.05 < float(pixels[..., :3].mean()) < 0.95
+    assert meta["mode"] == mode and meta["subpasses"] == 4 and "adaptive" not in meta
+    assert meta["cycles_renders"] == (4 if mode == "camera" else 1)
+    assert properties.STATUS.text.startswith("Done") and f"mode {mode!r}" in properties.STATUS.text
+    assert not (tmp_path / "cache").exists(), "the per-pixel modes keep no subpass cache"
+    # No cache to re-filter from: Re-filter is greyed out and says why.
+    assert not bpy.ops.custom_sampling.refilter.poll()
+    ok, why = operators.PROBE.status(bpy.context)
+    assert not ok and "mode 'shift'" in why and repr(mode) in why
+
+
+def _break_pattern_without_image_plane_version(scene, tmp_path):
+    scene.custom_sampling.pattern = "grid"
+
+
+def _break_motion_blur(scene, tmp_path):
+    scene.render.use_motion_blur = True
+
+
+@pytest.mark.parametrize("breaker, message", [
+    (_break_pattern_without_image_plane_version, "pattern 'grid' has no image-plane version"),
+    (_break_motion_blur, "motion blur"),
+    (_break_no_camera, "no active camera"),
+])
+def test_per_pixel_mode_errors_are_reported(scene, tmp_path, breaker, message):
+    scene.custom_sampling.mode = "camera"
+    breaker(scene, tmp_path)
+    before = snapshot(scene)
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.custom_sampling.render()
+    assert snapshot(scene) == before
+    assert not (tmp_path / "result.exr").exists()
+    assert properties.STATUS.text.startswith("Failed") and message in properties.STATUS.text

@@ -18,6 +18,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import compare  # noqa: E402
 from addon.core import filters  # noqa: E402
+from addon.core.settings import SamplingSettings  # noqa: E402
 
 SCENE = ROOT / "blend" / "checker_horizon.blend"
 PATTERNS = ["jittered", "best-candidate"]
@@ -172,7 +173,8 @@ def test_a_new_process_reuses_the_cache(tmp_path):
         reports.append(json.loads((tmp_path / "out" / "results.json").read_text()))
     assert reports[0]["renders"]["subpasses_rendered"] > 0
     assert reports[1]["renders"] == {"subpasses_rendered": 0, "subpasses_cached": reports[0]["renders"]["subpasses_rendered"],
-                                     "native_rendered": 0, "native_cached": reports[0]["renders"]["native_rendered"]}
+                                     "native_rendered": 0, "native_cached": reports[0]["renders"]["native_rendered"],
+                                     "per_pixel_rendered": 0}
 
 
 # -- user errors ---------------------------------------------------------------------------
@@ -182,6 +184,11 @@ def test_a_new_process_reuses_the_cache(tmp_path):
     (["--pattern", "halton"], "takes --patterns and --filters"),
     (["--crop", "0,0,99,5"], "--crop '0,0,99,5' must satisfy"),
     (["--reference-subpasses", "0"], "--reference-subpasses 0"),
+    (["--patterns", "jittered,best-candidate@bogus"], "'bogus' is not a render mode"),
+    (["--patterns", "nope@atlas"], "'nope' is not a pattern"),
+    (["--patterns", "grid@atlas"], "pattern 'grid' has no image-plane version for mode 'atlas'"),
+    (["--patterns", "halton@camera"], "pattern 'halton' has no image-plane version for mode 'camera'"),
+    (["--patterns", "best-candidate,best-candidate@shift"], "'best-candidate' twice"),
 ])
 def test_bad_input_exits_2_with_one_message(extra, message, tmp_path, capsys):
     argv = ["compare.py", str(SCENE), "--out", str(tmp_path / "o"), *TINY, *extra]
@@ -190,6 +197,131 @@ def test_bad_input_exits_2_with_one_message(extra, message, tmp_path, capsys):
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert counter.calls == 0
+
+
+def test_per_pixel_method_without_custom_cameras_exits_2_with_the_reason(tmp_path, capsys, monkeypatch):
+    from addon.blender import osl_camera
+
+    reason = "Blender 4.4.0 has no custom cameras (needs 4.5 or newer)"
+    monkeypatch.setattr(osl_camera, "custom_camera_unavailable", lambda: reason)
+    argv = ["compare.py", str(SCENE), "--out", str(tmp_path / "o"), *TINY,
+            "--patterns", "jittered,poisson-disk@camera"]
+    with RenderCounter() as counter:
+        assert compare.main(argv) == 2
+    err = capsys.readouterr().err
+    assert reason in err and "'poisson-disk@camera'" in err and len(err.strip().splitlines()) == 1
+    assert counter.calls == 0
+
+
+def test_parse_methods():
+    specs = compare.parse_methods("jittered, best-candidate@atlas,poisson-disk@camera,random@shift")
+    assert [(s.pattern, s.mode, s.label) for s in specs] == [
+        ("jittered", "shift", "jittered"), ("best-candidate", "atlas", "best-candidate@atlas"),
+        ("poisson-disk", "camera", "poisson-disk@camera"), ("random", "shift", "random")]
+    assert [s.per_pixel for s in specs] == [False, True, True, False]
+
+
+# -- per-pixel methods (pattern@camera, pattern@atlas) ------------------------------------------
+PER_PIXEL = ["jittered", "best-candidate@atlas", "poisson-disk@camera"]
+
+
+@pytest.fixture(scope="module")
+def per_pixel_run(tmp_path_factory):
+    """One comparison with two per-pixel methods; records each per-pixel render call, its slot
+    callbacks and the Cycles renders it made."""
+    from addon.blender import osl_camera, per_pixel_renderer
+
+    if osl_camera.custom_camera_unavailable() is not None:
+        pytest.skip("no custom cameras in this Blender")
+    root = tmp_path_factory.mktemp("compare_pp")
+    calls = []
+    mp = pytest.MonkeyPatch()
+    for name in ("render_atlas", "render_camera_mode"):
+        real = getattr(per_pixel_renderer, name)
+
+        def wrapper(scene, settings, *, _real=real, _name=name, on_slot=None, **kw):
+            call = {"fn": _name, "slots": [], "filter": settings.filter}
+
+            def count(k, image):
+                call["slots"].append(k)
+                on_slot(k, image)
+
+            with RenderCounter() as counter:
+                out = _real(scene, settings, on_slot=count, **kw)
+            call["cycles_renders"] = counter.calls
+            calls.append(call)
+            return out
+
+        mp.setattr(per_pixel_renderer, name, wrapper)
+    try:
+        argv = ["compare.py", str(SCENE), "--patterns", ",".join(PER_PIXEL), "--filters", ",".join(FILTERS),
+                "--out", str(root / "out"), "--cache", str(root / "cache"), *TINY]
+        assert compare.main(argv) == 0
+    finally:
+        mp.undo()
+    return root, json.loads((root / "out" / "results.json").read_text()), calls
+
+
+def test_per_pixel_methods_are_listed_with_their_mode(per_pixel_run):
+    root, report, _ = per_pixel_run
+    rows = {r["method"]: r for r in report["methods"]}
+    assert report["settings"]["patterns"] == PER_PIXEL
+    assert report["settings"]["modes"] == {"jittered": "shift", "best-candidate@atlas": "atlas",
+                                           "poisson-disk@camera": "camera"}
+    for label, pattern, mode in (("best-candidate@atlas", "best-candidate", "atlas"),
+                                 ("poisson-disk@camera", "poisson-disk", "camera"),
+                                 ("jittered", "jittered", "shift")):
+        for f in FILTERS:
+            row = rows[f"{label} + {f}"]
+            assert (row["kind"], row["pattern"], row["mode"], row["filter"]) == ("custom", pattern, mode, f)
+            assert row["reference"] == f"reference + {f}" and row["samples_per_pixel"] == 2
+            assert math.isfinite(row["rmse"]) and 0 < row["rmse"] < 0.5
+            assert (root / "out" / row["png"]).is_file()
+    assert rows["cycles native box"]["mode"] is None and rows["reference + box"]["mode"] == "shift"
+    assert "b=0.4" in rows["best-candidate@atlas + mitchell"]["filter_spec"]
+    text = (root / "out" / "results.md").read_text()
+    assert "| best-candidate@atlas + mitchell | custom |" in text and "`pattern@atlas`" in text
+    assert (root / "out" / "contact_sheet.png").stat().st_size > 0
+
+
+def test_per_pixel_methods_render_once_for_every_filter(per_pixel_run):
+    root, report, calls = per_pixel_run
+    K = 2
+    assert sorted(c["fn"] for c in calls) == ["render_atlas", "render_camera_mode"]
+    for c in calls:
+        assert sorted(c["slots"]) == list(range(K))  # each slot once, not once per filter
+    by_fn = {c["fn"]: c for c in calls}
+    assert by_fn["render_atlas"]["cycles_renders"] == 1  # both slots side by side
+    assert by_fn["render_camera_mode"]["cycles_renders"] == K
+    assert report["renders"]["per_pixel_rendered"] == 1 + K
+    rows = {r["method"]: r for r in report["methods"]}
+    assert rows["best-candidate@atlas + box"]["rendered"] == 1
+    assert rows["best-candidate@atlas + mitchell"]["rendered"] == 0
+    # ... and yet the filters' images differ: each was reconstructed from the same slots.
+    for label in ("best-candidate@atlas", "poisson-disk@camera"):
+        box = compare.read_png(root / "out" / rows[f"{label} + box"]["png"])
+        mitchell = compare.read_png(root / "out" / rows[f"{label} + mitchell"]["png"])
+        assert np.abs(box[..., :3] - mitchell[..., :3]).max() > 2 / 255, label
+        assert rows[f"{label} + box"]["rmse"] != rows[f"{label} + mitchell"]["rmse"]
+
+
+def test_per_pixel_reconstruction_matches_the_renderers_own(tmp_path):
+    """Renderer.per_pixel's accumulator for the render's own filter gives the renderer's pixels;
+    the other filter comes from the same slots."""
+    from addon.blender import osl_camera
+
+    if osl_camera.custom_camera_unavailable() is not None:
+        pytest.skip("no custom cameras in this Blender")
+    import scenes
+
+    scene = scenes.checker_scene(32, 24)
+    renderer = compare.Renderer(scene, tmp_path / "cache", compare.Eta(4, quiet=True))
+    settings = [SamplingSettings(pattern="best-candidate", subpasses=3, samples=1, filter=f) for f in FILTERS]
+    out, images, rec, render_s = renderer.per_pixel(compare.Spec("best-candidate", "atlas"), settings, "t")
+    np.testing.assert_allclose(images[0], out.pixels, rtol=1e-6, atol=1e-7)
+    assert images[1].shape == (24, 32, 4) and not np.allclose(images[0], images[1])
+    assert renderer.per_pixel_slots == 3 and renderer.per_pixel_rendered == out.rendered == 1
+    assert all(t > 0 for t in rec) and render_s > 0
 
 
 def test_missing_scene_exits_2(tmp_path, capsys):

@@ -7,6 +7,11 @@ a partial subpass or a noise-probe render) per step with ``render.render('INVOKE
 the UI stays live and Esc can cancel.  Either way the scene is restored by the engine's context
 manager, on success, error and cancel alike.
 
+In the per-pixel modes (``camera``, ``atlas``: ``render_modes``) the render runs through the
+OSL offset camera, whose renderer calls Cycles itself for every slot: ``invoke`` then renders
+blocking, with the progress bar in the cursor (the UI waits until it is done), and there is no
+cache, re-filter, adaptive or noise probe.
+
 Changing the filter never renders: when everything the current settings need is cached, Render
 re-filters at once instead of starting the modal job, and with Live Re-filter on, editing a
 reconstruction setting re-filters by itself (debounced by a timer).
@@ -21,7 +26,7 @@ import bpy
 from bpy.props import EnumProperty
 from bpy.types import Operator
 
-from . import properties
+from . import properties, render_modes
 from .output import check_writable, write_exr
 from .subpass_renderer import (RenderCancelled, RenderError, cache_report, check_scene, effective_settings,
                                make_job, missing_subpasses, render_blocking)
@@ -44,17 +49,30 @@ class Request:
         check_scene(scene)
         cs = scene.custom_sampling
         self.scene = scene
+        self.mode = properties.to_mode(cs)
         self.settings = properties.to_settings(cs)
+        problem = properties.mode_problem(scene)
+        if problem:
+            raise RenderError(problem)
+        self.per_pixel = properties.is_per_pixel(cs)
+        # Greyed out in the panel for the per-pixel modes: they do not apply there.
         self.adaptive = properties.to_adaptive(cs)
-        self.noise_probe = bool(cs.noise_probe)
+        self.noise_probe = bool(cs.noise_probe) and not self.per_pixel
         self.out = str(check_writable(properties.resolve_output(scene)))
-        self.cache = properties.resolve_cache_dir(cs)
+        self.cache = None if self.per_pixel else properties.resolve_cache_dir(cs)
 
     def __repr__(self):
-        return f"Request({self.scene.name!r}, {self.settings!r}, adaptive={self.adaptive!r})"
+        return (f"Request({self.scene.name!r}, mode={self.mode!r}, {self.settings!r}, "
+                f"adaptive={self.adaptive!r})")
 
     def kwargs(self) -> dict:
+        if self.per_pixel:
+            return {}
         return dict(adaptive=self.adaptive, cache_dir=self.cache, noise_probe=self.noise_probe)
+
+    def render(self, **kw):
+        """The blocking render of the chosen mode (``render_modes.get``)."""
+        return render_modes.get(self.mode)(self.scene, self.settings, **self.kwargs(), **kw)
 
 
 def _request(context):
@@ -140,6 +158,11 @@ def _error_text(exc: Exception) -> str:
 
 
 def _summary(result, out_path: str, seconds: float) -> str:
+    mode = result.metadata.get("mode", "shift")
+    if mode != "shift":
+        return (f"Custom Sampling: mode {mode!r}, {result.metadata.get('subpasses', '?')} per-pixel slots in "
+                f"{result.rendered} Cycles renders, {seconds:.1f} s; saved {out_path}"
+                + "".join(f"; {note}" for note in result.notes))
     what = "renders" if "adaptive" in result.metadata else "subpasses"
     text = (f"Custom Sampling: {result.rendered} {what} rendered, {result.cached} from cache, "
             f"{seconds:.1f} s; saved {out_path}")
@@ -159,7 +182,9 @@ def _format_eta(seconds: float) -> str:
     return f"{seconds // 60}:{seconds % 60:02d}"
 
 
-def progress_text(p) -> str:
+def progress_text(p, mode: str = "shift") -> str:
+    if mode != "shift":  # Progress counts Cycles renders here (a render holds G slots in atlas)
+        return f"Render {p.subpass} of {p.total} ({mode}), ETA {_format_eta(p.eta)}"
     src = " (cached)" if p.from_cache else ""
     return f"Subpass {p.subpass} of {p.total}{src}, ETA {_format_eta(p.eta)}"
 
@@ -238,13 +263,16 @@ class _CacheProbe:
         settings = properties.to_settings(cs)
         adaptive = properties.to_adaptive(cs)
         cache_dir = properties.resolve_cache_dir(cs)
-        key = (scene.name, repr(settings), repr(adaptive), cs.noise_probe, scene.frame_current, cache_dir,
-               self.generation)
+        key = (scene.name, cs.mode, repr(settings), repr(adaptive), cs.noise_probe, scene.frame_current,
+               cache_dir, self.generation)
         return scene, cs, settings, adaptive, cache_dir, key
 
     def status(self, context):
         """(True, "") when every subpass of the current settings is cached, else (False, why)."""
         cs = context.scene.custom_sampling
+        if properties.is_per_pixel(cs):
+            return False, (f"Re-filter needs mode 'shift': mode {cs.mode!r} keeps no subpass cache "
+                           "(render again to change the filter)")
         if not cs.use_cache:
             return False, "Turn on Use Cache and render once: re-filtering reuses cached subpasses"
         try:
@@ -258,6 +286,9 @@ class _CacheProbe:
     def report(self, context) -> str:
         """One line for the panel: what the cache holds for these settings, what would render."""
         cs = context.scene.custom_sampling
+        if properties.is_per_pixel(cs):
+            return (f"Mode {cs.mode!r}: every render renders all {cs.subpasses} slots (no cache); "
+                    "the UI waits until it is done")
         if not cs.use_cache:
             return ""
         try:
@@ -312,6 +343,8 @@ def refilter_now(context) -> str:
     """Reconstruct from the cache with the current filter, deliver, and return the summary."""
     t0 = time.perf_counter()
     req = Request(context)
+    if req.per_pixel:
+        raise RenderError(f"re-filtering needs mode 'shift'; mode {req.mode!r} keeps no subpass cache")
     if req.cache is None:
         raise RenderError("re-filtering needs Use Cache (the subpasses to re-filter)")
     result = render_blocking(req.scene, req.settings, refilter_only=True, **req.kwargs())
@@ -399,16 +432,16 @@ class CUSTOMSAMPLING_OT_render(Operator):
             req = Request(context)
             properties.STATUS.reset()
             if context.window is not None:
-                wm.progress_begin(0, req.settings.subpasses)
+                wm.progress_begin(0, 1)
 
             def progress(p):
                 properties.STATUS.fraction = p.subpass / p.total
-                properties.STATUS.text = progress_text(p)
+                properties.STATUS.text = progress_text(p, req.mode)
                 if context.window is not None:
-                    wm.progress_update(p.subpass)
+                    wm.progress_update(p.subpass / p.total)
 
             try:
-                result = render_blocking(req.scene, req.settings, progress=progress, **req.kwargs())
+                result = req.render(progress=progress)
             finally:
                 if context.window is not None:
                     wm.progress_end()
@@ -431,6 +464,10 @@ class CUSTOMSAMPLING_OT_render(Operator):
     # -- modal path ------------------------------------------------------------------------
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
+            return self.execute(context)
+        if properties.is_per_pixel(context.scene.custom_sampling):
+            # The OSL-camera renderer drives Cycles itself, one blocking render per slot group:
+            # no render job to step through, so render blocking with the cursor's progress bar.
             return self.execute(context)
         ok, _why = PROBE.status(context)
         if ok:

@@ -3,6 +3,11 @@
 The Pattern subpanel also holds what decides how many subpasses each part of the frame gets
 (the noise probe and Adaptive); the main panel says what the cache already holds, so the user
 knows before pressing Render whether it will render or only re-filter.
+
+The Mode row picks how offsets reach Cycles (``render_modes``).  When the chosen mode cannot run
+here, Render is greyed out and the reason shown; options the per-pixel modes do not have
+(adaptive, cache and re-filter, noise probe, patterns without an image-plane version) are greyed
+out with a line saying why.
 """
 from bpy.types import Panel
 
@@ -38,11 +43,21 @@ def _draw_preview(layout, icon_id, error, caption):
     col.label(text=caption)
 
 
+def _not_in_mode(layout, cs, what):
+    """Grey out ``layout`` and say why when the mode is per-pixel; True when it did."""
+    if not properties.is_per_pixel(cs):
+        return False
+    layout.active = False
+    layout.label(text=f"{what} works in mode 'shift' only, not {cs.mode!r}", icon="INFO")
+    return True
+
+
 def _draw_adaptive(layout, cs):
     box = layout.box()
+    per_pixel = _not_in_mode(box, cs, "Adaptive")
     box.prop(cs, "use_adaptive")
     col = box.column()
-    col.active = cs.use_adaptive
+    col.active = cs.use_adaptive and not per_pixel
     if cs.use_adaptive and not properties.patterns.PATTERNS[cs.pattern].progressive:
         col.label(text=f"{cs.pattern!r} is not progressive: choose another pattern", icon="ERROR")
     col.prop(cs, "adaptive_mode")
@@ -62,10 +77,16 @@ class CUSTOMSAMPLING_PT_render(_CyclesOnly, Panel):
     def draw(self, context):
         layout = self.layout
         cs = context.scene.custom_sampling
+        layout.prop(cs, "mode", expand=True)
+        problem = properties.mode_problem(context.scene)
         row = layout.row(align=True)
         row.scale_y = 1.4
-        row.operator(operators.CUSTOMSAMPLING_OT_render.bl_idname, icon="RENDER_STILL")
+        sub = row.row(align=True)
+        sub.enabled = problem is None
+        sub.operator(operators.CUSTOMSAMPLING_OT_render.bl_idname, icon="RENDER_STILL")
         row.operator(operators.CUSTOMSAMPLING_OT_refilter.bl_idname, icon="FILE_REFRESH")
+        if problem:
+            layout.label(text=problem[0].upper() + problem[1:], icon="ERROR")
         total = cs.subpasses * cs.samples
         if cs.is_rendering:
             col = layout.column(align=True)
@@ -95,11 +116,22 @@ class CUSTOMSAMPLING_PT_pattern(_CyclesOnly, Panel):
         cs = context.scene.custom_sampling
         col = layout.column()
         col.prop(cs, "pattern")
-        col.prop(cs, "subpasses")
+        problem = properties.mode_pattern_problem(cs)
+        if problem:
+            col.label(text=f"No image-plane {cs.pattern!r} for mode {cs.mode!r}", icon="ERROR")
+        if properties.is_per_pixel(cs):
+            col.prop(cs, "subpasses", text="Slots")  # one image-plane offset per pixel per slot
+        else:
+            col.prop(cs, "subpasses")
         col.prop(cs, "samples")
         col.prop(cs, "seed")
-        _draw_param_props(col, cs, properties.PATTERN_PARAMS.get(cs.pattern, []))
-        col.prop(cs, "noise_probe")
+        params = col.column()
+        if properties.is_per_pixel(cs):
+            params.active = False  # the image-plane patterns have no parameters
+        _draw_param_props(params, cs, properties.PATTERN_PARAMS.get(cs.pattern, []))
+        probe = col.column()
+        _not_in_mode(probe, cs, "Noise Probe")
+        probe.prop(cs, "noise_probe")
         icon_id, error = previews.pattern_icon(cs)
         _draw_preview(layout, icon_id, error, f"{cs.subpasses} offsets in one pixel")
         _draw_adaptive(layout, cs)
@@ -122,7 +154,9 @@ class CUSTOMSAMPLING_PT_reconstruction(_CyclesOnly, Panel):
             col.prop(cs, "radius")
         _draw_param_props(col, cs, properties.FILTER_PARAMS.get(cs.filter, []))
         col.prop(cs, "negative")
-        col.prop(cs, "live_refilter")
+        live = col.column()
+        _not_in_mode(live, cs, "Re-filter")
+        live.prop(cs, "live_refilter")
         icon_id, error = previews.filter_icon(cs)
         _draw_preview(layout, icon_id, error, "Profile; ticks at the pixel edges")
 
@@ -138,9 +172,11 @@ class CUSTOMSAMPLING_PT_output(_CyclesOnly, Panel):
         cs = context.scene.custom_sampling
         col = layout.column()
         col.prop(cs, "output_path")
-        col.prop(cs, "use_cache")
-        sub = col.column()
-        sub.active = cs.use_cache
+        cache = col.column()
+        per_pixel = _not_in_mode(cache, cs, "The subpass cache")
+        cache.prop(cs, "use_cache")
+        sub = cache.column()
+        sub.active = cs.use_cache and not per_pixel
         sub.prop(cs, "cache_dir")
 
 

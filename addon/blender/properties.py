@@ -20,8 +20,10 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 from bpy.types import PropertyGroup
 
 from ..core import adaptivity, filters, patterns
+from ..core.image_plane_patterns import IMAGE_PLANE_PATTERNS
 from ..core.reconstruct import NEGATIVE_POLICIES
 from ..core.settings import MAX_SAMPLES, MAX_SUBPASSES, SamplingSettings
+from . import render_modes
 
 _CORE_DEFAULTS = {f.name: f.default for f in dataclasses.fields(SamplingSettings)
                   if f.default is not dataclasses.MISSING}
@@ -67,7 +69,30 @@ def _negative_items():
     return out
 
 
+# Labels and tooltips only; the list of modes itself is render_modes.MODE_NAMES.
+_MODE_TEXT = {
+    "shift": ("Camera Shift", "One Cycles render per subpass with the camera shifted by the subpass's "
+                              "offset: every pixel gets the same offsets; cache, re-filter, adaptive "
+                              "and noise probe all work"),
+    "camera": ("Per-Pixel Camera", "Offsets that vary from pixel to pixel (image-plane pattern) through "
+                                   "an OSL custom camera, one Cycles render per slot (Blender 4.5+, "
+                                   "CPU or OptiX; no cache, re-filter, adaptive or noise probe)"),
+    "atlas": ("Per-Pixel Atlas", "Per-pixel offsets like Per-Pixel Camera, with several slots side by "
+                                 "side in one wide render, so fewer Cycles renders (Blender 4.5+, "
+                                 "CPU or OptiX; no cache, re-filter, adaptive or noise probe)"),
+}
+
+
+def _mode_items():
+    out = []
+    for name in render_modes.MODE_NAMES:
+        label, desc = _MODE_TEXT.get(name, (name.replace("-", " ").title(), f"Render mode {name!r}"))
+        out.append((name, label, desc))
+    return out
+
+
 PATTERN_ITEMS = _items(patterns.PATTERNS)
+MODE_ITEMS = _mode_items()
 FILTER_ITEMS = _items(filters.FILTERS)
 NEGATIVE_ITEMS = _negative_items()
 
@@ -160,6 +185,12 @@ MERGE_ITEMS = [(name.upper(), name.title(), text) for name, text in adaptivity.M
 
 class CustomSamplingSettings(PropertyGroup):
     """Pattern, subpasses, reconstruction filter and output of a Custom Sampling render."""
+
+    mode: EnumProperty(
+        name="Mode", items=MODE_ITEMS, default=render_modes.DEFAULT_MODE,
+        description="How the subpixel offsets reach Cycles: the same offsets in every pixel (camera "
+                    "shift) or offsets that vary from pixel to pixel (OSL camera)",
+    )
 
     pattern: EnumProperty(
         name="Pattern", items=PATTERN_ITEMS, default=_default("pattern", PATTERN_ITEMS),
@@ -326,9 +357,40 @@ def to_settings(cs) -> SamplingSettings:
     )
 
 
+def is_per_pixel(cs) -> bool:
+    """True in the modes with per-pixel offsets (no cache, re-filter, adaptive or noise probe)."""
+    return cs.mode != "shift"
+
+
+def to_mode(cs) -> str:
+    """The validated render mode name (``render_modes.get`` names the bad value otherwise)."""
+    render_modes.get(cs.mode)
+    return cs.mode
+
+
+def mode_pattern_problem(cs):
+    """Why the chosen pattern cannot be used in the chosen mode, or None."""
+    if is_per_pixel(cs) and cs.pattern not in IMAGE_PLANE_PATTERNS:
+        return (f"pattern {cs.pattern!r} has no image-plane version for mode {cs.mode!r}; choose one "
+                f"of {list(IMAGE_PLANE_PATTERNS)}")
+    return None
+
+
+def mode_problem(scene):
+    """Why the chosen mode cannot render ``scene`` (the panel greys Render out), or None."""
+    cs = scene.custom_sampling
+    try:
+        reason = render_modes.mode_unavailable_reason(scene, cs.mode)
+    except ValueError as exc:
+        return str(exc)
+    if reason:
+        return f"mode {cs.mode!r} is unavailable: {reason}"
+    return mode_pattern_problem(cs)
+
+
 def to_adaptive(cs):
-    """The validated ``AdaptiveSettings``, or None when Adaptive is off."""
-    if not cs.use_adaptive:
+    """The validated ``AdaptiveSettings``, or None when Adaptive is off or the mode has no adaptivity."""
+    if not cs.use_adaptive or is_per_pixel(cs):
         return None
     budget = cs.adaptive_mode == "BUDGET"
     return adaptivity.AdaptiveSettings(
