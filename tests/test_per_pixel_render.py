@@ -172,3 +172,36 @@ def test_render_modes_camera_runs_like_render_blocking():
     assert out.metadata["frame"] == 3 and scene.frame_current == 1
     with pytest.raises(ValueError, match="cache_dir"):
         render_modes.get("atlas")(scene, st, cache_dir="/tmp/x")
+
+
+def test_job_steps_like_the_modal_operator_and_cancel_restores(tmp_path):
+    # The panel's modal operator drives render_modes.make_job through next_task / prepare_task /
+    # a Cycles render / collect_task; step it the same way here (blocking renders), then cancel.
+    scene = scenes.checker_scene(16, 12)
+    st = SamplingSettings(pattern="best-candidate", subpasses=3, samples=1, filter="gaussian")
+    before, cam_before = snapshot(scene), _camera_state(scene)
+    seen = []
+    with render_modes.make_job("atlas", scene, st, group=2, temp_dir=tmp_path,
+                               progress=seen.append) as job:
+        assert job.renders == 2 and job.group == 2
+        while (task := job.next_task()) is not None:
+            assert not job.task_cached(task)
+            path = job.prepare_task(task)
+            bpy.ops.render.render(write_still=True)
+            assert path.exists()
+            job.collect_task(task)
+        out = job.finish()
+    assert [p.subpass for p in seen] == [1, 2] and seen[-1].total == 2
+    assert sorted(job.done) == [0, 1, 2] and out.rendered == 2
+    assert np.array_equal(out.pixels, ppr.render_atlas(scene, st, group=2).pixels)
+    assert snapshot(scene) == before and _camera_state(scene) == cam_before
+    assert not list(tmp_path.glob("cs_pp_*"))
+
+    calls = []
+    with pytest.raises(ppr.RenderCancelled, match="after 1 of 3 renders"):
+        ppr.render_camera_mode(scene, st, temp_dir=tmp_path,
+                               cancel=lambda: calls.append(1) or len(calls) > 1)
+    assert snapshot(scene) == before and _camera_state(scene) == cam_before
+    assert not list(tmp_path.glob("cs_pp_*"))
+    with pytest.raises(ValueError, match="noise_probe=True"):
+        render_modes.make_job("camera", scene, st, noise_probe=True)

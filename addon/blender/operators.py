@@ -8,9 +8,9 @@ the UI stays live and Esc can cancel.  Either way the scene is restored by the e
 manager, on success, error and cancel alike.
 
 In the per-pixel modes (``camera``, ``atlas``: ``render_modes``) the render runs through the
-OSL offset camera, whose renderer calls Cycles itself for every slot: ``invoke`` then renders
-blocking, with the progress bar in the cursor (the UI waits until it is done), and there is no
-cache, re-filter, adaptive or noise probe.
+OSL offset camera; its job (``per_pixel_renderer.PerPixelRender``) has the same task interface,
+so the same modal loop steps through its Cycles renders with progress and Esc.  There is no
+cache, re-filter, adaptive or noise probe there.
 
 Changing the filter never renders: when everything the current settings need is cached, Render
 re-filters at once instead of starting the modal job, and with Live Re-filter on, editing a
@@ -29,7 +29,7 @@ from bpy.types import Operator
 from . import properties, render_modes
 from .output import check_writable, write_exr
 from .subpass_renderer import (RenderCancelled, RenderError, cache_report, check_scene, effective_settings,
-                               make_job, missing_subpasses, render_blocking)
+                               missing_subpasses, render_blocking)
 
 RESULT_IMAGE = "Custom Sampling Result"
 COUNTS_IMAGE = "Custom Sampling Subpasses"  # adaptive renders: subpasses per pixel, as colours
@@ -192,6 +192,8 @@ def progress_text(p, mode: str = "shift") -> str:
 def _task_text(job, task) -> str:
     if task.probe >= 0:
         return "Noise probe: is the scene deterministic?"
+    if getattr(job, "mode", "shift") != "shift":
+        return f"Render {task.subpass + 1} of {job.renders} ({job.mode}), rendering"
     return f"Subpass {len(job.done)} of {job.settings.subpasses}, rendering"
 
 
@@ -465,17 +467,14 @@ class CUSTOMSAMPLING_OT_render(Operator):
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
             return self.execute(context)
-        if properties.is_per_pixel(context.scene.custom_sampling):
-            # The OSL-camera renderer drives Cycles itself, one blocking render per slot group:
-            # no render job to step through, so render blocking with the cursor's progress bar.
-            return self.execute(context)
         ok, _why = PROBE.status(context)
         if ok:
             # Everything is cached (only the filter changed): re-filter now, no render job.
             return self.execute(context)
         try:
             req = Request(context)
-            job = make_job(req.scene, req.settings, progress=self._on_progress, **req.kwargs())
+            job = render_modes.make_job(req.mode, req.scene, req.settings, progress=self._on_progress,
+                                        **req.kwargs())
             job.__enter__()
         except (ValueError, OSError, RuntimeError) as exc:
             properties.STATUS.reset(f"Failed: {exc}")
@@ -494,11 +493,12 @@ class CUSTOMSAMPLING_OT_render(Operator):
         self._cancel = False
         self._closed = False
         self._wm = context.window_manager
+        self._mode = req.mode
         wm = context.window_manager
         _add_render_handlers()
         self._timer = wm.event_timer_add(TIMER_STEP, window=context.window)
         wm.modal_handler_add(self)
-        wm.progress_begin(0, settings.subpasses)
+        wm.progress_begin(0, 1)
         properties.STATUS.reset()
         properties.STATUS.running = True
         self._set_status(context, f"Subpass 0 of {settings.subpasses}, starting (Esc to cancel)")
@@ -507,9 +507,9 @@ class CUSTOMSAMPLING_OT_render(Operator):
 
     def _on_progress(self, p):
         properties.STATUS.fraction = p.subpass / p.total
-        properties.STATUS.text = progress_text(p)
+        properties.STATUS.text = progress_text(p, self._mode)
         try:
-            self._wm.progress_update(p.subpass)
+            self._wm.progress_update(p.subpass / p.total)
         except (AttributeError, ReferenceError):
             pass
 
@@ -586,7 +586,7 @@ class CUSTOMSAMPLING_OT_render(Operator):
             raise RenderError(f"Blender did not start the render of {task} ({sorted(started)}); "
                               "is another render running?")
         self._task = task
-        if task.probe >= 0 or not properties.STATUS.text.startswith("Subpass"):
+        if task.probe >= 0 or not properties.STATUS.text.startswith(("Subpass", "Render")):
             self._set_status(context, _task_text(job, task))
         return {"PASS_THROUGH"}
 

@@ -1,9 +1,11 @@
 """Renders whose offsets vary from pixel to pixel, through the OSL offset camera (osl_camera.py).
 
-Two ways to drive it, both ending in ``PerPixelAccumulator``:
+``PerPixelRender`` is the job (the task interface of ``SubpassRender``: blocking through
+``run_blocking``, or stepped by the panel's modal operator); two ways to use it, both ending in
+``PerPixelAccumulator``:
 
 * ``render_camera_mode``: one Cycles render per slot k (K renders), each reading slot k's
-  (H, W, 2) offsets from its own EXR.  Sample subsets (``samples = K·N``, ``sample_offset = k·N``)
+  (H, W, 2) offsets (compiled into the shader for tiled offsets, else from an EXR).  Sample subsets (``samples = K·N``, ``sample_offset = k·N``)
   decorrelate the slots exactly as the camera-shift subpasses do.
 * ``render_atlas``: G slots side by side in one render G·W wide (slot g, pixel i -> render column
   g·W + i), so K slots cost ceil(K / G) renders and the per-render fixed cost is paid once per
@@ -34,8 +36,8 @@ from ..core.settings import SamplingSettings
 from .osl_camera import (OffsetCamera, custom_camera_unavailable, tiled_shader_source,
                          write_offsets_exr)
 from .scene_state import SceneStateGuard
-from .subpass_renderer import (Progress, RenderCancelled, RenderError, RenderOutput,
-                               apply_point_sampling, fast_temp_dir)
+from .subpass_renderer import (Progress, RenderCancelled, RenderError, RenderOutput, Task,
+                               apply_point_sampling, fast_temp_dir, run_blocking)
 
 # Bounds the atlas render: G·W·H·4 floats for Cycles' film plus our copy, ~64 MB at this size.
 DEFAULT_ATLAS_PIXELS = 1 << 22
@@ -97,137 +99,198 @@ def slot_offsets(settings: SamplingSettings, width: int, height: int, tile: int 
                              tile=tile, tiles=tiles)
 
 
-def _render_to(scene, path: Path) -> np.ndarray:
-    scene.render.filepath = str(path)
-    bpy.ops.render.render(write_still=True)
-    if not path.exists():
-        raise RenderError(f"Cycles wrote no image (expected {str(path)!r})")
-    image, _, _ = exr_io.read_exr(path)
-    path.unlink()
-    return image[:, :, :4]
+class PerPixelRender:
+    """One per-pixel render as a job with the task interface of ``SubpassRender`` (``next_task``,
+    ``prepare_task``, ``collect_task``, ``finish``), so that ``run_blocking`` and the panel's
+    modal operator (progress, Esc) drive both the same way.  Task j is Cycles render j, holding
+    slots j*G .. j*G + G - 1 side by side (G = 1: the camera mode).
 
+    ``with PerPixelRender(...) as job:`` sets the scene up (point sampling, sample subsets, the
+    atlas size, the offset camera) and restores all of it on exit."""
 
-def _run(scene, settings: SamplingSettings, offsets, group: int, temp_dir, progress, on_slot,
-         cancel=None, frame=None):
-    _check(scene)
-    r = scene.render
-    W, H = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
-    K, N = settings.subpasses, settings.samples
-    if offsets is None:
-        offsets = slot_offsets(settings, W, H)
-    if not isinstance(offsets, ipp.TiledOffsets):
-        offsets = np.asarray(offsets, dtype=np.float64)
-    if tuple(offsets.shape) != (K, H, W, 2):
-        raise ValueError(f"offsets shape {offsets.shape} must be {(K, H, W, 2)}")
-    G = max(1, min(int(group), K))
-    renders = -(-K // G)
-    # Balance the groups (16 slots at a limit of 13: 2 x 8, not 13 + 3 padded to 13).
-    G = -(-K // renders)
-    tmp = Path(temp_dir or fast_temp_dir())
-    tag = f"cs_pp_{os.getpid()}_{uuid.uuid4().hex[:8]}"
-    acc = PerPixelAccumulator(H, W, 4, settings.make_filter(), settings.negative, alpha_channel=3)
-    timings = {"cycles": 0.0, "reconstruct": 0.0, "offsets": 0.0}
-    t0 = time.perf_counter()
-    first_path = tmp / f"{tag}_off_0.exr"
-    try:
-        return _render_slots(scene, settings, offsets, G, renders, tmp, tag, acc, timings, t0,
-                             progress, on_slot, cancel, first_path, W, H, K, N, frame)
-    finally:
-        for p in tmp.glob(f"{tag}_*.exr"):
-            p.unlink()
+    refilter_only = False
 
+    def __init__(self, scene, settings: SamplingSettings, *, offsets=None, group: int = 1,
+                 temp_dir=None, progress=None, on_slot=None, cancel=None, frame=None,
+                 mode: str = "camera"):
+        _check(scene)
+        r = scene.render
+        W, H = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
+        K = settings.subpasses
+        if offsets is None:
+            offsets = slot_offsets(settings, W, H)
+        if not isinstance(offsets, ipp.TiledOffsets):
+            offsets = np.asarray(offsets, dtype=np.float64)
+        if tuple(offsets.shape) != (K, H, W, 2):
+            raise ValueError(f"offsets shape {tuple(offsets.shape)} must be {(K, H, W, 2)}")
+        G = max(1, min(int(group), K))
+        self.renders = -(-K // G)
+        # Balance the groups (16 slots at a limit of 13: 2 x 8, not 13 + 3 padded to 13).
+        self.group = -(-K // self.renders)
+        self.scene, self.settings, self.offsets, self.mode = scene, settings, offsets, mode
+        self.width, self.height = W, H
+        # Tiled offsets are compiled into the shader (no texture lookup per ray, see
+        # osl_camera); any other offset map goes through an EXR texture.
+        self.tiled = isinstance(offsets, ipp.TiledOffsets)
+        self.progress, self.on_slot, self.frame = progress, on_slot, frame
+        self.cancel = cancel or (lambda: False)
+        self.tmp = Path(temp_dir or fast_temp_dir())
+        self.tag = f"cs_pp_{os.getpid()}_{uuid.uuid4().hex[:8]}"
+        self.acc = PerPixelAccumulator(H, W, 4, settings.make_filter(), settings.negative,
+                                       alpha_channel=3)
+        self.timings = {"cycles": 0.0, "reconstruct": 0.0, "offsets": 0.0}
+        self.done: list = []  # slots reconstructed so far
+        self._next = 0
+        self._started = None
+        self._stack = []
 
-def _render_slots(scene, settings, offsets, G, renders, tmp, tag, acc, timings, t0, progress,
-                  on_slot, cancel, first_path, W, H, K, N, frame):
-    r = scene.render
-    with SceneStateGuard(scene), _ResolutionGuard(scene):
-        if frame is not None and int(frame) != scene.frame_current:
-            scene.frame_set(int(frame))  # the guard puts the user's frame back
-        _apply_point_sampling(scene, settings)
+    def __repr__(self):
+        return (f"PerPixelRender({self.scene.name!r}, mode={self.mode!r}, {self.settings!r}, "
+                f"group={self.group}, renders={self.renders})")
+
+    # -- scene set-up and restore -----------------------------------------------------------
+    def __enter__(self):
+        try:
+            self._enter()
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def _enter(self):
+        scene, r, N = self.scene, self.scene.render, self.settings.samples
+        for guard in (SceneStateGuard(scene), _ResolutionGuard(scene)):
+            guard.__enter__()
+            self._stack.append(guard)
+        if self.frame is not None and int(self.frame) != scene.frame_current:
+            scene.frame_set(int(self.frame))  # the guard puts the user's frame back
+        _apply_point_sampling(scene, self.settings)
         c = scene.cycles
-        c.samples = renders * N
+        c.samples = self.renders * N
         c.use_sample_subset = True
         c.sample_subset_length = N
+        G, W, H = self.group, self.width, self.height
         if G > 1:
             r.resolution_percentage = 100
             r.resolution_x, r.resolution_y = G * W, H
-        # Tiled offsets are compiled into the shader (no texture lookup per ray, see
-        # osl_camera); any other offset map goes through an EXR texture.
-        tiled = isinstance(offsets, ipp.TiledOffsets)
-        write_offsets_exr(first_path, np.zeros((H, W * G, 2)) + 0.5)
-        with OffsetCamera(scene, first_path, W, G * W) as camera:
-            cam = scene.camera.data
-            for j in range(renders):
-                if cancel is not None and cancel():
-                    raise RenderCancelled(f"cancelled after {j} of {renders} renders")
-                ks = list(range(j * G, min(K, (j + 1) * G)))
-                t = time.perf_counter()
-                if tiled:
-                    bank = offsets.bank[:, ks].transpose(1, 0, 2, 3, 4)  # (G, tiles, T, T, 2)
-                    camera.set_source(tiled_shader_source(bank, offsets.choice, offsets.shift))
-                else:
-                    atlas = np.full((H, G * W, 2), 0.5)
-                    for g, k in enumerate(ks):
-                        atlas[:, g * W:(g + 1) * W] = offsets[k]
-                    # A new file name per render: OIIO's texture cache keys on the name.
-                    opath = tmp / f"{tag}_off_{j + 1}.exr"
-                    write_offsets_exr(opath, atlas)
-                    cam.cycles_custom["offsets"] = str(opath)
-                    cam.update_tag()  # an ID property change alone does not re-sync the camera
-                c.sample_offset = j * N
-                timings["offsets"] += time.perf_counter() - t
-                t = time.perf_counter()
-                image = _render_to(scene, tmp / f"{tag}_img_{j}.exr")
-                timings["cycles"] += time.perf_counter() - t
-                if not tiled:
-                    opath.unlink()
-                if image.shape[:2] != (H, G * W):
-                    raise RenderError(f"render came back {image.shape[1]}x{image.shape[0]}, "
-                                      f"expected {G * W}x{H}")
-                t = time.perf_counter()
-                for g, k in enumerate(ks):
-                    slot = image[:, g * W:(g + 1) * W]
-                    if on_slot is not None:
-                        on_slot(k, slot)
-                    if tiled:
-                        acc.add(slot, offsets.table(k), index=offsets.index_map())
-                    else:
-                        acc.add(slot, offsets[k])
-                timings["reconstruct"] += time.perf_counter() - t
-                if progress is not None:
-                    el = time.perf_counter() - t0
-                    progress(Progress(j + 1, renders, el, el / (j + 1) * (renders - j - 1),
-                                      scene.frame_current, False))
-    t = time.perf_counter()
-    pixels = acc.result()
-    timings["reconstruct"] += time.perf_counter() - t
-    timings["total"] = time.perf_counter() - t0
-    stats = {"nonfinite_samples": int(acc.nonfinite_count), "guard_pixels": int(acc.guard_count),
-             "clamped": int(acc.clamp_count)}
-    metadata = {**settings.to_metadata(), "addon_version": __version__,
-                "blender_version": bpy.app.version_string,
-                "frame": scene.frame_current if frame is None else int(frame),
-                "atlas_group": G,
-                "cycles_renders": renders, "render_seconds": round(timings["total"], 4), **stats}
-    return RenderOutput(pixels, metadata, renders, 0, timings, stats, [])
+        first = self.tmp / f"{self.tag}_off_0.exr"
+        write_offsets_exr(first, np.zeros((H, W * G, 2)) + 0.5)
+        self.camera = OffsetCamera(scene, first, W, G * W)
+        self.camera.__enter__()
+        self._stack.append(self.camera)
+        self._started = time.perf_counter()
+
+    def __exit__(self, exc_type, exc, tb):
+        error = None
+        while self._stack:
+            guard = self._stack.pop()
+            try:
+                guard.__exit__(None, None, None)
+            except Exception as e:  # noqa: BLE001 - restore the rest, then report the first
+                error = error or e
+        for p in self.tmp.glob(f"{self.tag}_*.exr"):
+            p.unlink()
+        if error is not None and exc_type is None:
+            raise error
+        return False
+
+    # -- tasks ------------------------------------------------------------------------------
+    def next_task(self) -> Optional[Task]:
+        return Task(self._next, (0, 0, self.width, self.height)) if self._next < self.renders else None
+
+    def task_cached(self, task: Task) -> bool:
+        return False
+
+    def check_cancel(self) -> None:
+        if self.cancel():
+            raise RenderCancelled(f"cancelled after {self._next} of {self.renders} renders")
+
+    def _slots(self, j: int) -> list:
+        return list(range(j * self.group, min(self.settings.subpasses, (j + 1) * self.group)))
+
+    def prepare_task(self, task: Task) -> Path:
+        """Point the camera at render j's offsets and sample subset; the image path."""
+        j, t = task.subpass, time.perf_counter()
+        ks, cam = self._slots(j), self.scene.camera.data
+        if self.tiled:
+            bank = self.offsets.bank[:, ks].transpose(1, 0, 2, 3, 4)  # (G, tiles, T, T, 2)
+            self.camera.set_source(tiled_shader_source(bank, self.offsets.choice,
+                                                       self.offsets.shift))
+        else:
+            W = self.width
+            atlas = np.full((self.height, self.group * W, 2), 0.5)
+            for g, k in enumerate(ks):
+                atlas[:, g * W:(g + 1) * W] = self.offsets[k]
+            # A new file name per render: OIIO's texture cache keys on the name.
+            opath = self.tmp / f"{self.tag}_off_{j + 1}.exr"
+            write_offsets_exr(opath, atlas)
+            cam.cycles_custom["offsets"] = str(opath)
+            cam.update_tag()  # an ID property change alone does not re-sync the camera
+        self.scene.cycles.sample_offset = j * self.settings.samples
+        path = self.tmp / f"{self.tag}_img_{j}.exr"
+        self.scene.render.filepath = str(path)
+        self.timings["offsets"] += time.perf_counter() - t
+        self._render_t0 = time.perf_counter()
+        return path
+
+    def collect_task(self, task: Task) -> None:
+        """Read render j, hand each slot to the accumulator, report progress."""
+        j = task.subpass
+        self.timings["cycles"] += time.perf_counter() - self._render_t0
+        path = self.tmp / f"{self.tag}_img_{j}.exr"
+        if not path.exists():
+            raise RenderError(f"Cycles wrote no image (expected {str(path)!r})")
+        image = exr_io.read_exr(path)[0][:, :, :4]
+        path.unlink()
+        (self.tmp / f"{self.tag}_off_{j + 1}.exr").unlink(missing_ok=True)
+        W = self.width
+        if image.shape[:2] != (self.height, self.group * W):
+            raise RenderError(f"render came back {image.shape[1]}x{image.shape[0]}, "
+                              f"expected {self.group * W}x{self.height}")
+        t = time.perf_counter()
+        for g, k in enumerate(self._slots(j)):
+            slot = image[:, g * W:(g + 1) * W]
+            if self.on_slot is not None:
+                self.on_slot(k, slot)
+            if self.tiled:
+                self.acc.add(slot, self.offsets.table(k), index=self.offsets.index_map())
+            else:
+                self.acc.add(slot, self.offsets[k])
+            self.done.append(k)
+        self.timings["reconstruct"] += time.perf_counter() - t
+        self._next = j + 1
+        if self.progress is not None:
+            el = time.perf_counter() - self._started
+            self.progress(Progress(j + 1, self.renders, el, el / (j + 1) * (self.renders - j - 1),
+                                   self.scene.frame_current, False))
+
+    def finish(self) -> RenderOutput:
+        if self._next < self.renders:
+            raise RenderError(f"finish() after {self._next} of {self.renders} renders")
+        t = time.perf_counter()
+        pixels = self.acc.result()
+        self.timings["reconstruct"] += time.perf_counter() - t
+        self.timings["total"] = time.perf_counter() - self._started
+        acc, scene = self.acc, self.scene
+        stats = {"nonfinite_samples": int(acc.nonfinite_count), "guard_pixels": int(acc.guard_count),
+                 "clamped": int(acc.clamp_count), "uncovered_pixels": int(acc.uncovered_count)}
+        metadata = {**self.settings.to_metadata(), "addon_version": __version__,
+                    "blender_version": bpy.app.version_string, "mode": self.mode,
+                    "frame": scene.frame_current if self.frame is None else int(self.frame),
+                    "atlas_group": self.group, "cycles_renders": self.renders,
+                    "offsets_in_shader": self.tiled,
+                    "render_seconds": round(self.timings["total"], 4), **stats}
+        return RenderOutput(pixels, metadata, self.renders, 0, dict(self.timings), stats, [])
 
 
-def render_camera_mode(scene, settings: SamplingSettings, *, offsets=None, temp_dir=None,
-                       progress=None, on_slot=None, cancel=None, frame=None,
-                       **_ignored) -> RenderOutput:
-    """K Cycles renders through the offset camera, slot k at ``offsets[k]`` (K, H, W, 2); by
-    default the image-plane version of ``settings.pattern``.  ``on_slot(k, image)`` sees each
-    raw slot image (tests, benchmarks)."""
-    out = _run(scene, settings, offsets, 1, temp_dir, progress, on_slot, cancel, frame)
-    out.metadata["mode"] = "camera"
-    return out
-
-
-def render_atlas(scene, settings: SamplingSettings, *, offsets=None, group: Optional[int] = None,
-                 max_pixels: int = DEFAULT_ATLAS_PIXELS, temp_dir=None, progress=None,
-                 on_slot=None, cancel=None, frame=None, **_ignored) -> RenderOutput:
-    """All K slots in ceil(K / G) renders G·W wide; G defaults to the most slots within
-    ``max_pixels`` render pixels (memory bound)."""
+def make_job(scene, settings: SamplingSettings, *, mode: str = "camera", group=None,
+             max_pixels: int = DEFAULT_ATLAS_PIXELS, **kw) -> PerPixelRender:
+    """The job of mode ``camera`` (one slot per render) or ``atlas`` (G slots per render; G
+    defaults to the most slots within ``max_pixels`` render pixels, a memory bound)."""
+    if mode == "camera":
+        return PerPixelRender(scene, settings, group=1, mode=mode, **kw)
+    if mode != "atlas":
+        raise ValueError(f"mode={mode!r} is not a per-pixel mode; choose 'camera' or 'atlas'")
     r = scene.render
     W, H = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
     if group is None:
@@ -236,6 +299,26 @@ def render_atlas(scene, settings: SamplingSettings, *, offsets=None, group: Opti
         raise ValueError(f"group={group!r} must be an integer >= 1")
     if group * W > 65536:
         raise ValueError(f"group={group} makes the atlas {group * W} px wide (Blender's limit is 65536)")
-    out = _run(scene, settings, offsets, group, temp_dir, progress, on_slot, cancel, frame)
-    out.metadata["mode"] = "atlas"
-    return out
+    return PerPixelRender(scene, settings, group=group, mode=mode, **kw)
+
+
+def render_camera_mode(scene, settings: SamplingSettings, *, offsets=None, temp_dir=None,
+                       progress=None, on_slot=None, cancel=None, frame=None,
+                       **_ignored) -> RenderOutput:
+    """K Cycles renders through the offset camera, slot k at ``offsets[k]`` (K, H, W, 2); by
+    default the image-plane version of ``settings.pattern``.  ``on_slot(k, image)`` sees each
+    raw slot image (tests, benchmarks)."""
+    with make_job(scene, settings, mode="camera", offsets=offsets, temp_dir=temp_dir,
+                  progress=progress, on_slot=on_slot, cancel=cancel, frame=frame) as job:
+        return run_blocking(job)
+
+
+def render_atlas(scene, settings: SamplingSettings, *, offsets=None, group: Optional[int] = None,
+                 max_pixels: int = DEFAULT_ATLAS_PIXELS, temp_dir=None, progress=None,
+                 on_slot=None, cancel=None, frame=None, **_ignored) -> RenderOutput:
+    """All K slots in ceil(K / G) renders G·W wide; G defaults to the most slots within
+    ``max_pixels`` render pixels (memory bound)."""
+    with make_job(scene, settings, mode="atlas", group=group, max_pixels=max_pixels,
+                  offsets=offsets, temp_dir=temp_dir, progress=progress, on_slot=on_slot,
+                  cancel=cancel, frame=frame) as job:
+        return run_blocking(job)

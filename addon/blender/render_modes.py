@@ -22,26 +22,44 @@ def _shift(scene, settings, **kw):
     return render_blocking(scene, settings, **kw)
 
 
-def _per_pixel(fn_name):
+def _check_per_pixel(mode: str, adaptive, kw) -> None:
+    if adaptive is not None:
+        raise ValueError(f"adaptive={adaptive!r}: adaptive subpasses exist only in mode 'shift'")
+    for key in ("cache_dir", "refilter_only", "noise_probe"):
+        if kw.get(key):
+            raise ValueError(f"{key}={kw[key]!r} is not supported in mode {mode!r}")
+        kw.pop(key, None)
+
+
+def _per_pixel(fn_name, mode):
     def run(scene, settings, adaptive=None, **kw):
         from . import per_pixel_renderer
 
-        if adaptive is not None:
-            raise ValueError(f"adaptive={adaptive!r}: adaptive subpasses exist only in mode 'shift'")
-        for key in ("cache_dir", "refilter_only", "noise_probe"):
-            if kw.get(key):
-                raise ValueError(f"{key}={kw[key]!r} is not supported in mode "
-                                 f"{'camera' if fn_name == 'render_camera_mode' else 'atlas'!r}")
+        _check_per_pixel(mode, adaptive, kw)
         return getattr(per_pixel_renderer, fn_name)(scene, settings, **kw)
 
     run.__name__ = fn_name
     return run
 
 
+def make_job(mode: str, scene, settings, adaptive=None, **kw):
+    """The job of ``mode`` with the task interface that ``subpass_renderer.run_blocking`` and the
+    panel's modal operator drive (``next_task``, ``prepare_task``, ``collect_task``, ...)."""
+    get(mode)
+    if mode == "shift":
+        from .subpass_renderer import make_job as shift_job
+
+        return shift_job(scene, settings, adaptive, **kw)
+    from . import per_pixel_renderer
+
+    _check_per_pixel(mode, adaptive, kw)
+    return per_pixel_renderer.make_job(scene, settings, mode=mode, **kw)
+
+
 MODES = {
     "shift": _shift,
-    "camera": _per_pixel("render_camera_mode"),
-    "atlas": _per_pixel("render_atlas"),
+    "camera": _per_pixel("render_camera_mode", "camera"),
+    "atlas": _per_pixel("render_atlas", "atlas"),
 }
 
 
