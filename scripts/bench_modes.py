@@ -4,8 +4,12 @@
     .venv/bin/python scripts/bench_modes.py evidence [--size 160x120] [--k 1,4,16] [--ref-spp 1024]
 
 ``overhead``: wall time of each mode for K slots x 1 sample against one native Cycles render of
-K samples (same scene, persistent data on, a warm-up render first), as ratio = mode / native, and
-the Python-side memory peak (tracemalloc: accumulator, offsets, slot images) and the atlas film.
+K samples (same scene, persistent data on, a warm-up render first), as ratio = mode / native
+(medians of --repeat interleaved rounds, untraced), each mode's time split (Cycles, offsets,
+reconstruction), the offset generation time, and in separate traced runs the Python-side memory
+peak (tracemalloc: accumulator, offsets, slot images) and the atlas film.
+
+    .venv/bin/python scripts/bench_modes.py overhead --scene interior --size 320x240
 
 ``evidence``: on checker_horizon and zone_plate, at K samples per pixel: image-plane best
 candidate and Poisson disk (atlas mode), pixel-periodic best candidate (camera shift), per-pixel
@@ -76,8 +80,12 @@ def native(scene, samples: int, seed: int = 0):
     return img, dt
 
 
-def run_mode(mode, scene, settings, **kw):
-    tracemalloc.start()
+def run_mode(mode, scene, settings, trace=False, **kw):
+    """(output, seconds, Python peak bytes or None).  Memory is traced only on request: tracemalloc
+    slows Python-heavy code several-fold (measured: a shift render of the interior scene took
+    2.7-3.9 s traced against 1.0 s untraced), so timed runs never trace."""
+    if trace:
+        tracemalloc.start()
     t = time.perf_counter()
     if mode == "shift":
         out = render_blocking(scene, settings, **kw)
@@ -86,33 +94,49 @@ def run_mode(mode, scene, settings, **kw):
     else:
         out = ppr.render_atlas(scene, settings, **kw)
     dt = time.perf_counter() - t
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
+    peak = None
+    if trace:
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
     return out, dt, peak
 
 
 def overhead(args):
+    """Per K: native, every mode, native again (``--repeat`` rounds, interleaved, so that every
+    side sees the same machine load); ratios of medians.  Then one traced run per mode for memory."""
     size = tuple(int(v) for v in args.size.split("x"))
     rows = []
     scene = load(args.scene, size)
     native(scene, 1)  # warm-up: scene sync and BVH once, as persistent data keeps them
     for k in args.k:
         st = SamplingSettings(pattern="best-candidate", subpasses=k, samples=1, filter=FILTER)
-        # Offsets are generated outside the timing: they are cached per (pattern, K, size).
+        # Offsets are generated outside the timing, and timed on their own.
+        t = time.perf_counter()
         off = ppr.slot_offsets(st, *size)
-        _, t_native = native(scene, k)
-        row = {"K": k, "native_s": round(t_native, 3)}
+        row = {"K": k, "offsets_s": round(time.perf_counter() - t, 3)}
+        t_native, times, outs = [], {m: [] for m in args.modes}, {}
+        for _ in range(args.repeat):
+            t_native.append(native(scene, k)[1])
+            for mode in args.modes:
+                kw = {"offsets": off} if mode != "shift" else {}
+                outs[mode], dt, _ = run_mode(mode, scene, st, **kw)
+                times[mode].append(dt)
+        t_native.append(native(scene, k)[1])
+        row["native_s"] = round(float(np.median(t_native)), 3)
         for mode in args.modes:
-            kw = {"offsets": off} if mode != "shift" else {}
-            out, dt, peak = run_mode(mode, scene, st, **kw)
+            dt = float(np.median(times[mode]))
             row[f"{mode}_s"] = round(dt, 3)
-            row[f"{mode}_ratio"] = round(dt / t_native, 3)
-            row[f"{mode}_py_peak_MB"] = round(peak / 2**20, 1)
-            row[f"{mode}_renders"] = out.rendered
+            row[f"{mode}_ratio"] = round(dt / row["native_s"], 3)
+            row[f"{mode}_renders"] = outs[mode].rendered
+            row[f"{mode}_timings"] = {key: round(v, 3) for key, v in outs[mode].timings.items()}
             if mode == "atlas":
-                g = out.metadata["atlas_group"]
+                g = outs[mode].metadata["atlas_group"]
                 row["atlas_group"] = g
                 row["atlas_film_MB"] = round(g * size[0] * size[1] * 4 * 4 / 2**20, 1)
+            if not args.no_memory:
+                kw = {"offsets": off} if mode != "shift" else {}
+                _, _, peak = run_mode(mode, scene, st, trace=True, **kw)
+                row[f"{mode}_py_peak_MB"] = round(peak / 2**20, 1)
         print(json.dumps(row), flush=True)
         rows.append(row)
     OUT.mkdir(parents=True, exist_ok=True)
@@ -214,6 +238,8 @@ def main(argv=None):
     o.add_argument("--size", default="640x480")
     o.add_argument("--k", type=lambda s: [int(v) for v in s.split(",")], default=[1, 4, 16, 64])
     o.add_argument("--modes", type=lambda s: s.split(","), default=["shift", "camera", "atlas"])
+    o.add_argument("--repeat", type=int, default=2, help="interleaved rounds per K (default 2)")
+    o.add_argument("--no-memory", action="store_true", help="skip the traced memory runs")
     e = sub.add_parser("evidence")
     e.add_argument("--scenes", type=lambda s: s.split(","), default=["checker_horizon", "zone_plate"])
     e.add_argument("--size", default="160x120")

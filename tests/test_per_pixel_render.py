@@ -180,10 +180,13 @@ def test_job_steps_like_the_modal_operator_and_cancel_restores(tmp_path):
     scene = scenes.checker_scene(16, 12)
     st = SamplingSettings(pattern="best-candidate", subpasses=3, samples=1, filter="gaussian")
     before, cam_before = snapshot(scene), _camera_state(scene)
+    scene.cycles.tile_size = 16
+    tiling = (scene.cycles.use_auto_tile, scene.cycles.tile_size, scene.render.resolution_x)
     seen = []
     with render_modes.make_job("atlas", scene, st, group=2, temp_dir=tmp_path,
                                progress=seen.append) as job:
         assert job.renders == 2 and job.group == 2
+        assert scene.render.resolution_x == 32
         while (task := job.next_task()) is not None:
             assert not job.task_cached(task)
             path = job.prepare_task(task)
@@ -195,6 +198,7 @@ def test_job_steps_like_the_modal_operator_and_cancel_restores(tmp_path):
     assert sorted(job.done) == [0, 1, 2] and out.rendered == 2
     assert np.array_equal(out.pixels, ppr.render_atlas(scene, st, group=2).pixels)
     assert snapshot(scene) == before and _camera_state(scene) == cam_before
+    assert (scene.cycles.use_auto_tile, scene.cycles.tile_size, scene.render.resolution_x) == tiling
     assert not list(tmp_path.glob("cs_pp_*"))
 
     calls = []

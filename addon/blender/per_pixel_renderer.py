@@ -13,7 +13,7 @@
   sample subsets.
 
 Every scene setting touched is restored: ``SceneStateGuard`` for the sampling/output settings,
-``OffsetCamera`` for the camera, and ``_ResolutionGuard`` for the render size the atlas changes.
+``OffsetCamera`` for the camera, and ``_AtlasGuard`` for the render size the atlas changes.
 """
 from __future__ import annotations
 
@@ -43,20 +43,24 @@ from .subpass_renderer import (Progress, RenderCancelled, RenderError, RenderOut
 DEFAULT_ATLAS_PIXELS = 1 << 22
 
 
-class _ResolutionGuard:
-    ATTRS = ("resolution_x", "resolution_y", "resolution_percentage")
+class _AtlasGuard:
+    """The render size that the atlas changes, restored on exit.  (Cycles' auto tiling stays
+    as the user set it: a 10240 x 480 atlas rendered in 3.24 s tiled and 3.23 s untiled.)"""
+
+    ATTRS = (("render", ("resolution_x", "resolution_y", "resolution_percentage")),)
 
     def __init__(self, scene):
-        self.render = scene.render
+        self.owners = {"render": scene.render, "cycles": scene.cycles}
 
     def __enter__(self):
-        self._saved = [(a, getattr(self.render, a)) for a in self.ATTRS]
+        self._saved = [(self.owners[o], a, getattr(self.owners[o], a))
+                       for o, attrs in self.ATTRS for a in attrs]
         return self
 
     def __exit__(self, *exc):
-        for a, v in self._saved:
-            if getattr(self.render, a) != v:
-                setattr(self.render, a, v)
+        for owner, a, v in self._saved:
+            if getattr(owner, a) != v:
+                setattr(owner, a, v)
         return False
 
 
@@ -159,7 +163,7 @@ class PerPixelRender:
 
     def _enter(self):
         scene, r, N = self.scene, self.scene.render, self.settings.samples
-        for guard in (SceneStateGuard(scene), _ResolutionGuard(scene)):
+        for guard in (SceneStateGuard(scene), _AtlasGuard(scene)):
             guard.__enter__()
             self._stack.append(guard)
         if self.frame is not None and int(self.frame) != scene.frame_current:

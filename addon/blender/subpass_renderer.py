@@ -285,7 +285,11 @@ class SubpassRender:
         try:
             if self.scene.frame_current != self.frame:
                 self.scene.frame_set(self.frame)
-            self.fingerprint()  # of the user's scene, before the overrides below
+            if self.cache_dir is not None:
+                # Of the user's scene, before the overrides below; only the cache and the noise
+                # probe's memo (kept in the cache folder) need it, and it is not free: 0.42 s on
+                # the interior scene, more than a 320x240 subpass there.
+                self.fingerprint()
             self._apply_fixed_settings()
             self._start_probe()
             if not self._probe_todo:
