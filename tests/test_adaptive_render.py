@@ -5,6 +5,7 @@ scripts/make_adaptive_scene.py, the same builder that writes blend/flat_and_deta
 """
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -126,7 +127,20 @@ def test_auto_renders_whole_frames_when_partial_rounds_would_not_pay():
     with RenderLog(scene) as log:
         out = sr.render_blocking(scene, settings(), adaptive=adaptive(overhead_pixels=4096.0))
     assert all(r["border"] == (0, 0, 48, 36) for r in log.renders) and len(log.renders) == K
-    assert out.metadata["adaptive"]["work_fraction"] < 1.0  # tiles still stopped (and froze)
+    # The uniform fallback: while every round is the whole frame anyway, quiet tiles do not stop
+    # (their next subpass costs nothing more), so nothing is stored or split and the render is
+    # the uniform one, sample for sample.
+    meta = out.metadata["adaptive"]
+    assert meta["work_fraction"] == 1.0 and meta["min_subpasses_got"] == K
+    np.testing.assert_array_equal(out.pixels, sr.render_blocking(scene, settings()).pixels)
+
+
+def test_measured_render_overhead_merges_small_renders():
+    """The fixed cost per render comes from the frame's own partial renders."""
+    scene = flat_scene()
+    out = sr.render_blocking(scene, settings(), adaptive=adaptive())
+    used = out.metadata["adaptive"]["overhead_pixels_used"]
+    assert used >= 1.0 and math.log2(used) == int(math.log2(used))  # a power of two: stable plans
     np.testing.assert_array_equal(out.pixels, sr.render_blocking(scene, settings()).pixels)
 
 
@@ -250,7 +264,9 @@ def run_cli(*args):
 def test_cli_adaptive_writes_the_subpass_map_and_refilters_from_the_cache(flat_blend, tmp_path):
     cache = tmp_path / "cache"
     common = [flat_blend, "--subpasses", K, "--samples", 4, "--adaptive", "--target-error", 0.001,
-              "--tile-size", 8, "--patience", 2, "--patience-near", 6, "--cache", cache]
+              "--tile-size", 8, "--patience", 2, "--patience-near", 6, "--cache", cache,
+              # At this size "auto" renders whole frames, and then no tile stops (uniform fallback).
+              "--merge", "regions"]
     p = run_cli(*common, "--out", tmp_path / "a.exr", "--subpass-map", tmp_path / "n.png", "--quiet")
     assert p.returncode == 0, p.stderr
     assert sr.NOISE_FREE_NOTE in p.stdout and "subpasses per pixel on average" in p.stdout

@@ -52,9 +52,10 @@ def uniform(n, filt="mitchell", **kw):
     return acc.result()
 
 
-def run_adaptive(settings, filt="mitchell", margin=3, k_max=K, log=None, clock=None, **kw):
+def run_adaptive(settings, filt="mitchell", margin=3, k_max=K, log=None, clock=None, defer=True, **kw):
     reach = ad.filter_reach(Accumulator(1, 1, 1, filt).filter.radius)
     sampler = ad.AdaptiveSampler(H, W, k_max, settings, margin=margin, support=reach)
+    sampler.defer_retirement = defer
     aa = ad.AdaptiveAccumulation(Accumulator(H, W, 4, filt, alpha_channel=3), sampler, OFFSETS[:k_max])
     elapsed = 0.0
     while not sampler.done:
@@ -234,12 +235,14 @@ def test_default_is_an_error_target():
     s = ad.AdaptiveSettings()
     assert s.mode == "target" and s.target_error == ad.DEFAULT_TARGET_ERROR
     assert ad.AdaptiveSettings(**FAST, time_budget=3).mode == "budget"
-    assert ad.overhead_pixels(1e-6) == 2048.0 and ad.overhead_pixels(0.0) == ad.DEFAULT_OVERHEAD_PIXELS
+    assert ad.overhead_pixels(1e-6) == 2.0 ** round(math.log2(ad.RENDER_OVERHEAD_SECONDS / 1e-6)) and ad.overhead_pixels(0.0) == ad.DEFAULT_OVERHEAD_PIXELS
 
 
 # -- the decisions, end to end ------------------------------------------------------------------------
 def test_noise_free_flat_tiles_stop_at_k0_and_the_image_equals_uniform():
-    aa = run_adaptive(ad.AdaptiveSettings(**FAST, target_error=0.0, tile_size=8))
+    # The decisions (defer=False): on this small frame a partial round seldom pays, and deferred
+    # tiles would rightly keep sampling while the whole frame is rendered anyway.
+    aa = run_adaptive(ad.AdaptiveSettings(**FAST, target_error=0.0, tile_size=8), defer=False)
     counts = aa.subpass_counts()
     assert counts.min() == FIRST_STOP and counts.max() == K
     assert (counts == K).mean() < 0.5, "the flat background should have stopped early"
@@ -309,7 +312,10 @@ def test_partial_subpasses_keep_the_accumulator_exact():
 def test_noise_keeps_noisy_tiles_going_and_lets_quiet_ones_stop():
     rows = np.zeros((H, W), bool)
     rows[:, :24] = True  # the left part is noisy, the flat right part is not
-    aa = run_adaptive(ad.AdaptiveSettings(**FAST, target_error=0.01, tile_size=8), noise=0.6, noisy_rows=rows)
+    # The decisions themselves: on this small frame every plan for the tiles still sampling is
+    # the whole frame, so with deferral the quiet tiles would (rightly) keep sampling for free.
+    settings = ad.AdaptiveSettings(**FAST, target_error=0.01, tile_size=8)
+    aa = run_adaptive(settings, noise=0.6, noisy_rows=rows, defer=False)
     counts = aa.subpass_counts()
     assert counts[:, :16].min() == K
     assert (counts[40:, 48:] == FIRST_STOP).all()  # flat, quiet, no busy neighbour tile
@@ -387,3 +393,88 @@ def test_rectangles_outside_the_plan_and_incomplete_rounds_are_refused():
     with pytest.raises(ValueError, match="0 of 1 rectangles"):
         sampler.end_round()
     assert "round=0/16" in repr(sampler)
+
+
+# -- the bookkeeping shortcuts ------------------------------------------------------------------------
+@pytest.mark.parametrize("filt,negative", [("mitchell", "keep"), ("lanczos", "compress"), ("box", "clamp"),
+                                           ("gaussian", "keep")])
+def test_a_windowed_result_is_the_window_of_the_whole_result(filt, negative):
+    acc = Accumulator(H, W, 4, filt, negative=negative, alpha_channel=3)
+    for k in range(6):
+        img = render(k, noise=0.3) * 40.0  # HDR values, so negative lobes ring and clamp
+        if k < 2:
+            acc.add(img, tuple(OFFSETS[k]))
+        else:
+            rect = (5 * k, 3, 40 + k, 30)
+            acc.add(img[rect[1]:rect[3], rect[0]:rect[2]], tuple(OFFSETS[k]), region=rect)
+    whole = acc.result()
+    counters = (acc.guard_count, acc.clamp_count, acc.uncovered_count)
+    for x0, y0, x1, y1 in [(0, 0, W, H), (3, 4, 17, 9), (50, 30, W, H), (0, 20, 8, 21)]:
+        np.testing.assert_array_equal(acc.result(region=(x0, y0, x1, y1)), whole[y0:y1, x0:x1])
+    assert (acc.guard_count, acc.clamp_count, acc.uncovered_count) == counters
+    with pytest.raises(ValueError, match="region="):
+        acc.result(region=(0, 0, W + 1, H))
+
+
+def test_the_zero_target_flatness_test_is_the_brute_force_one():
+    """differs + reduce_any (the fast path) decide exactly what the float difference did."""
+    s = ad.AdaptiveSampler(H, W, K, ad.AdaptiveSettings(target_error=0.0, tile_size=8), margin=3, support=2)
+    for k in range(4):
+        plan = s.plan()
+        for rect in plan:
+            s.observe(rect, render(k, rect, noise=0.05, noisy_rows=np.repeat((np.arange(H) < 10)[:, None], W, 1)))
+        s.end_round()
+        diff = s.stats.difference()
+        np.testing.assert_array_equal(s.stats.differs(), np.any(diff != 0, axis=-1))
+        varied = ad.dilate(np.any(diff != 0, axis=-1), s.support)
+        np.testing.assert_array_equal(s.grid.reduce_any(varied), s.grid.reduce_sum(varied.astype(np.int32)) > 0)
+        if k >= 1:  # every tile is estimated in round 0 mod 4 and while active
+            errors = s.tile_errors()
+            assert set(np.unique(errors[s.active])) <= {0.0, np.inf}
+            np.testing.assert_array_equal((errors == 0)[s.active], ~s.grid.reduce_any(varied)[s.active])
+
+
+def test_deferred_retirement_changes_no_decision_only_when_it_takes_effect():
+    """With deferral a tile stops no earlier than without, every stop is a uniform prefix, and a
+    tile that stopped got no later sample."""
+    s = ad.AdaptiveSettings(**FAST, target_error=0.015, tile_size=8, overhead_pixels=1024.0)
+    log = []
+    now = run_adaptive(s, noise=0.05, defer=False)
+    later = run_adaptive(s, noise=0.05, log=log)
+    assert (later.sampler.counts >= now.sampler.counts).all()
+    assert (later.sampler.counts > now.sampler.counts).any(), "deferral should have kept some tiles going"
+    final = later.sampler.counts
+    for k, rect, active in log:
+        assert not (active & (final <= k)).any()
+    out = later.result()
+    for n in np.unique(final):
+        where = later.subpass_counts() == n
+        np.testing.assert_allclose(out[where], uniform(n, noise=0.05)[where], atol=2e-6)
+
+
+def test_whole_frame_rounds_are_the_uniform_render():
+    """The uniform fallback: when no partial round pays, nothing stops, nothing is stored."""
+    aa = run_adaptive(ad.AdaptiveSettings(**FAST, target_error=0.0, tile_size=8, overhead_pixels=1e9))
+    assert (aa.sampler.counts == K).all() and aa.freezes == 0
+    assert all(h.rects == 1 and h.rendered_pixels == H * W for h in aa.sampler.history)
+    np.testing.assert_array_equal(aa.result(), uniform(K))
+
+
+def test_patience_follows_the_frames_own_wake_ups():
+    settings = ad.AdaptiveSettings(target_error=0.01, tile_size=4)
+    big = ad.AdaptiveSampler(120, 160, K, settings, margin=3)  # 1200 tiles: enough evidence
+    small = ad.AdaptiveSampler(H, W, K, settings, margin=3)  # 192 tiles: too few
+    for sampler in (big, small):
+        sampler.counts[:] = 2
+        quiet = np.zeros(sampler.grid.shape)
+        for _ in range(2):  # two quiet rounds everywhere, no tile wakes up
+            sampler._decide(quiet, 0.0, 0.0)
+            sampler.counts += 1
+    assert small.patience_now() == settings.patience  # too few tiles to tell
+    assert big.patience_now() == settings.patience_min
+    errors = np.zeros(big.grid.shape)
+    errors[0, :5] = 1.0  # five tiles wake up after two quiet rounds: two prove nothing here
+    stop = big._decide(errors, 0.0, 0.0)
+    assert big.woke_after == 2 and big.patience_now() == min(settings.patience, 4)
+    assert not stop.any(), "no tile has had 4 quiet rounds yet"
+    assert ad.AdaptiveSettings(patience=1).patience_min == 1  # never above the patience asked for

@@ -26,8 +26,8 @@ from typing import Dict, List, Optional
 import numpy as np
 
 from ..core import patterns
-from ..core.adaptivity import (AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings, ReplaySampler,
-                               filter_reach, overhead_pixels, pixel_kernel, rect_area)
+from ..core.adaptivity import (RENDER_OVERHEAD_SECONDS, AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings,
+                               ReplaySampler, filter_reach, overhead_pixels, pixel_kernel, rect_area)
 from ..core.subpass_cache import SubpassCache
 from .subpass_renderer import Progress, RenderError, SubpassRender, Task
 
@@ -78,6 +78,7 @@ class AdaptiveRender(SubpassRender):
         self._round_started = None
         self._full_rounds: List[float] = []
         self._partial_rounds: List[tuple] = []  # (modelled share of a full round, seconds)
+        self._render_log: List[tuple] = []  # (pixels, seconds) of each Cycles render, set-up to added
 
     def _new_sampler(self, schedule=None) -> AdaptiveSampler:
         x0, y0, x1, y1 = self.rect
@@ -221,6 +222,11 @@ class AdaptiveRender(SubpassRender):
         self._queue.pop(0)
         self.renders += 1
         self.pixel_subpasses += rect_area(task.rect)
+        started = getattr(self, "_render_started", None)
+        if started is not None and not self.replayed:
+            # Set-up, Cycles, EXR read and adding: what one more render costs (not the decisions).
+            self._render_log.append((rect_area(task.rect), time.perf_counter() - started))
+            self._render_started = None
         if not self._queue:
             t = time.perf_counter()
             full_round = self.sampler.plan_fraction >= 1.0
@@ -233,11 +239,27 @@ class AdaptiveRender(SubpassRender):
                 self._measure_partial_worth()
             if full_round and not self.replayed:
                 self._full_rounds.append(t - self._round_started)
-                if self.adaptive.overhead_pixels is None:
-                    # The cost per pixel of the scene sets how many pixels one render's overhead
-                    # is worth; from the median full round, which is mostly Cycles time.
-                    self.sampler.overhead_pixels = overhead_pixels(
-                        float(np.median(self._full_rounds)) / rect_area(self.rect))
+            if not self.replayed and self.adaptive.overhead_pixels is None and self._full_rounds:
+                self.sampler.overhead_pixels = self._measured_overhead_pixels()
+
+    def _measured_overhead_pixels(self) -> float:
+        """One render's fixed cost in pixel-equivalents, from this frame's own renders.
+
+        A render of a pixels costs about c + s a.  The median full round gives c + s A; each
+        partial render (a < A) then gives its own c, and the median of the last few counts.
+        Before any partial render, c is the default RENDER_OVERHEAD_SECONDS.  The fixed cost
+        is Blender's and Cycles' per-render set-up, the EXR write and read and the Python per
+        render - measured 3 to 4 ms on the 2-core machine, against 0.2 to 0.4 us per pixel."""
+        area = rect_area(self.rect)
+        full = float(np.median(self._full_rounds))
+        fixed = []
+        for a, sec in self._render_log[-24:]:
+            share = a / area
+            if share < 0.5:  # small renders tell the fixed cost; big ones mostly their pixels
+                fixed.append((sec - full * share) / (1.0 - share))
+        c = float(np.clip(np.median(fixed), 0.0, 0.5 * full)) if fixed else RENDER_OVERHEAD_SECONDS
+        per_pixel = max(full - c, 0.5 * full) / area
+        return overhead_pixels(per_pixel, c)
 
     def _measure_partial_worth(self) -> None:
         """What a partial round really costs beyond its modelled share of a full one (pieces,

@@ -30,7 +30,16 @@ tiles that are flat within the filter's reach: the image then equals the uniform
 
 Every pixel of a frame shares the subpass offsets, so a tile's error is coherent and its
 estimate is one draw rather than an average over its pixels; a tile therefore stops only after
-``patience`` rounds in a row below the target, and never before ``min_subpasses``.
+``patience`` rounds in a row below the target, and never before ``min_subpasses``.  How many
+rounds that takes is measured on the frame itself: a tile that looked done and later wakes up is
+the failure patience guards against, and a frame of hundreds of tiles in which none ever woke up
+needs only ``patience_min`` quiet rounds (``AdaptiveSampler.patience_now``).
+
+Deferred retirement.  A tile that may stop stops when the next round's plan is made, and only if
+that plan is partial: while the tiles still sampling need the whole frame anyway, the quiet ones
+get the subpass too (no extra Cycles time, no stored values, no pieces).  A render in which no
+partial round ever pays is therefore the uniform render, sample for sample, with only the
+estimate's bookkeeping on top.
 
 Time budget.  With a budget instead of a target, the threshold is re-chosen every round: assume
 each tile's error falls as 1/sqrt(n), estimate the cost of one more round per active pixel from
@@ -41,6 +50,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import sys
 import time
 from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence, Tuple
@@ -72,21 +82,31 @@ DEFAULT_MIN_SUBPASSES = 2
 # no sub-pixel detail in flat-looking areas.
 DEFAULT_PATIENCE = 4
 DEFAULT_PATIENCE_NEAR = 12
+# Away from detail, a frame in which no tile ever woke up after looking done needs only this many
+# quiet rounds (see ``AdaptiveSampler.patience_now``), judged over at least WAKE_EVIDENCE tiles.
+DEFAULT_PATIENCE_MIN = 2
+WAKE_EVIDENCE = 300
 # Fixed cost of one render through the pipeline (border set-up, Cycles start, EXR write and read,
-# Python): measured 2 ms for an 8x8 border on a 2-core CPU, against 0.8 us (emission, N = 1) to
-# 65 us (interior, N = 4) per pixel.  The renderer turns it into pixel-equivalents from the first
-# full subpasses (see ``overhead_pixels``).
-RENDER_OVERHEAD_SECONDS = 0.002
+# Python): measured 3 to 4.5 ms for a 1500-pixel border on a 2-core CPU (1.1 ms of it in Cycles
+# for an 8x8 one), against 0.2 us (emission, N = 1) to 65 us (interior, N = 4) per pixel.  The
+# renderer turns it into pixel-equivalents from the first full subpasses and re-measures it from
+# its own partial renders (see ``overhead_pixels``).
+RENDER_OVERHEAD_SECONDS = 0.003
 DEFAULT_OVERHEAD_PIXELS = 1024.0  # before anything was measured: between the two cases above
 MAX_TILE_SIZE = 1024
 # A partial round is rendered only if the model says it costs at most this share of a full one:
-# its pieces, freezes and bookkeeping cost time the pixel model does not see.  This is the start;
-# the renderer replaces it with what it measures (``AdaptiveSampler.partial_worth``): on text.blend
-# at 640x480 (56 ms per emission subpass) a partial round's extra cost was half a full round.
-PARTIAL_WORTH = 0.85
+# its pieces, freezes and bookkeeping cost time the pixel model does not see, and the model's
+# pixels are not equal - the tiles still sampling are the detailed ones, dearer per pixel than the
+# flat ones left out (text.blend: a partial round of 78 % of the pixels took 100 % of a full
+# round's Cycles time, modelled at 0.83 of one; checker_horizon: 77 % took 85 %).  This is the
+# start; the renderer replaces it with what it measures (``AdaptiveSampler.partial_worth``).
+PARTIAL_WORTH = 0.75
 # Greedy merging costs O(n^2) per merge; beyond this many tile rectangles the planner keeps them
 # as they are (and still compares with the exact cover and the bounding box).
 MAX_MERGE_RECTS = 400
+# The sampler coarsens its cover of the active tiles until it has at most this many rectangles
+# before merging (0.3 ms for 48, against 100 ms for 250 scattered ones).
+MERGE_RECTS = 48
 RGB = 3
 
 
@@ -112,6 +132,7 @@ class AdaptiveSettings:
     min_subpasses: int = DEFAULT_MIN_SUBPASSES  # K0: every tile gets at least these
     patience: int = DEFAULT_PATIENCE  # rounds running a tile must be below the target to stop
     patience_near: int = DEFAULT_PATIENCE_NEAR  # the same, for a tile next to one still sampling
+    patience_min: int = DEFAULT_PATIENCE_MIN  # the least patience this frame's wake-ups can justify
     merge: str = "auto"
     overhead_pixels: Optional[float] = None  # None: measured by the renderer (see ``overhead_pixels``)
 
@@ -138,6 +159,9 @@ class AdaptiveSettings:
                            _integer("min_subpasses", self.min_subpasses, 2, 1 << 16))
         object.__setattr__(self, "patience", _integer("patience", self.patience, 1, 1 << 16))
         object.__setattr__(self, "patience_near", _integer("patience_near", self.patience_near, 1, 1 << 16))
+        # Capped at patience, so that a small patience asked for is not raised.
+        object.__setattr__(self, "patience_min",
+                           min(self.patience, _integer("patience_min", self.patience_min, 1, 1 << 16)))
         if self.merge not in MERGE_STRATEGIES:
             raise ValueError(f"merge={self.merge!r} is not a merge strategy; choose one of "
                              f"{sorted(MERGE_STRATEGIES)}")
@@ -154,7 +178,7 @@ class AdaptiveSettings:
     def to_metadata(self) -> Dict[str, object]:
         return {"mode": self.mode, "target_error": self.target_error, "time_budget": self.time_budget,
                 "tile_size": self.tile_size, "min_subpasses": self.min_subpasses, "patience": self.patience,
-                "patience_near": self.patience_near,
+                "patience_near": self.patience_near, "patience_min": self.patience_min,
                 "merge": self.merge,
                 "overhead_pixels": self.overhead_pixels}
 
@@ -324,6 +348,17 @@ class TileGrid:
         s = np.add.reduceat(pixels, np.arange(0, pixels.shape[0], self.size), axis=0)
         return np.add.reduceat(s, np.arange(0, pixels.shape[1], self.size), axis=1)
 
+    def reduce_any(self, mask: np.ndarray) -> np.ndarray:
+        """Per-tile "any" of a per-pixel mask laid out like ``reduce_sum``'s input."""
+        h, w = mask.shape[:2]
+        t = self.size
+        th, tw = -(-h // t), -(-w // t)
+        if (th * t, tw * t) != (h, w):  # cut edge tiles: pad with False to whole tiles
+            padded = np.zeros((th * t, tw * t), bool)
+            padded[:h, :w] = mask
+            mask = padded
+        return mask.reshape(th, t, tw, t).any(axis=(1, 3))
+
     def tile_window(self, tiles: np.ndarray) -> Optional[Tuple[int, int, int, int]]:
         """(ty0, tx0, ty1, tx1): the bounding box of the true tiles, or None."""
         rows, cols = np.flatnonzero(tiles.any(axis=1)), np.flatnonzero(tiles.any(axis=0))
@@ -353,6 +388,16 @@ class TileGrid:
         return mask
 
 
+def _blocks_any(tiles: np.ndarray, block: int) -> np.ndarray:
+    """The tile mask with every block x block group of tiles set where any of it is set."""
+    h, w = tiles.shape
+    bh, bw = -(-h // block), -(-w // block)
+    padded = np.zeros((bh * block, bw * block), bool)
+    padded[:h, :w] = tiles
+    coarse = padded.reshape(bh, block, bw, block).any(axis=(1, 3))
+    return np.repeat(np.repeat(coarse, block, axis=0), block, axis=1)[:h, :w]
+
+
 def dilate(a: np.ndarray, radius: int) -> np.ndarray:
     """Square (Chebyshev) dilation of a mask, or running maximum of an array, by ``radius``
     pixels, clipped at the frame edge."""
@@ -379,18 +424,28 @@ class PixelStats:
     exactly constant (x - mean is exactly 0), which a target of 0 relies on.
     """
 
-    def __init__(self, height: int, width: int, channels: int = RGB):
+    def __init__(self, height: int, width: int, channels: int = RGB, stored: Optional[int] = None):
         # float32: a constant pixel stays exact all the same, and the estimate needs no more.
-        self.means = np.zeros((2, height, width, channels), np.float32)
+        # ``stored`` channels are kept (the estimate reads the first ``channels``): all four of an
+        # RGBA subpass, so the update reads it contiguously - a 3-of-4 channel slice was slower
+        # than the whole update.
+        self.stored = channels if stored is None else max(int(stored), channels)
+        self.means = np.zeros((2, height, width, self.stored), np.float32)
         self.channels = channels
+        self._step: Optional[np.ndarray] = None
 
     def update(self, y0: int, x0: int, values: np.ndarray, where: np.ndarray, n: int) -> None:
         h, w = where.shape
         half = (n - 1) % 2
         count = (n + 1) // 2 if half == 0 else n // 2  # values in this half, the new one included
-        mean = self.means[half, y0:y0 + h, x0:x0 + w]
-        step = np.subtract(values[..., :self.channels], mean, dtype=np.float32)
-        step *= np.float32(1.0 / count) if count > 1 else np.float32(1.0)
+        c = min(self.stored, values.shape[-1])
+        mean = self.means[half, y0:y0 + h, x0:x0 + w, :c]
+        if self._step is None or self._step.size < mean.size:
+            self._step = np.empty(mean.size, np.float32)  # one buffer for every round
+        step = self._step[:mean.size].reshape(mean.shape)
+        np.subtract(values if values.shape[-1] == c else values[..., :c], mean, out=step, dtype=np.float32)
+        if count > 1:
+            step *= np.float32(1.0 / count)
         if where.all():
             mean += step
         else:
@@ -399,7 +454,25 @@ class PixelStats:
     def difference(self, window: Optional[Rect] = None) -> np.ndarray:
         """Per pixel and channel, the even half's mean minus the odd half's."""
         x0, y0, x1, y1 = window if window is not None else (0, 0, self.means.shape[2], self.means.shape[1])
-        return self.means[0, y0:y1, x0:x1] - self.means[1, y0:y1, x0:x1]
+        # All stored channels, contiguous (a 3-of-4 channel subtraction took 4x as long), then a
+        # view of the estimated ones.
+        return (self.means[0, y0:y1, x0:x1] - self.means[1, y0:y1, x0:x1])[..., :self.channels]
+
+    def differs(self, window: Optional[Rect] = None) -> np.ndarray:
+        """Per pixel, whether the halves' means differ in any channel: ``difference() != 0``
+        reduced over channels, without the float difference (a reduction over a last axis of
+        3 is slow in NumPy; a compare per channel is not)."""
+        x0, y0, x1, y1 = window if window is not None else (0, 0, self.means.shape[2], self.means.shape[1])
+        a, b = self.means[0, y0:y1, x0:x1], self.means[1, y0:y1, x0:x1]
+        if self.stored == 4 and self.channels == 3 and sys.byteorder == "little":
+            # One contiguous compare of all four channels; the four flags of a pixel read as one
+            # uint32 whose low three bytes are R, G and B (alpha, the top byte, is left out).
+            ne = np.not_equal(a, b)
+            return (ne.view(np.uint32)[..., 0] & np.uint32(0x00FFFFFF)) != 0
+        out = a[..., 0] != b[..., 0]
+        for c in range(1, self.channels):
+            out |= a[..., c] != b[..., c]
+        return out
 
 
 def smooth(a: np.ndarray, kernel: np.ndarray) -> np.ndarray:
@@ -414,6 +487,7 @@ def smooth(a: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     src = np.asarray(a)
     if src.dtype not in (np.float32, np.float64):
         src = src.astype(np.float64)
+    src = np.ascontiguousarray(src)  # every tap reads it: strided reads would cost each time
     for axis in (0, 1):
         n = src.shape[axis]
         out = src * src.dtype.type(kernel[r])
@@ -507,11 +581,15 @@ class AdaptiveSampler:
         self.counts = np.zeros(self.grid.shape, dtype=np.int64)
         self.active = np.ones(self.grid.shape, dtype=bool)
         rx0, ry0, rx1, ry1 = self.grid.region
-        self.stats = PixelStats(ry1 - ry0, rx1 - rx0)
+        self.stats = PixelStats(ry1 - ry0, rx1 - rx0, RGB, stored=4)
         self.round = 0
         self.history: List[RoundReport] = []
         self._plan: Optional[List[Rect]] = None
-        self._needed = None  # (round, mask): the dilated active tiles, computed once per round
+        self._needed = None  # (round, version, mask): the dilated active tiles, once per round
+        self._needed_of = object()  # replaced whenever tiles retire
+        # Tiles the decisions let stop; they retire when the next plan is made (see ``plan``).
+        self._quiet = np.zeros(self.grid.shape, dtype=bool)
+        self._plan_memo = None  # (tiles and cost model, plan) of the last ``_plan_for``
         self._pieces: Dict[Rect, List[Rect]] = {}
         self._observed = 0
         self._round_seconds = 0.0
@@ -519,8 +597,11 @@ class AdaptiveSampler:
         self.last_errors = np.full(self.grid.shape, np.inf)
         self.threshold: Optional[float] = settings.target_error
         self.partial_worth = PARTIAL_WORTH  # see plan_rects; the renderer may measure it
+        self.defer_retirement = True  # see ``plan``; a replayed schedule retires when recorded
         self.plan_fraction = 1.0  # modelled cost of this round's plan over a full round's
         self._streak = np.zeros(self.grid.shape, dtype=np.int64)
+        self._tested = np.zeros(self.grid.shape, dtype=np.int64)  # longest quiet run of each tile
+        self.woke_after = 0  # the longest quiet run after which a tile of this frame woke up
         self._estimated = np.zeros(self.grid.shape, dtype=bool)  # estimated at least once
         # Pixel-equivalents of one render's fixed cost; the renderer may measure it (set once).
         self.overhead_pixels = (DEFAULT_OVERHEAD_PIXELS if settings.overhead_pixels is None
@@ -534,51 +615,105 @@ class AdaptiveSampler:
     def done(self) -> bool:
         return self.round >= self.subpasses or not self.active.any()
 
-    def needed_mask(self) -> np.ndarray:
-        """Frame pixels whose samples the active tiles read in this round."""
-        if self._needed is None or self._needed[0] != self.round:
-            self._needed = (self.round, self.grid.pixel_mask(self.active, self.margin))
-        return self._needed[1]
+    def needed_mask(self, tiles: Optional[np.ndarray] = None) -> np.ndarray:
+        """Frame pixels whose samples the active tiles (or ``tiles``) read in this round."""
+        if tiles is not None:
+            return self.grid.pixel_mask(tiles, self.margin)
+        if self._needed is None or self._needed[0] != self.round or self._needed[1] is not self._needed_of:
+            self._needed = (self.round, self._needed_of, self.grid.pixel_mask(self.active, self.margin))
+        return self._needed[2]
 
-    def _all_active(self) -> bool:
+    def _all_active(self, tiles: Optional[np.ndarray] = None) -> bool:
         """Every tile active and the tiles' dilation covers the whole frame: one full render."""
-        if not self.active.all():
+        if not (self.active if tiles is None else tiles).all():
             return False
         g, m = self.grid, self.margin
         rx0, ry0, rx1, ry1 = g.region
         return rx0 - m <= 0 and ry0 - m <= 0 and rx1 + m >= g.width and ry1 + m >= g.height
 
-    def cover(self) -> List[Rect]:
-        """The active tiles as few tile rectangles, each dilated by the margin (may overlap)."""
+    def cover(self, tiles: Optional[np.ndarray] = None) -> List[Rect]:
+        """The active tiles (or ``tiles``) as few tile rectangles, each dilated by the margin
+        (they may overlap)."""
         g, m = self.grid, self.margin
         rx0, ry0 = g.region[:2]
         out = []
-        for tx0, ty0, tx1, ty1 in mask_to_rects(self.active):
+        for tx0, ty0, tx1, ty1 in mask_to_rects(self.active if tiles is None else tiles):
             x0, y0, x1, y1 = g.pixel_window(ty0, tx0, ty1, tx1)
             out.append((max(0, rx0 + x0 - m), max(0, ry0 + y0 - m),
                         min(g.width, rx0 + x1 + m), min(g.height, ry0 + y1 + m)))
         return out
 
+    def _plan_for(self, tiles: np.ndarray) -> List[Rect]:
+        """The render rectangles for the given active tiles, by the settings' strategy; the
+        same tiles under the same cost model give the same plan, computed once (deferred
+        retirement asks for the same plan round after round while it stays the whole frame)."""
+        key = (tiles.tobytes(), self.overhead_pixels, self.partial_worth)
+        if self._plan_memo is not None and self._plan_memo[0] == key:
+            return list(self._plan_memo[1])
+        plan = self._plan_for_uncached(tiles)
+        self._plan_memo = (key, list(plan))
+        return plan
+
+    def _plan_for_uncached(self, tiles: np.ndarray) -> List[Rect]:
+        full = (0, 0, self.grid.width, self.grid.height)
+        if self._all_active(tiles):
+            return [full]
+        auto = self.settings.merge == "auto"
+        o = self.overhead_pixels
+        worth = self.partial_worth * plan_cost([full], o)
+        if auto and o + float(self.grid.pixels[tiles].sum()) > worth:
+            # No partial plan renders fewer pixels than the tiles themselves in fewer than one
+            # render: when even that is not worth it, skip building pixel masks and rectangles.
+            return [full]
+        needed = self.needed_mask(tiles)
+        if auto and o + float(np.count_nonzero(needed)) > worth:
+            return [full]  # nor fewer than the pixels they read (the same bound, with the margin)
+        cover = self.cover(tiles)
+        # Greedy merging costs O(n^3) in the n rectangles (100 ms for 250 scattered tiles): above
+        # MERGE_RECTS, merge a coarser cover - blocks of 2x2, 4x4, ... tiles, any tile active -
+        # which still contains every needed pixel.
+        block = 1
+        while auto and len(cover) > MERGE_RECTS and block < max(self.grid.shape):
+            block *= 2
+            cover = self.cover(_blocks_any(tiles, block))
+        if auto and plan_cost(cover, o) > self.partial_worth * plan_cost([full], o) \
+                and sum(rect_area(r) for r in cover) >= full[2] * full[3]:
+            # Active tiles whose dilation alone covers the frame: one full render.
+            return [full]
+        return plan_rects(needed, cover, self.settings.merge, o, full if auto else None, self.partial_worth)
+
     def plan(self) -> List[Rect]:
-        """This round's render rectangles (frame pixels); their union holds every needed pixel."""
+        """This round's render rectangles (frame pixels); their union holds every needed pixel.
+
+        Tiles that the decisions let stop (``quiet``) retire here, when the round's plan is
+        made - unless the plan for the others is the whole frame anyway.  Then they stay active
+        and get this subpass too: it costs no more Cycles time, adds no bookkeeping (no pieces, no
+        stored values), and every pixel still sees a prefix of the pattern.  A render in which
+        every round is full is therefore the uniform render, sample for sample.
+        """
         if self.done:
             return []
         if self._plan is None:
-            full = (0, 0, self.grid.width, self.grid.height)
-            cover = None if self._all_active() else self.cover()
-            if cover is None or (self.settings.merge == "auto" and plan_cost(cover, self.overhead_pixels)
-                                 > self.partial_worth * plan_cost([full], self.overhead_pixels)
-                                 and sum(rect_area(r) for r in cover) >= full[2] * full[3]):
-                # The first rounds, detail everywhere, or active tiles whose dilation alone covers
-                # the frame: one full render, without building pixel masks for a partial plan.
-                self._set_plan([full])
+            full = [(0, 0, self.grid.width, self.grid.height)]
+            quiet = self._quiet & self.active
+            if quiet.any() and self.defer_retirement:
+                plan = self._plan_for(self.active & ~quiet)
+                if plan != full:
+                    self._retire(quiet)
             else:
-                self._set_plan(plan_rects(self.needed_mask(), cover, self.settings.merge,
-                                          self.overhead_pixels, full if self.settings.merge == "auto" else None,
-                                          self.partial_worth))
+                plan = self._plan_for(self.active)
+            self._set_plan(plan)
             self.plan_fraction = (plan_cost(self._plan, self.overhead_pixels)
-                                  / plan_cost([full], self.overhead_pixels))
+                                  / plan_cost(full, self.overhead_pixels))
         return list(self._plan)
+
+    def _retire(self, tiles: np.ndarray) -> None:
+        tiles = tiles & self.active
+        self.active &= ~tiles
+        self._quiet &= self.active
+        self._needed_of = object()  # the active set changed: the needed pixels did too
+        if self.history:
+            self.history[-1].retired_tiles += int(tiles.sum())
 
     def _set_plan(self, plan: List[Rect]) -> None:
         self._plan = [tuple(int(v) for v in r) for r in plan]
@@ -641,17 +776,17 @@ class AdaptiveSampler:
         # The window grown by the support, so pixels at its edge see all their neighbours.
         wx0, wy0 = max(0, x0 - sup), max(0, y0 - sup)
         wx1, wy1 = min(rx1 - rx0, x1 + sup), min(ry1 - ry0, y1 + sup)
-        diff = self.stats.difference((wx0, wy0, wx1, wy1))
         block = errors[ty0:ty1, tx0:tx1]
         sel = want[ty0:ty1, tx0:tx1]
         if self.settings.mode == "target" and self.settings.target_error == 0.0:
             # A target of 0 only asks "is anything within the filter's reach not flat?": exact,
             # and a fraction of the cost of the estimate.
-            varied = dilate(np.any(diff != 0, axis=-1), sup)[y0 - wy0:y1 - wy0, x0 - wx0:x1 - wx0]
-            hit = g.reduce_sum(varied.astype(np.int32)) > 0
+            varied = dilate(self.stats.differs((wx0, wy0, wx1, wy1)), sup)[y0 - wy0:y1 - wy0, x0 - wx0:x1 - wx0]
+            hit = g.reduce_any(varied)
             block[sel] = np.where(hit, np.inf, 0.0)[sel]
             self._estimated |= want
             return errors
+        diff = self.stats.difference((wx0, wy0, wx1, wy1))
         # Filter the halves' difference the way the reconstruction filters the samples, then
         # square: pixel-to-pixel errors (noise, fine aliasing) average out as they do in the
         # image, errors shared by neighbours do not, and a flat pixel next to an edge inherits
@@ -687,32 +822,68 @@ class AdaptiveSampler:
         self.counts[self.active] += 1
         errors = self.tile_errors()
         self.last_errors = errors
-        retire = self._decide(errors, self._elapsed, round_wall / active_px if active_px else 0.0)
+        quiet = self._decide(errors, self._elapsed, round_wall / active_px if active_px else 0.0) & self.active
         if self.round + 1 >= self.subpasses:
-            retire = np.ones_like(self.active)  # nothing goes past the last subpass
-        retire &= self.active
+            quiet = self.active.copy()  # nothing goes past the last subpass
+        # Retire now when nothing would be left to render, or when retirement is not deferred;
+        # else the quiet tiles retire when the next plan is made (``plan``).
+        now = not (self.active & ~quiet).any() or not self.defer_retirement
+        retire = quiet if now else np.zeros_like(quiet)
         self.history.append(RoundReport(
             self.round, int(self.active.sum()), int(retire.sum()), len(plan),
             int(sum(rect_area(r) for r in plan)), needed, round_wall, self.threshold))
         self.active &= ~retire
+        self._quiet = quiet & self.active
+        if retire.any():
+            self._needed_of = object()
         self.round += 1
         self._plan, self._observed, self._round_seconds = None, 0, 0.0
         return retire
+
+    def patience_now(self) -> int:
+        """Quiet rounds a tile away from detail needs before it stops, from this frame's wake-ups.
+
+        ``patience`` guards against a tile that looks done but holds a feature no sample has hit
+        yet; when that happens the tile wakes up (its estimate rises above the target again)
+        in a later round, which the full rounds before any tile stops let every tile show.  So
+        the frame measures its own risk: if some tile woke after w quiet rounds, w + 1 quiet
+        rounds prove nothing and a tile needs w + 2; if none of at least WAKE_EVIDENCE tiles
+        that were tested that long ever woke (rule of three: the rate of hidden features is
+        then below 3 / WAKE_EVIDENCE with 95 % confidence), ``patience_min`` rounds do.  Never
+        more than ``patience``, never fewer than ``patience_min``; with fewer tiles than
+        WAKE_EVIDENCE (small frames) it is simply ``patience``.
+        """
+        s = self.settings
+        p = min(s.patience, max(s.patience_min, self.woke_after + 2))
+        if p < s.patience and int(np.count_nonzero(self._tested >= p - 1)) < WAKE_EVIDENCE:
+            return s.patience
+        return p
 
     def _decide(self, errors: np.ndarray, elapsed: float, seconds_per_pixel: float) -> np.ndarray:
         s = self.settings
         n = self.counts
         if s.mode == "target":
             below = errors <= s.target_error
+            # Wake-ups: active tiles that were below the target and are not now.  They are what
+            # patience guards against, and this frame's own count of them sets it (see below).
+            woke = self.active & (self._streak > 0) & ~below
+            if woke.any():
+                self.woke_after = max(self.woke_after, int(self._streak[woke].max()))
             # A tile must be below the target in `patience` rounds running: a lucky round (both
             # halves missing the same rare bright path or the same alias) does not stop it.
             self._streak = np.where(below, self._streak + 1, 0)
+            self._tested = np.maximum(self._tested, np.where(self.active, self._streak, 0))
+            p = self.patience_now()
             # Detail clusters: a quiet tile beside one that keeps sampling is likelier to hold a
             # feature every sample so far has missed (tiny type beside text) than one inside a
             # large flat area, so it needs a longer run of quiet rounds.
-            busy = self.active & (self._streak < s.patience)
+            busy = self.active & (self._streak < p)
             near = dilate(busy, 1) & ~busy
-            need = np.where(near, max(s.patience, s.patience_near), s.patience)
+            # Beside detail the same evidence shortens the wait in proportion: the near tiles
+            # keep their patience_near / patience times longer run (12 / 4: 3x).
+            p_near = max(p, s.patience_near) if p >= s.patience else \
+                max(p, math.ceil(max(s.patience, s.patience_near) * p / s.patience))
+            need = np.where(near, p_near, p)
             return (n >= s.min_subpasses) & (self._streak >= need)
         left = s.time_budget - elapsed
         if left <= 0:
@@ -739,6 +910,7 @@ class ReplaySampler(AdaptiveSampler):
                  margin: int, region: Optional[Rect], rounds: Sequence[Sequence[Rect]],
                  final_counts, support: Optional[int] = None, kernel=None):
         super().__init__(height, width, subpasses, settings, margin, region, support, kernel)
+        self.defer_retirement = False  # the recorded counts say when each tile stopped
         self.rounds = [[tuple(int(v) for v in r) for r in plan] for plan in rounds]
         self.final_counts = np.asarray(final_counts, dtype=np.int64)
         if self.final_counts.shape != self.grid.shape:
@@ -809,10 +981,11 @@ class AdaptiveAccumulation:
     """An ``Accumulator`` fed by an ``AdaptiveSampler``: a retired tile keeps its value then.
 
     ``add(k, rect, image)`` adds one rendered rectangle of round k (frame pixels of the
-    accumulator), ``end_round`` retires tiles, ``result`` gives the image and ``subpass_counts``
-    how many subpasses each pixel got.  A retired tile's value is stored (one ``result()``) only
-    when a later sample is about to reach it; a tile no later sample reaches - most of a flat
-    background - is read from the final result, which saves a full-frame result per round.
+    accumulator), ``end_round`` closes the round, ``result`` gives the image and
+    ``subpass_counts`` how many subpasses each pixel got.  A retired tile's value is stored only
+    when a later sample is about to reach it, and then only the retired tiles that sample
+    reaches, through a windowed ``result()``; a tile no later sample reaches - most of a flat
+    background - is read from the final result.
     """
 
     def __init__(self, accumulator: Accumulator, sampler: AdaptiveSampler, offsets):
@@ -826,24 +999,51 @@ class AdaptiveAccumulation:
         self.reach = filter_reach(accumulator.filter.radius)
         self.frozen = np.zeros((accumulator.height, accumulator.width, accumulator.channels), np.float32)
         self.frozen_mask = np.zeros((accumulator.height, accumulator.width), dtype=bool)
-        self.pending = np.zeros((accumulator.height, accumulator.width), dtype=bool)  # retired, not stored
+        self.frozen_tiles = np.zeros(g.shape, dtype=bool)  # retired tiles whose value is stored
         self.freezes = 0
+        self.frozen_pixels = 0
         self.result_seconds = 0.0
 
     def __repr__(self):
         return f"AdaptiveAccumulation({self.sampler!r}, {self.freezes} freezes)"
 
+    @property
+    def pending(self) -> np.ndarray:
+        """Frame pixels of retired tiles whose value is not stored yet."""
+        return self.sampler.grid.pixel_mask(~self.sampler.active & ~self.frozen_tiles)
+
     def _freeze_if_reached(self, piece: Rect) -> None:
-        x0, y0, x1, y1 = piece
-        r, (h, w) = self.reach, self.pending.shape
-        if not self.pending[max(0, y0 - r):min(h, y1 + r), max(0, x0 - r):min(w, x1 + r)].any():
+        """Store the retired tiles that the samples of ``piece`` reach, before they arrive."""
+        g = self.sampler.grid
+        if self.sampler.active.all():
             return
-        t = time.perf_counter()
-        np.copyto(self.frozen, self.acc.result(), where=self.pending[..., None])
-        self.frozen_mask |= self.pending
-        self.pending[:] = False
+        x0, y0, x1, y1 = piece
+        r, t = self.reach, g.size
+        rx0, ry0, rx1, ry1 = g.region
+        # The piece grown by the reach, region-relative, clipped, in tiles.
+        ax0, ay0 = max(0, x0 - r - rx0), max(0, y0 - r - ry0)
+        ax1, ay1 = min(rx1 - rx0, x1 + r - rx0), min(ry1 - ry0, y1 + r - ry0)
+        if ax0 >= ax1 or ay0 >= ay1:
+            return
+        tx0, ty0, tx1, ty1 = ax0 // t, ay0 // t, (ax1 - 1) // t + 1, (ay1 - 1) // t + 1
+        todo = ~self.sampler.active[ty0:ty1, tx0:tx1] & ~self.frozen_tiles[ty0:ty1, tx0:tx1]
+        if not todo.any():
+            return
+        clock = time.perf_counter()
+        tiles = np.zeros(g.shape, dtype=bool)
+        tiles[ty0:ty1, tx0:tx1] = todo
+        bty0, btx0, bty1, btx1 = g.tile_window(tiles)
+        px0, py0, px1, py1 = g.pixel_window(bty0, btx0, bty1, btx1)
+        window = (rx0 + px0, ry0 + py0, rx0 + px1, ry0 + py1)
+        where = g.expand(tiles, (px0, py0, px1, py1))
+        values = self.acc.result(region=window)
+        fy, fx = slice(window[1], window[3]), slice(window[0], window[2])
+        np.copyto(self.frozen[fy, fx], values, where=where[..., None])
+        self.frozen_mask[fy, fx] |= where
+        self.frozen_tiles |= tiles
         self.freezes += 1
-        self.result_seconds += time.perf_counter() - t
+        self.frozen_pixels += int(where.sum())
+        self.result_seconds += time.perf_counter() - clock
 
     def add(self, k: int, rect: Rect, image: np.ndarray, seconds: float = 0.0) -> None:
         if k != self.sampler.round:
@@ -856,10 +1056,7 @@ class AdaptiveAccumulation:
         self.sampler.observe(rect, image, seconds)
 
     def end_round(self, elapsed: float = 0.0) -> np.ndarray:
-        retired = self.sampler.end_round(elapsed)
-        if retired.any():
-            self.pending |= self.sampler.grid.pixel_mask(retired)
-        return retired
+        return self.sampler.end_round(elapsed)
 
     def result(self) -> np.ndarray:
         """Stored tiles at their value when they retired; the rest (and the margin) live."""

@@ -191,13 +191,19 @@ class Accumulator:
             self._add(image, ox, oy, x0, y0)
         self.subpasses += 1
 
-    def result(self, dtype=np.float32) -> np.ndarray:
-        """The reconstructed (H, W, C) image (float32 by default; float64 for checks)."""
+    def result(self, dtype=np.float32, region=None) -> np.ndarray:
+        """The reconstructed (H, W, C) image (float32 by default; float64 for checks).
+
+        With ``region=(x0, y0, x1, y1)`` only that window of it, bit-identical to the same window
+        of the whole result (every step after the sums is per pixel) at the cost of the window;
+        a windowed result leaves the counters and masks of the last whole ``result()`` alone.
+        """
         dtype = np.dtype(dtype)
         if dtype not in (np.float32, np.float64):
             raise ValueError(f"dtype={dtype!r} must be float32 or float64")
+        window = None if region is None else self._check_region(region)
         with np.errstate(under="ignore"):
-            return self._result().astype(dtype)
+            return self._result(window).astype(dtype)
 
     def weight_sum(self) -> np.ndarray:
         """A copy of the per-pixel weight sum (float64, (H, W)), e.g. to find thin coverage."""
@@ -373,25 +379,36 @@ class Accumulator:
         m = self._margin
         return a[m : m + self.height, m : m + self.width]
 
-    def _result(self) -> np.ndarray:
-        wsum = self._interior(self._wsum.total())
-        wabs = self._interior(self._wabs.total()) if self._fallback else wsum
+    def _result(self, window: Optional[Tuple[int, int, int, int]] = None) -> np.ndarray:
+        m = self._margin
+        x0, y0, x1, y1 = (0, 0, self.width, self.height) if window is None else window
+        h, w = y1 - y0, x1 - x0
+        rows, cols = slice(m + y0, m + y1), slice(m + x0, m + x1)
+        wsum = self._wsum.total((m + y0, m + y1, m + x0, m + x1))
+        wabs = self._wabs.total((m + y0, m + y1, m + x0, m + x1)) if self._fallback else wsum
         covered = wabs >= TINY_WEIGHT
         good = covered & (wsum > GUARD_RATIO * wabs)
-        out = np.zeros((self.height, self.width, self.channels))
-        np.divide(self._interior(self._num), wsum[..., None], out=out, where=good[..., None])
+        out = np.zeros((h, w, self.channels))
+        np.divide(self._num[rows, cols], wsum[..., None], out=out, where=good[..., None])
         fallback = np.zeros_like(good)
         if self._fallback:
-            count = np.full((self.height, self.width), float(self._box_frames))
+            count = np.full((h, w), float(self._box_frames))
             if self._box_count is not None:
-                count += self._box_count
+                count += self._box_count[y0:y1, x0:x1]
             fallback = covered & ~good & (count > 0)
-            np.divide(self._box, count[..., None], out=out, where=fallback[..., None])
+            np.divide(self._box[y0:y1, x0:x1], count[..., None], out=out, where=fallback[..., None])
+        if window is not None:
+            return self._finish_values(out)
         self._guard_mask = fallback
         self._uncovered_mask = ~good & ~fallback
         self.guard_count = int(np.count_nonzero(fallback))
         self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
+        out = self._finish_values(out)
+        self.clamp_count = self._last_clamped
+        return out
 
+    def _finish_values(self, out: np.ndarray) -> np.ndarray:
+        """The per-pixel tail of the result: negative policy and float32 saturation (in place)."""
         changed = np.zeros(out.shape, dtype=bool)
         if self.negative == "compress":
             a = self.alpha_channel
@@ -408,7 +425,7 @@ class Accumulator:
         # Saturate so that the float32 result stays finite whatever the policy.
         changed |= (out >= FLOAT32_LIMIT) | (out <= -FLOAT32_LIMIT)
         np.clip(out, -FLOAT32_MAX, FLOAT32_MAX, out=out)
-        self.clamp_count = int(np.count_nonzero(changed))
+        self._last_clamped = int(np.count_nonzero(changed))
         return out
 
 
@@ -465,12 +482,28 @@ class _WeightSum:
             block = dense[r0:r1, c0:c1]
             np.add(block, np.multiply.outer(wy[r0:r1], wx[c0:c1]), out=block)
 
-    def total(self) -> np.ndarray:
-        out = np.full(self.shape, self._const)
+    def total(self, window: Optional[Tuple[int, int, int, int]] = None) -> np.ndarray:
+        """The summed map, or its window (r0, r1, c0, c1) of the padded frame: the same values."""
+        if window is None:
+            out = np.full(self.shape, self._const)
+            if self._structured:
+                b = self._border
+                out[:b], out[-b:] = self._top, self._bottom
+                out[b:-b, :b], out[b:-b, -b:] = self._left, self._right
+            if self._dense is not None:
+                out += self._dense
+            return out
+        r0, r1, c0, c1 = window
+        out = np.full((r1 - r0, c1 - c0), self._const)
         if self._structured:
+            h, w = self.shape
             b = self._border
-            out[:b], out[-b:] = self._top, self._bottom
-            out[b:-b, :b], out[b:-b, -b:] = self._left, self._right
+            for strip, sr, sc in ((self._top, 0, 0), (self._bottom, h - b, 0),
+                                  (self._left, b, 0), (self._right, b, w - b)):
+                a0, a1 = max(r0, sr), min(r1, sr + strip.shape[0])
+                b0, b1 = max(c0, sc), min(c1, sc + strip.shape[1])
+                if a0 < a1 and b0 < b1:
+                    out[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = strip[a0 - sr:a1 - sr, b0 - sc:b1 - sc]
         if self._dense is not None:
-            out += self._dense
+            out += self._dense[r0:r1, c0:c1]
         return out
