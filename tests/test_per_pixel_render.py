@@ -209,3 +209,15 @@ def test_job_steps_like_the_modal_operator_and_cancel_restores(tmp_path):
     assert not list(tmp_path.glob("cs_pp_*"))
     with pytest.raises(ValueError, match="noise_probe=True"):
         render_modes.make_job("camera", scene, st, noise_probe=True)
+
+
+def test_too_big_a_shader_falls_back_to_the_texture(monkeypatch):
+    # Tiled offsets whose constants would exceed the limit go through the EXR texture instead of
+    # the compiled shader: the same samples, so the same image.
+    scene = scenes.checker_scene(24, 16)
+    st = SamplingSettings(pattern="poisson-disk", subpasses=2, samples=1, filter="mitchell")
+    compiled = ppr.render_atlas(scene, st, group=2)
+    monkeypatch.setattr(ppr, "MAX_SHADER_CONSTANTS", 0)
+    texture = ppr.render_atlas(scene, st, group=2)
+    assert compiled.metadata["offsets_in_shader"] and not texture.metadata["offsets_in_shader"]
+    assert np.array_equal(compiled.pixels, texture.pixels)

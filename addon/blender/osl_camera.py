@@ -106,6 +106,18 @@ def _literal(values, fmt: str) -> str:
     return ",".join(fmt % v for v in np.asarray(values).ravel().tolist())
 
 
+# Beyond this many constants the compile (0.15 s for 230k) and Cycles' JIT cost more per render
+# than the texture lookup they replace; the renderer then uses the EXR texture.
+MAX_SHADER_CONSTANTS = 1 << 17
+
+
+def tiled_shader_constants(group: int, offsets) -> int:
+    """How many constants ``tiled_shader_source`` compiles in for ``group`` slots of
+    ``offsets`` (``TiledOffsets``)."""
+    tiles, _, T = offsets.bank.shape[:3]
+    return group * tiles * T * T * 2 + offsets.choice.size
+
+
 def tiled_shader_source(bank, choice, shift) -> str:
     """The offset camera with the offsets compiled in as constant arrays, no texture lookup.
 
@@ -116,20 +128,21 @@ def tiled_shader_source(bank, choice, shift) -> str:
     bank = np.asarray(bank, dtype=np.float32)
     G, tiles, T = bank.shape[:3]
     ny, nx = np.asarray(choice).shape
+    # One int per tile position: (tile * T + sy) * T + sx.
+    shift = np.asarray(shift)
+    code = (np.asarray(choice) * T + shift[..., 1]) * T + shift[..., 0]
     # "%.9g" round-trips float32, so the shader's offsets equal the EXR path's bit for bit.
     lookup = f"""    float BANK[{bank.size}] = {{{_literal(bank, "%.9g")}}};
-    int CHOICE[{ny * nx}] = {{{_literal(choice, "%d")}}};
-    int SX[{ny * nx}] = {{{_literal(np.asarray(shift)[..., 0], "%d")}}};
-    int SY[{ny * nx}] = {{{_literal(np.asarray(shift)[..., 1], "%d")}}};
+    int TILE_AT[{ny * nx}] = {{{_literal(code, "%d")}}};
     int ix = int(px);
     int iy = int(row);
     int g = int(cx) / frame_width;
     color o = color(0.5, 0.5, 0.0);
     if (g < {G}) {{
-        int t = (iy / {T}) * {nx} + ix / {T};
-        int ly = (iy % {T} - SY[t] + {T}) % {T};
-        int lx = (ix % {T} - SX[t] + {T}) % {T};
-        int i = 2 * (((g * {tiles} + CHOICE[t]) * {T} + ly) * {T} + lx);
+        int c = TILE_AT[(iy / {T}) * {nx} + ix / {T}];
+        int ly = (iy % {T} - (c / {T}) % {T} + {T}) % {T};
+        int lx = (ix % {T} - c % {T} + {T}) % {T};
+        int i = 2 * (((g * {tiles} + c / {T * T}) * {T} + ly) * {T} + lx);
         o = color(BANK[i], BANK[i + 1], 0.0);
     }}
 """

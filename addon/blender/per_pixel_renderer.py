@@ -33,8 +33,8 @@ from ..core import image_plane_patterns as ipp
 from ..core.camera_shift import effective_resolution
 from ..core.reconstruct_per_pixel import PerPixelAccumulator
 from ..core.settings import SamplingSettings
-from .osl_camera import (OffsetCamera, custom_camera_unavailable, tiled_shader_source,
-                         write_offsets_exr)
+from .osl_camera import (MAX_SHADER_CONSTANTS, OffsetCamera, custom_camera_unavailable,
+                         tiled_shader_constants, tiled_shader_source, write_offsets_exr)
 from .scene_state import SceneStateGuard
 from .subpass_renderer import (Progress, RenderCancelled, RenderError, RenderOutput, Task,
                                apply_point_sampling, fast_temp_dir, run_blocking)
@@ -133,9 +133,12 @@ class PerPixelRender:
         self.group = -(-K // self.renders)
         self.scene, self.settings, self.offsets, self.mode = scene, settings, offsets, mode
         self.width, self.height = W, H
-        # Tiled offsets are compiled into the shader (no texture lookup per ray, see
-        # osl_camera); any other offset map goes through an EXR texture.
+        # Tiled offsets are reconstructed from their table (the filter once per distinct
+        # offset) and compiled into the shader (no texture lookup per ray, see osl_camera)
+        # unless that makes too big a shader; any other offset map goes through an EXR texture.
         self.tiled = isinstance(offsets, ipp.TiledOffsets)
+        self.compiled = self.tiled and (tiled_shader_constants(self.group, offsets)
+                                        <= MAX_SHADER_CONSTANTS)
         self.progress, self.on_slot, self.frame = progress, on_slot, frame
         self.cancel = cancel or (lambda: False)
         self.tmp = Path(temp_dir or fast_temp_dir())
@@ -216,7 +219,7 @@ class PerPixelRender:
         """Point the camera at render j's offsets and sample subset; the image path."""
         j, t = task.subpass, time.perf_counter()
         ks, cam = self._slots(j), self.scene.camera.data
-        if self.tiled:
+        if self.compiled:
             bank = self.offsets.bank[:, ks].transpose(1, 0, 2, 3, 4)  # (G, tiles, T, T, 2)
             self.camera.set_source(tiled_shader_source(bank, self.offsets.choice,
                                                        self.offsets.shift))
@@ -282,7 +285,7 @@ class PerPixelRender:
                     "blender_version": bpy.app.version_string, "mode": self.mode,
                     "frame": scene.frame_current if self.frame is None else int(self.frame),
                     "atlas_group": self.group, "cycles_renders": self.renders,
-                    "offsets_in_shader": self.tiled,
+                    "offsets_in_shader": self.compiled,
                     "render_seconds": round(self.timings["total"], 4), **stats}
         return RenderOutput(pixels, metadata, self.renders, 0, dict(self.timings), stats, [])
 
