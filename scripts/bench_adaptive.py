@@ -298,11 +298,22 @@ def bench_probe(args):
 
 
 def bench_refilter(cache):
+    """Render 1080p K = 16 into a fresh cache (a shared one could hold it from an earlier run,
+    and then the "render" would be a cache load), then re-filter it with three filters."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="cs_refilter_") as fresh:
+        return _bench_refilter(fresh)
+
+
+def _bench_refilter(cache):
     scene = open_scene("checker_horizon", (1920, 1080))
     s = SamplingSettings(subpasses=16, samples=1)
     t = time.perf_counter()
     first = sr.render_blocking(scene, s, cache_dir=cache)
     render_s = time.perf_counter() - t
+    if first.rendered != s.subpasses:
+        raise RuntimeError(f"the 1080p render rendered {first.rendered} of {s.subpasses} subpasses")
     rows = {"render_seconds": round(render_s, 3), "rendered": first.rendered}
     for f in ("mitchell", "lanczos", "gaussian"):
         t = time.perf_counter()
