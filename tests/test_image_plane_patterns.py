@@ -154,3 +154,28 @@ def test_default_tile_follows_pbrt_rule():
     assert t.tile == 16 and t.bank.shape == (ip.DEFAULT_TILES, 16, 16, 16, 2)
     with pytest.raises(ValueError, match="k=0"):
         ip.default_tile(0)
+
+
+def test_tile_bank_comes_from_the_pattern_cache(tmp_path, monkeypatch):
+    first = ip.tiled_offsets("best-candidate", 20, 12, 4, seed=7, tile=8, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("image-plane-best-candidate_s7_*array.npy"))) == 1
+
+    def boom(*a, **k):
+        raise AssertionError("make_tile called although the bank is cached")
+
+    monkeypatch.setattr(ip, "make_tile", boom)
+    again = ip.tiled_offsets("best-candidate", 20, 12, 4, seed=7, tile=8, cache_dir=tmp_path)
+    assert np.array_equal(np.asarray(again), np.asarray(first))
+    # Another image size reuses the bank (the layout is drawn separately).
+    other = ip.tiled_offsets("best-candidate", 40, 30, 4, seed=7, tile=8, cache_dir=tmp_path)
+    assert np.array_equal(other.bank, first.bank)
+    monkeypatch.undo()
+    fresh = ip.tiled_offsets("best-candidate", 20, 12, 4, seed=7, tile=8, cache=False)
+    assert np.array_equal(np.asarray(fresh), np.asarray(first))  # the cache changes nothing
+    # A damaged file is regenerated, not trusted.
+    path = next(tmp_path.glob("*array.npy"))
+    path.write_bytes(path.read_bytes()[:-8] + b"\0" * 8)
+    repaired = ip.tiled_offsets("best-candidate", 20, 12, 4, seed=7, tile=8, cache_dir=tmp_path)
+    assert np.array_equal(repaired.bank, first.bank)
+    with pytest.raises(ValueError, match="'grid' is not an image-plane pattern"):
+        ip.tiled_offsets("grid", 20, 12, 4, seed=7)

@@ -33,6 +33,7 @@ IMAGE_PLANE_PATTERNS = ("best-candidate", "poisson-disk", "jittered", "random")
 DEFAULT_TILE = None  # None: default_tile(k)
 DEFAULT_TILES = 4
 TILE_POINTS = 4096
+TILE_VERSION = 1  # of make_tile's output for a given seed: raise it when the algorithm changes
 MAX_SLOTS = 4096
 
 
@@ -177,16 +178,38 @@ class TiledOffsets:
 
 
 def tiled_offsets(name: str, width: int, height: int, k: int, seed=None, tile: int = DEFAULT_TILE,
-                  tiles: int = DEFAULT_TILES, shift: bool = True) -> TiledOffsets:
+                  tiles: int = DEFAULT_TILES, shift: bool = True, cache: bool = True,
+                  cache_dir=None) -> TiledOffsets:
     """Per-pixel offsets for an image as ``TiledOffsets``: tiles of T x T pixels, each tile
     position taking one of ``tiles`` tiles at a random toroidal shift (``shift=False``,
-    ``tiles=1``: plain repetition, for measurements)."""
+    ``tiles=1``: plain repetition, for measurements).  With an int seed the bank of tiles comes
+    from the pattern cache (``pattern_cache.cached_array``; ``cache=False`` regenerates it)."""
+    if name not in IMAGE_PLANE_PATTERNS:
+        raise ValueError(f"{name!r} is not an image-plane pattern; choose one of "
+                         f"{list(IMAGE_PLANE_PATTERNS)}")
     width = _check("width", width, 1)
     height = _check("height", height, 1)
     tiles = _check("tiles", tiles, 1, 64)
-    rng = as_generator(seed)
+    k = _check("k", k, 1, MAX_SLOTS)
     T = default_tile(k) if tile is None else _check("tile", tile, 2)
-    bank = np.stack([make_tile(name, k, T, rng) for _ in range(tiles)])
+    rng = as_generator(seed)
+    # Two streams: the bank depends on (name, k, T, tiles, seed) only, so that an int seed's bank
+    # can come from the on-disk cache; the layout depends on the image size too.
+    bank_seed, layout_seed = (int(v) for v in rng.integers(0, 2**62, size=2))
+
+    def make():
+        g = np.random.default_rng(bank_seed)
+        return np.stack([make_tile(name, k, T, g) for _ in range(tiles)])
+
+    if isinstance(seed, numbers.Integral) and not isinstance(seed, bool) and cache:
+        from .pattern_cache import cached_array
+
+        bank = cached_array(f"image-plane-{name}", int(seed),
+                            {"k": k, "tile": T, "tiles": tiles, "version": TILE_VERSION}, make,
+                            cache_dir)
+    else:
+        bank = make()
+    rng = np.random.default_rng(layout_seed)
     ny, nx = -(-height // T), -(-width // T)
     choice = np.zeros((ny, nx), np.int64)
     shifts = np.zeros((ny, nx, 2), np.int64)

@@ -116,6 +116,47 @@ def generate_cached(name, n, seed, cache_dir=None, **params) -> np.ndarray:
     return points
 
 
+def _load_array(path: Path, key: dict) -> np.ndarray | None:
+    try:
+        meta = json.loads(path.with_suffix(".json").read_text())
+        arr = np.load(path, allow_pickle=False)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(meta, dict) or {k: meta.get(k) for k in key} != key:
+        return None
+    if (arr.dtype != np.float64 or meta.get("shape") != list(arr.shape)
+            or meta.get("sha256") != hashlib.sha256(arr.tobytes()).hexdigest()):
+        return None
+    return arr
+
+
+def cached_array(name: str, seed: int, params: dict, make, cache_dir=None) -> np.ndarray:
+    """``make()`` (a float64 array that depends only on name, seed and params), read from the
+    cache when an intact copy is there and stored otherwise: the image-plane tile banks, which
+    take seconds to generate (2.7 s at K = 64)."""
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise ValueError(f"seed={seed!r} must be a non-negative int to be cached")
+    key = _key(name, int(seed), params)
+    folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    path = folder / f"{_stem_prefix(key)}array.npy"
+    arr = _load_array(path, key)
+    if arr is not None:
+        return arr
+    arr = np.ascontiguousarray(make(), dtype=np.float64)
+    try:
+        import io
+
+        buf = io.BytesIO()
+        np.save(buf, arr, allow_pickle=False)
+        meta = dict(key, shape=list(arr.shape), sha256=hashlib.sha256(arr.tobytes()).hexdigest())
+        folder.mkdir(parents=True, exist_ok=True)
+        _atomic_write(path, buf.getvalue())
+        _atomic_write(path.with_suffix(".json"), json.dumps(meta, sort_keys=True).encode())
+    except OSError as err:
+        warnings.warn(f"pattern cache {folder} is not writable ({err}); not caching", stacklevel=2)
+    return arr
+
+
 def clear_cache(cache_dir=None) -> int:
     """Delete the cached patterns in ``cache_dir`` (default: ``default_cache_dir()``); returns
     how many tiles were removed."""
