@@ -342,7 +342,7 @@ def test_cache_regenerates_a_corrupt_tile(tmp_path, damage):
         side.unlink()
     again = pattern_cache.generate_cached("halton", 50, 7, tmp_path)
     assert np.array_equal(again, good)
-    assert np.array_equal(np.load(npy), good) and json.loads(side.read_text())["n"] == 50
+    assert np.array_equal(np.load(npy), good) and json.loads(side.read_text())["shape"] == [50, 2]
 
 
 def test_cache_bypassed_without_an_int_seed(tmp_path):

@@ -27,7 +27,7 @@ import numpy as np
 from .patterns import PATTERNS, check_n
 from .registry import lookup
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: sidecars record the array's shape
 ENV_VAR = "CUSTOM_SAMPLING_CACHE"
 
 
@@ -57,28 +57,29 @@ def _atomic_write(path: Path, data: bytes) -> None:
         raise
 
 
-def _load(path: Path, key: dict) -> np.ndarray | None:
-    """The cached array at ``path`` if it and its sidecar are intact and match ``key``."""
+def _load(path: Path, key: dict, shape_ok=None) -> np.ndarray | None:
+    """The cached float64 array at ``path`` if it and its sidecar are intact, match ``key`` and
+    the sidecar's "shape" (and ``shape_ok(shape)`` when given)."""
     try:
         meta = json.loads(path.with_suffix(".json").read_text())
-        points = np.load(path, allow_pickle=False)
+        arr = np.load(path, allow_pickle=False)
     except (OSError, ValueError):
         return None
     if not isinstance(meta, dict) or {k: meta.get(k) for k in key} != key:
         return None
-    if (points.dtype != np.float64 or points.ndim != 2 or points.shape[1] != 2
-            or meta.get("n") != len(points)
-            or meta.get("sha256") != hashlib.sha256(points.tobytes()).hexdigest()):
+    if (arr.dtype != np.float64 or meta.get("shape") != list(arr.shape)
+            or (shape_ok is not None and not shape_ok(arr.shape))
+            or meta.get("sha256") != hashlib.sha256(arr.tobytes()).hexdigest()):
         return None
-    return points
+    return arr
 
 
-def _store(path: Path, points: np.ndarray, key: dict) -> None:
+def _store(path: Path, arr: np.ndarray, key: dict) -> None:
     import io
 
     buf = io.BytesIO()
-    np.save(buf, points, allow_pickle=False)
-    meta = dict(key, n=len(points), sha256=hashlib.sha256(points.tobytes()).hexdigest())
+    np.save(buf, arr, allow_pickle=False)
+    meta = dict(key, shape=list(arr.shape), sha256=hashlib.sha256(arr.tobytes()).hexdigest())
     path.parent.mkdir(parents=True, exist_ok=True)
     _atomic_write(path, buf.getvalue())
     _atomic_write(path.with_suffix(".json"), json.dumps(meta, sort_keys=True).encode())
@@ -105,7 +106,7 @@ def generate_cached(name, n, seed, cache_dir=None, **params) -> np.ndarray:
                 longer.append((int(size), p))
         paths += [p for _, p in sorted(longer)]
     for path in paths:
-        points = _load(path, key)
+        points = _load(path, key, lambda shape: len(shape) == 2 and shape[1] == 2)
         if points is not None and len(points) >= n:
             return points[:n].copy()
     points = pattern.generate(n, seed)
@@ -114,20 +115,6 @@ def generate_cached(name, n, seed, cache_dir=None, **params) -> np.ndarray:
     except OSError as err:
         warnings.warn(f"pattern cache {folder} is not writable ({err}); not caching", stacklevel=2)
     return points
-
-
-def _load_array(path: Path, key: dict) -> np.ndarray | None:
-    try:
-        meta = json.loads(path.with_suffix(".json").read_text())
-        arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError):
-        return None
-    if not isinstance(meta, dict) or {k: meta.get(k) for k in key} != key:
-        return None
-    if (arr.dtype != np.float64 or meta.get("shape") != list(arr.shape)
-            or meta.get("sha256") != hashlib.sha256(arr.tobytes()).hexdigest()):
-        return None
-    return arr
 
 
 def cached_array(name: str, seed: int, params: dict, make, cache_dir=None) -> np.ndarray:
@@ -139,19 +126,12 @@ def cached_array(name: str, seed: int, params: dict, make, cache_dir=None) -> np
     key = _key(name, int(seed), params)
     folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     path = folder / f"{_stem_prefix(key)}array.npy"
-    arr = _load_array(path, key)
+    arr = _load(path, key)
     if arr is not None:
         return arr
     arr = np.ascontiguousarray(make(), dtype=np.float64)
     try:
-        import io
-
-        buf = io.BytesIO()
-        np.save(buf, arr, allow_pickle=False)
-        meta = dict(key, shape=list(arr.shape), sha256=hashlib.sha256(arr.tobytes()).hexdigest())
-        folder.mkdir(parents=True, exist_ok=True)
-        _atomic_write(path, buf.getvalue())
-        _atomic_write(path.with_suffix(".json"), json.dumps(meta, sort_keys=True).encode())
+        _store(path, arr, key)
     except OSError as err:
         warnings.warn(f"pattern cache {folder} is not writable ({err}); not caching", stacklevel=2)
     return arr
