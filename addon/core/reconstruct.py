@@ -100,6 +100,50 @@ def _as_int(name: str, value, minimum: int = 1) -> int:
     return int(value)
 
 
+def check_setup(height, width, channels, filter, negative, alpha_channel):
+    """Validated (height, width, channels, Filter, negative, alpha_channel) of an accumulator
+    (this one and ``reconstruct_per_pixel.PerPixelAccumulator``)."""
+    height = _as_int("height", height)
+    width = _as_int("width", width)
+    channels = _as_int("channels", channels)
+    if isinstance(filter, str):
+        filter = make(filter)
+    if not isinstance(filter, Filter):
+        raise ValueError(f"filter={filter!r} must be a Filter (see filters.make) or its name")
+    if negative not in NEGATIVE_POLICIES:
+        raise ValueError(
+            f"negative={negative!r} is not a negative policy; choose one of "
+            f"{list(NEGATIVE_POLICIES)}"
+        )
+    if alpha_channel is not None:
+        alpha_channel = _as_int("alpha_channel", alpha_channel, minimum=0)
+        if alpha_channel >= channels:
+            raise ValueError(f"alpha_channel={alpha_channel!r} must be < channels={channels}")
+    return height, width, channels, filter, negative, alpha_channel
+
+
+def finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int]):
+    """The per-pixel tail of a result, in place: the negative policy (alpha left alone) and
+    saturation to the float32 range.  Returns (out, how many values it changed)."""
+    changed = np.zeros(out.shape, dtype=bool)
+    if negative == "compress":
+        a = alpha_channel
+        colour = [out] if a is None else [out[..., :a], out[..., a + 1 :]]
+        flags = [changed] if a is None else [changed[..., :a], changed[..., a + 1 :]]
+        for v, f in zip(colour, flags):
+            f |= (v > _YMAX) | (v < -_YMAX)
+            np.clip(v, -_YMAX, _YMAX, out=v)
+            for r in range(0, len(v), 64):  # row blocks keep the temporaries small
+                v[r : r + 64] = rangeexpand(v[r : r + 64])
+    if negative in ("clamp", "compress"):
+        changed |= out < 0.0
+        np.maximum(out, 0.0, out=out)
+    # Saturate so that the float32 result stays finite whatever the policy.
+    changed |= (out >= FLOAT32_LIMIT) | (out <= -FLOAT32_LIMIT)
+    np.clip(out, -FLOAT32_MAX, FLOAT32_MAX, out=out)
+    return out, int(np.count_nonzero(changed))
+
+
 class Accumulator:
     """Streaming reconstruction of an (H, W, C) image from subpasses (see the module docstring).
 
@@ -123,27 +167,9 @@ class Accumulator:
         negative: str = "keep",
         alpha_channel: Optional[int] = None,
     ) -> None:
-        self.height = _as_int("height", height)
-        self.width = _as_int("width", width)
-        self.channels = _as_int("channels", channels)
-        if isinstance(filter, str):
-            filter = make(filter)
-        if not isinstance(filter, Filter):
-            raise ValueError(f"filter={filter!r} must be a Filter (see filters.make) or its name")
-        if negative not in NEGATIVE_POLICIES:
-            raise ValueError(
-                f"negative={negative!r} is not a negative policy; choose one of "
-                f"{list(NEGATIVE_POLICIES)}"
-            )
-        if alpha_channel is not None:
-            alpha_channel = _as_int("alpha_channel", alpha_channel, minimum=0)
-            if alpha_channel >= self.channels:
-                raise ValueError(
-                    f"alpha_channel={alpha_channel!r} must be < channels={self.channels}"
-                )
-        self.filter = filter
-        self.negative = negative
-        self.alpha_channel = alpha_channel
+        (self.height, self.width, self.channels, self.filter, self.negative,
+         self.alpha_channel) = check_setup(height, width, channels, filter, negative, alpha_channel)
+        filter = self.filter
 
         # Outputs up to `margin` pixels outside the frame are accumulated and dropped: every
         # shifted slice then stays in bounds and the row pass runs on contiguous memory.
@@ -408,24 +434,7 @@ class Accumulator:
         return out
 
     def _finish_values(self, out: np.ndarray) -> np.ndarray:
-        """The per-pixel tail of the result: negative policy and float32 saturation (in place)."""
-        changed = np.zeros(out.shape, dtype=bool)
-        if self.negative == "compress":
-            a = self.alpha_channel
-            colour = [out] if a is None else [out[..., :a], out[..., a + 1 :]]
-            flags = [changed] if a is None else [changed[..., :a], changed[..., a + 1 :]]
-            for v, f in zip(colour, flags):
-                f |= (v > _YMAX) | (v < -_YMAX)
-                np.clip(v, -_YMAX, _YMAX, out=v)
-                for r in range(0, len(v), 64):  # row blocks keep the temporaries small
-                    v[r : r + 64] = rangeexpand(v[r : r + 64])
-        if self.negative in ("clamp", "compress"):
-            changed |= out < 0.0
-            np.maximum(out, 0.0, out=out)
-        # Saturate so that the float32 result stays finite whatever the policy.
-        changed |= (out >= FLOAT32_LIMIT) | (out <= -FLOAT32_LIMIT)
-        np.clip(out, -FLOAT32_MAX, FLOAT32_MAX, out=out)
-        self._last_clamped = int(np.count_nonzero(changed))
+        out, self._last_clamped = finish_values(out, self.negative, self.alpha_channel)
         return out
 
 

@@ -24,18 +24,8 @@ from typing import Optional
 
 import numpy as np
 
-from .filters import Filter, make
-from .reconstruct import (
-    FLOAT32_LIMIT,
-    FLOAT32_MAX,
-    GUARD_RATIO,
-    NEGATIVE_POLICIES,
-    TINY_WEIGHT,
-    _YMAX,
-    _as_int,
-    _compress_inplace,
-    rangeexpand,
-)
+from .reconstruct import (FLOAT32_MAX, GUARD_RATIO, TINY_WEIGHT, _compress_inplace, check_setup,
+                          finish_values)
 
 
 def check_offsets(offsets, height: int, width: int) -> np.ndarray:
@@ -91,21 +81,9 @@ class PerPixelAccumulator:
 
     def __init__(self, height, width, channels, filter, negative: str = "keep",
                  alpha_channel: Optional[int] = None) -> None:
-        self.height = _as_int("height", height)
-        self.width = _as_int("width", width)
-        self.channels = _as_int("channels", channels)
-        if isinstance(filter, str):
-            filter = make(filter)
-        if not isinstance(filter, Filter):
-            raise ValueError(f"filter={filter!r} must be a Filter (see filters.make) or its name")
-        if negative not in NEGATIVE_POLICIES:
-            raise ValueError(f"negative={negative!r} is not a negative policy; choose one of "
-                             f"{list(NEGATIVE_POLICIES)}")
-        if alpha_channel is not None:
-            alpha_channel = _as_int("alpha_channel", alpha_channel, minimum=0)
-            if alpha_channel >= self.channels:
-                raise ValueError(f"alpha_channel={alpha_channel!r} must be < channels={self.channels}")
-        self.filter, self.negative, self.alpha_channel = filter, negative, alpha_channel
+        (self.height, self.width, self.channels, self.filter, self.negative,
+         self.alpha_channel) = check_setup(height, width, channels, filter, negative, alpha_channel)
+        filter = self.filter
         # Outputs within `margin` pixels outside the frame are accumulated and dropped, so that
         # every shifted slice stays in bounds.
         m = self._margin = int(math.ceil(filter.radius)) + 1
@@ -235,20 +213,7 @@ class PerPixelAccumulator:
         self._uncovered_mask = ~good & ~fallback
         self.guard_count = int(np.count_nonzero(fallback))
         self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
-        changed = np.zeros(out.shape, dtype=bool)
-        if self.negative == "compress":
-            a = self.alpha_channel
-            idx = [slice(None)] if a is None else [slice(None, a), slice(a + 1, None)]
-            for s in idx:
-                v = out[..., s]
-                changed[..., s] |= (v > _YMAX) | (v < -_YMAX)
-                out[..., s] = rangeexpand(np.clip(v, -_YMAX, _YMAX))
-        if self.negative in ("clamp", "compress"):
-            changed |= out < 0.0
-            np.maximum(out, 0.0, out=out)
-        changed |= (out >= FLOAT32_LIMIT) | (out <= -FLOAT32_LIMIT)
-        np.clip(out, -FLOAT32_MAX, FLOAT32_MAX, out=out)
-        self.clamp_count = int(np.count_nonzero(changed))
+        out, self.clamp_count = finish_values(out, self.negative, self.alpha_channel)
         return out
 
 
