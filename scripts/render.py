@@ -135,10 +135,13 @@ def main(argv=None) -> int:
             if args.subpass_map:
                 check_writable(frame_path(args.subpass_map, frame, many))
 
+        # In the per-pixel modes a step is one Cycles render of one (camera) or G (atlas) slots.
+        unit = "subpass" if args.mode == "shift" else "render"
+
         def progress(p):
             if not args.quiet:
                 src = "cached" if p.from_cache else "rendered"
-                print(f"frame {p.frame} subpass {p.subpass}/{p.total} {src}  "
+                print(f"frame {p.frame} {unit} {p.subpass}/{p.total} {src}  "
                       f"elapsed {p.elapsed:.2f} s  ETA {p.eta:.2f} s", flush=True)
 
         for frame in frames:
