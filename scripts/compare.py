@@ -54,14 +54,6 @@ SLUG = re.compile(r"[^a-z0-9.]+")
 
 
 # -- arguments --------------------------------------------------------------------------------
-def script_argv(argv=None) -> List[str]:
-    """Arguments after '--' inside Blender (`blender -b f.blend -P compare.py -- ...`), else argv[1:]."""
-    argv = sys.argv if argv is None else list(argv)
-    if "--" in argv:
-        return argv[argv.index("--") + 1:]
-    return argv[1:]
-
-
 def build_parser() -> argparse.ArgumentParser:
     from addon.blender.render_modes import DEFAULT_MODE, MODE_NAMES  # imports no bpy
 
@@ -938,7 +930,7 @@ def run(args) -> dict:
 
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(script_argv(argv))
+    args = parser.parse_args(cli.script_argv(argv))
     try:
         report = run(args)
     except KeyboardInterrupt:

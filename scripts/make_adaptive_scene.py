@@ -19,9 +19,13 @@ import argparse
 import math
 import sys
 from pathlib import Path
-from typing import Iterable, List, Optional, Tuple
+from typing import Iterable, Optional, Tuple
 
 import bpy
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from addon.core import cli  # noqa: E402
 
 NAME = "flat_and_detail"
 DEFAULT_RESOLUTION = (640, 480)
@@ -153,18 +157,11 @@ def save(out_dir: Path) -> Path:
     return path
 
 
-def script_argv(argv=None) -> List[str]:
-    argv = sys.argv if argv is None else argv
-    if "--" in argv:
-        return argv[argv.index("--") + 1:]
-    return argv[1:]
-
-
 def main(argv: Optional[Iterable[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="make_adaptive_scene.py", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "blend"),
                         help="folder for flat_and_detail.blend (default: the repository's blend/)")
-    args = parser.parse_args(script_argv(argv))
+    args = parser.parse_args(cli.script_argv(argv))
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         print(f"make_adaptive_scene.py: error: --out {args.out!r} exists and is not a folder", file=sys.stderr)

@@ -24,6 +24,10 @@ from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import bpy
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from addon.core import cli  # noqa: E402
+
 DEFAULT_RESOLUTION = (640, 480)
 Vec = Tuple[float, float, float]
 
@@ -539,14 +543,6 @@ def save(name: str, out_dir: Path) -> Path:
 
 
 # -- command line -----------------------------------------------------------------------------
-def script_argv(argv=None) -> List[str]:
-    """Arguments after '--' inside Blender (`blender -b -P make_scenes.py -- ...`), else sys.argv[1:]."""
-    argv = sys.argv if argv is None else argv
-    if "--" in argv:
-        return argv[argv.index("--") + 1:]
-    return argv[1:]
-
-
 def parse_only(text: Optional[str]) -> List[str]:
     if not text:
         return list(SCENES)
@@ -561,7 +557,7 @@ def main(argv: Optional[Iterable[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="make_scenes.py", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="blend", help="folder for the .blend files (default blend/)")
     parser.add_argument("--only", metavar="NAME[,NAME]", help=f"build only these, from {sorted(SCENES)}")
-    args = parser.parse_args(script_argv(argv))
+    args = parser.parse_args(cli.script_argv(argv))
     try:
         names = parse_only(args.only)
         out = Path(args.out)

@@ -25,14 +25,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from addon.core import adaptivity, cli  # noqa: E402
 
 
-def script_argv(argv=None):
-    """Arguments after '--' when run inside Blender (`blender -b f.blend -P render.py -- ...`)."""
-    argv = sys.argv if argv is None else argv
-    if "--" in argv:
-        return argv[argv.index("--") + 1:]
-    return argv[1:]
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="render.py", description=__doc__.split("\n\n")[0])
     p.add_argument("blend", nargs="?", help="scene to open (omit when Blender already opened one)")
@@ -106,7 +98,7 @@ def adaptive_from_args(args):
 
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(script_argv(argv))
+    args = parser.parse_args(cli.script_argv(argv))
     try:
         settings = cli.settings_from_args(args)
         adaptive = adaptive_from_args(args)

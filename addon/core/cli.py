@@ -8,11 +8,21 @@ from __future__ import annotations
 
 import argparse
 import re
+import sys
 from typing import Dict, List, Optional, Tuple
 
 from . import filters, patterns
 from .reconstruct import NEGATIVE_POLICIES
 from .settings import SamplingSettings
+
+
+def script_argv(argv=None) -> List[str]:
+    """The script's own arguments: those after '--' when Blender runs it
+    (``blender -b scene.blend -P scripts/render.py -- ...``), else ``argv[1:]`` (plain python)."""
+    argv = sys.argv if argv is None else list(argv)
+    if "--" in argv:
+        return argv[argv.index("--") + 1:]
+    return argv[1:]
 
 
 def _flag(owner: str, param: str) -> str:
