@@ -130,70 +130,20 @@ def render_stats(out) -> Dict[str, float]:
 
 
 # -- scenes -----------------------------------------------------------------------------------
-def _reset(width: int, height: int, percentage: int = 100):
-    import bpy
-
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
-    scene.render.engine = "CYCLES"
-    scene.cycles.device = "CPU"
-    scene.render.resolution_x, scene.render.resolution_y = width, height
-    scene.render.resolution_percentage = percentage
-    scene.cycles.samples = 1
-    scene.view_settings.view_transform = "Standard"
-    return scene
-
-
-def _emission(name, colour=(1, 1, 1, 1), strength=1.0, build=None):
-    import bpy
-
-    mat = bpy.data.materials.new(name)
-    if mat.node_tree is None:  # Blender < 5.0 creates materials without nodes
-        mat.use_nodes = True
-    nt = mat.node_tree
-    nt.nodes.clear()
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
-    emit = nt.nodes.new("ShaderNodeEmission")
-    emit.inputs["Color"].default_value = colour
-    emit.inputs["Strength"].default_value = strength
-    if build is not None:
-        build(nt, emit)
-    nt.links.new(emit.outputs["Emission"], out.inputs["Surface"])
-    return mat
-
-
-def _plane(size, material, location=(0, 0, 0), rotation=(0, 0, 0)):
-    import bpy
-
-    bpy.ops.mesh.primitive_plane_add(size=size, location=location, rotation=rotation)
-    obj = bpy.context.active_object
-    obj.data.materials.append(material)
-    return obj
-
-
-def _ortho_camera(scene, scale):
-    import bpy
-
-    data = bpy.data.cameras.new("Camera")
-    data.type = "ORTHO"
-    data.ortho_scale = scale
-    cam = bpy.data.objects.new("Camera", data)
-    cam.location = (0, 0, 10)
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-    return cam
-
-
 def hdr_scene(width, height, strength):
     """A 0.01 background with two emitters of ``strength``: a ~2 px square and a thin line."""
-    scene = _reset(width, height)
+    import scene_kit as kit  # needs bpy: imported when a scene is built
+
+    scene = kit.reset(width, height)
     scale = 8.0
     px = scale / max(width, height)
-    _plane(40.0, _emission("dark", strength=DARK))
-    _plane(2.0 * px, _emission("hot", strength=strength), location=(-1.0, 0.3, 0.01), rotation=(0, 0, 0.4))
-    line = _plane(1.0, _emission("line", strength=strength), location=(1.2, -0.2, 0.01), rotation=(0, 0, 1.1))
+    kit.plane(40.0, kit.emission("dark", strength=DARK))
+    kit.plane(2.0 * px, kit.emission("hot", strength=strength), location=(-1.0, 0.3, 0.01),
+              rotation=(0, 0, 0.4))
+    line = kit.plane(1.0, kit.emission("line", strength=strength), location=(1.2, -0.2, 0.01),
+                     rotation=(0, 0, 1.1))
     line.scale = (0.4 * px, 3.0, 1.0)
-    _ortho_camera(scene, scale)
+    kit.ortho_camera(scene, scale)
     return scene
 
 
@@ -201,8 +151,9 @@ def firefly_scene(width, height):
     """A pure diffuse floor lit only through a mirror sphere by a small, very bright light (hidden
     from diffuse rays): all of its light is caustics, found by chance samples, i.e. fireflies."""
     import bpy
+    import scene_kit as kit
 
-    scene = _reset(width, height)
+    scene = kit.reset(width, height)
     c = scene.cycles
     c.max_bounces = 4
     c.sample_clamp_indirect = 0.0  # Blender's default clamp (10) would cut the fireflies off
@@ -265,9 +216,11 @@ def gradient_scene(width, height, percentage=100):
             nt.links.new(add.outputs[0], comb.inputs[axis])
         nt.links.new(comb.outputs[0], emit.inputs["Color"])
 
-    scene = _reset(width, height, percentage)
-    _plane(200.0, _emission("coords", build=build))
-    _ortho_camera(scene, 8.0)
+    import scene_kit as kit
+
+    scene = kit.reset(width, height, percentage)
+    kit.plane(200.0, kit.emission("coords", build=build))
+    kit.ortho_camera(scene, 8.0)
     return scene
 
 
@@ -283,10 +236,12 @@ def nonfinite_shader_scene(width, height):
         nt.links.new(mul.outputs[0], sub.inputs[1])
         nt.links.new(sub.outputs[0], emit.inputs["Strength"])
 
-    scene = _reset(width, height)
-    _plane(40.0, _emission("dark", strength=0.5))
-    _plane(3.0, _emission("nan", build=build), location=(0, 0, 0.01))
-    _ortho_camera(scene, 8.0)
+    import scene_kit as kit
+
+    scene = kit.reset(width, height)
+    kit.plane(40.0, kit.emission("dark", strength=0.5))
+    kit.plane(3.0, kit.emission("nan", build=build), location=(0, 0, 0.01))
+    kit.ortho_camera(scene, 8.0)
     return scene
 
 

@@ -1,53 +1,20 @@
 """Tiny real Cycles scenes built in-process for the renderer tests (no files needed)."""
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import bpy
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+
+import scene_kit  # noqa: E402
 
 OFFSET = 50.0  # keeps the coordinate-valued emission positive
 
 
 def reset():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
-    scene.render.engine = "CYCLES"
-    scene.cycles.device = "CPU"
-    scene.render.resolution_percentage = 100
-    scene.cycles.samples = 1
-    scene.render.film_transparent = False
-    scene.view_settings.view_transform = "Standard"
-    return scene
-
-
-def _emission_material(name, build):
-    mat = bpy.data.materials.new(name)
-    if mat.node_tree is None:  # Blender < 5.0 creates materials without nodes
-        mat.use_nodes = True
-    nt = mat.node_tree
-    nt.nodes.clear()
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
-    emit = nt.nodes.new("ShaderNodeEmission")
-    emit.inputs["Strength"].default_value = 1.0
-    nt.links.new(emit.outputs["Emission"], out.inputs["Surface"])
-    build(nt, emit)
-    return mat
-
-
-def _plane(size, material):
-    bpy.ops.mesh.primitive_plane_add(size=size, location=(0, 0, 0))
-    plane = bpy.context.active_object
-    plane.data.materials.append(material)
-    return plane
-
-
-def _ortho_camera(scene, scale):
-    cam_data = bpy.data.cameras.new("Camera")
-    cam_data.type = "ORTHO"
-    cam_data.ortho_scale = scale
-    cam = bpy.data.objects.new("Camera", cam_data)
-    cam.location = (0, 0, 10)
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-    return cam
+    return scene_kit.reset()
 
 
 def coordinate_scene(width=40, height=24, ortho_scale=8.0):
@@ -75,8 +42,8 @@ def coordinate_scene(width=40, height=24, ortho_scale=8.0):
         nt.links.new(add_y.outputs[0], comb.inputs["Y"])
         nt.links.new(comb.outputs[0], emit.inputs["Color"])
 
-    _plane(200.0, _emission_material("Coordinates", build))
-    _ortho_camera(scene, ortho_scale)
+    scene_kit.plane(200.0, scene_kit.emission("Coordinates", build=build))
+    scene_kit.ortho_camera(scene, ortho_scale)
     return scene
 
 
@@ -94,9 +61,9 @@ def checker_scene(width=32, height=24, ortho_scale=6.0, checker_scale=1.3):
         nt.links.new(coord.outputs["Object"], checker.inputs["Vector"])
         nt.links.new(checker.outputs["Color"], emit.inputs["Color"])
 
-    plane = _plane(20.0, _emission_material("Checker", build))
+    plane = scene_kit.plane(20.0, scene_kit.emission("Checker", build=build))
     plane.rotation_euler = (0, 0, 0.37)
-    _ortho_camera(scene, ortho_scale)
+    scene_kit.ortho_camera(scene, ortho_scale)
     return scene
 
 

@@ -1,0 +1,57 @@
+"""Small scene-building steps shared by the in-process test scenes (tests/scenes.py) and the
+stress renders (scripts/stress_render.py): an empty Cycles scene, emission materials, planes and
+an orthographic camera.  Needs bpy."""
+from __future__ import annotations
+
+import bpy
+
+
+def reset(width=None, height=None, percentage: int = 100):
+    """Factory settings with no objects; Cycles on the CPU, 1 sample, Standard view."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    if width is not None:
+        scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = percentage
+    scene.cycles.samples = 1
+    scene.render.film_transparent = False
+    scene.view_settings.view_transform = "Standard"
+    return scene
+
+
+def emission(name, colour=(1, 1, 1, 1), strength=1.0, build=None):
+    """An emission material; ``build(node_tree, emission_node)`` may wire its inputs."""
+    mat = bpy.data.materials.new(name)
+    if mat.node_tree is None:  # Blender < 5.0 creates materials without nodes
+        mat.use_nodes = True
+    nt = mat.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    emit = nt.nodes.new("ShaderNodeEmission")
+    emit.inputs["Color"].default_value = colour
+    emit.inputs["Strength"].default_value = strength
+    if build is not None:
+        build(nt, emit)
+    nt.links.new(emit.outputs["Emission"], out.inputs["Surface"])
+    return mat
+
+
+def plane(size, material, location=(0, 0, 0), rotation=(0, 0, 0)):
+    bpy.ops.mesh.primitive_plane_add(size=size, location=location, rotation=rotation)
+    obj = bpy.context.active_object
+    obj.data.materials.append(material)
+    return obj
+
+
+def ortho_camera(scene, scale, height: float = 10.0):
+    """The active camera: orthographic, ``scale`` world units across, looking down from z."""
+    data = bpy.data.cameras.new("Camera")
+    data.type = "ORTHO"
+    data.ortho_scale = scale
+    cam = bpy.data.objects.new("Camera", data)
+    cam.location = (0, 0, height)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    return cam
