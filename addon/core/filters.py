@@ -254,11 +254,9 @@ def _blackman_harris(x, half_width):
     return a0 - a1 * np.cos(v) + a2 * np.cos(2.0 * v) - a3 * np.cos(3.0 * v)
 
 
-class BlackmanHarris(Filter):
-    name = "blackman-harris"
-    label = "Blackman-Harris"
-    description = "Four-term Blackman-Harris window: smooth, nearly Gaussian, no negative lobes."
-    default_radius = 1.5
+class _BlackmanHarrisWindow:
+    """The window over [-radius, radius], shared by ours and Cycles' (which differ only in how
+    the radius is set)."""
 
     def _inside(self, x):
         return np.abs(x) < self.radius
@@ -269,6 +267,13 @@ class BlackmanHarris(Filter):
     def integral_1d(self):
         # The cosines run over whole periods across [-r, r].
         return 2.0 * self.radius * _BH[0]
+
+
+class BlackmanHarris(_BlackmanHarrisWindow, Filter):
+    name = "blackman-harris"
+    label = "Blackman-Harris"
+    description = "Four-term Blackman-Harris window: smooth, nearly Gaussian, no negative lobes."
+    default_radius = 1.5
 
 
 class _CyclesFilter(Filter):
@@ -309,21 +314,12 @@ class CyclesGaussian(_CyclesFilter):
         return sigma * math.sqrt(2.0 * math.pi) * math.erf(self.radius / (sigma * math.sqrt(2.0)))
 
 
-class CyclesBlackmanHarris(_CyclesFilter):
+class CyclesBlackmanHarris(_BlackmanHarrisWindow, _CyclesFilter):
     name = "cycles-blackman-harris"
     label = "Cycles Blackman-Harris"
     description = "Cycles' default Blackman-Harris for a Cycles filter width w, zero for |x| >= w."
     # Cycles builds its table over width * 2 and maps it onto the window's full period.
     width_to_radius = 1.0
-
-    def _inside(self, x):
-        return np.abs(x) < self.radius
-
-    def _g(self, x):
-        return _blackman_harris(x, self.radius)
-
-    def integral_1d(self):
-        return 2.0 * self.radius * _BH[0]
 
 
 FILTERS: Dict[str, type] = {
