@@ -28,6 +28,19 @@ class _CyclesOnly:
         return scene is not None and scene.render.engine == "CYCLES" and hasattr(scene, "custom_sampling")
 
 
+class _SubPanel(_CyclesOnly):
+    """A subpanel of Custom Sampling (its draw starts with ``_split_layout``)."""
+
+    bl_parent_id = "CUSTOMSAMPLING_PT_render"
+
+
+def _split_layout(layout, context):
+    """Lay ``layout`` out label | value; (layout, the scene's Custom Sampling settings)."""
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    return layout, context.scene.custom_sampling
+
+
 def _draw_param_props(layout, cs, pairs):
     for _name, prop in pairs:
         layout.prop(cs, prop)
@@ -105,15 +118,11 @@ class CUSTOMSAMPLING_PT_render(_CyclesOnly, Panel):
                 layout.label(text=report, icon="FILE_CACHE")
 
 
-class CUSTOMSAMPLING_PT_pattern(_CyclesOnly, Panel):
+class CUSTOMSAMPLING_PT_pattern(_SubPanel, Panel):
     bl_label = "Pattern"
-    bl_parent_id = "CUSTOMSAMPLING_PT_render"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        cs = context.scene.custom_sampling
+        layout, cs = _split_layout(self.layout, context)
         col = layout.column()
         col.prop(cs, "pattern")
         problem = properties.mode_pattern_problem(cs)
@@ -137,15 +146,11 @@ class CUSTOMSAMPLING_PT_pattern(_CyclesOnly, Panel):
         _draw_adaptive(layout, cs)
 
 
-class CUSTOMSAMPLING_PT_reconstruction(_CyclesOnly, Panel):
+class CUSTOMSAMPLING_PT_reconstruction(_SubPanel, Panel):
     bl_label = "Reconstruction"
-    bl_parent_id = "CUSTOMSAMPLING_PT_render"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        cs = context.scene.custom_sampling
+        layout, cs = _split_layout(self.layout, context)
         layout.operator_menu_enum(operators.CUSTOMSAMPLING_OT_preset.bl_idname, "preset",
                                   text="Presets", icon="PRESET")
         col = layout.column()
@@ -161,15 +166,11 @@ class CUSTOMSAMPLING_PT_reconstruction(_CyclesOnly, Panel):
         _draw_preview(layout, icon_id, error, "Profile; ticks at the pixel edges")
 
 
-class CUSTOMSAMPLING_PT_output(_CyclesOnly, Panel):
+class CUSTOMSAMPLING_PT_output(_SubPanel, Panel):
     bl_label = "Output"
-    bl_parent_id = "CUSTOMSAMPLING_PT_render"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        cs = context.scene.custom_sampling
+        layout, cs = _split_layout(self.layout, context)
         col = layout.column()
         col.prop(cs, "output_path")
         cache = col.column()
