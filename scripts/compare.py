@@ -360,8 +360,9 @@ class Renderer:
     def per_pixel(self, spec: Spec, settings_list: Sequence[SamplingSettings], label: str):
         """One per-pixel render of ``spec`` reconstructed with every filter of ``settings_list``.
 
-        The slots stream into one ``PerPixelAccumulator`` per filter as they arrive, so no filter
-        costs a render of its own.  -> (RenderOutput, [pixels], [reconstruct s], render s).
+        The renderer reconstructs the first filter; the slots stream into one more
+        ``PerPixelAccumulator`` per other filter as they arrive, so no filter costs a render of
+        its own.  -> (RenderOutput, [pixels], [reconstruct s], render s).
         """
         from addon.blender import per_pixel_renderer, render_modes
         from addon.core.reconstruct_per_pixel import PerPixelAccumulator
@@ -370,14 +371,14 @@ class Renderer:
         w, h = self.size
         offsets = per_pixel_renderer.slot_offsets(first, w, h)
         accs = [PerPixelAccumulator(h, w, 4, s.make_filter(), s.negative, alpha_channel=3)
-                for s in settings_list]
+                for s in settings_list[1:]]
         rec = [0.0] * len(accs)
 
         def on_slot(k, image):
             self.per_pixel_slots += 1
             for i, acc in enumerate(accs):
                 t = time.perf_counter()
-                acc.add(image, offsets[k])
+                acc.add(image, offsets.table(k), index=offsets.index_map())
                 rec[i] += time.perf_counter() - t
 
         last = [time.perf_counter()]
@@ -391,13 +392,13 @@ class Renderer:
         out = render_modes.get(spec.mode)(self.scene, first, offsets=offsets, progress=progress,
                                           on_slot=on_slot)
         self.per_pixel_rendered += out.rendered
-        pixels = []
+        pixels = [out.pixels]
         for i, acc in enumerate(accs):
             t = time.perf_counter()
             pixels.append(np.asarray(acc.result(), dtype=np.float32))
             rec[i] += time.perf_counter() - t
-        render_s = out.timings["cycles"] + out.timings.get("offsets_exr", 0.0)
-        return out, pixels, rec, render_s
+        render_s = out.timings["cycles"] + out.timings["offsets"]
+        return out, pixels, [out.timings["reconstruct"]] + rec, render_s
 
     def native(self, filter_type: str, width: float, samples: int, label: str) -> Tuple[np.ndarray, float, bool]:
         """Cycles' own render with its own pixel filter -> (pixels, render seconds, from cache)."""
