@@ -97,9 +97,10 @@ TEXTURE_LOOKUP = """    color o = texture(offsets, (cx + 0.5) / atlas_width, (ro
 """
 # Measured (320x240, 16 spp, checker_horizon): native 0.22 s, offset camera with the texture
 # lookup 0.55 s, with a constant array 0.36 s: OIIO's texture() costs about 0.25 us a ray.
-SHADER_SOURCE = SHADER_TEMPLATE.replace(
-    "    // OFFSET_LOOKUP: sets color o = (x right, y down, 0) of render pixel (cx, row)\n",
-    TEXTURE_LOOKUP)
+# The template's line that each version replaces with its own lookup.
+_LOOKUP_LINE = "    // OFFSET_LOOKUP: sets color o = (x right, y down, 0) of render pixel (cx, row)\n"
+assert _LOOKUP_LINE in SHADER_TEMPLATE
+SHADER_SOURCE = SHADER_TEMPLATE.replace(_LOOKUP_LINE, TEXTURE_LOOKUP)
 
 
 def _literal(values, fmt: str) -> str:
@@ -146,8 +147,7 @@ def tiled_shader_source(bank, choice, shift) -> str:
         o = color(BANK[i], BANK[i + 1], 0.0);
     }}
 """
-    src = SHADER_TEMPLATE.replace(
-        "    // OFFSET_LOOKUP: sets color o = (x right, y down, 0) of render pixel (cx, row)\n", "")
+    src = SHADER_TEMPLATE.replace(_LOOKUP_LINE, "")
     # px is computed after the lookup in the texture version; the tiled one needs it first.
     marker = "    float px = mod(cx, frame_width);\n"
     return src.replace(marker, marker + lookup)
