@@ -33,8 +33,9 @@ from ..core import image_plane_patterns as ipp
 from ..core.camera_shift import effective_resolution
 from ..core.reconstruct_per_pixel import PerPixelAccumulator
 from ..core.settings import SamplingSettings
-from .osl_camera import (MAX_SHADER_CONSTANTS, OffsetCamera, custom_camera_unavailable,
-                         tiled_shader_constants, tiled_shader_source, write_offsets_exr)
+from .osl_camera import (MAX_SHADER_CONSTANTS, SHADER_SOURCE, OffsetCamera,
+                         custom_camera_unavailable, tiled_shader_constants, tiled_shader_source,
+                         write_offsets_exr)
 from .scene_state import SceneStateGuard
 from .subpass_renderer import (Progress, RenderCancelled, RenderError, RenderOutput, Task,
                                apply_point_sampling, fast_temp_dir, run_blocking)
@@ -47,20 +48,19 @@ class _AtlasGuard:
     """The render size that the atlas changes, restored on exit.  (Cycles' auto tiling stays
     as the user set it: a 10240 x 480 atlas rendered in 3.24 s tiled and 3.23 s untiled.)"""
 
-    ATTRS = (("render", ("resolution_x", "resolution_y", "resolution_percentage")),)
+    ATTRS = ("resolution_x", "resolution_y", "resolution_percentage")
 
     def __init__(self, scene):
-        self.owners = {"render": scene.render, "cycles": scene.cycles}
+        self.render = scene.render
 
     def __enter__(self):
-        self._saved = [(self.owners[o], a, getattr(self.owners[o], a))
-                       for o, attrs in self.ATTRS for a in attrs]
+        self._saved = [(a, getattr(self.render, a)) for a in self.ATTRS]
         return self
 
     def __exit__(self, *exc):
-        for owner, a, v in self._saved:
-            if getattr(owner, a) != v:
-                setattr(owner, a, v)
+        for a, v in self._saved:
+            if getattr(self.render, a) != v:
+                setattr(self.render, a, v)
         return False
 
 
@@ -180,9 +180,14 @@ class PerPixelRender:
         if G > 1:
             r.resolution_percentage = 100
             r.resolution_x, r.resolution_y = G * W, H
-        first = self.tmp / f"{self.tag}_off_0.exr"
-        write_offsets_exr(first, np.zeros((H, W * G, 2)) + 0.5)
-        self.camera = OffsetCamera(scene, first, W, G * W)
+        if self.compiled:
+            # Compiled straight away with render 0's offsets: no placeholder texture to write,
+            # no texture shader to compile only to replace it.
+            first, source = "", self._tiled_source(0)
+        else:
+            first, source = self._offsets_path(0), SHADER_SOURCE
+            write_offsets_exr(first, np.zeros((H, W * G, 2)) + 0.5)
+        self.camera = OffsetCamera(scene, first, W, G * W, source=source)
         self.camera.__enter__()
         self._stack.append(self.camera)
         self._started = time.perf_counter()
@@ -215,26 +220,36 @@ class PerPixelRender:
     def _slots(self, j: int) -> list:
         return list(range(j * self.group, min(self.settings.subpasses, (j + 1) * self.group)))
 
+    def _offsets_path(self, j: int) -> Path:
+        """The offsets texture of render j - 1 (0: the placeholder the camera starts with)."""
+        return self.tmp / f"{self.tag}_off_{j}.exr"
+
+    def _image_path(self, j: int) -> Path:
+        return self.tmp / f"{self.tag}_img_{j}.exr"
+
+    def _tiled_source(self, j: int) -> str:
+        bank = self.offsets.bank[:, self._slots(j)].transpose(1, 0, 2, 3, 4)  # (G, tiles, T, T, 2)
+        return tiled_shader_source(bank, self.offsets.choice, self.offsets.shift)
+
     def prepare_task(self, task: Task) -> Path:
         """Point the camera at render j's offsets and sample subset; the image path."""
         j, t = task.subpass, time.perf_counter()
-        ks, cam = self._slots(j), self.scene.camera.data
         if self.compiled:
-            bank = self.offsets.bank[:, ks].transpose(1, 0, 2, 3, 4)  # (G, tiles, T, T, 2)
-            self.camera.set_source(tiled_shader_source(bank, self.offsets.choice,
-                                                       self.offsets.shift))
+            source = self._tiled_source(j)
+            if source != self.camera.source:  # render 0's is compiled already
+                self.camera.set_source(source)
         else:
-            W = self.width
+            W, cam = self.width, self.scene.camera.data
             atlas = np.full((self.height, self.group * W, 2), 0.5)
-            for g, k in enumerate(ks):
+            for g, k in enumerate(self._slots(j)):
                 atlas[:, g * W:(g + 1) * W] = self.offsets[k]
             # A new file name per render: OIIO's texture cache keys on the name.
-            opath = self.tmp / f"{self.tag}_off_{j + 1}.exr"
+            opath = self._offsets_path(j + 1)
             write_offsets_exr(opath, atlas)
             cam.cycles_custom["offsets"] = str(opath)
             cam.update_tag()  # an ID property change alone does not re-sync the camera
         self.scene.cycles.sample_offset = j * self.settings.samples
-        path = self.tmp / f"{self.tag}_img_{j}.exr"
+        path = self._image_path(j)
         self.scene.render.filepath = str(path)
         self.timings["offsets"] += time.perf_counter() - t
         self._render_t0 = time.perf_counter()
@@ -244,12 +259,12 @@ class PerPixelRender:
         """Read render j, hand each slot to the accumulator, report progress."""
         j = task.subpass
         self.timings["cycles"] += time.perf_counter() - self._render_t0
-        path = self.tmp / f"{self.tag}_img_{j}.exr"
+        path = self._image_path(j)
         if not path.exists():
             raise RenderError(f"Cycles wrote no image (expected {str(path)!r})")
         image = exr_io.read_exr(path)[0][:, :, :4]
         path.unlink()
-        (self.tmp / f"{self.tag}_off_{j + 1}.exr").unlink(missing_ok=True)
+        self._offsets_path(j + 1).unlink(missing_ok=True)
         W = self.width
         if image.shape[:2] != (self.height, self.group * W):
             raise RenderError(f"render came back {image.shape[1]}x{image.shape[0]}, "
