@@ -83,6 +83,16 @@ def _compress_inplace(v: np.ndarray) -> None:
     np.copyto(v, np.copysign(_A + _B * np.log1p(_C * ax), v), where=ax > _KNEE)
 
 
+def compress_colour(v: np.ndarray, alpha_channel: Optional[int]) -> None:
+    """Range-compress the colour channels of samples ``v`` (..., C) in place; alpha is left as
+    it is (the "compress" negative policy, before accumulation)."""
+    if alpha_channel is None:
+        _compress_inplace(v)
+    else:
+        _compress_inplace(v[..., :alpha_channel])
+        _compress_inplace(v[..., alpha_channel + 1 :])
+
+
 def _taps(filt: Filter, offsets, margin: int):
     """Per offset: (first tap d, weights g(d + 0.5 - offset)) trimmed of zeros, or None."""
     d = np.arange(-margin, margin + 1)
@@ -341,7 +351,7 @@ class Accumulator:
             s = min(rows, h - a)
             np.copyto(interior[:s], src[a : a + s])
             if compress:
-                self._compress_colour(interior[:s])
+                compress_colour(interior[:s], self.alpha_channel)
             if box:
                 dst = self._box[y0 + a : y0 + a + s, x0 : x0 + w]
                 np.add(dst, interior[:s], out=dst)
@@ -371,14 +381,6 @@ class Accumulator:
                 dst = flat_target[r : r + s, col : col + lw]
                 np.multiply(rowed, v, out=scaled)
                 np.add(dst, scaled, out=dst)
-
-    def _compress_colour(self, v: np.ndarray) -> None:
-        a = self.alpha_channel
-        if a is None:
-            _compress_inplace(v)
-        else:
-            _compress_inplace(v[..., :a])
-            _compress_inplace(v[..., a + 1 :])
 
     def _add_weights(self, tx, ty, x0, y0, w, h, valid) -> None:
         """Weight sums of one subpass: separable, so an outer product of two 1-D sums."""

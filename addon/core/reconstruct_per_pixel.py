@@ -24,7 +24,7 @@ from typing import Optional
 
 import numpy as np
 
-from .reconstruct import (FLOAT32_MAX, GUARD_RATIO, TINY_WEIGHT, _compress_inplace, check_setup,
+from .reconstruct import (FLOAT32_MAX, GUARD_RATIO, TINY_WEIGHT, check_setup, compress_colour,
                           finish_values)
 
 
@@ -33,9 +33,13 @@ def check_offsets(offsets, height: int, width: int) -> np.ndarray:
     arr = np.asarray(offsets, dtype=np.float64)
     if arr.shape != (height, width, 2):
         raise ValueError(f"offsets shape {arr.shape} must be {(height, width, 2)}")
-    if not np.all((arr >= 0.0) & (arr < 1.0)):
-        bad = arr[~((arr >= 0.0) & (arr < 1.0))]
-        raise ValueError(f"offsets must lie in [0, 1); found {bad.flat[0]!r}")
+    return _check_unit_range(arr)
+
+
+def _check_unit_range(arr: np.ndarray) -> np.ndarray:
+    inside = (arr >= 0.0) & (arr < 1.0)
+    if not np.all(inside):
+        raise ValueError(f"offsets must lie in [0, 1); found {arr[~inside].flat[0]!r}")
     return arr
 
 
@@ -57,9 +61,7 @@ def _check_table(table, index, height: int, width: int):
     t = np.asarray(table, dtype=np.float64)
     if t.ndim != 2 or t.shape[1] != 2 or t.shape[0] < 1:
         raise ValueError(f"offset table shape {t.shape} must be (n, 2) with n >= 1")
-    if not np.all((t >= 0.0) & (t < 1.0)):
-        bad = t[~((t >= 0.0) & (t < 1.0))]
-        raise ValueError(f"offsets must lie in [0, 1); found {bad.flat[0]!r}")
+    _check_unit_range(t)
     i = np.asarray(index)
     if i.shape != (height, width) or not np.issubdtype(i.dtype, np.integer):
         raise ValueError(f"index must be an integer array of shape {(height, width)}, "
@@ -132,12 +134,7 @@ class PerPixelAccumulator:
             self.nonfinite_count += int(ok.size - np.count_nonzero(ok))
             values[~ok] = 0.0
         if self.negative == "compress":
-            a = self.alpha_channel
-            if a is None:
-                _compress_inplace(values)
-            else:
-                _compress_inplace(values[..., :a])
-                _compress_inplace(values[..., a + 1:])
+            compress_colour(values, self.alpha_channel)
         if self._fallback:
             self._box += values
             self._count += ok
