@@ -544,13 +544,8 @@ def save(name: str, out_dir: Path) -> Path:
 
 # -- command line -----------------------------------------------------------------------------
 def parse_only(text: Optional[str]) -> List[str]:
-    if not text:
-        return list(SCENES)
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    for n in names:
-        if n not in SCENES:
-            raise ValueError(f"--only {n!r} is not a scene; choose from {sorted(SCENES)}")
-    return names
+    """--only's scene names (all when it is not given)."""
+    return cli.parse_names(text, SCENES, "scene", "--only") if text else list(SCENES)
 
 
 def main(argv: Optional[Iterable[str]] = None) -> int:

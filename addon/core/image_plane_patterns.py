@@ -45,6 +45,12 @@ def _check(name, value, lo, hi=None):
     return int(value)
 
 
+def _check_pattern(name) -> None:
+    if name not in IMAGE_PLANE_PATTERNS:
+        raise ValueError(f"{name!r} is not an image-plane pattern; choose one of "
+                         f"{list(IMAGE_PLANE_PATTERNS)}")
+
+
 def default_tile(k: int) -> int:
     """pbrt-v2's rule: a tile of 4096 points spans 64 / sqrt(spp) pixels a side (even, >= 2).
     Why not one size for all k: generation costs O(T^2 k^2), so a fixed 32-pixel tile took 18 s
@@ -77,9 +83,7 @@ def _nearest_d2(cand, pts, px, py, T, reach):
 
 def make_tile(name: str, k: int, tile: int = DEFAULT_TILE, seed=None) -> np.ndarray:
     """One toroidal tile: (k, T, T, 2) offsets in [0, 1)^2 (x right, y down), slot-major."""
-    if name not in IMAGE_PLANE_PATTERNS:
-        raise ValueError(f"{name!r} is not an image-plane pattern; choose one of "
-                         f"{list(IMAGE_PLANE_PATTERNS)}")
+    _check_pattern(name)
     k = _check("k", k, 1, MAX_SLOTS)
     T = default_tile(k) if tile is None else _check("tile", tile, 2)
     if T % 2:
@@ -184,9 +188,7 @@ def tiled_offsets(name: str, width: int, height: int, k: int, seed=None, tile: i
     position taking one of ``tiles`` tiles at a random toroidal shift (``shift=False``,
     ``tiles=1``: plain repetition, for measurements).  With an int seed the bank of tiles comes
     from the pattern cache (``pattern_cache.cached_array``; ``cache=False`` regenerates it)."""
-    if name not in IMAGE_PLANE_PATTERNS:
-        raise ValueError(f"{name!r} is not an image-plane pattern; choose one of "
-                         f"{list(IMAGE_PLANE_PATTERNS)}")
+    _check_pattern(name)
     width = _check("width", width, 1)
     height = _check("height", height, 1)
     tiles = _check("tiles", tiles, 1, 64)
