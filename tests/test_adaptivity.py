@@ -417,22 +417,55 @@ def test_a_windowed_result_is_the_window_of_the_whole_result(filt, negative):
 
 
 def test_the_zero_target_flatness_test_is_the_brute_force_one():
-    """differs + reduce_any (the fast path) decide exactly what the float difference did."""
+    """VariationMask + reduce_any (the fast, sticky path) decide exactly what a brute-force
+    "has any pixel within reach ever taken two values" over the stored renders does."""
     s = ad.AdaptiveSampler(H, W, K, ad.AdaptiveSettings(target_error=0.0, tile_size=8), margin=3, support=2)
-    for k in range(4):
+    assert isinstance(s.stats, ad.VariationMask)
+    seen = []  # (values, mask of pixels the round rendered)
+    for k in range(6):
         plan = s.plan()
+        img = np.zeros((H, W, 4), np.float32)
+        got = np.zeros((H, W), bool)
         for rect in plan:
-            s.observe(rect, render(k, rect, noise=0.05, noisy_rows=np.repeat((np.arange(H) < 10)[:, None], W, 1)))
+            part = render(k, rect, noise=0.05, noisy_rows=np.repeat((np.arange(H) < 10)[:, None], W, 1))
+            x0, y0, x1, y1 = rect
+            img[y0:y1, x0:x1], got[y0:y1, x0:x1] = part, True
+            s.observe(rect, part)
+        seen.append((img, got))
         s.end_round()
-        diff = s.stats.difference()
-        np.testing.assert_array_equal(s.stats.differs(), np.any(diff != 0, axis=-1))
-        varied = ad.dilate(np.any(diff != 0, axis=-1), s.support)
-        np.testing.assert_array_equal(s.grid.reduce_any(varied), s.grid.reduce_sum(varied.astype(np.int32)) > 0)
-        if k >= 1:  # every tile is estimated in round 0 mod 4 and while active
+        first = seen[0][0]
+        ever = np.zeros((H, W), bool)
+        for values, got in seen[1:]:
+            ever |= got & np.any(values[..., :3] != first[..., :3], axis=-1)
+        varied = ad.dilate(ever, s.support)
+        if k >= 1:
             errors = s.tile_errors()
             assert set(np.unique(errors[s.active])) <= {0.0, np.inf}
             np.testing.assert_array_equal((errors == 0)[s.active], ~s.grid.reduce_any(varied)[s.active])
+            # sticky: a tile that varied is marked for good
+            assert not (s.varied_tiles & (errors == 0)).any()
+    assert s.varied_tiles.any() and not s.varied_tiles.all()
 
+
+def test_variation_mask_is_sticky_where_the_halves_means_agree():
+    """Values a, b, b, a: the halves' means agree after four, the samples never did."""
+    m = ad.VariationMask(1, 2, stored=4)
+    where = np.ones((1, 2), bool)
+    a = np.array([[[0.25, 0.5, 1.0, 1.0], [0.0, 0.0, 0.0, 1.0]]], np.float32)
+    b = a.copy()
+    b[0, 0, 1] = 0.75  # pixel 0 changes in G only
+    b[0, 1, 3] = 0.0  # pixel 1 changes in alpha only: not colour variation
+    for n, v in enumerate([a, b, b, a], start=1):
+        m.update(0, 0, v, where, n)
+    assert m.varied.tolist() == [[True, False]]
+    p = ad.PixelStats(1, 2, stored=4)
+    for n, v in enumerate([a, b, b, a], start=1):
+        p.update(0, 0, v, where, n)
+    assert not np.any(p.difference())  # what the old test would have called flat
+    nan = a.copy()
+    nan[0, 1, 0] = np.nan
+    m.update(0, 0, nan, where, 5)
+    assert m.varied.tolist() == [[True, True]]
 
 def test_deferred_retirement_changes_no_decision_only_when_it_takes_effect():
     """With deferral a tile stops no earlier than without, every stop is a uniform prefix, and a
@@ -478,3 +511,28 @@ def test_patience_follows_the_frames_own_wake_ups():
     assert big.woke_after == 2 and big.patience_now() == min(settings.patience, 4)
     assert not stop.any(), "no tile has had 4 quiet rounds yet"
     assert ad.AdaptiveSettings(patience=1).patience_min == 1  # never above the patience asked for
+
+
+def test_wake_ups_beside_detail_set_the_near_patience_not_the_far_one():
+    """A tile next to detail that wakes says the detail reaches in, not that flat areas hide
+    features: it lengthens the wait beside detail only."""
+    settings = ad.AdaptiveSettings(target_error=0.01, tile_size=4)
+    s = ad.AdaptiveSampler(120, 160, K, settings, margin=3)  # 1200 tiles
+    s.counts[:] = 2
+    errors = np.zeros(s.grid.shape)
+    errors[10, 10:30] = 1.0  # a row of detail
+    for _ in range(3):
+        s._decide(errors, 0.0, 0.0)
+        s.counts += 1
+    p = s.patience_now()
+    assert p == settings.patience_min and s.patience_near_now(p) == 6  # 3x, nothing woke
+    woken = errors.copy()
+    woken[11, 12:18] = 1.0  # tiles just below the detail wake after 3 quiet rounds
+    s._decide(woken, 0.0, 0.0)
+    assert (s.woke_after, s.woke_near_after) == (0, 3)
+    assert s.patience_now() == settings.patience_min  # the flat area is as safe as it was
+    assert s.patience_near_now(s.patience_now()) == 6  # 3 + 2 = 5 < the 3x prior
+    far = woken.copy()
+    far[25, 35] = 1.0  # a tile deep in the flat area wakes: that is the far risk
+    s._decide(far, 0.0, 0.0)
+    assert s.woke_after == 4 and s.patience_now() == settings.patience

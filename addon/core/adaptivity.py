@@ -25,8 +25,9 @@ Cycles samples as well as a position, so a tile that is flat but noisy still gai
 subpasses, and stopping it for being "only noise" would lose exactly the RMSE the user asked for.
 A per-pixel spread of the values (an iid model) was tried first and rejected: for a stratified
 pattern it stays put while the real error keeps falling, so tiles never stopped at useful
-targets.  Exact zeros are kept exact (shifted adds, running means), so a target of 0 stops only
-tiles that are flat within the filter's reach: the image then equals the uniform one.
+targets.  A target of 0 replaces the estimate with an exact test (``VariationMask``): a tile
+stops only while no pixel within the filter's reach has ever taken two different values, and
+the image then equals the uniform one.
 
 Every pixel of a frame shares the subpass offsets, so a tile's error is coherent and its
 estimate is one draw rather than an average over its pixels; a tile therefore stops only after
@@ -421,7 +422,8 @@ class PixelStats:
     of the progressive pattern; how far apart they are is how much the result still depends on
     which samples were taken.  Every pixel updated in a round gets exactly one value in it, so
     all of them share one count, the round number + 1.  Means, not sums: a constant pixel stays
-    exactly constant (x - mean is exactly 0), which a target of 0 relies on.
+    exactly constant (x - mean is exactly 0), so a flat tile's estimate is exactly 0.  (A target
+    of 0 uses the stricter ``VariationMask``.)
     """
 
     def __init__(self, height: int, width: int, channels: int = RGB, stored: Optional[int] = None):
@@ -458,21 +460,48 @@ class PixelStats:
         # view of the estimated ones.
         return (self.means[0, y0:y1, x0:x1] - self.means[1, y0:y1, x0:x1])[..., :self.channels]
 
-    def differs(self, window: Optional[Rect] = None) -> np.ndarray:
-        """Per pixel, whether the halves' means differ in any channel: ``difference() != 0``
-        reduced over channels, without the float difference (a reduction over a last axis of
-        3 is slow in NumPy; a compare per channel is not)."""
-        x0, y0, x1, y1 = window if window is not None else (0, 0, self.means.shape[2], self.means.shape[1])
-        a, b = self.means[0, y0:y1, x0:x1], self.means[1, y0:y1, x0:x1]
-        if self.stored == 4 and self.channels == 3 and sys.byteorder == "little":
-            # One contiguous compare of all four channels; the four flags of a pixel read as one
-            # uint32 whose low three bytes are R, G and B (alpha, the top byte, is left out).
-            ne = np.not_equal(a, b)
-            return (ne.view(np.uint32)[..., 0] & np.uint32(0x00FFFFFF)) != 0
-        out = a[..., 0] != b[..., 0]
-        for c in range(1, self.channels):
-            out |= a[..., c] != b[..., c]
-        return out
+
+class VariationMask:
+    """Per pixel, whether it has ever taken two different values: target 0's exact test.
+
+    Each pixel's first value is kept and every later one is compared with it, bit for bit over
+    RGB (alpha is left out, as the estimate leaves it out).  Sticky on purpose: a pixel that
+    took two values is not flat whatever comes after (the halves' means of a, b, b, a agree; its
+    samples do not), so a tile it reaches can never stop at target 0 and needs no more tracking
+    - which is what makes the test cheap on detailed frames (``AdaptiveSampler`` stops updating
+    around such tiles).  NaN never equals itself, so a NaN sample counts as variation: wrong at
+    worst in the safe direction (more samples), never in the other.
+    """
+
+    def __init__(self, height: int, width: int, channels: int = RGB, stored: Optional[int] = None):
+        self.stored = channels if stored is None else max(int(stored), channels)
+        self.channels = channels
+        self.first = np.zeros((height, width, self.stored), np.float32)
+        self.varied = np.zeros((height, width), dtype=bool)
+
+    def update(self, y0: int, x0: int, values: np.ndarray, where: np.ndarray, n: int) -> None:
+        """Take round n's values (n = 1 stores them; the first round reaches every pixel of the
+        region - all tiles are active then; a pixel first seen later is compared with 0, which
+        can only make it look varied)."""
+        h, w = where.shape
+        c = min(self.stored, values.shape[-1])
+        first = self.first[y0:y0 + h, x0:x0 + w, :c]
+        values = (values if values.shape[-1] == c else values[..., :c]).astype(np.float32, copy=False)
+        if n <= 1:
+            np.copyto(first, values, where=where[..., None])
+            return
+        ne = np.not_equal(values, first)
+        if c == 4 and self.channels == 3 and sys.byteorder == "little":
+            # One contiguous compare of all four channels; a pixel's four flags read as one
+            # uint32 whose low three bytes are R, G and B (a reduction over a last axis of 3 is
+            # slow in NumPy).
+            flags = (ne.view(np.uint32)[..., 0] & np.uint32(0x00FFFFFF)) != 0
+        else:
+            flags = ne[..., 0].copy()
+            for i in range(1, min(c, self.channels)):
+                flags |= ne[..., i]
+        flags &= where
+        self.varied[y0:y0 + h, x0:x0 + w] |= flags
 
 
 def smooth(a: np.ndarray, kernel: np.ndarray) -> np.ndarray:
@@ -581,7 +610,15 @@ class AdaptiveSampler:
         self.counts = np.zeros(self.grid.shape, dtype=np.int64)
         self.active = np.ones(self.grid.shape, dtype=bool)
         rx0, ry0, rx1, ry1 = self.grid.region
-        self.stats = PixelStats(ry1 - ry0, rx1 - rx0, RGB, stored=4)
+        # A target of 0 asks only "has anything within the filter's reach varied?": exactly, and
+        # for a fraction of the estimate's cost (see ``VariationMask``); other targets and
+        # budgets need the estimate.
+        self.exact = settings.mode == "target" and settings.target_error == 0.0
+        stats_class = VariationMask if self.exact else PixelStats
+        self.stats = stats_class(ry1 - ry0, rx1 - rx0, RGB, stored=4)
+        # Exact test only: tiles within reach of a pixel that has varied (sticky, never stop).
+        self.varied_tiles = np.zeros(self.grid.shape, dtype=bool)
+        self._tracked = None  # (round, tiles whose pixels the exact test still updates)
         self.round = 0
         self.history: List[RoundReport] = []
         self._plan: Optional[List[Rect]] = None
@@ -601,7 +638,11 @@ class AdaptiveSampler:
         self.plan_fraction = 1.0  # modelled cost of this round's plan over a full round's
         self._streak = np.zeros(self.grid.shape, dtype=np.int64)
         self._tested = np.zeros(self.grid.shape, dtype=np.int64)  # longest quiet run of each tile
-        self.woke_after = 0  # the longest quiet run after which a tile of this frame woke up
+        # The longest quiet run after which a tile of this frame woke up: away from detail, and
+        # beside it (a tile next to one above the target when it woke: see ``patience_now``).
+        self.woke_after = 0
+        self.woke_near_after = 0
+        self._beside_detail = np.zeros(self.grid.shape, dtype=bool)  # as of the last decision
         self._estimated = np.zeros(self.grid.shape, dtype=bool)  # estimated at least once
         # Pixel-equivalents of one render's fixed cost; the renderer may measure it (set once).
         self.overhead_pixels = (DEFAULT_OVERHEAD_PIXELS if settings.overhead_pixels is None
@@ -737,17 +778,30 @@ class AdaptiveSampler:
         """Take one rendered rectangle of the current round (image rows = rect rows)."""
         x0, y0 = rect[:2]
         rx0, ry0, rx1, ry1 = self.grid.region
+        tracked = self.tracked_tiles()
         for px0, py0, px1, py1 in self.pieces(rect):
             ix0, iy0, ix1, iy1 = max(px0, rx0), max(py0, ry0), min(px1, rx1), min(py1, ry1)
             if ix0 >= ix1 or iy0 >= iy1:
                 continue
             window = (ix0 - rx0, iy0 - ry0, ix1 - rx0, iy1 - ry0)
-            act = np.ones((iy1 - iy0, ix1 - ix0), bool) if self.active.all() else self.grid.expand(self.active, window)
+            act = np.ones((iy1 - iy0, ix1 - ix0), bool) if tracked.all() else self.grid.expand(tracked, window)
             if act.any():
                 values = image[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0]
                 self.stats.update(iy0 - ry0, ix0 - rx0, values, act, self.round + 1)
         self._observed += 1
         self._round_seconds += float(seconds)
+
+    def tracked_tiles(self) -> np.ndarray:
+        """Tiles whose pixels this round's values update: the active ones - and for the exact
+        test, the tiles within the support of an active tile that has not varied yet, retired
+        ones included (their border pixels are in its reach), but not the active tiles that
+        have varied and nothing still undecided reads."""
+        if not self.exact:
+            return self.active
+        if self._tracked is None or self._tracked[0] != self.round:
+            open_tiles = self.active & ~self.varied_tiles
+            self._tracked = (self.round, dilate(open_tiles, -(-self.support // self.grid.size)))
+        return self._tracked[1]
 
     def _candidates(self) -> np.ndarray:
         """Active tiles whose estimate can change a decision this round.
@@ -766,6 +820,9 @@ class AdaptiveSampler:
         estimate they retired with (inf where it cannot be told yet)."""
         errors = self.last_errors.copy()
         want = self._candidates()
+        if self.exact:
+            errors[self.varied_tiles] = np.inf
+            want &= ~self.varied_tiles  # varied for good: nothing to test
         box = self.grid.tile_window(want)
         if box is None or self.counts[self.active].min() < 2:
             return errors  # one value per pixel tells nothing about the error yet
@@ -778,12 +835,12 @@ class AdaptiveSampler:
         wx1, wy1 = min(rx1 - rx0, x1 + sup), min(ry1 - ry0, y1 + sup)
         block = errors[ty0:ty1, tx0:tx1]
         sel = want[ty0:ty1, tx0:tx1]
-        if self.settings.mode == "target" and self.settings.target_error == 0.0:
-            # A target of 0 only asks "is anything within the filter's reach not flat?": exact,
-            # and a fraction of the cost of the estimate.
-            varied = dilate(self.stats.differs((wx0, wy0, wx1, wy1)), sup)[y0 - wy0:y1 - wy0, x0 - wx0:x1 - wx0]
-            hit = g.reduce_any(varied)
+        if self.exact:
+            # A target of 0 only asks "has anything within the filter's reach varied?".
+            varied = dilate(self.stats.varied[wy0:wy1, wx0:wx1], sup)[y0 - wy0:y1 - wy0, x0 - wx0:x1 - wx0]
+            hit = g.reduce_any(varied) & sel
             block[sel] = np.where(hit, np.inf, 0.0)[sel]
+            self.varied_tiles[ty0:ty1, tx0:tx1] |= hit
             self._estimated |= want
             return errors
         diff = self.stats.difference((wx0, wy0, wx1, wy1))
@@ -852,12 +909,36 @@ class AdaptiveSampler:
         then below 3 / WAKE_EVIDENCE with 95 % confidence), ``patience_min`` rounds do.  Never
         more than ``patience``, never fewer than ``patience_min``; with fewer tiles than
         WAKE_EVIDENCE (small frames) it is simply ``patience``.
+
+        Only wake-ups away from detail count here.  The two are different risks: a tile beside
+        detail wakes when the detail itself reaches in (a 3-degree edge grazes its border pixels
+        at offsets few subpasses hit: flat_and_detail at 1280x960 woke 1 to 5 such tiles, after
+        1 to 4 quiet rounds depending on the seed, and no other tile), while a tile inside a
+        flat area wakes only for a feature with nothing visible around it.  Wake-ups beside
+        detail set ``patience_near_now`` instead; pooled, they held the whole flat backdrop
+        for 5 subpasses instead of 3.
         """
         s = self.settings
         p = min(s.patience, max(s.patience_min, self.woke_after + 2))
-        if p < s.patience and int(np.count_nonzero(self._tested >= p - 1)) < WAKE_EVIDENCE:
+        away = np.count_nonzero((self._tested >= p - 1) & ~self._beside_detail)
+        if p < s.patience and int(away) < WAKE_EVIDENCE:
             return s.patience
         return p
+
+    def patience_near_now(self, p: int) -> int:
+        """Quiet rounds a tile beside detail needs, given ``p`` = ``patience_now()``.
+
+        Detail clusters: a quiet tile beside one that keeps sampling is likelier to hold a
+        feature every sample so far has missed (tiny type beside text) than one inside a large
+        flat area, so it keeps the patience_near / patience times longer run (12 / 4: 3x) - and
+        at least 2 more rounds than any tile beside detail in this frame was quiet before it
+        woke.  There are too few such tiles for their own absence of wake-ups to prove much,
+        so the ratio stays.
+        """
+        s = self.settings
+        longest = max(s.patience, s.patience_near)
+        prior = max(p, s.patience_near) if p >= s.patience else max(p, math.ceil(longest * p / s.patience))
+        return min(longest, max(prior, self.woke_near_after + 2))
 
     def _decide(self, errors: np.ndarray, elapsed: float, seconds_per_pixel: float) -> np.ndarray:
         s = self.settings
@@ -867,23 +948,20 @@ class AdaptiveSampler:
             # Wake-ups: active tiles that were below the target and are not now.  They are what
             # patience guards against, and this frame's own count of them sets it (see below).
             woke = self.active & (self._streak > 0) & ~below
-            if woke.any():
-                self.woke_after = max(self.woke_after, int(self._streak[woke].max()))
+            for where, name in ((woke & ~self._beside_detail, "woke_after"),
+                                (woke & self._beside_detail, "woke_near_after")):
+                if where.any():
+                    setattr(self, name, max(getattr(self, name), int(self._streak[where].max())))
+            self._beside_detail = dilate(~below, 1) & below
             # A tile must be below the target in `patience` rounds running: a lucky round (both
             # halves missing the same rare bright path or the same alias) does not stop it.
             self._streak = np.where(below, self._streak + 1, 0)
             self._tested = np.maximum(self._tested, np.where(self.active, self._streak, 0))
             p = self.patience_now()
-            # Detail clusters: a quiet tile beside one that keeps sampling is likelier to hold a
-            # feature every sample so far has missed (tiny type beside text) than one inside a
-            # large flat area, so it needs a longer run of quiet rounds.
+            # Beside a tile that keeps sampling, a quiet tile waits longer (``patience_near_now``).
             busy = self.active & (self._streak < p)
             near = dilate(busy, 1) & ~busy
-            # Beside detail the same evidence shortens the wait in proportion: the near tiles
-            # keep their patience_near / patience times longer run (12 / 4: 3x).
-            p_near = max(p, s.patience_near) if p >= s.patience else \
-                max(p, math.ceil(max(s.patience, s.patience_near) * p / s.patience))
-            need = np.where(near, p_near, p)
+            need = np.where(near, self.patience_near_now(p), p)
             return (n >= s.min_subpasses) & (self._streak >= need)
         left = s.time_budget - elapsed
         if left <= 0:
