@@ -19,7 +19,8 @@ after the adaptive runs, and the mean is used: the machine is shared, so both si
 load.  The work ratio (pixel-subpasses) is reported too, since it does not depend on the load.
 
 Also measured: the render-border strategies (one render per region, one bounding box, or the
-cost model's choice) on the flat-and-detail scene; the noise probe on it (N = 4 requested);
+cost model's choice) on the flat-and-detail scene; the noise probe on it (N = 4 requested); the
+schedule under five pattern seeds (work, patience, wake-ups, equality with the uniform render);
 re-filtering a 1920x1080, K = 16 render from the cache with three filters.
 
 Writes bench_out/adaptive/results.json, results.md, curves.png and one subpass map per scene.
@@ -83,7 +84,7 @@ def parse_args(argv=None):
     p.add_argument("--scale", type=float, default=1.0, help="multiply every scene's resolution")
     p.add_argument("--out", default=str(ROOT / "bench_out" / "adaptive"))
     p.add_argument("--no-refilter", action="store_true", help="skip the 1080p re-filter timing")
-    p.add_argument("--no-strategies", action="store_true", help="skip the border-strategy comparison")
+    p.add_argument("--no-strategies", action="store_true", help="skip the border-strategy comparison, the noise probe and the pattern-seed runs")
     args = p.parse_args(argv)
     names = [n.strip() for n in args.scenes.split(",") if n.strip()]
     for n in names:
@@ -284,6 +285,32 @@ def bench_strategies(args):
             "target_error": 0.0, **rows}
 
 
+def bench_seeds(args, seeds=range(5)):
+    """How much the schedule depends on the pattern's seed: flat_and_detail at both sizes, target
+    0, one adaptive render per seed (work only; each is checked against that seed's uniform
+    render, which target 0 must equal)."""
+    rows = {}
+    for name in ("flat_and_detail", "flat_and_detail@1280"):
+        (w, h), n, *_ = SCENES[name]
+        scene = open_scene(name, (round(w * args.scale), round(h * args.scale)))
+        per_seed = []
+        for seed in seeds:
+            s = SamplingSettings(subpasses=args.subpasses, samples=n, seed=seed)
+            with sr.make_job(scene, s, adaptive=AdaptiveSettings(target_error=0.0)) as job:
+                out = sr.run_blocking(job)
+            u = sr.render_blocking(scene, s)
+            meta = out.metadata["adaptive"]
+            per_seed.append({"seed": seed, "work_fraction": meta["work_fraction"],
+                             "patience": job.sampler.patience_now(), "woke_after": job.sampler.woke_after,
+                             "woke_near_after": job.sampler.woke_near_after,
+                             "identical_to_uniform": bool(np.array_equal(out.pixels, u.pixels))})
+        rows[name] = per_seed
+        works = [r["work_fraction"] for r in per_seed]
+        print(f"[seeds] {name}: work {min(works):.3f}-{max(works):.3f} of uniform over seeds {list(seeds)}, "
+              f"identical to uniform: {all(r['identical_to_uniform'] for r in per_seed)}", flush=True)
+    return rows
+
+
 def bench_probe(args):
     (w, h), *_ = SCENES["flat_and_detail"]
     scene = open_scene("flat_and_detail", (round(w * args.scale), round(h * args.scale)))
@@ -390,6 +417,13 @@ def markdown(report) -> str:
         for m in ("regions", "bbox", "auto"):
             lines.append(f"| {m} | {s[m]['median_seconds']:.2f} | {s[m]['renders']} | {s[m]['rendered_pixel_fraction']:.2f} | "
                          f"{s[m]['identical_to_uniform']} |")
+    if "seeds" in report:
+        lines += ["", "## Pattern seeds (target 0, K = 16: the schedule, and equality with that seed's uniform render)", "",
+                  "| scene | seed | work | patience | woke after (away / beside detail) | = uniform |", "|---|---|---|---|---|---|"]
+        for name, rows in report["seeds"].items():
+            for r in rows:
+                lines.append(f"| {name} | {r['seed']} | {r['work_fraction']:.3f} | {r['patience']} | "
+                             f"{r['woke_after']} / {r['woke_near_after']} | {r['identical_to_uniform']} |")
     if "probe" in report:
         p = report["probe"]
         lines += ["", f"Noise probe (flat_and_detail, N = 4 asked): {p['seconds_without']:.2f} s without, "
@@ -415,6 +449,7 @@ def main(argv=None) -> int:
     if not args.no_strategies:
         report["strategies"] = bench_strategies(args)
         report["probe"] = bench_probe(args)
+        report["seeds"] = bench_seeds(args)
     if not args.no_refilter:
         report["refilter_1080p"] = bench_refilter(cache / "refilter")
     report["total_seconds"] = round(time.perf_counter() - t0, 1)

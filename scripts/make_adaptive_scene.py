@@ -24,7 +24,9 @@ from typing import Iterable, Optional, Tuple
 import bpy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # scene_kit, also under blender -P
 
+import scene_kit  # noqa: E402
 from addon.core import cli  # noqa: E402
 
 NAME = "flat_and_detail"
@@ -153,7 +155,7 @@ def build(resolution: Optional[Tuple[int, int]] = None):
 def save(out_dir: Path) -> Path:
     build()
     path = out_dir.resolve() / f"{NAME}.blend"
-    bpy.ops.wm.save_as_mainfile(filepath=str(path), compress=True, check_existing=False)
+    scene_kit.save_blend(path)
     return path
 
 

@@ -25,7 +25,9 @@ from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 import bpy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # scene_kit, also under blender -P
 
+import scene_kit  # noqa: E402
 from addon.core import cli  # noqa: E402
 
 DEFAULT_RESOLUTION = (640, 480)
@@ -536,9 +538,7 @@ def build(name: str, resolution: Optional[Tuple[int, int]] = None, samples: Opti
 def save(name: str, out_dir: Path) -> Path:
     build(name)
     path = out_dir.resolve() / f"{name}.blend"
-    bpy.context.preferences.filepaths.save_version = 0  # no .blend1 backups next to committed files
-    # compress: keeps every file far below 1 MB; relative_remap has nothing to remap (no images).
-    bpy.ops.wm.save_as_mainfile(filepath=str(path), compress=True, check_existing=False)
+    scene_kit.save_blend(path)  # nothing to remap: the scenes use no image files
     return path
 
 

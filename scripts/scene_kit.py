@@ -55,3 +55,10 @@ def ortho_camera(scene, scale, height: float = 10.0):
     scene.collection.objects.link(cam)
     scene.camera = cam
     return cam
+
+
+def save_blend(path) -> None:
+    """Save the open file as a committed scene: compressed (far below 1 MB) and with no
+    ``.blend1`` backup left beside it."""
+    bpy.context.preferences.filepaths.save_version = 0
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), compress=True, check_existing=False)
