@@ -823,26 +823,53 @@ class AdaptiveSampler:
         if self.exact:
             errors[self.varied_tiles] = np.inf
             want &= ~self.varied_tiles  # varied for good: nothing to test
-        box = self.grid.tile_window(want)
-        if box is None or self.counts[self.active].min() < 2:
+        if not want.any() or self.counts[self.active].min() < 2:
             return errors  # one value per pixel tells nothing about the error yet
+        if self.exact:
+            box = self.grid.tile_window(want)
+            self._exact_errors(errors, want, box)
+        else:
+            # Rectangles of candidate tiles, not their bounding box: late in a frame the tiles
+            # still sampling are a band and a block far apart (flat_and_detail at 1280x960: the
+            # box was most of the frame, the estimate 0.85 s of a 3.9 s render).  Coarsened like
+            # the planner's cover, so there are few; each is grown by the support on its own.
+            block = 1
+            boxes = mask_to_rects(want)
+            while len(boxes) > MERGE_RECTS and block < max(self.grid.shape):
+                block *= 2
+                boxes = mask_to_rects(_blocks_any(want, block))
+            for tx0, ty0, tx1, ty1 in boxes:
+                self._estimate_errors(errors, want, (ty0, tx0, ty1, tx1))
+        self._estimated |= want
+        return errors
+
+    def _windows(self, box):
+        """Pixel bounds of a block of tiles, and the same grown by the support (clipped), so
+        that every pixel of the block sees all the neighbours its estimate reads."""
         g, sup = self.grid, self.support
         rx0, ry0, rx1, ry1 = g.region
         x0, y0, x1, y1 = g.pixel_window(*box)
-        ty0, tx0, ty1, tx1 = box
-        # The window grown by the support, so pixels at its edge see all their neighbours.
         wx0, wy0 = max(0, x0 - sup), max(0, y0 - sup)
         wx1, wy1 = min(rx1 - rx0, x1 + sup), min(ry1 - ry0, y1 + sup)
-        block = errors[ty0:ty1, tx0:tx1]
+        return (x0, y0, x1, y1), (wx0, wy0, wx1, wy1)
+
+    def _exact_errors(self, errors: np.ndarray, want: np.ndarray, box) -> None:
+        """Target 0: 0 where nothing within the filter's reach has varied, else inf."""
+        (x0, y0, x1, y1), (wx0, wy0, wx1, wy1) = self._windows(box)
+        ty0, tx0, ty1, tx1 = box
         sel = want[ty0:ty1, tx0:tx1]
-        if self.exact:
-            # A target of 0 only asks "has anything within the filter's reach varied?".
-            varied = dilate(self.stats.varied[wy0:wy1, wx0:wx1], sup)[y0 - wy0:y1 - wy0, x0 - wx0:x1 - wx0]
-            hit = g.reduce_any(varied) & sel
-            block[sel] = np.where(hit, np.inf, 0.0)[sel]
-            self.varied_tiles[ty0:ty1, tx0:tx1] |= hit
-            self._estimated |= want
-            return errors
+        varied = dilate(self.stats.varied[wy0:wy1, wx0:wx1], self.support)[y0 - wy0:y1 - wy0, x0 - wx0:x1 - wx0]
+        hit = self.grid.reduce_any(varied) & sel
+        block = errors[ty0:ty1, tx0:tx1]
+        block[sel] = np.where(hit, np.inf, 0.0)[sel]
+        self.varied_tiles[ty0:ty1, tx0:tx1] |= hit
+
+    def _estimate_errors(self, errors: np.ndarray, want: np.ndarray, box) -> None:
+        """The halves' estimate of the ``want`` tiles inside ``box`` (ty0, tx0, ty1, tx1)."""
+        g = self.grid
+        (x0, y0, x1, y1), (wx0, wy0, wx1, wy1) = self._windows(box)
+        ty0, tx0, ty1, tx1 = box
+        sel = want[ty0:ty1, tx0:tx1]
         diff = self.stats.difference((wx0, wy0, wx1, wy1))
         # Filter the halves' difference the way the reconstruction filters the samples, then
         # square: pixel-to-pixel errors (noise, fine aliasing) average out as they do in the
@@ -858,9 +885,8 @@ class AdaptiveSampler:
         per_pixel = per_pixel[y0 - wy0:y1 - wy0, x0 - wx0:x1 - wx0].astype(np.float64) * (0.25 / c)
         with np.errstate(invalid="ignore"):
             mse = g.reduce_sum(per_pixel) / g.pixels[ty0:ty1, tx0:tx1]
+        block = errors[ty0:ty1, tx0:tx1]
         block[sel] = np.sqrt(mse)[sel]
-        self._estimated |= want
-        return errors
 
     def end_round(self, elapsed: float = 0.0) -> np.ndarray:
         """Close the current round; return the (tiles) mask of tiles that stop after it.
