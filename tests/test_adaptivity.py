@@ -536,3 +536,28 @@ def test_wake_ups_beside_detail_set_the_near_patience_not_the_far_one():
     far[25, 35] = 1.0  # a tile deep in the flat area wakes: that is the far risk
     s._decide(far, 0.0, 0.0)
     assert s.woke_after == 4 and s.patience_now() == settings.patience
+
+
+def test_the_estimate_over_tile_rectangles_is_the_whole_frame_one():
+    """tile_errors works on rectangles of candidate tiles, each grown by the support: for every
+    tile it estimates, the value equals the same estimate over the whole frame."""
+    settings = ad.AdaptiveSettings(**FAST, target_error=0.004, tile_size=4, overhead_pixels=1.0)
+    s = ad.AdaptiveSampler(H, W, K, settings, margin=3, support=2)
+    noisy = np.zeros((H, W), bool)
+    noisy[5:20, 8:30] = noisy[30:44, 40:60] = True  # two noisy blocks apart, the rest flat
+    checked, split = 0, False
+    for k in range(10):
+        for rect in s.plan():
+            s.observe(rect, render(k, rect, noise=0.05, noisy_rows=noisy))
+        s.end_round()
+        want = s._candidates()
+        if not want.any() or s.counts[s.active].min() < 2:
+            continue
+        errors = s.tile_errors()
+        d = ad.smooth(s.stats.difference(), s._estimate_kernel) ** 2
+        per_pixel = d.sum(axis=-1).astype(np.float64) * (0.25 / d.shape[-1])
+        whole = np.sqrt(s.grid.reduce_sum(per_pixel) / s.grid.pixels)
+        np.testing.assert_allclose(errors[want], whole[want], rtol=1e-5, atol=1e-9)
+        checked += int(want.sum())
+        split |= len(ad.mask_to_rects(want)) > 1
+    assert checked > 0 and split and not s.active.all()
