@@ -64,24 +64,9 @@ def _reset(resolution: Tuple[int, int]):
     return scene
 
 
-def _tree(block):
-    if block.node_tree is None:  # Blender < 5.0 creates materials and worlds without nodes
-        block.use_nodes = True
-    return block.node_tree
-
-
 def _emission(name: str, colour, build=None):
-    mat = bpy.data.materials.new(name)
-    nt = _tree(mat)
-    nt.nodes.clear()
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
-    emit = nt.nodes.new("ShaderNodeEmission")
-    emit.inputs["Strength"].default_value = 1.0
-    emit.inputs["Color"].default_value = colour
-    if build is not None:
-        nt.links.new(build(nt.nodes, nt.links), emit.inputs["Color"])
-    nt.links.new(emit.outputs["Emission"], out.inputs["Surface"])
-    return mat
+    """Emission-only; ``build(nodes, links)`` returns the socket feeding the colour."""
+    return scene_kit.emission(name, colour, 1.0, scene_kit.colour_from(build))
 
 
 def _math(nodes, links, op, a, b=None, c=None):
@@ -128,7 +113,7 @@ def build(resolution: Optional[Tuple[int, int]] = None):
     """Replace the open file with the scene and return it (in-process; nothing is saved)."""
     scene = _reset(tuple(resolution or DEFAULT_RESOLUTION))
     world = bpy.data.worlds.new(f"{NAME} world")
-    nt = _tree(world)
+    nt = scene_kit.node_tree(world)
     nt.nodes.clear()
     bg = nt.nodes.new("ShaderNodeBackground")
     bg.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
@@ -164,13 +149,12 @@ def main(argv: Optional[Iterable[str]] = None) -> int:
     parser.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "blend"),
                         help="folder for flat_and_detail.blend (default: the repository's blend/)")
     args = parser.parse_args(cli.script_argv(argv))
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        print(f"make_adaptive_scene.py: error: --out {args.out!r} exists and is not a folder", file=sys.stderr)
+    try:
+        out = scene_kit.out_folder(args.out)
+    except ValueError as exc:
+        print(f"make_adaptive_scene.py: error: {exc}", file=sys.stderr)
         return 2
-    out.mkdir(parents=True, exist_ok=True)
-    path = save(out)
-    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)", flush=True)
+    scene_kit.wrote(save(out))
     return 0
 
 

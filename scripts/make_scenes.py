@@ -65,18 +65,10 @@ def _reset(name: str, samples: int, view_transform: str, max_bounces: int):
     return scene
 
 
-def _node_tree(block):
-    """Blender 5.0 gives new materials and worlds a node tree; older versions need use_nodes
-    (deprecated in 5.0, hence not set when the tree is already there)."""
-    if block.node_tree is None:
-        block.use_nodes = True
-    return block.node_tree
-
-
 def _world(scene, build: Callable) -> None:
     """World whose Background colour comes from ``build(nodes, links) -> colour socket``."""
     world = bpy.data.worlds.new(f"{scene.name} world")
-    nt = _node_tree(world)
+    nt = scene_kit.node_tree(world)
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputWorld")
     bg = nt.nodes.new("ShaderNodeBackground")
@@ -91,28 +83,16 @@ def _world(scene, build: Callable) -> None:
 
 
 def _emission(name: str, build: Optional[Callable] = None, colour=(1, 1, 1, 1), strength=1.0):
-    """Emission-only material: camera rays end on it, so it renders with no path-tracing noise.
-
-    ``build(nodes, links)`` returns the socket feeding the colour; without it the colour is flat.
-    """
-    mat = bpy.data.materials.new(name)
-    nt = _node_tree(mat)
-    nt.nodes.clear()
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
-    emit = nt.nodes.new("ShaderNodeEmission")
-    emit.inputs["Strength"].default_value = strength
-    emit.inputs["Color"].default_value = colour
-    if build is not None:
-        nt.links.new(build(nt.nodes, nt.links), emit.inputs["Color"])
-    nt.links.new(emit.outputs["Emission"], out.inputs["Surface"])
-    return mat
+    """Emission-only material; ``build(nodes, links)`` returns the socket feeding the colour,
+    without it the colour is flat."""
+    return scene_kit.emission(name, colour, strength, scene_kit.colour_from(build))
 
 
 def _principled(name: str, colour=(0.8, 0.8, 0.8, 1), roughness=0.5, metallic=0.0,
                 build: Optional[Callable] = None):
     """Principled BSDF; ``build(nodes, links)`` may return a socket for the base colour."""
     mat = bpy.data.materials.new(name)
-    bsdf = _node_tree(mat).nodes["Principled BSDF"]
+    bsdf = scene_kit.node_tree(mat).nodes["Principled BSDF"]
     bsdf.inputs["Base Color"].default_value = colour
     bsdf.inputs["Roughness"].default_value = roughness
     bsdf.inputs["Metallic"].default_value = metallic
@@ -555,16 +535,12 @@ def main(argv: Optional[Iterable[str]] = None) -> int:
     args = parser.parse_args(cli.script_argv(argv))
     try:
         names = parse_only(args.only)
-        out = Path(args.out)
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"--out {args.out!r} exists and is not a folder")
-        out.mkdir(parents=True, exist_ok=True)
+        out = scene_kit.out_folder(args.out)
     except ValueError as exc:
         print(f"make_scenes.py: error: {exc}", file=sys.stderr)
         return 2
     for name in names:
-        path = save(name, out)
-        print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)", flush=True)
+        scene_kit.wrote(save(name, out))
     return 0
 
 

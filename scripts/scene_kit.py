@@ -1,7 +1,10 @@
-"""Small scene-building steps shared by the in-process test scenes (tests/scenes.py) and the
-stress renders (scripts/stress_render.py): an empty Cycles scene, emission materials, planes and
-an orthographic camera.  Needs bpy."""
+"""Small scene-building steps shared by the in-process test scenes (tests/scenes.py), the stress
+renders (scripts/stress_render.py) and the scene scripts (make_scenes.py, make_adaptive_scene.py):
+an empty Cycles scene, node trees, emission materials, planes, an orthographic camera, and
+saving.  Needs bpy."""
 from __future__ import annotations
+
+from pathlib import Path
 
 import bpy
 
@@ -21,12 +24,19 @@ def reset(width=None, height=None, percentage: int = 100):
     return scene
 
 
+def node_tree(block):
+    """A material's or world's node tree.  Blender 5.0 gives new ones a tree; older versions need
+    use_nodes (deprecated in 5.0, hence not set when the tree is already there)."""
+    if block.node_tree is None:
+        block.use_nodes = True
+    return block.node_tree
+
+
 def emission(name, colour=(1, 1, 1, 1), strength=1.0, build=None):
-    """An emission material; ``build(node_tree, emission_node)`` may wire its inputs."""
+    """An emission material: camera rays end on it, so it renders with no path-tracing noise.
+    ``build(node_tree, emission_node)`` may wire its inputs."""
     mat = bpy.data.materials.new(name)
-    if mat.node_tree is None:  # Blender < 5.0 creates materials without nodes
-        mat.use_nodes = True
-    nt = mat.node_tree
+    nt = node_tree(mat)
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputMaterial")
     emit = nt.nodes.new("ShaderNodeEmission")
@@ -55,6 +65,26 @@ def ortho_camera(scene, scale, height: float = 10.0):
     scene.collection.objects.link(cam)
     scene.camera = cam
     return cam
+
+
+def colour_from(build):
+    """An ``emission`` build step from ``build(nodes, links)``, which returns the colour socket."""
+    if build is None:
+        return None
+    return lambda nt, emit: nt.links.new(build(nt.nodes, nt.links), emit.inputs["Color"])
+
+
+def out_folder(value: str) -> Path:
+    """The --out folder of a scene script, created; ValueError naming it if it is a file."""
+    out = Path(value)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {value!r} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def wrote(path: Path) -> None:
+    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)", flush=True)
 
 
 def save_blend(path) -> None:
