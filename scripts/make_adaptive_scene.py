@@ -39,29 +39,9 @@ ZONE_K = math.pi * (DEFAULT_RESOLUTION[0] / ORTHO_SCALE / 2) / (PANEL[2] * math.
 
 
 def _reset(resolution: Tuple[int, int]):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
-    scene.name = NAME
-    r = scene.render
-    r.engine = "CYCLES"
-    r.resolution_x, r.resolution_y = resolution
-    r.resolution_percentage = 100
-    r.film_transparent = False
-    r.use_persistent_data = True
-    c = scene.cycles
-    c.device = "CPU"
-    c.samples = 16
-    c.use_adaptive_sampling = False
-    c.use_denoising = False
-    c.seed = 0
-    c.max_bounces = 0  # camera rays end on emission: nothing to bounce
-    for layer in scene.view_layers:
-        layer.cycles.use_denoising = False
-    # Emission values are display values in [0, 1]; Standard shows edges at full contrast.
-    scene.view_settings.view_transform = "Standard"
-    scene.view_settings.look = "None"
-    scene.frame_start = scene.frame_end = scene.frame_current = 1
-    return scene
+    # Emission values are display values in [0, 1]; Standard shows edges at full contrast.  Camera
+    # rays end on emission: nothing to bounce.
+    return scene_kit.cycles_scene(NAME, resolution, samples=16, view_transform="Standard", max_bounces=0)
 
 
 def _emission(name: str, colour, build=None):

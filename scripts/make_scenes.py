@@ -36,33 +36,7 @@ Vec = Tuple[float, float, float]
 
 # -- scene and render set-up ------------------------------------------------------------------
 def _reset(name: str, samples: int, view_transform: str, max_bounces: int):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
-    scene.name = name
-    r = scene.render
-    r.engine = "CYCLES"
-    r.resolution_x, r.resolution_y = DEFAULT_RESOLUTION
-    r.resolution_percentage = 100
-    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
-    r.film_transparent = False
-    r.use_persistent_data = True
-    c = scene.cycles
-    c.device = "CPU"
-    c.samples = samples
-    c.preview_samples = min(samples, 16)
-    c.use_adaptive_sampling = False  # every pixel gets the same samples: fair comparisons
-    c.use_denoising = False
-    c.use_preview_denoising = False
-    c.seed = 0
-    c.max_bounces = max_bounces
-    for layer in scene.view_layers:
-        layer.cycles.use_denoising = False
-    scene.view_settings.view_transform = view_transform
-    scene.view_settings.look = "None"
-    scene.view_settings.exposure = 0.0
-    scene.view_settings.gamma = 1.0
-    scene.frame_start = scene.frame_end = scene.frame_current = 1
-    return scene
+    return scene_kit.cycles_scene(name, DEFAULT_RESOLUTION, samples, view_transform, max_bounces)
 
 
 def _world(scene, build: Callable) -> None:

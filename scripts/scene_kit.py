@@ -24,6 +24,38 @@ def reset(width=None, height=None, percentage: int = 100):
     return scene
 
 
+def cycles_scene(name: str, resolution, samples: int, view_transform: str = "Standard", max_bounces: int = 0):
+    """The committed scenes' start: factory settings with no objects, Cycles on the CPU with
+    ``samples`` fixed per pixel, persistent data, no denoising, frame 1."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.name = name
+    r = scene.render
+    r.engine = "CYCLES"
+    r.resolution_x, r.resolution_y = resolution
+    r.resolution_percentage = 100
+    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+    r.film_transparent = False
+    r.use_persistent_data = True
+    c = scene.cycles
+    c.device = "CPU"
+    c.samples = samples
+    c.preview_samples = min(samples, 16)
+    c.use_adaptive_sampling = False  # every pixel gets the same samples: fair comparisons
+    c.use_denoising = False
+    c.use_preview_denoising = False
+    c.seed = 0
+    c.max_bounces = max_bounces
+    for layer in scene.view_layers:
+        layer.cycles.use_denoising = False
+    scene.view_settings.view_transform = view_transform
+    scene.view_settings.look = "None"
+    scene.view_settings.exposure = 0.0
+    scene.view_settings.gamma = 1.0
+    scene.frame_start = scene.frame_end = scene.frame_current = 1
+    return scene
+
+
 def node_tree(block):
     """A material's or world's node tree.  Blender 5.0 gives new ones a tree; older versions need
     use_nodes (deprecated in 5.0, hence not set when the tree is already there)."""
