@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # scene_kit, also under blender -P
 
 import scene_kit  # noqa: E402
+from scene_kit import math_node  # noqa: E402
 from addon.core import cli  # noqa: E402
 
 NAME = "flat_and_detail"
@@ -47,19 +48,6 @@ def _reset(resolution: Tuple[int, int]):
 def _emission(name: str, colour, build=None):
     """Emission-only; ``build(nodes, links)`` returns the socket feeding the colour."""
     return scene_kit.emission(name, colour, 1.0, scene_kit.colour_from(build))
-
-
-def _math(nodes, links, op, a, b=None, c=None):
-    node = nodes.new("ShaderNodeMath")
-    node.operation = op
-    for i, v in enumerate((a, b, c)):
-        if v is None:
-            continue
-        if isinstance(v, (int, float)):
-            node.inputs[i].default_value = v
-        else:
-            links.new(v, node.inputs[i])
-    return node.outputs[0]
 
 
 def _quad(scene, name, half_w, half_h, location, material, rotation_z=0.0):
@@ -85,8 +73,8 @@ def _zone_plate(nodes, links):
     r2.operation = "DOT_PRODUCT"
     links.new(coord.outputs["Object"], r2.inputs[0])
     links.new(coord.outputs["Object"], r2.inputs[1])
-    wave = _math(nodes, links, "SINE", _math(nodes, links, "MULTIPLY", r2.outputs["Value"], ZONE_K))
-    return _math(nodes, links, "MULTIPLY_ADD", wave, 0.5, 0.5)
+    wave = math_node(nodes, links, "SINE", math_node(nodes, links, "MULTIPLY", r2.outputs["Value"], ZONE_K))
+    return math_node(nodes, links, "MULTIPLY_ADD", wave, 0.5, 0.5)
 
 
 def build(resolution: Optional[Tuple[int, int]] = None):

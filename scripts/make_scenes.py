@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # scene_kit, also under blender -P
 
 import scene_kit  # noqa: E402
+from scene_kit import math_node  # noqa: E402
 from addon.core import cli  # noqa: E402
 
 DEFAULT_RESOLUTION = (640, 480)
@@ -73,20 +74,6 @@ def _principled(name: str, colour=(0.8, 0.8, 0.8, 1), roughness=0.5, metallic=0.
     if build is not None:
         mat.node_tree.links.new(build(mat.node_tree.nodes, mat.node_tree.links), bsdf.inputs["Base Color"])
     return mat
-
-
-def _math(nodes, links, op: str, a, b=None):
-    """A Math node; each operand is a socket or a number."""
-    node = nodes.new("ShaderNodeMath")
-    node.operation = op
-    for i, v in enumerate((a, b)):
-        if v is None:
-            continue
-        if isinstance(v, (int, float)):
-            node.inputs[i].default_value = v
-        else:
-            links.new(v, node.inputs[i])
-    return node.outputs[0]
 
 
 def _object(scene, name: str, data, location: Vec = (0, 0, 0), rotation: Vec = (0, 0, 0), material=None):
@@ -223,9 +210,9 @@ def zone_plate(scene, k: float = 670.0) -> None:
         r2.operation = "DOT_PRODUCT"
         links.new(coord.outputs["Object"], r2.inputs[0])
         links.new(coord.outputs["Object"], r2.inputs[1])
-        phase = _math(nodes, links, "MULTIPLY", r2.outputs["Value"], k)
-        wave = _math(nodes, links, "SINE", phase)
-        grey = _math(nodes, links, "MULTIPLY_ADD", wave, 0.5)
+        phase = math_node(nodes, links, "MULTIPLY", r2.outputs["Value"], k)
+        wave = math_node(nodes, links, "SINE", phase)
+        grey = math_node(nodes, links, "MULTIPLY_ADD", wave, 0.5)
         grey.node.inputs[2].default_value = 0.5  # a*b + c
         return grey
 
@@ -243,8 +230,8 @@ def _fake_lit(name: str, colour: Vec, light: Vec = (0.4, -0.5, 0.75), ambient=0.
         dot.operation = "DOT_PRODUCT"
         links.new(geo.outputs["Normal"], dot.inputs[0])
         dot.inputs[1].default_value = _normalise(light)
-        lit = _math(nodes, links, "MAXIMUM", dot.outputs["Value"], 0.0)
-        shade = _math(nodes, links, "MULTIPLY_ADD", lit, 1.0 - ambient)
+        lit = math_node(nodes, links, "MAXIMUM", dot.outputs["Value"], 0.0)
+        shade = math_node(nodes, links, "MULTIPLY_ADD", lit, 1.0 - ambient)
         shade.node.inputs[2].default_value = ambient
         mix = nodes.new("ShaderNodeMix")
         mix.data_type = "RGBA"

@@ -99,6 +99,20 @@ def ortho_camera(scene, scale, height: float = 10.0):
     return cam
 
 
+def math_node(nodes, links, op: str, *operands):
+    """A Math node's output; each operand is a socket or a number (None leaves the input)."""
+    node = nodes.new("ShaderNodeMath")
+    node.operation = op
+    for i, v in enumerate(operands):
+        if v is None:
+            continue
+        if isinstance(v, (int, float)):
+            node.inputs[i].default_value = v
+        else:
+            links.new(v, node.inputs[i])
+    return node.outputs[0]
+
+
 def colour_from(build):
     """An ``emission`` build step from ``build(nodes, links)``, which returns the colour socket."""
     if build is None:
