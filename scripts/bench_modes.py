@@ -1,11 +1,12 @@
-"""Benchmark and evidence for the render modes (shift / camera / atlas) against native Cycles.
+"""Benchmark and evidence for the render modes (shift / camera / atlas / mapped) against native Cycles.
 
     .venv/bin/python scripts/bench_modes.py overhead [--size 640x480] [--k 1,4,16,64]
     .venv/bin/python scripts/bench_modes.py evidence [--size 160x120] [--k 1,4,16] [--ref-spp 1024]
 
 ``overhead``: wall time of each mode for K slots x 1 sample against one native Cycles render of
 K samples (same scene, persistent data on, a warm-up render first), as ratio = mode / native
-(medians of --repeat interleaved rounds, untraced), each mode's time split (Cycles, offsets,
+(medians of --repeat interleaved rounds, untraced; mode 'mapped' with the box filter, the one its
+film computes), each mode's time split (Cycles, offsets,
 reconstruction), the offset generation time, and in separate traced runs the Python-side memory
 peak (tracemalloc: accumulator, offsets, slot images) and the atlas film.
 
@@ -21,6 +22,7 @@ error spectrum (max / median radial power of the luminance error).  Also the see
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -80,6 +82,11 @@ def native(scene, samples: int, seed: int = 0):
     return img, dt
 
 
+def _box(settings: SamplingSettings) -> SamplingSettings:
+    """Mode 'mapped' averages in Cycles' film: the box filter is the one it computes."""
+    return dataclasses.replace(settings, filter="box", radius=None, filter_params={})
+
+
 def run_mode(mode, scene, settings, trace=False, **kw):
     """(output, seconds, Python peak bytes or None).  Memory is traced only on request: tracemalloc
     slows Python-heavy code several-fold (measured: a shift render of the interior scene took
@@ -91,6 +98,8 @@ def run_mode(mode, scene, settings, trace=False, **kw):
         out = render_blocking(scene, settings, **kw)
     elif mode == "camera":
         out = ppr.render_camera_mode(scene, settings, **kw)
+    elif mode == "mapped":
+        out = ppr.render_mapped(scene, _box(settings), **kw)
     else:
         out = ppr.render_atlas(scene, settings, **kw)
     dt = time.perf_counter() - t
@@ -237,7 +246,7 @@ def main(argv=None):
     o.add_argument("--scene", default="checker_horizon")
     o.add_argument("--size", default="640x480")
     o.add_argument("--k", type=lambda s: [int(v) for v in s.split(",")], default=[1, 4, 16, 64])
-    o.add_argument("--modes", type=lambda s: s.split(","), default=["shift", "camera", "atlas"])
+    o.add_argument("--modes", type=lambda s: s.split(","), default=["shift", "camera", "atlas", "mapped"])
     o.add_argument("--repeat", type=int, default=2, help="interleaved rounds per K (default 2)")
     o.add_argument("--no-memory", action="store_true", help="skip the traced memory runs")
     e = sub.add_parser("evidence")

@@ -389,8 +389,9 @@ class Renderer:
             last[0] = now
             self.eta.log(f"{label}: render {p.subpass}/{p.total} rendered")
 
-        out = render_modes.get(spec.mode)(self.scene, first, offsets=offsets, progress=progress,
-                                          on_slot=on_slot)
+        # Mapped: one filter (box, Cycles' film) and no slots to stream.
+        slots = {} if spec.mode == "mapped" else {"on_slot": on_slot}
+        out = render_modes.get(spec.mode)(self.scene, first, offsets=offsets, progress=progress, **slots)
         self.per_pixel_rendered += out.rendered
         pixels = [out.pixels]
         for i, acc in enumerate(accs):
@@ -712,6 +713,7 @@ class Comparison:
         # Validate every combination before rendering anything.
         self.settings = {(spec.label, f): settings_for(args, spec.pattern, f)
                          for spec in self.specs for f in self.filter_names}
+        self._check_mapped()
         self.ref_settings = {f: settings_for(args, REFERENCE_PATTERN, f, args.reference_subpasses, self.ref_samples)
                              for f in self.filter_names}
         self.native_ref_filter = {}  # native label -> filter name its error is measured against
@@ -763,6 +765,23 @@ class Comparison:
                           f"RMSE {stats['rmse']:.4g} (relative {stats['relative_rmse']:.3%}), "
                           f"max {stats['max_error']:.4g}")
 
+    def _check_mapped(self) -> None:
+        """Mode 'mapped' yields only the box filter's image (Cycles' film averages the slots)."""
+        from addon.blender.render_modes import mapped_problem  # imports no bpy
+
+        for spec in self.specs:
+            if spec.mode != "mapped":
+                continue
+            if "box" not in self.filter_names:
+                raise ValueError(f"--patterns {spec.label!r}: mode 'mapped' gives the box filter's image only; "
+                                 f"add box to --filters {self.args.filters!r}")
+            problem = mapped_problem(self.settings[(spec.label, "box")])
+            if problem:
+                raise ValueError(f"--patterns {spec.label!r}: {problem}")
+
+    def _filters_of(self, spec: Spec) -> List[str]:
+        return ["box"] if spec.mode == "mapped" else self.filter_names
+
     def run_custom(self) -> None:
         for spec in self.specs:
             p = spec.label
@@ -780,11 +799,12 @@ class Comparison:
 
     def _run_per_pixel(self, spec: Spec) -> None:
         p = spec.label
-        settings_list = [self.settings[(p, f)] for f in self.filter_names]
+        names = self._filters_of(spec)
+        settings_list = [self.settings[(p, f)] for f in names]
         s = settings_list[0]
         out, images, rec, render_s = self.renderer.per_pixel(spec, settings_list,
                                                              f"{p} (K={s.subpasses}, N={s.samples})")
-        for i, (f, pixels, rec_s, sf) in enumerate(zip(self.filter_names, images, rec, settings_list)):
+        for i, (f, pixels, rec_s, sf) in enumerate(zip(names, images, rec, settings_list)):
             m = Method(f"{p} + {f}", "custom", spec.pattern, f, pixels, render_s + rec_s, render_s, rec_s,
                        out.rendered if i == 0 else 0, 0, spp=sf.subpasses * sf.samples,
                        extra={"filter_spec": repr(sf.make_filter()),
@@ -792,7 +812,7 @@ class Comparison:
                        mode=spec.mode, series=p)
             m.reference = self.references[f].name
             self.methods.append(m)
-        self.eta.log(f"{p}: {out.rendered} Cycles renders, reconstructed with {len(self.filter_names)} filters")
+        self.eta.log(f"{p}: {out.rendered} Cycles renders, reconstructed with {len(names)} filters")
 
     def run_native(self) -> None:
         spp = self.args.subpasses * self.args.samples

@@ -505,6 +505,8 @@ def test_mode_property_comes_from_the_render_modes_registry(registered):
 def test_every_panel_draws_in_every_mode(scene, mode):
     cs = scene.custom_sampling
     cs.mode = mode
+    if mode == "mapped":
+        cs.filter = "box"  # the one filter Cycles' film computes
     log = _draw_all(bpy.context)
     render_btn = _entry(log, "operator", operators.CUSTOMSAMPLING_OT_render.bl_idname)[2]
     _entry(log, "prop", "mode")
@@ -521,7 +523,21 @@ def test_every_panel_draws_in_every_mode(scene, mode):
     assert any("subpass cache works in mode 'shift' only" in t for t in infos) == per_pixel
 
 
-@pytest.mark.parametrize("mode", ["camera", "atlas"])
+def test_the_panel_says_why_mapped_cannot_use_the_filter_or_counts(scene):
+    cs = scene.custom_sampling
+    cs.mode, cs.pattern, cs.filter = "mapped", "best-candidate", "mitchell"
+    log = _draw_all(bpy.context)
+    assert _entry(log, "operator", operators.CUSTOMSAMPLING_OT_render.bl_idname)[2].greyed()
+    assert any("filter 'mitchell'" in t.lower() and "box" in t for t in _errors(log))
+    cs.filter, cs.subpasses = "box", 12
+    log = _draw_all(bpy.context)
+    assert any("subpasses=12" in t.lower() for t in _errors(log))
+    cs.subpasses = 8
+    log = _draw_all(bpy.context)
+    assert _errors(log) == [] or render_modes.mode_unavailable_reason(scene, "mapped") is not None
+
+
+@pytest.mark.parametrize("mode", ["camera", "atlas", "mapped"])
 def test_the_panel_greys_render_out_and_says_why(scene, mode):
     cs = scene.custom_sampling
     cs.mode, cs.pattern = mode, "grid"
@@ -541,10 +557,12 @@ def test_the_panel_greys_render_out_and_says_why(scene, mode):
 
 
 @needs_custom_cameras
-@pytest.mark.parametrize("mode", ["camera", "atlas"])
+@pytest.mark.parametrize("mode", ["camera", "atlas", "mapped"])
 def test_render_operator_renders_in_the_per_pixel_modes(scene, tmp_path, mode):
     cs = scene.custom_sampling
     cs.mode, cs.pattern = mode, "best-candidate"
+    if mode == "mapped":
+        cs.filter = "box"
     cs.use_adaptive = True  # greyed out in these modes: ignored, not an error
     before = snapshot(scene)
     assert bpy.ops.custom_sampling.render("INVOKE_DEFAULT") == {"FINISHED"}
@@ -555,7 +573,7 @@ def test_render_operator_renders_in_the_per_pixel_modes(scene, tmp_path, mode):
     assert pixels.shape == (24, 32, 4) and np.isfinite(pixels).all()
     assert 0.05 < float(pixels[..., :3].mean()) < 0.95
     assert meta["mode"] == mode and meta["subpasses"] == 4 and "adaptive" not in meta
-    assert meta["cycles_renders"] == (4 if mode == "camera" else 1)
+    assert meta["cycles_renders"] == (4 if mode == "camera" else 1)  # atlas: 4 slots side by side
     assert properties.STATUS.text.startswith("Done") and f"mode {mode!r}" in properties.STATUS.text
     assert not (tmp_path / "cache").exists(), "the per-pixel modes keep no subpass cache"
     # No cache to re-filter from: Re-filter is greyed out and says why.

@@ -189,6 +189,9 @@ def test_a_new_process_reuses_the_cache(tmp_path):
     (["--patterns", "grid@atlas"], "pattern 'grid' has no image-plane version for mode 'atlas'"),
     (["--patterns", "halton@camera"], "pattern 'halton' has no image-plane version for mode 'camera'"),
     (["--patterns", "best-candidate,best-candidate@shift"], "'best-candidate' twice"),
+    (["--patterns", "best-candidate@mapped", "--filters", "mitchell"], "add box to --filters"),
+    (["--patterns", "best-candidate@mapped", "--filters", "box", "--subpasses", "3"],
+     "subpasses=3 must be a power of two"),
 ])
 def test_bad_input_exits_2_with_one_message(extra, message, tmp_path, capsys):
     argv = ["compare.py", str(SCENE), "--out", str(tmp_path / "o"), *TINY, *extra]
@@ -351,3 +354,25 @@ def test_cycles_equivalents():
     assert compare.cycles_equivalent(filters.make("cycles-gaussian", cycles_width=2.0)) == ("GAUSSIAN", 2.0)
     assert compare.cycles_equivalent(filters.make("mitchell")) is None
     assert compare.cycles_equivalent(filters.make("box", radius=1.0)) is None
+
+
+def test_a_mapped_method_is_the_box_image_in_one_render(tmp_path):
+    """pattern@mapped: one Cycles render gives the box filter's image (no other filter), the
+    same image the atlas reconstructs from its slots with the box filter."""
+    from addon.blender import osl_camera
+
+    if osl_camera.custom_camera_unavailable() is not None:
+        pytest.skip("no custom cameras in this Blender")
+    argv = ["compare.py", str(SCENE), "--patterns", "best-candidate@mapped,best-candidate@atlas",
+            "--filters", "box,mitchell", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache"), *TINY]
+    assert compare.main(argv) == 0
+    report = json.loads((tmp_path / "out" / "results.json").read_text())
+    rows = {r["method"]: r for r in report["methods"]}
+    assert "best-candidate@mapped + box" in rows and "best-candidate@mapped + mitchell" not in rows
+    mapped, atlas = rows["best-candidate@mapped + box"], rows["best-candidate@atlas + box"]
+    assert mapped["mode"] == "mapped" and mapped["rendered"] == 1 and mapped["samples_per_pixel"] == 2
+    assert report["renders"]["per_pixel_rendered"] == 2  # one each
+    a = compare.read_png(tmp_path / "out" / mapped["png"])
+    b = compare.read_png(tmp_path / "out" / atlas["png"])
+    assert np.abs(a - b).max() <= 1 / 255 + 1e-6  # pure emission: the same samples
+    assert abs(mapped["rmse"] - atlas["rmse"]) < 1e-4

@@ -15,10 +15,10 @@ pytestmark = pytest.mark.skipif(osl_camera.custom_camera_unavailable() is not No
                                 reason="no custom cameras in this Blender")
 
 
-def _native(scene, tmp_path, samples=1, seed=0):
+def _native(scene, tmp_path, samples=1, seed=0, pixel_filter=("GAUSSIAN", 0.01)):
     """Blender's own camera under the same point filter, as the reference."""
     c, r = scene.cycles, scene.render
-    c.pixel_filter_type, c.filter_width = "GAUSSIAN", 0.01
+    c.pixel_filter_type, c.filter_width = pixel_filter
     c.samples, c.use_denoising, c.seed = samples, False, seed
     c.use_adaptive_sampling = False
     r.image_settings.file_format, r.image_settings.color_depth = "OPEN_EXR", "32"
@@ -145,7 +145,7 @@ def test_unsupported_camera_named_and_scene_restored():
 
 
 def test_render_modes_registry():
-    assert set(render_modes.MODES) == {"shift", "camera", "atlas"}
+    assert set(render_modes.MODES) == {"shift", "camera", "atlas", "mapped"}
     scene = scenes.coordinate_scene(8, 6)
     assert render_modes.mode_unavailable_reason(scene, "camera") is None
     assert render_modes.mode_unavailable_reason(scene, "shift") is None
@@ -221,3 +221,84 @@ def test_too_big_a_shader_falls_back_to_the_texture(monkeypatch):
     texture = ppr.render_atlas(scene, st, group=2)
     assert compiled.metadata["offsets_in_shader"] and not texture.metadata["offsets_in_shader"]
     assert np.array_equal(compiled.pixels, texture.pixels)
+
+
+# -- mapped: one render, Cycles' samples placed on the slots ----------------------------------
+@pytest.mark.parametrize("K,N", [(4, 1), (16, 1), (4, 4)])
+def test_mapped_samples_take_each_of_their_pixels_offsets(K, N):
+    """Emission = hit position, so a mapped pixel is the mean of the positions its K·N samples
+    hit: the mean of its K offsets exactly when every offset got N samples."""
+    W, H = 16, 12
+    scene = scenes.coordinate_scene(W, H)  # 0.5 world units per pixel
+    st = SamplingSettings(pattern="best-candidate", subpasses=K, samples=N, filter="box", seed=2)
+    before, cam_before = snapshot(scene), _camera_state(scene)
+    out = ppr.render_mapped(scene, st)
+    assert snapshot(scene) == before and _camera_state(scene) == cam_before
+    assert out.rendered == 1 and out.metadata["mode"] == "mapped" and out.metadata["cycles_renders"] == 1
+    off = np.asarray(ppr.slot_offsets(st, W, H)).mean(axis=0)  # (H, W, 2) mean offset
+    yy, xx = np.mgrid[0:H, 0:W]
+    ex = (xx + off[..., 0] - W / 2) * 0.5 + scenes.OFFSET
+    ey = (H / 2 - yy - off[..., 1]) * 0.5 + scenes.OFFSET
+    assert np.abs(out.pixels[..., 0] - ex).max() / 0.5 < 1e-4  # pixels
+    assert np.abs(out.pixels[..., 1] - ey).max() / 0.5 < 1e-4
+    # One offset short of every pixel (a slot taken twice) would be off by ~1/K px somewhere.
+    spread = np.asarray(ppr.slot_offsets(st, W, H))[..., 0].std(axis=0).min()
+    assert spread / K > 1e-3
+
+
+def test_mapped_is_the_box_reconstruction_of_the_camera_mode():
+    W, H = 32, 24
+    scene = scenes.checker_scene(W, H)
+    for K in (4, 16):
+        st = SamplingSettings(pattern="poisson-disk", subpasses=K, samples=1, filter="box")
+        slots = ppr.render_camera_mode(scene, st)
+        mapped = ppr.render_mapped(scene, st)
+        assert slots.rendered == K and mapped.rendered == 1
+        # Pure emission: the very same samples, averaged by Cycles' film instead of ours.
+        assert np.abs(slots.pixels - mapped.pixels).max() < 1e-6
+        assert np.count_nonzero((mapped.pixels[..., 0] > 0.05) & (mapped.pixels[..., 0] < 0.95)) > W
+
+
+def test_mapped_depth_of_field_matches_the_camera_mode_within_noise():
+    """The lens sample is what is left of Cycles' lens number after the slot.  The camera mode
+    puts the same samples on the same offsets with Cycles' own lens numbers, so two of its
+    renders under other seeds differ by lens noise alone: the mapped render must be as close."""
+    W, H = 32, 24
+    scene = scenes.checker_scene(W, H)
+    cam = scene.camera.data
+    cam.type, cam.lens = "PERSP", 30.0
+    cam.dof.use_dof, cam.dof.focus_distance, cam.dof.aperture_fstop = True, 3.0, 0.2
+    scene.camera.location = (0, -4, 8)
+    scene.camera.rotation_euler = (0.5, 0, 0)
+    st = SamplingSettings(pattern="best-candidate", subpasses=16, samples=16, filter="box")
+    runs = {}
+    for seed in (1, 2):
+        scene.cycles.seed = seed
+        runs[seed] = ppr.render_camera_mode(scene, st).pixels
+    mapped = ppr.render_mapped(scene, st).pixels
+    cam.dof.use_dof = False
+    sharp = ppr.render_camera_mode(scene, st).pixels
+    noise = np.abs(runs[1] - runs[2])[..., :3].mean()
+    assert np.abs(sharp - runs[1])[..., :3].mean() > 3 * noise  # the test can tell DOF from no DOF
+    assert np.abs(mapped - runs[1])[..., :3].mean() < 1.5 * noise + 1e-3
+
+
+@pytest.mark.parametrize("change,match", [
+    (dict(filter="mitchell"), "filter 'mitchell'"), (dict(filter="box", radius=1.0), "radius 1"),
+    (dict(subpasses=12), "subpasses=12"), (dict(samples=3), "samples=3")])
+def test_mapped_refuses_what_the_film_cannot_average(change, match):
+    scene = scenes.checker_scene(8, 6)
+    before = snapshot(scene)
+    st = SamplingSettings(**{"pattern": "best-candidate", "subpasses": 4, "samples": 1, "filter": "box", **change})
+    with pytest.raises(ValueError, match=match):
+        render_modes.get("mapped")(scene, st)
+    assert snapshot(scene) == before
+
+
+def test_mapped_refuses_dense_offsets_and_slot_callbacks():
+    scene = scenes.checker_scene(8, 6)
+    st = SamplingSettings(pattern="best-candidate", subpasses=2, samples=1, filter="box")
+    with pytest.raises(ValueError, match="dense offset map"):
+        ppr.render_mapped(scene, st, offsets=np.full((2, 6, 8, 2), 0.5))
+    with pytest.raises(ValueError, match="on_slot"):
+        ppr.make_job(scene, st, mode="mapped", on_slot=print)

@@ -119,13 +119,33 @@ def tiled_shader_constants(group: int, offsets) -> int:
     return group * tiles * T * T * 2 + offsets.choice.size
 
 
-def tiled_shader_source(bank, choice, shift) -> str:
+# Mapped mode: which slot a sample takes, from Cycles' lens random number u0.  Over the first 2^m
+# samples of a pixel, floor(u0 * G) takes each of 0..G-1 exactly once when G is a power of two
+# dividing 2^m (a (0, m, 2)-net is stratified in each coordinate).  Measured on Blender 5.0.1, CPU:
+# every pixel of a 64x48 frame, all three sampling patterns, K = 1 to 64, seeds 0 and 3, sample
+# offsets 0, 8, 16, 48; not for K = 12 (1.4 % of the pixels).  What is left of u0 after the slot
+# is uniform and uncorrelated with u1 (mean 0.500, correlation below 0.005), so it serves as the
+# lens sample's first coordinate: depth of field keeps working.
+SLOT_FROM_COLUMN = "    int g = int(cx) / frame_width;\n"
+SLOT_FROM_SAMPLE = """    vector lens_u = camera_shader_random_sample();
+    int g = min(int(floor(lens_u[0] * {G})), {G} - 1);
+    lens_u[0] = lens_u[0] * {G} - g;
+"""
+_LENS_LINE = "vector u = camera_shader_random_sample();"
+assert SHADER_TEMPLATE.count(_LENS_LINE) == 2  # the orthographic and the perspective lens
+
+
+def tiled_shader_source(bank, choice, shift, slot_from_sample: bool = False) -> str:
     """The offset camera with the offsets compiled in as constant arrays, no texture lookup.
 
     ``bank`` (G, tiles, T, T, 2) holds the tiles of the G slots of one render (slot g is
     render columns g*W .. g*W + W - 1), ``choice`` (ny, nx) and ``shift`` (ny, nx, 2) say which
     tile, at which toroidal shift, covers tile position (ty, tx): the layout of
-    ``image_plane_patterns.TiledOffsets``.  Columns past the G slots (padding) get 0.5."""
+    ``image_plane_patterns.TiledOffsets``.  Columns past the G slots (padding) get 0.5.
+
+    ``slot_from_sample``: the mapped mode - one W-wide render whose samples pick their slot
+    from Cycles' lens random number (``SLOT_FROM_SAMPLE``), so that a pixel's G·n samples land
+    n times on each of its G offsets."""
     bank = np.asarray(bank, dtype=np.float32)
     G, tiles, T = bank.shape[:3]
     ny, nx = np.asarray(choice).shape
@@ -137,8 +157,7 @@ def tiled_shader_source(bank, choice, shift) -> str:
     int TILE_AT[{ny * nx}] = {{{_literal(code, "%d")}}};
     int ix = int(px);
     int iy = int(row);
-    int g = int(cx) / frame_width;
-    color o = color(0.5, 0.5, 0.0);
+{SLOT_FROM_SAMPLE.format(G=G) if slot_from_sample else SLOT_FROM_COLUMN}    color o = color(0.5, 0.5, 0.0);
     if (g < {G}) {{
         int c = TILE_AT[(iy / {T}) * {nx} + ix / {T}];
         int ly = (iy % {T} - (c / {T}) % {T} + {T}) % {T};
@@ -148,6 +167,8 @@ def tiled_shader_source(bank, choice, shift) -> str:
     }}
 """
     src = SHADER_TEMPLATE.replace(_LOOKUP_LINE, "")
+    if slot_from_sample:
+        src = src.replace(_LENS_LINE, "vector u = lens_u;")
     # px is computed after the lookup in the texture version; the tiled one needs it first.
     marker = "    float px = mod(cx, frame_width);\n"
     return src.replace(marker, marker + lookup)

@@ -11,6 +11,9 @@
   g·W + i), so K slots cost ceil(K / G) renders and the per-render fixed cost is paid once per
   group.  Slots in one render have independent noise because Cycles seeds by pixel; groups use
   sample subsets.
+* ``render_mapped``: one render W wide with K·N samples; each sample takes one of its pixel's K
+  offsets from Cycles' lens random number (``osl_camera.SLOT_FROM_SAMPLE``), N samples each, and
+  Cycles' film averages them: the box reconstruction of the K slots, with no accumulator.
 
 Every scene setting touched is restored: ``SceneStateGuard`` for the sampling/output settings,
 ``OffsetCamera`` for the camera, and ``_AtlasGuard`` for the render size the atlas changes.
@@ -33,6 +36,7 @@ from ..core import image_plane_patterns as ipp
 from ..core.camera_shift import effective_resolution
 from ..core.reconstruct_per_pixel import PerPixelAccumulator
 from ..core.settings import SamplingSettings
+from .render_modes import mapped_problem
 from .osl_camera import (MAX_SHADER_CONSTANTS, SHADER_SOURCE, OffsetCamera,
                          custom_camera_unavailable, tiled_shader_constants, tiled_shader_source,
                          write_offsets_exr)
@@ -78,7 +82,7 @@ def _check(scene) -> None:
         raise RenderError(f"scene {scene.name!r} has no active camera object")
     if scene.render.use_border:
         raise RenderError("render border (render.use_border=True) is not supported in the "
-                          "camera and atlas modes; use mode 'shift'")
+                          "per-pixel modes (camera, atlas, mapped); use mode 'shift'")
     if scene.cycles.device == "GPU":
         # OSL cameras run on CPU and OptiX only; CUDA/HIP/Metal would silently ignore the shader.
         prefs = bpy.context.preferences.addons.get("cycles")
@@ -127,6 +131,15 @@ class PerPixelRender:
             offsets = np.asarray(offsets, dtype=np.float64)
         if tuple(offsets.shape) != (K, H, W, 2):
             raise ValueError(f"offsets shape {tuple(offsets.shape)} must be {(K, H, W, 2)}")
+        self.mapped = mode == "mapped"
+        if self.mapped:
+            problem = mapped_problem(settings)
+            if problem:
+                raise ValueError(problem)
+            if on_slot is not None:
+                raise ValueError("on_slot: mode 'mapped' has no per-slot images (Cycles averages "
+                                 "the slots in its film); use mode 'camera' or 'atlas'")
+            group = K  # all slots in the one render's shader
         G = max(1, min(int(group), K))
         self.renders = -(-K // G)
         # Balance the groups (16 slots at a limit of 13: 2 x 8, not 13 + 3 padded to 13).
@@ -139,12 +152,19 @@ class PerPixelRender:
         self.tiled = isinstance(offsets, ipp.TiledOffsets)
         self.compiled = self.tiled and (tiled_shader_constants(self.group, offsets)
                                         <= MAX_SHADER_CONSTANTS)
+        if self.mapped and not self.compiled:
+            raise ValueError(
+                "mode 'mapped' needs tiled offsets compiled into the shader" + (
+                    f": {tiled_shader_constants(self.group, offsets)} constants exceed "
+                    f"{MAX_SHADER_CONSTANTS}" if self.tiled else " (a dense offset map was given)")
+                + "; use mode 'atlas'")
         self.progress, self.on_slot, self.frame = progress, on_slot, frame
         self.cancel = cancel or (lambda: False)
         self.tmp = Path(temp_dir or fast_temp_dir())
         self.tag = f"cs_pp_{os.getpid()}_{uuid.uuid4().hex[:8]}"
-        self.acc = PerPixelAccumulator(H, W, 4, settings.make_filter(), settings.negative,
-                                       alpha_channel=3)
+        self.acc = None if self.mapped else PerPixelAccumulator(
+            H, W, 4, settings.make_filter(), settings.negative, alpha_channel=3)
+        self._image = None  # mapped: the render is the result
         self.timings = {"cycles": 0.0, "reconstruct": 0.0, "offsets": 0.0}
         self.done: list = []  # slots reconstructed so far
         self._next = 0
@@ -173,11 +193,13 @@ class PerPixelRender:
             scene.frame_set(int(self.frame))  # the guard puts the user's frame back
         _apply_point_sampling(scene, self.settings)
         c = scene.cycles
-        c.samples = self.renders * N
-        c.use_sample_subset = True
-        c.sample_subset_length = N
         G, W, H = self.group, self.width, self.height
-        if G > 1:
+        # Mapped: one render of all K·N samples (sample_offset 0, a power-of-two block).
+        per_render = G * N if self.mapped else N
+        c.samples = self.renders * per_render
+        c.use_sample_subset = True
+        c.sample_subset_length = per_render
+        if G > 1 and not self.mapped:
             r.resolution_percentage = 100
             r.resolution_x, r.resolution_y = G * W, H
         if self.compiled:
@@ -187,7 +209,7 @@ class PerPixelRender:
         else:
             first, source = self._offsets_path(0), SHADER_SOURCE
             write_offsets_exr(first, np.zeros((H, W * G, 2)) + 0.5)
-        self.camera = OffsetCamera(scene, first, W, G * W, source=source)
+        self.camera = OffsetCamera(scene, first, W, W if self.mapped else G * W, source=source)
         self.camera.__enter__()
         self._stack.append(self.camera)
         self._started = time.perf_counter()
@@ -229,7 +251,8 @@ class PerPixelRender:
 
     def _tiled_source(self, j: int) -> str:
         bank = self.offsets.bank[:, self._slots(j)].transpose(1, 0, 2, 3, 4)  # (G, tiles, T, T, 2)
-        return tiled_shader_source(bank, self.offsets.choice, self.offsets.shift)
+        return tiled_shader_source(bank, self.offsets.choice, self.offsets.shift,
+                                   slot_from_sample=self.mapped)
 
     def prepare_task(self, task: Task) -> Path:
         """Point the camera at render j's offsets and sample subset; the image path."""
@@ -266,11 +289,15 @@ class PerPixelRender:
         path.unlink()
         self._offsets_path(j + 1).unlink(missing_ok=True)
         W = self.width
-        if image.shape[:2] != (self.height, self.group * W):
+        wide = W if self.mapped else self.group * W
+        if image.shape[:2] != (self.height, wide):
             raise RenderError(f"render came back {image.shape[1]}x{image.shape[0]}, "
-                              f"expected {self.group * W}x{self.height}")
+                              f"expected {wide}x{self.height}")
         t = time.perf_counter()
-        for g, k in enumerate(self._slots(j)):
+        if self.mapped:
+            self._image = image
+            self.done.extend(self._slots(j))
+        for g, k in enumerate([] if self.mapped else self._slots(j)):
             slot = image[:, g * W:(g + 1) * W]
             if self.on_slot is not None:
                 self.on_slot(k, slot)
@@ -290,12 +317,16 @@ class PerPixelRender:
         if self._next < self.renders:
             raise RenderError(f"finish() after {self._next} of {self.renders} renders")
         t = time.perf_counter()
-        pixels = self.acc.result()
+        scene = self.scene
+        if self.mapped:
+            pixels, stats = self._mapped_result()
+        else:
+            acc = self.acc
+            pixels = acc.result()
+            stats = {"nonfinite_samples": int(acc.nonfinite_count), "guard_pixels": int(acc.guard_count),
+                     "clamped": int(acc.clamp_count), "uncovered_pixels": int(acc.uncovered_count)}
         self.timings["reconstruct"] += time.perf_counter() - t
         self.timings["total"] = time.perf_counter() - self._started
-        acc, scene = self.acc, self.scene
-        stats = {"nonfinite_samples": int(acc.nonfinite_count), "guard_pixels": int(acc.guard_count),
-                 "clamped": int(acc.clamp_count), "uncovered_pixels": int(acc.uncovered_count)}
         metadata = {**self.settings.to_metadata(), "addon_version": __version__,
                     "blender_version": bpy.app.version_string, "mode": self.mode,
                     "frame": scene.frame_current if self.frame is None else int(self.frame),
@@ -304,15 +335,25 @@ class PerPixelRender:
                     "render_seconds": round(self.timings["total"], 4), **stats}
         return RenderOutput(pixels, metadata, self.renders, 0, dict(self.timings), stats, [])
 
+    def _mapped_result(self):
+        """The film's average as the image.  A non-finite sample cannot be rejected inside the
+        film, so a pixel it reached is set to 0 and counted (``uncovered_pixels``), as the
+        accumulators do with a pixel left without usable samples."""
+        pixels = np.array(self._image, dtype=np.float32)
+        bad = ~np.isfinite(pixels).all(axis=-1)
+        pixels[bad] = 0.0
+        n = int(np.count_nonzero(bad))
+        return pixels, {"nonfinite_samples": 0, "guard_pixels": 0, "clamped": 0, "uncovered_pixels": n}
+
 
 def make_job(scene, settings: SamplingSettings, *, mode: str = "camera", group=None,
              max_pixels: int = DEFAULT_ATLAS_PIXELS, **kw) -> PerPixelRender:
     """The job of mode ``camera`` (one slot per render) or ``atlas`` (G slots per render; G
     defaults to the most slots within ``max_pixels`` render pixels, a memory bound)."""
-    if mode == "camera":
+    if mode in ("camera", "mapped"):
         return PerPixelRender(scene, settings, group=1, mode=mode, **kw)
     if mode != "atlas":
-        raise ValueError(f"mode={mode!r} is not a per-pixel mode; choose 'camera' or 'atlas'")
+        raise ValueError(f"mode={mode!r} is not a per-pixel mode; choose 'camera', 'atlas' or 'mapped'")
     r = scene.render
     W, H = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
     if group is None:
@@ -332,6 +373,16 @@ def render_camera_mode(scene, settings: SamplingSettings, *, offsets=None, temp_
     raw slot image (tests, benchmarks)."""
     with make_job(scene, settings, mode="camera", offsets=offsets, temp_dir=temp_dir,
                   progress=progress, on_slot=on_slot, cancel=cancel, frame=frame) as job:
+        return run_blocking(job)
+
+
+def render_mapped(scene, settings: SamplingSettings, *, offsets=None, temp_dir=None,
+                  progress=None, cancel=None, frame=None, **_ignored) -> RenderOutput:
+    """One render of K·N samples, each on one of its pixel's K offsets: the box reconstruction
+    of the image-plane pattern at the cost of an ordinary render (box filter, K and N powers
+    of two)."""
+    with make_job(scene, settings, mode="mapped", offsets=offsets, temp_dir=temp_dir,
+                  progress=progress, cancel=cancel, frame=frame) as job:
         return run_blocking(job)
 
 

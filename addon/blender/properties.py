@@ -80,6 +80,11 @@ _MODE_TEXT = {
     "atlas": ("Per-Pixel Atlas", "Per-pixel offsets like Per-Pixel Camera, with several slots side by "
                                  "side in one wide render, so fewer Cycles renders (Blender 4.5+, "
                                  "CPU or OptiX; no cache, re-filter, adaptive or noise probe)"),
+    "mapped": ("Per-Pixel Mapped", "Per-pixel offsets in one ordinary Cycles render: each sample "
+                                   "lands on one of its pixel's offsets and Cycles' film averages "
+                                   "them, so no extra cost but the box filter only; subpasses and "
+                                   "samples must be powers of two (Blender 4.5+, CPU or OptiX; no "
+                                   "cache, re-filter, adaptive or noise probe)"),
 }
 
 
@@ -373,6 +378,11 @@ def mode_pattern_problem(cs):
     if is_per_pixel(cs) and cs.pattern not in IMAGE_PLANE_PATTERNS:
         return (f"pattern {cs.pattern!r} has no image-plane version for mode {cs.mode!r}; choose one "
                 f"of {list(IMAGE_PLANE_PATTERNS)}")
+    if cs.mode == "mapped":
+        try:
+            return render_modes.mapped_problem(to_settings(cs))
+        except ValueError as exc:  # the settings themselves are invalid: the render says so too
+            return str(exc)
     return None
 
 

@@ -4,16 +4,34 @@
 * ``shift`` (default): camera-shift subpasses, same offsets in every pixel; works everywhere.
 * ``camera``: the OSL offset camera, one render per slot, offsets varying from pixel to pixel.
 * ``atlas``: the OSL offset camera with G slots side by side per render (fewer renders).
+* ``mapped``: the OSL offset camera in one ordinary render of K·N samples, each sample placed
+  on one of its pixel's K offsets by Cycles' own stratified lens number (see
+  ``osl_camera.SLOT_FROM_SAMPLE``); Cycles' film averages them, which is the box filter.  No
+  per-render or per-slot cost at all; box filter only, K and N powers of two.
 
-``camera`` and ``atlas`` need Blender 4.5+ custom cameras, CPU or OptiX, and an image-plane
-pattern (``image_plane_patterns.IMAGE_PLANE_PATTERNS``).
+The per-pixel modes need Blender 4.5+ custom cameras, CPU or OptiX, and an image-plane pattern
+(``image_plane_patterns.IMAGE_PLANE_PATTERNS``).
 """
 from __future__ import annotations
 
 from typing import Optional
 
-MODE_NAMES = ("shift", "camera", "atlas")
+MODE_NAMES = ("shift", "camera", "atlas", "mapped")
 DEFAULT_MODE = "shift"
+
+
+def mapped_problem(settings) -> Optional[str]:
+    """Why ``settings`` (``SamplingSettings``) cannot render in mode 'mapped', or None."""
+    f = settings.make_filter()
+    if f.name != "box" or f.radius != 0.5:
+        return (f"filter {f.name!r} (radius {f.radius:g}) cannot be used in mode 'mapped': Cycles' film "
+                f"averages each pixel's own samples, which is the box filter of radius 0.5 only: "
+                f"choose filter 'box', or mode 'camera' or 'atlas' for other filters")
+    for name, v in (("subpasses", settings.subpasses), ("samples", settings.samples)):
+        if v & (v - 1):
+            return (f"{name}={v} must be a power of two in mode 'mapped': only then do Cycles' "
+                    f"samples take each of a pixel's offsets equally often")
+    return None
 
 
 def _shift(scene, settings, **kw):
@@ -60,6 +78,7 @@ MODES = {
     "shift": _shift,
     "camera": _per_pixel("render_camera_mode", "camera"),
     "atlas": _per_pixel("render_atlas", "atlas"),
+    "mapped": _per_pixel("render_mapped", "mapped"),
 }
 
 
