@@ -15,7 +15,8 @@ peak (tracemalloc: accumulator, offsets, slot images) and the atlas film.
 ``evidence``: on checker_horizon and zone_plate, at K samples per pixel: image-plane best
 candidate and Poisson disk (atlas mode), pixel-periodic best candidate (camera shift), per-pixel
 jitter (atlas mode) and native Cycles (Blackman-Harris 1.5, the same filter we reconstruct with),
-against a native reference at ``--ref-spp``.  RMSE, mean FLIP (LDR) and the aliasing peak of the
+against a native reference at ``--ref-spp``; with ``--filter box`` the same through mode 'mapped'
+against Cycles' BOX filter.  RMSE, mean FLIP (LDR) and the aliasing peak of the
 error spectrum (max / median radial power of the luminance error).  Also the seed's side-by-side
 (jitter vs best candidate at 1 and 4 samples/pixel).  Writes bench_out/modes/.
 """
@@ -56,11 +57,15 @@ def load(name: str, size):
     return scene
 
 
-def native(scene, samples: int, seed: int = 0):
+# Our filter -> Cycles' pixel filter computing the same (the native runs and references).
+NATIVE_FILTER = {"cycles-blackman-harris": ("BLACKMAN_HARRIS", 1.5), "box": ("BOX", 1.0)}
+
+
+def native(scene, samples: int, seed: int = 0, filter_name: str = FILTER):
     tmp = Path(fast_temp_dir()) / "cs_bench_native.exr"
     with SceneStateGuard(scene):
         c, r = scene.cycles, scene.render
-        c.pixel_filter_type, c.filter_width, c.samples = "BLACKMAN_HARRIS", 1.5, samples
+        (c.pixel_filter_type, c.filter_width), c.samples = NATIVE_FILTER[filter_name], samples
         c.use_sample_subset, c.sample_offset, c.seed = False, 0, seed
         c.use_adaptive_sampling = c.use_denoising = False
         c.time_limit = 0.0
@@ -182,38 +187,44 @@ def measure(test, ref):
 
 
 def evidence(args):
+    """--filter cycles-blackman-harris (default): the per-pixel patterns through the atlas;
+    --filter box: through mode 'mapped' (one ordinary render each), against Cycles' BOX."""
     size = tuple(int(v) for v in args.size.split("x"))
     OUT.mkdir(parents=True, exist_ok=True)
+    box = args.filter == "box"
+    per_pixel = "mapped" if box else "atlas"
     results, images = [], {}
     for name in args.scenes:
         scene = load(name, size)
-        ref, _ = native(scene, args.ref_spp, seed=977)
+        ref, _ = native(scene, args.ref_spp, seed=977, filter_name=args.filter)
         for k in args.k:
             methods = {
-                "image-plane best-candidate (atlas)": ("atlas", "best-candidate"),
-                "image-plane poisson-disk (atlas)": ("atlas", "poisson-disk"),
-                "per-pixel jitter (atlas)": ("atlas", "jittered"),
+                f"image-plane best-candidate ({per_pixel})": (per_pixel, "best-candidate"),
+                f"image-plane poisson-disk ({per_pixel})": (per_pixel, "poisson-disk"),
+                f"per-pixel jitter ({per_pixel})": (per_pixel, "jittered"),
                 "pixel-periodic best-candidate (shift)": ("shift", "best-candidate"),
                 "pixel-periodic jittered (shift)": ("shift", "jittered"),
             }
             for label, (mode, pattern) in methods.items():
-                st = SamplingSettings(pattern=pattern, subpasses=k, samples=1, filter=FILTER)
+                st = SamplingSettings(pattern=pattern, subpasses=k, samples=1, filter=args.filter)
                 out, dt, _ = run_mode(mode, scene, st)
                 m = measure(out.pixels, ref)
                 images[(name, k, label)] = out.pixels
-                results.append({"scene": name, "K": k, "method": label, "seconds": round(dt, 2), **m})
+                results.append({"scene": name, "K": k, "filter": args.filter, "method": label,
+                                "seconds": round(dt, 2), "cycles_renders": out.rendered, **m})
                 print(json.dumps(results[-1]), flush=True)
-            img, dt = native(scene, k)
+            img, dt = native(scene, k, filter_name=args.filter)
             images[(name, k, "native Cycles")] = img
-            results.append({"scene": name, "K": k, "method": "native Cycles", "seconds": round(dt, 2),
-                            **measure(img, ref)})
+            results.append({"scene": name, "K": k, "filter": args.filter, "method": "native Cycles",
+                            "seconds": round(dt, 2), "cycles_renders": 1, **measure(img, ref)})
             print(json.dumps(results[-1]), flush=True)
         images[(name, 0, "reference")] = ref
-    (OUT / "evidence.json").write_text(json.dumps(results, indent=1))
-    sheet(images, args)
+    suffix = "_box" if box else ""
+    (OUT / f"evidence{suffix}.json").write_text(json.dumps(results, indent=1))
+    sheet(images, args, per_pixel, suffix)
 
 
-def sheet(images, args):
+def sheet(images, args, per_pixel="atlas", suffix=""):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -221,7 +232,7 @@ def sheet(images, args):
 
     for name in args.scenes:
         ks = [k for k in (1, 4) if k in args.k]
-        cols = ["per-pixel jitter (atlas)", "image-plane best-candidate (atlas)",
+        cols = [f"per-pixel jitter ({per_pixel})", f"image-plane best-candidate ({per_pixel})",
                 "pixel-periodic best-candidate (shift)", "native Cycles"]
         fig, axes = plt.subplots(len(ks), len(cols) + 1, figsize=(3.2 * (len(cols) + 1), 2.6 * len(ks)),
                                  squeeze=False)
@@ -235,7 +246,7 @@ def sheet(images, args):
             axes[i, -1].set_title("reference", fontsize=8)
             axes[i, -1].axis("off")
         fig.tight_layout()
-        fig.savefig(OUT / f"sheet_{name}.png", dpi=110)
+        fig.savefig(OUT / f"sheet{suffix}_{name}.png", dpi=110)
         plt.close(fig)
 
 
@@ -254,6 +265,9 @@ def main(argv=None):
     e.add_argument("--size", default="160x120")
     e.add_argument("--k", type=lambda s: [int(v) for v in s.split(",")], default=[1, 4, 16])
     e.add_argument("--ref-spp", type=int, default=1024)
+    e.add_argument("--filter", choices=sorted(NATIVE_FILTER), default=FILTER,
+                   help="box: the per-pixel patterns through mode 'mapped' (default: the atlas, "
+                        "Cycles' Blackman-Harris 1.5)")
     args = p.parse_args(argv)
     overhead(args) if args.cmd == "overhead" else evidence(args)
 

@@ -153,3 +153,15 @@ def test_cli_per_pixel_modes_render_and_refuse_what_they_cannot_do(blend, tmp_pa
     np.testing.assert_allclose(a, b, atol=1e-5)  # same offsets, one render per slot vs one atlas
     p = run_cli(blend, "--mode", "camera", "--cache", tmp_path / "c", "--out", tmp_path / "x.exr")
     assert p.returncode == 2 and "not supported in mode 'camera'" in p.stderr
+    # mapped: Cycles' film is the box filter; another filter is refused before anything renders.
+    p = run_cli(blend, "--mode", "mapped", "--subpasses", 4, "--out", tmp_path / "x.exr")
+    assert p.returncode == 2 and "filter 'mitchell'" in p.stderr and "choose filter 'box'" in p.stderr
+    assert not (tmp_path / "x.exr").exists()
+    mapped, box = tmp_path / "mapped.exr", tmp_path / "box.exr"
+    for mode, out in (("mapped", mapped), ("camera", box)):
+        p = run_cli(blend, "--mode", mode, "--filter", "box", "--subpasses", 4, "--samples", 1, "--out", out,
+                    "--quiet")
+        assert p.returncode == 0, p.stderr
+    m, b = exr_io.read_exr(mapped), exr_io.read_exr(box)
+    assert m[2]["mode"] == "mapped" and m[2]["cycles_renders"] == 1
+    np.testing.assert_allclose(m[0], b[0], atol=1e-5)  # one render vs four, the same box image
