@@ -766,21 +766,25 @@ class Comparison:
                           f"max {stats['max_error']:.4g}")
 
     def _check_mapped(self) -> None:
-        """Mode 'mapped' yields only the box filter's image (Cycles' film averages the slots)."""
+        """Mode 'mapped' renders each filter without negative lobes on its own (Cycles' film
+        averages importance-sampled samples) and skips the others; it needs at least one."""
         from addon.blender.render_modes import mapped_problem  # imports no bpy
 
         for spec in self.specs:
             if spec.mode != "mapped":
                 continue
-            if "box" not in self.filter_names:
-                raise ValueError(f"--patterns {spec.label!r}: mode 'mapped' gives the box filter's image only; "
-                                 f"add box to --filters {self.args.filters!r}")
-            problem = mapped_problem(self.settings[(spec.label, "box")])
+            names = self._filters_of(spec)
+            if not names:
+                raise ValueError(f"--patterns {spec.label!r}: mode 'mapped' takes filters without negative "
+                                 f"lobes only, and --filters {self.args.filters!r} has none")
+            problem = mapped_problem(self.settings[(spec.label, names[0])])
             if problem:
                 raise ValueError(f"--patterns {spec.label!r}: {problem}")
 
     def _filters_of(self, spec: Spec) -> List[str]:
-        return ["box"] if spec.mode == "mapped" else self.filter_names
+        if spec.mode != "mapped":
+            return self.filter_names
+        return [f for f in self.filter_names if filters.importance_problem(self.settings[(spec.label, f)].make_filter()) is None]
 
     def run_custom(self) -> None:
         for spec in self.specs:
@@ -801,18 +805,25 @@ class Comparison:
         p = spec.label
         names = self._filters_of(spec)
         settings_list = [self.settings[(p, f)] for f in names]
-        s = settings_list[0]
-        out, images, rec, render_s = self.renderer.per_pixel(spec, settings_list,
-                                                             f"{p} (K={s.subpasses}, N={s.samples})")
-        for i, (f, pixels, rec_s, sf) in enumerate(zip(names, images, rec, settings_list)):
-            m = Method(f"{p} + {f}", "custom", spec.pattern, f, pixels, render_s + rec_s, render_s, rec_s,
-                       out.rendered if i == 0 else 0, 0, spp=sf.subpasses * sf.samples,
-                       extra={"filter_spec": repr(sf.make_filter()),
-                              "atlas_group": out.metadata.get("atlas_group")},
-                       mode=spec.mode, series=p)
-            m.reference = self.references[f].name
-            self.methods.append(m)
-        self.eta.log(f"{p}: {out.rendered} Cycles renders, reconstructed with {len(names)} filters")
+        # Mapped: one render per filter (the filter shapes the samples); else one for all.
+        groups = [[s] for s in settings_list] if spec.mode == "mapped" else [settings_list]
+        rendered, done = 0, iter(names)
+        for group in groups:
+            s = group[0]
+            out, images, rec, render_s = self.renderer.per_pixel(spec, group, f"{p} (K={s.subpasses}, N={s.samples})")
+            rendered += out.rendered
+            for i, (pixels, rec_s, sf) in enumerate(zip(images, rec, group)):
+                f = next(done)
+                m = Method(f"{p} + {f}", "custom", spec.pattern, f, pixels, render_s + rec_s, render_s, rec_s,
+                           out.rendered if i == 0 else 0, 0, spp=sf.subpasses * sf.samples,
+                           extra={"filter_spec": repr(sf.make_filter()),
+                                  "atlas_group": out.metadata.get("atlas_group")},
+                           mode=spec.mode, series=p)
+                m.reference = self.references[f].name
+                self.methods.append(m)
+        skipped = [f for f in self.filter_names if f not in names]
+        self.eta.log(f"{p}: {rendered} Cycles renders, {len(names)} filters"
+                     + (f" (mode 'mapped' skips {', '.join(skipped)}: negative lobes)" if skipped else ""))
 
     def run_native(self) -> None:
         spp = self.args.subpasses * self.args.samples

@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "works everywhere); camera: OSL camera with offsets varying per pixel, one "
                         "render per slot; atlas: the same with many slots side by side per render; "
                         "mapped: one ordinary render whose samples land on the slots, averaged by "
-                        "Cycles (--filter box, subpasses and samples powers of two)")
+                        "Cycles (filters without negative lobes; subpasses and samples powers of two)")
     g = p.add_argument_group("scene and output")
     g.add_argument("--resolution", metavar="WxH", help="override the render resolution, e.g. 640x480")
     g.add_argument("--percentage", type=int, help="override the resolution percentage (1-10000)")

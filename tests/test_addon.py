@@ -528,7 +528,7 @@ def test_the_panel_says_why_mapped_cannot_use_the_filter_or_counts(scene):
     cs.mode, cs.pattern, cs.filter = "mapped", "best-candidate", "mitchell"
     log = _draw_all(bpy.context)
     assert _entry(log, "operator", operators.CUSTOMSAMPLING_OT_render.bl_idname)[2].greyed()
-    assert any("filter 'mitchell'" in t.lower() and "box" in t for t in _errors(log))
+    assert any("filter 'mitchell' has negative lobes" in t.lower() for t in _errors(log))
     cs.filter, cs.subpasses = "box", 12
     log = _draw_all(bpy.context)
     assert any("subpasses=12" in t.lower() for t in _errors(log))

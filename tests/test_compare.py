@@ -189,7 +189,7 @@ def test_a_new_process_reuses_the_cache(tmp_path):
     (["--patterns", "grid@atlas"], "pattern 'grid' has no image-plane version for mode 'atlas'"),
     (["--patterns", "halton@camera"], "pattern 'halton' has no image-plane version for mode 'camera'"),
     (["--patterns", "best-candidate,best-candidate@shift"], "'best-candidate' twice"),
-    (["--patterns", "best-candidate@mapped", "--filters", "mitchell"], "add box to --filters"),
+    (["--patterns", "best-candidate@mapped", "--filters", "mitchell,lanczos"], "without negative lobes only"),
     (["--patterns", "best-candidate@mapped", "--filters", "box", "--subpasses", "3"],
      "subpasses=3 must be a power of two"),
 ])
@@ -357,8 +357,8 @@ def test_cycles_equivalents():
 
 
 def test_a_mapped_method_is_the_box_image_in_one_render(tmp_path):
-    """pattern@mapped: one Cycles render gives the box filter's image (no other filter), the
-    same image the atlas reconstructs from its slots with the box filter."""
+    """pattern@mapped: one Cycles render per filter without negative lobes (Mitchell is
+    skipped); its box image is the one the atlas reconstructs from its slots."""
     from addon.blender import osl_camera
 
     if osl_camera.custom_camera_unavailable() is not None:

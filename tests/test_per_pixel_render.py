@@ -7,7 +7,7 @@ bpy = pytest.importorskip("bpy")
 import scenes  # noqa: E402
 from addon.blender import osl_camera, per_pixel_renderer as ppr, render_modes  # noqa: E402
 from addon.blender.scene_state import snapshot  # noqa: E402
-from addon.core import image_plane_patterns as ipp  # noqa: E402
+from addon.core import filters, image_plane_patterns as ipp  # noqa: E402
 from addon.core.exr_io import read_exr  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 
@@ -224,18 +224,26 @@ def test_too_big_a_shader_falls_back_to_the_texture(monkeypatch):
 
 
 # -- mapped: one render, Cycles' samples placed on the slots ----------------------------------
-@pytest.mark.parametrize("K,N", [(4, 1), (16, 1), (4, 4)])
-def test_mapped_samples_take_each_of_their_pixels_offsets(K, N):
+@pytest.mark.parametrize("K,N,filt", [(4, 1, "box"), (16, 1, "box"), (4, 4, "box"), (16, 1, "gaussian"),
+                                      (8, 2, "triangle")])
+def test_mapped_samples_take_each_of_their_pixels_offsets(K, N, filt):
     """Emission = hit position, so a mapped pixel is the mean of the positions its K·N samples
-    hit: the mean of its K offsets exactly when every offset got N samples."""
+    hit: the mean of its K offsets - each moved through the filter's inverse CDF unless the
+    filter is the box - exactly when every offset got N samples."""
     W, H = 16, 12
     scene = scenes.coordinate_scene(W, H)  # 0.5 world units per pixel
-    st = SamplingSettings(pattern="best-candidate", subpasses=K, samples=N, filter="box", seed=2)
+    st = SamplingSettings(pattern="best-candidate", subpasses=K, samples=N, filter=filt, seed=2)
     before, cam_before = snapshot(scene), _camera_state(scene)
     out = ppr.render_mapped(scene, st)
     assert snapshot(scene) == before and _camera_state(scene) == cam_before
     assert out.rendered == 1 and out.metadata["mode"] == "mapped" and out.metadata["cycles_renders"] == 1
-    off = np.asarray(ppr.slot_offsets(st, W, H)).mean(axis=0)  # (H, W, 2) mean offset
+    assert out.metadata["mapped_sampling"] == ("box" if filt == "box" else "filter importance")
+    off = np.asarray(ppr.slot_offsets(st, W, H))  # (K, H, W, 2)
+    if filt != "box":  # the shader's table (float32) and its linear interpolation, in NumPy
+        table = filters.inverse_cdf(st.make_filter()).astype(np.float32).astype(np.float64)
+        n = len(table) - 1
+        off = np.interp(off.astype(np.float32) * n, np.arange(n + 1), table) + 0.5
+    off = off.mean(axis=0)  # (H, W, 2): where the pixel's samples land on average, from its corner
     yy, xx = np.mgrid[0:H, 0:W]
     ex = (xx + off[..., 0] - W / 2) * 0.5 + scenes.OFFSET
     ey = (H / 2 - yy - off[..., 1]) * 0.5 + scenes.OFFSET
@@ -284,7 +292,8 @@ def test_mapped_depth_of_field_matches_the_camera_mode_within_noise():
 
 
 @pytest.mark.parametrize("change,match", [
-    (dict(filter="mitchell"), "filter 'mitchell'"), (dict(filter="box", radius=1.0), "radius 1"),
+    (dict(filter="mitchell"), "filter 'mitchell' has negative lobes"),
+    (dict(filter="lanczos"), "filter 'lanczos' has negative lobes"),
     (dict(subpasses=12), "subpasses=12"), (dict(samples=3), "samples=3")])
 def test_mapped_refuses_what_the_film_cannot_average(change, match):
     scene = scenes.checker_scene(8, 6)
@@ -302,3 +311,19 @@ def test_mapped_refuses_dense_offsets_and_slot_callbacks():
         ppr.render_mapped(scene, st, offsets=np.full((2, 6, 8, 2), 0.5))
     with pytest.raises(ValueError, match="on_slot"):
         ppr.make_job(scene, st, mode="mapped", on_slot=print)
+
+
+def test_mapped_gaussian_converges_to_cycles_own_gaussian(tmp_path):
+    """Our cycles-gaussian is Cycles' GAUSSIAN pixel filter: importance-sampled through the
+    mapped camera at 64 spp it is as close to Cycles' 1024-spp render as Cycles' own 64 spp."""
+    W, H = 32, 24
+    scene = scenes.checker_scene(W, H)
+    ref = _native(scene, tmp_path, 1024, seed=5, pixel_filter=("GAUSSIAN", 1.5))
+    native = _native(scene, tmp_path, 64, seed=1, pixel_filter=("GAUSSIAN", 1.5))
+    got = ppr.render_mapped(scene, SamplingSettings(pattern="best-candidate", subpasses=64, samples=1,
+                                                    filter="cycles-gaussian")).pixels
+    box = ppr.render_mapped(scene, SamplingSettings(pattern="best-candidate", subpasses=64, samples=1,
+                                                    filter="box")).pixels
+    rmse = lambda a: float(np.sqrt(np.mean((a[..., :3] - ref[..., :3]) ** 2)))  # noqa: E731
+    assert rmse(got) < 1.5 * rmse(native) + 1e-3
+    assert rmse(box) > 1.5 * rmse(got)  # the test can tell the Gaussian from the box

@@ -153,9 +153,10 @@ def test_cli_per_pixel_modes_render_and_refuse_what_they_cannot_do(blend, tmp_pa
     np.testing.assert_allclose(a, b, atol=1e-5)  # same offsets, one render per slot vs one atlas
     p = run_cli(blend, "--mode", "camera", "--cache", tmp_path / "c", "--out", tmp_path / "x.exr")
     assert p.returncode == 2 and "not supported in mode 'camera'" in p.stderr
-    # mapped: Cycles' film is the box filter; another filter is refused before anything renders.
+    # mapped: Cycles' film weighs every sample 1, so a filter with negative lobes is refused
+    # before anything renders.
     p = run_cli(blend, "--mode", "mapped", "--subpasses", 4, "--out", tmp_path / "x.exr")
-    assert p.returncode == 2 and "filter 'mitchell'" in p.stderr and "choose filter 'box'" in p.stderr
+    assert p.returncode == 2 and "filter 'mitchell' has negative lobes" in p.stderr
     assert not (tmp_path / "x.exr").exists()
     mapped, box = tmp_path / "mapped.exr", tmp_path / "box.exr"
     for mode, out in (("mapped", mapped), ("camera", box)):

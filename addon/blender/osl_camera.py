@@ -133,9 +133,23 @@ SLOT_FROM_SAMPLE = """    vector lens_u = camera_shader_random_sample();
 """
 _LENS_LINE = "vector u = camera_shader_random_sample();"
 assert SHADER_TEMPLATE.count(_LENS_LINE) == 2  # the orthographic and the perspective lens
+# The sample position from the offset: box (the offset inside the pixel), or warped by a filter's
+# inverse CDF (``filters.inverse_cdf``, pixels from the centre; y down like the offset).
+_POSITION_LINES = ("    float sx = px + o[0] - 0.5 * frame_width;\n"
+                   "    float sy = cy_up + 1.0 - o[1] - 0.5 * height;\n")
+assert _POSITION_LINES in SHADER_TEMPLATE
+_WARPED_POSITION = """    float wx = o[0] * {n};
+    float wy = o[1] * {n};
+    int jx = min(int(wx), {n} - 1);
+    int jy = min(int(wy), {n} - 1);
+    float dx = FINV[jx] + (FINV[jx + 1] - FINV[jx]) * (wx - jx);
+    float dy = FINV[jy] + (FINV[jy + 1] - FINV[jy]) * (wy - jy);
+    float sx = px + 0.5 + dx - 0.5 * frame_width;
+    float sy = cy_up + 0.5 - dy - 0.5 * height;
+"""
 
 
-def tiled_shader_source(bank, choice, shift, slot_from_sample: bool = False) -> str:
+def tiled_shader_source(bank, choice, shift, slot_from_sample: bool = False, warp=None) -> str:
     """The offset camera with the offsets compiled in as constant arrays, no texture lookup.
 
     ``bank`` (G, tiles, T, T, 2) holds the tiles of the G slots of one render (slot g is
@@ -145,7 +159,9 @@ def tiled_shader_source(bank, choice, shift, slot_from_sample: bool = False) -> 
 
     ``slot_from_sample``: the mapped mode - one W-wide render whose samples pick their slot
     from Cycles' lens random number (``SLOT_FROM_SAMPLE``), so that a pixel's G·n samples land
-    n times on each of its G offsets."""
+    n times on each of its G offsets.  ``warp`` (n + 1 values, ``filters.inverse_cdf``): each
+    offset is moved through the filter's inverse CDF per axis, so that the film's plain mean is
+    that filter's image (filter importance sampling)."""
     bank = np.asarray(bank, dtype=np.float32)
     G, tiles, T = bank.shape[:3]
     ny, nx = np.asarray(choice).shape
@@ -169,6 +185,11 @@ def tiled_shader_source(bank, choice, shift, slot_from_sample: bool = False) -> 
     src = SHADER_TEMPLATE.replace(_LOOKUP_LINE, "")
     if slot_from_sample:
         src = src.replace(_LENS_LINE, "vector u = lens_u;")
+    if warp is not None:
+        warp = np.asarray(warp, dtype=np.float32)
+        n = len(warp) - 1
+        lookup += f"    float FINV[{n + 1}] = {{{_literal(warp, '%.9g')}}};\n"
+        src = src.replace(_POSITION_LINES, _WARPED_POSITION.format(n=n))
     # px is computed after the lookup in the texture version; the tiled one needs it first.
     marker = "    float px = mod(cx, frame_width);\n"
     return src.replace(marker, marker + lookup)

@@ -13,7 +13,9 @@
   sample subsets.
 * ``render_mapped``: one render W wide with K·N samples; each sample takes one of its pixel's K
   offsets from Cycles' lens random number (``osl_camera.SLOT_FROM_SAMPLE``), N samples each, and
-  Cycles' film averages them: the box reconstruction of the K slots, with no accumulator.
+  Cycles' film averages them, with no accumulator: the box reconstruction of the K slots, or
+  for another non-negative filter its importance-sampled image (each offset moved through the
+  filter's inverse CDF; every sample then serves one pixel).
 
 Every scene setting touched is restored: ``SceneStateGuard`` for the sampling/output settings,
 ``OffsetCamera`` for the camera, and ``_AtlasGuard`` for the render size the atlas changes.
@@ -34,6 +36,7 @@ from .. import __version__
 from ..core import exr_io
 from ..core import image_plane_patterns as ipp
 from ..core.camera_shift import effective_resolution
+from ..core.filters import inverse_cdf
 from ..core.reconstruct_per_pixel import PerPixelAccumulator
 from ..core.settings import SamplingSettings
 from .render_modes import mapped_problem
@@ -132,6 +135,7 @@ class PerPixelRender:
         if tuple(offsets.shape) != (K, H, W, 2):
             raise ValueError(f"offsets shape {tuple(offsets.shape)} must be {(K, H, W, 2)}")
         self.mapped = mode == "mapped"
+        self.warp = None  # mapped: the filter's inverse CDF, None for the plain box
         if self.mapped:
             problem = mapped_problem(settings)
             if problem:
@@ -140,6 +144,9 @@ class PerPixelRender:
                 raise ValueError("on_slot: mode 'mapped' has no per-slot images (Cycles averages "
                                  "the slots in its film); use mode 'camera' or 'atlas'")
             group = K  # all slots in the one render's shader
+            f = settings.make_filter()
+            # Box 0.5 needs no warp: the offset itself is where the film's box wants the sample.
+            self.warp = None if (f.name, f.radius) == ("box", 0.5) else inverse_cdf(f)
         G = max(1, min(int(group), K))
         self.renders = -(-K // G)
         # Balance the groups (16 slots at a limit of 13: 2 x 8, not 13 + 3 padded to 13).
@@ -252,7 +259,7 @@ class PerPixelRender:
     def _tiled_source(self, j: int) -> str:
         bank = self.offsets.bank[:, self._slots(j)].transpose(1, 0, 2, 3, 4)  # (G, tiles, T, T, 2)
         return tiled_shader_source(bank, self.offsets.choice, self.offsets.shift,
-                                   slot_from_sample=self.mapped)
+                                   slot_from_sample=self.mapped, warp=self.warp)
 
     def prepare_task(self, task: Task) -> Path:
         """Point the camera at render j's offsets and sample subset; the image path."""
@@ -332,6 +339,8 @@ class PerPixelRender:
                     "frame": scene.frame_current if self.frame is None else int(self.frame),
                     "atlas_group": self.group, "cycles_renders": self.renders,
                     "offsets_in_shader": self.compiled,
+                    **({"mapped_sampling": "box" if self.warp is None else "filter importance"}
+                       if self.mapped else {}),
                     "render_seconds": round(self.timings["total"], 4), **stats}
         return RenderOutput(pixels, metadata, self.renders, 0, dict(self.timings), stats, [])
 
@@ -378,9 +387,9 @@ def render_camera_mode(scene, settings: SamplingSettings, *, offsets=None, temp_
 
 def render_mapped(scene, settings: SamplingSettings, *, offsets=None, temp_dir=None,
                   progress=None, cancel=None, frame=None, **_ignored) -> RenderOutput:
-    """One render of K·N samples, each on one of its pixel's K offsets: the box reconstruction
-    of the image-plane pattern at the cost of an ordinary render (box filter, K and N powers
-    of two)."""
+    """One render of K·N samples, each on one of its pixel's K offsets: the image-plane
+    pattern at the cost of an ordinary render - box-filtered, or importance-sampled for another
+    filter without negative lobes (K and N powers of two)."""
     with make_job(scene, settings, mode="mapped", offsets=offsets, temp_dir=temp_dir,
                   progress=progress, cancel=cancel, frame=frame) as job:
         return run_blocking(job)

@@ -81,10 +81,10 @@ _MODE_TEXT = {
                                  "side in one wide render, so fewer Cycles renders (Blender 4.5+, "
                                  "CPU or OptiX; no cache, re-filter, adaptive or noise probe)"),
     "mapped": ("Per-Pixel Mapped", "Per-pixel offsets in one ordinary Cycles render: each sample "
-                                   "lands on one of its pixel's offsets and Cycles' film averages "
-                                   "them, so no extra cost but the box filter only; subpasses and "
-                                   "samples must be powers of two (Blender 4.5+, CPU or OptiX; no "
-                                   "cache, re-filter, adaptive or noise probe)"),
+                                   "lands on one of its pixel's offsets (moved by the filter's own "
+                                   "distribution) and Cycles' film averages them; filters without "
+                                   "negative lobes, subpasses and samples powers of two (Blender "
+                                   "4.5+, CPU or OptiX; no cache, re-filter, adaptive or noise probe)"),
 }
 
 

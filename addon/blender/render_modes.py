@@ -6,8 +6,10 @@
 * ``atlas``: the OSL offset camera with G slots side by side per render (fewer renders).
 * ``mapped``: the OSL offset camera in one ordinary render of K·N samples, each sample placed
   on one of its pixel's K offsets by Cycles' own stratified lens number (see
-  ``osl_camera.SLOT_FROM_SAMPLE``); Cycles' film averages them, which is the box filter.  No
-  per-render or per-slot cost at all; box filter only, K and N powers of two.
+  ``osl_camera.SLOT_FROM_SAMPLE``); Cycles' film averages them.  That mean is the box filter's
+  image, and with the offsets warped through another filter's inverse CDF that filter's
+  (filter importance sampling, as Cycles does): no per-render or per-slot cost; filters
+  without negative lobes, K and N powers of two.
 
 The per-pixel modes need Blender 4.5+ custom cameras, CPU or OptiX, and an image-plane pattern
 (``image_plane_patterns.IMAGE_PLANE_PATTERNS``).
@@ -22,11 +24,14 @@ DEFAULT_MODE = "shift"
 
 def mapped_problem(settings) -> Optional[str]:
     """Why ``settings`` (``SamplingSettings``) cannot render in mode 'mapped', or None."""
-    f = settings.make_filter()
-    if f.name != "box" or f.radius != 0.5:
-        return (f"filter {f.name!r} (radius {f.radius:g}) cannot be used in mode 'mapped': Cycles' film "
-                f"averages each pixel's own samples, which is the box filter of radius 0.5 only: "
-                f"choose filter 'box', or mode 'camera' or 'atlas' for other filters")
+    from ..core.filters import importance_problem  # NumPy only
+
+    problem = importance_problem(settings.make_filter())
+    if problem:
+        return (f"{problem}: mode 'mapped' places each sample by the filter's own distribution and "
+                f"Cycles' film averages them with weight 1 (a negative camera throughput is clamped); "
+                f"choose a filter without negative lobes (box, triangle, gaussian, blackman-harris, "
+                f"cycles-*), or mode 'camera' or 'atlas'")
     for name, v in (("subpasses", settings.subpasses), ("samples", settings.samples)):
         if v & (v - 1):
             return (f"{name}={v} must be a power of two in mode 'mapped': only then do Cycles' "

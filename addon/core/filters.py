@@ -12,7 +12,7 @@ the shape matters; ``integral()`` says what the 2-D integral is.
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, Mapping
+from typing import Any, Dict, Mapping, Optional
 
 import numpy as np
 
@@ -350,3 +350,37 @@ def from_dict(data: Mapping[str, Any]) -> Filter:
     if issubclass(cls, _CyclesFilter):
         return cls(**params)
     return cls(data.get("radius"), **params)
+
+
+# Filter importance sampling (mode 'mapped'): where a sample lands for a uniform number u.
+IMPORTANCE_TABLE_SIZE = 1024  # segments of the inverse CDF; linear between them
+_CDF_POINTS = 1 << 15  # the profile's samples for the CDF (trapezoids)
+
+
+def importance_problem(filter_: Filter) -> Optional[str]:
+    """Why ``filter_`` cannot be sampled by its own distribution, or None: it must be separable
+    and nowhere negative (a sample's weight is then 1; Cycles' film cannot weigh one below 0)."""
+    if not filter_.separable:
+        return f"filter {filter_.name!r} is not separable"
+    g = filter_.evaluate(np.linspace(-filter_.radius, filter_.radius, _CDF_POINTS + 1))
+    if g.min() < 0.0:
+        return (f"filter {filter_.name!r} has negative lobes (minimum {g.min():.3g} of its profile), "
+                f"which no sample distribution can stand for")
+    return None
+
+
+def inverse_cdf(filter_: Filter, n: int = IMPORTANCE_TABLE_SIZE) -> np.ndarray:
+    """The 1-D profile's inverse CDF at u = 0, 1/n, ..., 1 (pixels from the pixel centre): a
+    sample placed at (x(u1), y(u2)) for uniform u is distributed as the 2-D filter, so the plain
+    mean of samples so placed is the filtered image (filter importance sampling, Ernst et al.
+    2006 - what Cycles does with its own filters).  ValueError where ``importance_problem``
+    says so."""
+    problem = importance_problem(filter_)
+    if problem:
+        raise ValueError(problem)
+    r = filter_.radius
+    x = np.linspace(-r, r, _CDF_POINTS + 1)
+    g = filter_.evaluate(x)
+    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (g[1:] + g[:-1]))])
+    cdf /= cdf[-1]
+    return np.interp(np.linspace(0.0, 1.0, n + 1), cdf, x)
