@@ -236,3 +236,41 @@ def test_evaluate_is_quiet_under_strict_floating_point():
 
 def test_module_exports():
     assert filters.make is make and "mitchell" in filters.FILTERS
+
+
+# -- filter importance sampling (mode 'mapped') ------------------------------------------------
+@pytest.mark.parametrize("name", ["box", "triangle", "gaussian", "blackman-harris", "cycles-gaussian",
+                                  "cycles-blackman-harris"])
+def test_inverse_cdf_turns_uniform_numbers_into_the_filter(name):
+    """Uniform u through the table (linear between entries, as the shader does) is distributed
+    as the filter's 1-D profile, from -r to r."""
+    f = filters.make(name)
+    table = filters.inverse_cdf(f)
+    n = len(table) - 1
+    assert table[0] == pytest.approx(-f.radius, abs=1e-6) and table[-1] == pytest.approx(f.radius, abs=1e-6)
+    assert np.all(np.diff(table) >= 0)
+    u = (np.arange(400_000) + 0.5) / 400_000
+    x = np.interp(u * n, np.arange(n + 1), table)
+    hist, edges = np.histogram(x, bins=48, range=(-f.radius, f.radius), density=True)
+    mid = 0.5 * (edges[1:] + edges[:-1])
+    g = f.evaluate(mid) / f.integral_1d()
+    assert np.abs(hist - g).max() < 0.01 * g.max()
+    # The mean of the profile is 0 and its variance the filter's: the sample spread is right.
+    var = np.trapz(np.linspace(-f.radius, f.radius, 20001) ** 2 * f.evaluate(np.linspace(-f.radius, f.radius, 20001)),
+                   np.linspace(-f.radius, f.radius, 20001)) / f.integral_1d()
+    assert abs(x.mean()) < 1e-4 and x.var() == pytest.approx(var, rel=5e-3)  # linear segments: 0.3 % at worst
+
+
+def test_the_box_inverse_cdf_is_the_offset_itself():
+    table = filters.inverse_cdf(filters.make("box"))
+    np.testing.assert_allclose(table, np.linspace(-0.5, 0.5, len(table)), atol=1e-4)
+
+
+@pytest.mark.parametrize("name,minimum", [("mitchell", "-0.0363"), ("lanczos", "-0.147"), ("catmull-rom", "-0.0")])
+def test_filters_with_negative_lobes_cannot_be_importance_sampled(name, minimum):
+    f = filters.make(name)
+    assert filters.importance_problem(f) is not None
+    with pytest.raises(ValueError, match=f"filter '{name}' has negative lobes \\(minimum {minimum}"):
+        filters.inverse_cdf(f)
+    # A Mitchell with B = 1, C = 0 is the cubic B-spline: no negative lobes, so it can be.
+    assert filters.importance_problem(filters.make("mitchell", b=1.0, c=0.0)) is None

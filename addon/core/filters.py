@@ -353,7 +353,10 @@ def from_dict(data: Mapping[str, Any]) -> Filter:
 
 
 # Filter importance sampling (mode 'mapped'): where a sample lands for a uniform number u.
-IMPORTANCE_TABLE_SIZE = 1024  # segments of the inverse CDF; linear between them
+# Segments of the inverse CDF, linear between them.  The last segments stretch over thin tails:
+# the sample variance comes out too large by 0.45 % for cycles-gaussian (cut at 6 sigma, where
+# it is exp(-18)) and 0.05 % for Blackman-Harris; at 1024 segments it was 2.0 % and 0.28 %.
+IMPORTANCE_TABLE_SIZE = 4096
 _CDF_POINTS = 1 << 15  # the profile's samples for the CDF (trapezoids)
 
 
