@@ -15,8 +15,8 @@ peak (tracemalloc: accumulator, offsets, slot images) and the atlas film.
 ``evidence``: on checker_horizon and zone_plate, at K samples per pixel: image-plane best
 candidate and Poisson disk (atlas mode), pixel-periodic best candidate (camera shift), per-pixel
 jitter (atlas mode) and native Cycles (Blackman-Harris 1.5, the same filter we reconstruct with),
-against a native reference at ``--ref-spp``; with ``--filter box`` the same through mode 'mapped'
-against Cycles' BOX filter.  RMSE, mean FLIP (LDR) and the aliasing peak of the
+against a native reference at ``--ref-spp``; ``--filter box`` compares with Cycles' BOX instead,
+``--per-pixel-mode mapped`` renders the image-plane patterns in one ordinary render each.  RMSE, mean FLIP (LDR) and the aliasing peak of the
 error spectrum (max / median radial power of the luminance error).  Also the seed's side-by-side
 (jitter vs best candidate at 1 and 4 samples/pixel).  Writes bench_out/modes/.
 """
@@ -187,12 +187,11 @@ def measure(test, ref):
 
 
 def evidence(args):
-    """--filter cycles-blackman-harris (default): the per-pixel patterns through the atlas;
-    --filter box: through mode 'mapped' (one ordinary render each), against Cycles' BOX."""
+    """The per-pixel patterns through ``--per-pixel-mode`` (atlas: slots reconstructed; mapped: one
+    ordinary render each, importance-sampled) with ``--filter``, against Cycles' own filter."""
     size = tuple(int(v) for v in args.size.split("x"))
     OUT.mkdir(parents=True, exist_ok=True)
-    box = args.filter == "box"
-    per_pixel = "mapped" if box else "atlas"
+    per_pixel = args.per_pixel_mode
     results, images = [], {}
     for name in args.scenes:
         scene = load(name, size)
@@ -219,7 +218,7 @@ def evidence(args):
                             "seconds": round(dt, 2), "cycles_renders": 1, **measure(img, ref)})
             print(json.dumps(results[-1]), flush=True)
         images[(name, 0, "reference")] = ref
-    suffix = "_box" if box else ""
+    suffix = ("" if args.filter == FILTER else f"_{args.filter}") + ("" if per_pixel == "atlas" else f"_{per_pixel}")
     (OUT / f"evidence{suffix}.json").write_text(json.dumps(results, indent=1))
     sheet(images, args, per_pixel, suffix)
 
@@ -266,8 +265,9 @@ def main(argv=None):
     e.add_argument("--k", type=lambda s: [int(v) for v in s.split(",")], default=[1, 4, 16])
     e.add_argument("--ref-spp", type=int, default=1024)
     e.add_argument("--filter", choices=sorted(NATIVE_FILTER), default=FILTER,
-                   help="box: the per-pixel patterns through mode 'mapped' (default: the atlas, "
-                        "Cycles' Blackman-Harris 1.5)")
+                   help=f"reconstruction filter and the Cycles pixel filter compared with (default {FILTER})")
+    e.add_argument("--per-pixel-mode", choices=["atlas", "mapped"], default="atlas",
+                   help="how the image-plane patterns are rendered (default atlas)")
     args = p.parse_args(argv)
     overhead(args) if args.cmd == "overhead" else evidence(args)
 

@@ -10,6 +10,10 @@ which ``cam:*`` attributes a Cycles version provides.
 Atlas: with ``frame_width`` W smaller than the render width, render column c is slot c // W,
 frame column c % W: one render holds G slots side by side, each a full frame at its own offsets.
 
+Mapped: one W-wide render whose samples take their slot from Cycles' lens random number
+(``SLOT_FROM_SAMPLE``), optionally moved through a filter's inverse CDF (``tiled_shader_source``'s
+``warp``): the film's average is then the filtered image, with no slots to reconstruct.
+
 Checked on Blender 5.0.1, CPU: the custom camera works with SVM shading (no OSL shading system
 needed), but the Python-side compile in Cycles' add-on imports ``oslquery`` from Blender's own
 bundled site-packages, which the ``bpy`` module does not put on ``sys.path``: ``_ensure_oslquery``
