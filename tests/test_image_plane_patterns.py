@@ -65,11 +65,16 @@ def test_constant_offsets_equal_accumulator(filt):
     assert np.max(np.abs(a - b) / np.maximum(np.abs(a), 1e-3)) < 1e-12
 
 
+@pytest.mark.parametrize("band_rows", [None, 1, 3])
 @pytest.mark.parametrize("filt", ["mitchell", "triangle", "gaussian"])
-def test_matches_brute_force(filt):
+def test_matches_brute_force(filt, band_rows, monkeypatch):
+    # band_rows: the taps run band by band (for the cache); bands of 1 and 3 rows cross every
+    # kind of band edge a 7-row frame has.
     rng = np.random.default_rng(1)
     H, W, C = 7, 8, 2
     f = make(filt)
+    if band_rows is not None:
+        monkeypatch.setattr(PerPixelAccumulator, "_BAND_BYTES", 8 * W * (C + 1) * band_rows)
     per = PerPixelAccumulator(H, W, C, f)
     slots = []
     for _ in range(3):

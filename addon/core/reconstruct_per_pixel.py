@@ -81,6 +81,8 @@ class PerPixelAccumulator:
     latest ``result()``: ``guard_count``, ``uncovered_count``, ``clamp_count``.
     """
 
+    _BAND_BYTES = 1 << 20  # one band's values and weights (float64): measured best of 2^18..2^22
+
     def __init__(self, height, width, channels, filter, negative: str = "keep",
                  alpha_channel: Optional[int] = None) -> None:
         (self.height, self.width, self.channels, self.filter, self.negative,
@@ -149,20 +151,29 @@ class PerPixelAccumulator:
             gx *= ok[None]
         live_x = [i for i in range(len(d)) if gx[i].any()]
         live_y = [j for j in range(len(d)) if gy[j].any()]
-        # Scratch buffers reused by every tap: the loop is memory-bound.
-        w = np.empty((H, W))
-        wv = np.empty((H, W, self.channels))
-        for j in live_y:
-            for i in live_x:
-                np.multiply(gx[i], gy[j], out=w)
-                rows = slice(m + d[j], m + d[j] + H)
-                cols = slice(m + d[i], m + d[i] + W)
-                np.multiply(values, w[..., None], out=wv)
-                self._num[rows, cols] += wv
-                self._wsum[rows, cols] += w
-                if self._fallback:
-                    np.abs(w, out=w)
-                    self._wabs[rows, cols] += w
+        # Every tap in turn over a band of rows small enough to stay in cache: tap by tap over
+        # the whole frame was memory-bound (a 640x480 slot: 96 ms Blackman-Harris, 209 ms
+        # Mitchell).  Scratch buffers are reused by every band and tap.
+        rows_per_band = max(1, min(H, self._BAND_BYTES // (8 * W * (self.channels + 1))))
+        w = np.empty((rows_per_band, W))
+        wv = np.empty((rows_per_band, W, self.channels))
+        for a in range(0, H, rows_per_band):
+            b = min(H, a + rows_per_band)
+            n = b - a
+            v = values[a:b]
+            for j in live_y:
+                gyj = gy[j][a:b]
+                rows = slice(m + d[j] + a, m + d[j] + b)
+                for i in live_x:
+                    ww, wwv = w[:n], wv[:n]
+                    np.multiply(gx[i][a:b], gyj, out=ww)
+                    cols = slice(m + d[i], m + d[i] + W)
+                    np.multiply(v, ww[..., None], out=wwv)
+                    self._num[rows, cols] += wwv
+                    self._wsum[rows, cols] += ww
+                    if self._fallback:
+                        np.abs(ww, out=ww)
+                        self._wabs[rows, cols] += ww
 
     def _taps(self, d: np.ndarray, table: np.ndarray, index):
         """g(d + 0.5 - o_x) and g(d + 0.5 - o_y) for every tap d and pixel: two (len(d), H, W).
