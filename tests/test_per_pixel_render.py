@@ -85,14 +85,20 @@ def test_centre_offsets_reproduce_blender_camera(setup, tmp_path):
     assert np.abs(got[0][..., :3] - native[..., :3]).max() < 2e-3
 
 
-def test_depth_of_field_matches_within_noise(tmp_path):
-    W, H = 32, 24
+def _dof_scene(focus_distance, fstop, W=32, H=24):
+    """The checker seen at an angle through a perspective camera with depth of field."""
     scene = scenes.checker_scene(W, H)
     cam = scene.camera.data
     cam.type, cam.lens = "PERSP", 30.0
-    cam.dof.use_dof, cam.dof.focus_distance, cam.dof.aperture_fstop = True, 6.0, 0.5
+    cam.dof.use_dof, cam.dof.focus_distance, cam.dof.aperture_fstop = True, focus_distance, fstop
     scene.camera.location = (0, -4, 8)
     scene.camera.rotation_euler = (0.5, 0, 0)
+    return scene, cam
+
+
+def test_depth_of_field_matches_within_noise(tmp_path):
+    W, H = 32, 24
+    scene, cam = _dof_scene(6.0, 0.5, W, H)
     n = 32
     native_a = _native(scene, tmp_path, n, seed=1)
     native_b = _native(scene, tmp_path, n, seed=2)
@@ -271,13 +277,7 @@ def test_mapped_depth_of_field_matches_the_camera_mode_within_noise():
     """The lens sample is what is left of Cycles' lens number after the slot.  The camera mode
     puts the same samples on the same offsets with Cycles' own lens numbers, so two of its
     renders under other seeds differ by lens noise alone: the mapped render must be as close."""
-    W, H = 32, 24
-    scene = scenes.checker_scene(W, H)
-    cam = scene.camera.data
-    cam.type, cam.lens = "PERSP", 30.0
-    cam.dof.use_dof, cam.dof.focus_distance, cam.dof.aperture_fstop = True, 3.0, 0.2
-    scene.camera.location = (0, -4, 8)
-    scene.camera.rotation_euler = (0.5, 0, 0)
+    scene, cam = _dof_scene(3.0, 0.2)
     st = SamplingSettings(pattern="best-candidate", subpasses=16, samples=16, filter="box")
     runs = {}
     for seed in (1, 2):
