@@ -1,6 +1,7 @@
 """Benchmark and evidence for the render modes (shift / camera / atlas / mapped) against native Cycles.
 
     .venv/bin/python scripts/bench_modes.py overhead [--size 640x480] [--k 1,4,16,64]
+    .venv/bin/python scripts/bench_modes.py camera-floor [--scene interior --size 320x240]
     .venv/bin/python scripts/bench_modes.py evidence [--size 160x120] [--k 1,4,16] [--ref-spp 1024]
 
 ``overhead``: wall time of each mode for K slots x 1 sample against one native Cycles render of
@@ -11,6 +12,9 @@ reconstruction), the offset generation time, and in separate traced runs the Pyt
 peak (tracemalloc: accumulator, offsets, slot images) and the atlas film.
 
     .venv/bin/python scripts/bench_modes.py overhead --scene interior --size 320x240
+
+``camera-floor``: a 3-line pinhole OSL camera against Blender's own camera, the cost of any OSL
+camera per ray and per render (the floor under the per-pixel modes' overhead).
 
 ``evidence``: on checker_horizon and zone_plate, at K samples per pixel: image-plane best
 candidate and Poisson disk (atlas mode), pixel-periodic best candidate (camera shift), per-pixel
@@ -157,6 +161,53 @@ def overhead(args):
     (OUT / f"overhead_{args.scene}_{size[0]}x{size[1]}.json").write_text(json.dumps(rows, indent=1))
 
 
+MINIMAL_CAMERA = r"""
+shader minimal_camera(output point position = 0.0, output vector direction = 0.0,
+                      output color throughput = 1.0)
+{
+    point r = camera_shader_raster_position();
+    direction = normalize(vector((r[0] - 0.5) * 0.8, (r[1] - 0.5) * 0.6, 1.0));
+    position = point(0.0);
+}
+"""
+
+
+def camera_floor(args):
+    """What any OSL camera costs: a 3-line pinhole shader against Blender's own camera at 1 and
+    K spp (``--repeat`` interleaved rounds, medians) -> seconds per ray and per render."""
+    from addon.blender.osl_camera import _ensure_oslquery
+
+    size = tuple(int(v) for v in args.size.split("x"))
+    scene = load(args.scene, size)
+    cam = scene.camera.data
+    native(scene, 1)  # warm-up
+    _ensure_oslquery()
+    text = bpy.data.texts.new("cs_bench_minimal_camera.osl")
+    text.write(MINIMAL_CAMERA)
+    k = args.k[-1]
+    times = {}
+    for _ in range(args.repeat):
+        for which in ("native", "minimal OSL camera"):
+            saved = [(a, getattr(cam, a)) for a in ("type", "custom_mode", "custom_shader")]
+            if which != "native":
+                cam.type, cam.custom_mode, cam.custom_shader = "CUSTOM", "INTERNAL", text
+            try:
+                for n in (1, k):
+                    times.setdefault((which, n), []).append(native(scene, n)[1])
+            finally:
+                for a, v in reversed(saved):
+                    setattr(cam, a, v)
+    med = {key: float(np.median(v)) for key, v in times.items()}
+    fixed = med[("minimal OSL camera", 1)] - med[("native", 1)]
+    per_ray = ((med[("minimal OSL camera", k)] - med[("native", k)]) - fixed) / ((k - 1) * size[0] * size[1])
+    row = {"scene": args.scene, "size": list(size), "K": k, "medians_s": {f"{w} {n} spp": round(v, 4) for (w, n), v in med.items()},
+           "osl_camera_fixed_s": round(fixed, 4), "osl_camera_us_per_ray": round(per_ray * 1e6, 4),
+           "native_us_per_ray": round(med[("native", k)] / (k * size[0] * size[1]) * 1e6, 4)}
+    print(json.dumps(row), flush=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / f"camera_floor_{args.scene}_{size[0]}x{size[1]}.json").write_text(json.dumps(row, indent=1))
+
+
 def aliasing_peak(err_lum: np.ndarray) -> float:
     """max / median of the radially averaged power of the error (DC and its ring excluded)."""
     e = err_lum - err_lum.mean()
@@ -259,6 +310,11 @@ def main(argv=None):
     o.add_argument("--modes", type=lambda s: s.split(","), default=["shift", "camera", "atlas", "mapped"])
     o.add_argument("--repeat", type=int, default=2, help="interleaved rounds per K (default 2)")
     o.add_argument("--no-memory", action="store_true", help="skip the traced memory runs")
+    c = sub.add_parser("camera-floor", help="what any OSL camera costs per ray and per render")
+    c.add_argument("--scene", default="checker_horizon")
+    c.add_argument("--size", default="640x480")
+    c.add_argument("--k", type=lambda s: [int(v) for v in s.split(",")], default=[16])
+    c.add_argument("--repeat", type=int, default=2)
     e = sub.add_parser("evidence")
     e.add_argument("--scenes", type=lambda s: s.split(","), default=["checker_horizon", "zone_plate"])
     e.add_argument("--size", default="160x120")
@@ -269,7 +325,7 @@ def main(argv=None):
     e.add_argument("--per-pixel-mode", choices=["atlas", "mapped"], default="atlas",
                    help="how the image-plane patterns are rendered (default atlas)")
     args = p.parse_args(argv)
-    overhead(args) if args.cmd == "overhead" else evidence(args)
+    {"overhead": overhead, "camera-floor": camera_floor, "evidence": evidence}[args.cmd](args)
 
 
 if __name__ == "__main__":
