@@ -327,3 +327,22 @@ def test_mapped_gaussian_converges_to_cycles_own_gaussian(tmp_path):
     rmse = lambda a: float(np.sqrt(np.mean((a[..., :3] - ref[..., :3]) ** 2)))  # noqa: E731
     assert rmse(got) < 1.5 * rmse(native) + 1e-3
     assert rmse(box) > 1.5 * rmse(got)  # the test can tell the Gaussian from the box
+
+
+def test_mapped_undoes_a_scrambling_distance_for_its_render_only():
+    """Tabulated Sobol with a scrambling distance below 1 breaks the slot permutation; mapped
+    sets it to 1 for its render, says so, and puts the user's value back."""
+    W, H = 16, 12
+    scene = scenes.coordinate_scene(W, H)
+    c = scene.cycles
+    c.sampling_pattern, c.scrambling_distance, c.auto_scrambling_distance = "TABULATED_SOBOL", 0.2, False
+    st = SamplingSettings(pattern="best-candidate", subpasses=4, samples=1, filter="box", seed=2)
+    out = ppr.render_mapped(scene, st)
+    off = np.asarray(ppr.slot_offsets(st, W, H)).mean(axis=0)
+    xx = np.mgrid[0:H, 0:W][1]
+    ex = (xx + off[..., 0] - W / 2) * 0.5 + scenes.OFFSET
+    assert np.abs(out.pixels[..., 0] - ex).max() / 0.5 < 1e-4  # every pixel still got its 4 offsets
+    assert (c.scrambling_distance, c.auto_scrambling_distance) == (pytest.approx(0.2), False)
+    assert any("scrambling distance 0.2 set to 1" in n for n in out.notes) and out.metadata["notes"] == out.notes
+    c.scrambling_distance = 1.0
+    assert ppr.render_mapped(scene, st).notes == []

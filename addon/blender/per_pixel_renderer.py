@@ -172,6 +172,7 @@ class PerPixelRender:
         self.acc = None if self.mapped else PerPixelAccumulator(
             H, W, 4, settings.make_filter(), settings.negative, alpha_channel=3)
         self._image = None  # mapped: the render is the result
+        self.notes: list = []  # for the user, as RenderOutput.notes
         self.timings = {"cycles": 0.0, "reconstruct": 0.0, "offsets": 0.0}
         self.done: list = []  # slots reconstructed so far
         self._next = 0
@@ -206,6 +207,14 @@ class PerPixelRender:
         c.samples = self.renders * per_render
         c.use_sample_subset = True
         c.sample_subset_length = per_render
+        if self.mapped and (c.scrambling_distance < 1.0 or c.auto_scrambling_distance):
+            # Tabulated Sobol with a scrambling distance below 1 shares samples between pixels,
+            # and then floor(u0 * K) is no longer a permutation in every pixel (measured: 25 % of
+            # the pixels kept it at distance 0.2, K = 4).  The guard restores the user's value.
+            was = "automatic" if c.auto_scrambling_distance else f"{c.scrambling_distance:g}"
+            c.auto_scrambling_distance, c.scrambling_distance = False, 1.0
+            self.notes.append(f"scrambling distance {was} set to 1 for this render: mode 'mapped' "
+                              f"needs every pixel's own stratified samples")
         if G > 1 and not self.mapped:
             r.resolution_percentage = 100
             r.resolution_x, r.resolution_y = G * W, H
@@ -342,7 +351,9 @@ class PerPixelRender:
                     **({"mapped_sampling": "box" if self.warp is None else "filter importance"}
                        if self.mapped else {}),
                     "render_seconds": round(self.timings["total"], 4), **stats}
-        return RenderOutput(pixels, metadata, self.renders, 0, dict(self.timings), stats, [])
+        if self.notes:
+            metadata["notes"] = list(self.notes)
+        return RenderOutput(pixels, metadata, self.renders, 0, dict(self.timings), stats, list(self.notes))
 
     def _mapped_result(self):
         """The film's average as the image.  A non-finite sample cannot be rejected inside the

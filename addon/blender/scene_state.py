@@ -18,6 +18,7 @@ IMAGE_ATTRS = ("media_type", "file_format", "color_depth", "exr_codec", "color_m
 CYCLES_ATTRS = (
     "pixel_filter_type", "filter_width", "samples", "use_sample_subset", "sample_offset",
     "sample_subset_length", "use_adaptive_sampling", "use_denoising", "time_limit", "seed",
+    "scrambling_distance", "auto_scrambling_distance",
 )
 CAMERA_ATTRS = ("shift_x", "shift_y")
 # Kept off the list on purpose: the shadow catcher pass changes how Cycles computes Combined
