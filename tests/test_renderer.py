@@ -228,3 +228,18 @@ def test_every_persistent_data_subpass_equals_a_fresh_render_of_its_subset():
         fresh = native(scene, "GAUSSIAN", 0.01, 8)
         assert np.array_equal(subs[k], fresh), k
     assert not np.array_equal(subs[1], subs[2]), "same offset, different subset: noise must differ"
+
+
+def test_a_view_layer_sample_count_does_not_replace_the_subpass_samples():
+    """view_layer.samples overrides the scene's count in a plain render (measured: 256 spp
+    instead of 1); the subpasses' sample subsets keep it out, so the render is unchanged."""
+    from addon.blender import subpass_renderer as sr
+
+    scene = scenes.lit_scene(24, 16)  # path traced: the sample count shows in the noise
+    st = SamplingSettings(pattern="jittered", subpasses=2, samples=1, filter="box")
+    plain = sr.render_blocking(scene, st).pixels
+    scene.view_layers[0].samples = 9
+    before = snapshot(scene)
+    overridden = sr.render_blocking(scene, st).pixels
+    assert snapshot(scene) == before and scene.cycles.use_layer_samples == "USE"
+    assert np.array_equal(plain, overridden)
