@@ -346,7 +346,8 @@ class PerPixelRender:
         metadata = {**self.settings.to_metadata(), "addon_version": __version__,
                     "blender_version": bpy.app.version_string, "mode": self.mode,
                     "frame": scene.frame_current if self.frame is None else int(self.frame),
-                    "atlas_group": self.group, "cycles_renders": self.renders,
+                    # Slots side by side per render (mapped: none, its slots share each pixel).
+                    "atlas_group": None if self.mapped else self.group, "cycles_renders": self.renders,
                     "offsets_in_shader": self.compiled,
                     **({"mapped_sampling": "box" if self.warp is None else "filter importance"}
                        if self.mapped else {}),
