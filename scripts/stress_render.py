@@ -728,7 +728,7 @@ def case_files(st: Stress) -> None:
     row.checks["error propagated"] = raised is not None
     row.checks["no subpass temp file left"] = not subpass_temp_files()
     if left:
-        st.finding(f"subpass_cache._atomic_write_text leaves its temp file behind when the write or the "
+        st.finding(f"exr_io.write_atomic (the cache manifest) leaves its temp file behind when the write or the "
                    f"rename fails (found {left[0]!r}): it has no cleanup, unlike store_file and exr_io.write_exr")
         row.note = "temp manifest left behind (see findings)"
     st.add(row)

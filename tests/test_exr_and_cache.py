@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -119,3 +120,17 @@ def test_written_files_get_the_umask_default_mode(tmp_path):
         assert stat.S_IMODE(path.stat().st_mode) == 0o644
     finally:
         os.umask(mask)
+
+
+def test_write_atomic_publishes_whole_files_and_leaves_nothing_on_failure(tmp_path, monkeypatch):
+    """The one atomic writer behind the cache manifest, pattern cache, schedules, probe memo and
+    subpass-count PNGs: bytes or text, the umask's mode, no temp file after a failed rename."""
+    p = exr_io.write_atomic(tmp_path / "a.json", '{"k": 1}')
+    assert p.read_text() == '{"k": 1}' and exr_io.write_atomic(tmp_path / "b.bin", b"\x00\x01").read_bytes() == b"\x00\x01"
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (p.stat().st_mode & 0o777) == 0o666 & ~mask
+    monkeypatch.setattr(exr_io.os, "replace", lambda *a: (_ for _ in ()).throw(OSError("rename failed")))
+    with pytest.raises(OSError, match="rename failed"):
+        exr_io.write_atomic(tmp_path / "c.json", "x")
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["a.json", "b.bin"]

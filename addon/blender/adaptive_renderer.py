@@ -17,15 +17,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Dict, List, Optional
 
 import numpy as np
 
-from ..core import patterns
+from ..core import exr_io, patterns
 from ..core.adaptivity import (RENDER_OVERHEAD_SECONDS, AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings,
                                ReplaySampler, filter_reach, overhead_pixels, pixel_kernel, rect_area)
 from ..core.subpass_cache import SubpassCache
@@ -119,10 +117,7 @@ class AdaptiveRender(SubpassRender):
         data = {"rounds": [[list(r) for r in plan] for plan in self._rounds],
                 "counts": self.sampler.counts.tolist(), "margin": self.adaptive_margin,
                 "tile_size": self.adaptive.tile_size, "region": list(self.region)}
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f)
-        os.replace(tmp, path)
+        exr_io.write_atomic(path, json.dumps(data))
 
     def _open_cache(self) -> None:
         if self.cache_dir is not None:
@@ -380,15 +375,9 @@ def _png_bytes(rgb8: np.ndarray) -> bytes:
 def write_count_map(path, counts: np.ndarray, k_max: int, metadata: Optional[dict] = None) -> Path:
     """The per-pixel subpass counts: ``.png`` as colours (see ``count_display_colours``), anything
     else as an EXR whose single channel ``Y`` holds the counts themselves."""
-    from ..core import exr_io
-
     path = Path(path)
     if path.suffix.lower() == ".png":
         rgb8 = np.round(count_display_colours(counts, k_max) * 255).astype(np.uint8)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else ".")
-        with os.fdopen(fd, "wb") as f:
-            f.write(_png_bytes(rgb8))
-        os.replace(tmp, path)
-        return path
+        return exr_io.write_atomic(path, _png_bytes(rgb8))
     return exr_io.write_exr(path, np.asarray(counts, np.float32)[..., None], ("Y",),
                             {"subpasses": k_max, **(metadata or {})})

@@ -405,10 +405,7 @@ class SubpassRender:
         if not isinstance(memo, dict):
             memo = {}
         memo[self._probe_key()] = bool(noise_free)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        with os.fdopen(fd, "w") as f:
-            json.dump(memo, f, indent=1, sort_keys=True)
-        os.replace(tmp, path)
+        exr_io.write_atomic(path, json.dumps(memo, indent=1, sort_keys=True))
 
     def _start_probe(self) -> None:
         if not self.noise_probe or self.settings.samples == 1:

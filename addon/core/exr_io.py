@@ -34,6 +34,22 @@ def publish(tmp, path) -> None:
     os.replace(tmp, path)
 
 
+def write_atomic(path, data) -> Path:
+    """Write ``data`` (bytes, or str as UTF-8) to ``path`` through a temp file in its folder and
+    ``publish``: readers never see half a file, and a failed write leaves nothing behind."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else ".")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+        publish(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
 def _import_openexr():
     try:
         import OpenEXR

@@ -2,7 +2,7 @@
 
 A pattern is stored per (name, n, seed, parameters, format version) as ``<stem>.npy`` (float64,
 no pickle) beside ``<stem>.json`` holding the key and a SHA-256 of the array, both written to a
-temporary file and moved into place with ``os.replace`` so that readers never see half a file.
+temporary file and moved into place (``exr_io.write_atomic``) so that readers never see half a file.
 Only int seeds are cached: ``None`` or a Generator gives fresh output, which is generated and
 returned directly.  A file that is missing, unreadable or does not match its sidecar is
 regenerated and rewritten; a cache directory that cannot be written only costs the reuse.
@@ -18,12 +18,12 @@ import hashlib
 import json
 import numbers
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from .exr_io import write_atomic
 from .patterns import PATTERNS, check_n
 from .registry import lookup
 
@@ -45,16 +45,6 @@ def _stem_prefix(key: dict) -> str:
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     return f"{key['name']}_s{key['seed']}_{digest}_n"
 
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _load(path: Path, key: dict, shape_ok=None) -> np.ndarray | None:
@@ -81,8 +71,8 @@ def _store(path: Path, arr: np.ndarray, key: dict) -> None:
     np.save(buf, arr, allow_pickle=False)
     meta = dict(key, shape=list(arr.shape), sha256=hashlib.sha256(arr.tobytes()).hexdigest())
     path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write(path, buf.getvalue())
-    _atomic_write(path.with_suffix(".json"), json.dumps(meta, sort_keys=True).encode())
+    write_atomic(path, buf.getvalue())
+    write_atomic(path.with_suffix(".json"), json.dumps(meta, sort_keys=True))
 
 
 def generate_cached(name, n, seed, cache_dir=None, **params) -> np.ndarray:

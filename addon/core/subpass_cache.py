@@ -19,7 +19,7 @@ from typing import Any, Dict, List, Mapping
 
 import numpy as np
 
-from .exr_io import publish, read_exr
+from .exr_io import publish, read_exr, write_atomic
 
 MANIFEST = "manifest.json"
 FORMAT = "custom-sampling-subpass-cache"
@@ -42,17 +42,6 @@ def _sha256(path: Path) -> str:
             h.update(block)
     return h.hexdigest()
 
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 class SubpassCache:
@@ -141,4 +130,4 @@ class CacheEntry:
             "file": name, "offset": [float(offset[0]), float(offset[1])],
             "size": file.stat().st_size, "sha256": _sha256(file),
         }
-        _atomic_write_text(self.path / MANIFEST, json.dumps(self.manifest, indent=1, sort_keys=True))
+        write_atomic(self.path / MANIFEST, json.dumps(self.manifest, indent=1, sort_keys=True))
