@@ -27,7 +27,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # scene_kit, also under blender -P
 
 import scene_kit  # noqa: E402
-from scene_kit import math_node  # noqa: E402
 from addon.core import cli  # noqa: E402
 
 NAME = "flat_and_detail"
@@ -67,15 +66,6 @@ def _quad(scene, name, half_w, half_h, location, material, rotation_z=0.0):
     return obj
 
 
-def _zone_plate(nodes, links):
-    coord = nodes.new("ShaderNodeTexCoord")
-    r2 = nodes.new("ShaderNodeVectorMath")
-    r2.operation = "DOT_PRODUCT"
-    links.new(coord.outputs["Object"], r2.inputs[0])
-    links.new(coord.outputs["Object"], r2.inputs[1])
-    wave = math_node(nodes, links, "SINE", math_node(nodes, links, "MULTIPLY", r2.outputs["Value"], ZONE_K))
-    return math_node(nodes, links, "MULTIPLY_ADD", wave, 0.5, 0.5)
-
 
 def build(resolution: Optional[Tuple[int, int]] = None):
     """Replace the open file with the scene and return it (in-process; nothing is saved)."""
@@ -93,7 +83,8 @@ def build(resolution: Optional[Tuple[int, int]] = None):
     _quad(scene, "Floor", 4.0, 2.0, (0, -2.0 - 0.5, -0.01), _emission("Floor", (0.62, 0.52, 0.40, 1)),
           rotation_z=math.radians(3.0))
     cx, cy, half = PANEL
-    _quad(scene, "Panel", half, half, (cx, cy, 0), _emission("Zone plate", (1, 1, 1, 1), _zone_plate))
+    plate = _emission("Zone plate", (1, 1, 1, 1), lambda nodes, links: scene_kit.zone_plate(nodes, links, ZONE_K))
+    _quad(scene, "Panel", half, half, (cx, cy, 0), plate)
     cam_data = bpy.data.cameras.new("Camera")
     cam_data.type = "ORTHO"
     cam_data.ortho_scale = ORTHO_SCALE

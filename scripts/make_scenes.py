@@ -204,19 +204,7 @@ def zone_plate(scene, k: float = 670.0) -> None:
     """
     _world(scene, lambda nodes, links: (0.0, 0.0, 0.0, 1.0))
 
-    def plate(nodes, links):
-        coord = nodes.new("ShaderNodeTexCoord")
-        r2 = nodes.new("ShaderNodeVectorMath")
-        r2.operation = "DOT_PRODUCT"
-        links.new(coord.outputs["Object"], r2.inputs[0])
-        links.new(coord.outputs["Object"], r2.inputs[1])
-        phase = math_node(nodes, links, "MULTIPLY", r2.outputs["Value"], k)
-        wave = math_node(nodes, links, "SINE", phase)
-        grey = math_node(nodes, links, "MULTIPLY_ADD", wave, 0.5)
-        grey.node.inputs[2].default_value = 0.5  # a*b + c
-        return grey
-
-    mat = _emission("Zone plate", plate)
+    mat = _emission("Zone plate", lambda nodes, links: scene_kit.zone_plate(nodes, links, k))
     plane = _mesh("Zone plate", [(-2, -2, 0), (2, -2, 0), (2, 2, 0), (-2, 2, 0)], [(0, 1, 2, 3)])
     _object(scene, "Zone plate", plane, material=mat)
     _camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=2.0)

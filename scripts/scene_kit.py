@@ -113,6 +113,17 @@ def math_node(nodes, links, op: str, *operands):
     return node.outputs[0]
 
 
+def zone_plate(nodes, links, k: float):
+    """The socket of 0.5 + 0.5 sin(k r^2), r the distance from the object's origin."""
+    coord = nodes.new("ShaderNodeTexCoord")
+    r2 = nodes.new("ShaderNodeVectorMath")
+    r2.operation = "DOT_PRODUCT"
+    links.new(coord.outputs["Object"], r2.inputs[0])
+    links.new(coord.outputs["Object"], r2.inputs[1])
+    wave = math_node(nodes, links, "SINE", math_node(nodes, links, "MULTIPLY", r2.outputs["Value"], k))
+    return math_node(nodes, links, "MULTIPLY_ADD", wave, 0.5, 0.5)
+
+
 def colour_from(build):
     """An ``emission`` build step from ``build(nodes, links)``, which returns the colour socket."""
     if build is None:
