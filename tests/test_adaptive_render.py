@@ -6,7 +6,6 @@ scripts/make_adaptive_scene.py, the same builder that writes blend/flat_and_deta
 from __future__ import annotations
 
 import math
-import subprocess
 import sys
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
+from render_cli import assert_refused, run_cli  # noqa: E402
 from addon.blender import adaptive_renderer as ar  # noqa: E402
 from addon.blender import subpass_renderer as sr  # noqa: E402
 from addon.blender.scene_state import snapshot, view_layer_pass_attrs  # noqa: E402
@@ -256,11 +256,6 @@ def flat_blend(tmp_path_factory):
     return path
 
 
-def run_cli(*args):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / "render.py"), *map(str, args)],
-                          capture_output=True, text=True, timeout=300)
-
-
 def test_cli_adaptive_writes_the_subpass_map_and_refilters_from_the_cache(flat_blend, tmp_path):
     cache = tmp_path / "cache"
     common = [flat_blend, "--subpasses", K, "--samples", 4, "--adaptive", "--target-error", 0.001,
@@ -298,9 +293,7 @@ def test_cli_adaptive_writes_the_subpass_map_and_refilters_from_the_cache(flat_b
 ])
 def test_cli_bad_adaptive_input_exits_2_with_one_line(flat_blend, tmp_path, args, message):
     p = run_cli(flat_blend, "--out", tmp_path / "x.exr", *args)
-    assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
-    assert message in p.stderr and "Traceback" not in p.stderr
-    assert not (tmp_path / "x.exr").exists()
+    assert_refused(p, message, tmp_path / "x.exr")
 
 
 def test_cli_says_when_a_pattern_change_of_k_re_renders(flat_blend, tmp_path):

@@ -70,6 +70,14 @@ def run_adaptive(settings, filt="mitchell", margin=3, k_max=K, log=None, clock=N
     return aa
 
 
+def assert_each_pixel_is_its_uniform_prefix(aa, **render_kw):
+    """A pixel that got n subpasses holds the uniform render's value with n subpasses."""
+    out, counts = aa.result(), aa.subpass_counts()
+    for n in np.unique(counts):
+        where = counts == n
+        np.testing.assert_allclose(out[where], uniform(n, **render_kw)[where], atol=2e-6)
+
+
 def tile_pixels(grid, tiles):
     return grid.pixel_mask(tiles)
 
@@ -280,10 +288,7 @@ def test_tiles_marked_done_get_no_further_samples():
         assert not (done[y0:y1, x0:x1] & ~needed[y0:y1, x0:x1]).any()
         assert not (active & (final <= k)).any()
     # And their output stays what it was when they stopped: the uniform prefix of that count.
-    out = aa.result()
-    for n in np.unique(final):
-        where = aa.subpass_counts() == n
-        np.testing.assert_allclose(out[where], uniform(n, noise=0.05)[where], atol=2e-6)
+    assert_each_pixel_is_its_uniform_prefix(aa, noise=0.05)
 
 
 def test_partial_subpasses_keep_the_accumulator_exact():
@@ -479,10 +484,7 @@ def test_deferred_retirement_changes_no_decision_only_when_it_takes_effect():
     final = later.sampler.counts
     for k, rect, active in log:
         assert not (active & (final <= k)).any()
-    out = later.result()
-    for n in np.unique(final):
-        where = later.subpass_counts() == n
-        np.testing.assert_allclose(out[where], uniform(n, noise=0.05)[where], atol=2e-6)
+    assert_each_pixel_is_its_uniform_prefix(later, noise=0.05)
 
 
 def test_whole_frame_rounds_are_the_uniform_render():

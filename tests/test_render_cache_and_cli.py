@@ -1,9 +1,6 @@
 """Subpass cache with real Cycles, and scripts/render.py end to end (subprocess, real files)."""
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +9,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
+from render_cli import assert_refused, run_cli  # noqa: E402
 from addon.blender import subpass_renderer as sr  # noqa: E402
 from addon.core import exr_io  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
@@ -83,11 +81,6 @@ def blend(tmp_path_factory):
     return path
 
 
-def run_cli(*args, cwd=None):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / "render.py"), *map(str, args)],
-                          capture_output=True, text=True, cwd=cwd, timeout=300)
-
-
 def test_cli_renders_exr_with_metadata_png_and_progress(blend, tmp_path):
     out, png = tmp_path / "out.exr", tmp_path / "out.png"
     p = run_cli(blend, "--pattern", "poisson-disk", "--subpasses", 4, "--samples", 1,
@@ -131,9 +124,7 @@ def test_cli_frame_range_writes_one_file_per_frame(blend, tmp_path):
 ])
 def test_cli_bad_input_exits_2_with_one_clear_message(blend, tmp_path, args, message):
     p = run_cli(blend, "--out", tmp_path / "x.exr", *args)
-    assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
-    assert message in p.stderr and "Traceback" not in p.stderr
-    assert not (tmp_path / "x.exr").exists()
+    assert_refused(p, message, tmp_path / "x.exr")
 
 
 def test_cli_missing_blend_and_refilter_without_subpasses(tmp_path, blend):
@@ -156,8 +147,7 @@ def test_cli_per_pixel_modes_render_and_refuse_what_they_cannot_do(blend, tmp_pa
     # mapped: Cycles' film weighs every sample 1, so a filter with negative lobes is refused
     # before anything renders.
     p = run_cli(blend, "--mode", "mapped", "--subpasses", 4, "--out", tmp_path / "x.exr")
-    assert p.returncode == 2 and "filter 'mitchell' has negative lobes" in p.stderr
-    assert not (tmp_path / "x.exr").exists()
+    assert_refused(p, "filter 'mitchell' has negative lobes", tmp_path / "x.exr")
     mapped, box = tmp_path / "mapped.exr", tmp_path / "box.exr"
     for mode, out in (("mapped", mapped), ("camera", box)):
         p = run_cli(blend, "--mode", mode, "--filter", "box", "--subpasses", 4, "--samples", 1, "--out", out,
