@@ -75,7 +75,7 @@ def assert_each_pixel_is_its_uniform_prefix(aa, **render_kw):
     out, counts = aa.result(), aa.subpass_counts()
     for n in np.unique(counts):
         where = counts == n
-        np.testing.assert_allclose(out[where], uniform(n, **render_kw)[where], atol=2e-6)
+        np.testing.assert_allclose(out[where], uniform(n, **render_kw)[where], rtol=0, atol=2e-6)
 
 
 def tile_pixels(grid, tiles):
@@ -265,9 +265,7 @@ def test_every_pixel_is_the_uniform_prefix_of_its_own_count(merge):
     out = aa.result()
     seen = np.unique(counts)
     assert len(seen) >= 3, seen  # a real mix of counts, or the test proves nothing
-    for n in seen:
-        where = counts == n
-        np.testing.assert_allclose(out[where], uniform(n, noise=0.05)[where], rtol=0, atol=2e-6)
+    assert_each_pixel_is_its_uniform_prefix(aa, noise=0.05)
     # Where every tile stayed active to the end, adaptive equals uniform.
     full = counts == K
     assert full.any()
