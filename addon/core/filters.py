@@ -11,6 +11,7 @@ the shape matters; ``integral()`` says what the 2-D integral is.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Dict, Mapping, Optional
 
@@ -360,12 +361,22 @@ IMPORTANCE_TABLE_SIZE = 4096
 _CDF_POINTS = 1 << 15  # the profile's samples for the CDF (trapezoids)
 
 
+@functools.lru_cache(maxsize=32)
+def _profile_grid(filter_: Filter):
+    """(x, g(x)) on the CDF grid, read-only: both functions below need it, and the panel asks
+    ``importance_problem`` on every redraw (filters are hashable by name, radius, parameters)."""
+    x = np.linspace(-filter_.radius, filter_.radius, _CDF_POINTS + 1)
+    g = filter_.evaluate(x)
+    x.flags.writeable = g.flags.writeable = False
+    return x, g
+
+
 def importance_problem(filter_: Filter) -> Optional[str]:
     """Why ``filter_`` cannot be sampled by its own distribution, or None: it must be separable
     and nowhere negative (a sample's weight is then 1; Cycles' film cannot weigh one below 0)."""
     if not filter_.separable:
         return f"filter {filter_.name!r} is not separable"
-    g = filter_.evaluate(np.linspace(-filter_.radius, filter_.radius, _CDF_POINTS + 1))
+    g = _profile_grid(filter_)[1]
     if g.min() < 0.0:
         return (f"filter {filter_.name!r} has negative lobes (minimum {g.min():.3g} of its profile), "
                 f"which no sample distribution can stand for")
@@ -381,9 +392,7 @@ def inverse_cdf(filter_: Filter, n: int = IMPORTANCE_TABLE_SIZE) -> np.ndarray:
     problem = importance_problem(filter_)
     if problem:
         raise ValueError(problem)
-    r = filter_.radius
-    x = np.linspace(-r, r, _CDF_POINTS + 1)
-    g = filter_.evaluate(x)
+    x, g = _profile_grid(filter_)
     cdf = np.concatenate([[0.0], np.cumsum(0.5 * (g[1:] + g[:-1]))])
     cdf /= cdf[-1]
     return np.interp(np.linspace(0.0, 1.0, n + 1), cdf, x)
