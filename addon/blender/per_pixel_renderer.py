@@ -153,6 +153,8 @@ class PerPixelRender:
         self.group = -(-K // self.renders)
         self.scene, self.settings, self.offsets, self.mode = scene, settings, offsets, mode
         self.width, self.height = W, H
+        # The atlas puts its G slots side by side; mapped keeps them all in each pixel.
+        self.render_width = W if self.mapped else self.group * W
         # Tiled offsets are reconstructed from their table (the filter once per distinct
         # offset) and compiled into the shader (no texture lookup per ray, see osl_camera)
         # unless that makes too big a shader; any other offset map goes through an EXR texture.
@@ -215,17 +217,17 @@ class PerPixelRender:
             c.auto_scrambling_distance, c.scrambling_distance = False, 1.0
             self.notes.append(f"scrambling distance {was} set to 1 for this render: mode 'mapped' "
                               f"needs every pixel's own stratified samples")
-        if G > 1 and not self.mapped:
+        if self.render_width != W:
             r.resolution_percentage = 100
-            r.resolution_x, r.resolution_y = G * W, H
+            r.resolution_x, r.resolution_y = self.render_width, H
         if self.compiled:
             # Compiled straight away with render 0's offsets: no placeholder texture to write,
             # no texture shader to compile only to replace it.
             first, source = "", self._tiled_source(0)
         else:
             first, source = self._offsets_path(0), SHADER_SOURCE
-            write_offsets_exr(first, np.zeros((H, W * G, 2)) + 0.5)
-        self.camera = OffsetCamera(scene, first, W, W if self.mapped else G * W, source=source)
+            write_offsets_exr(first, np.zeros((H, self.render_width, 2)) + 0.5)
+        self.camera = OffsetCamera(scene, first, W, self.render_width, source=source)
         self.camera.__enter__()
         self._stack.append(self.camera)
         self._started = time.perf_counter()
@@ -279,7 +281,7 @@ class PerPixelRender:
                 self.camera.set_source(source)
         else:
             W, cam = self.width, self.scene.camera.data
-            atlas = np.full((self.height, self.group * W, 2), 0.5)
+            atlas = np.full((self.height, self.render_width, 2), 0.5)
             for g, k in enumerate(self._slots(j)):
                 atlas[:, g * W:(g + 1) * W] = self.offsets[k]
             # A new file name per render: OIIO's texture cache keys on the name.
@@ -305,23 +307,23 @@ class PerPixelRender:
         path.unlink()
         self._offsets_path(j + 1).unlink(missing_ok=True)
         W = self.width
-        wide = W if self.mapped else self.group * W
-        if image.shape[:2] != (self.height, wide):
+        if image.shape[:2] != (self.height, self.render_width):
             raise RenderError(f"render came back {image.shape[1]}x{image.shape[0]}, "
-                              f"expected {wide}x{self.height}")
+                              f"expected {self.render_width}x{self.height}")
         t = time.perf_counter()
-        if self.mapped:
+        if self.mapped:  # Cycles' film has averaged the slots: the render is the result
             self._image = image
             self.done.extend(self._slots(j))
-        for g, k in enumerate([] if self.mapped else self._slots(j)):
-            slot = image[:, g * W:(g + 1) * W]
-            if self.on_slot is not None:
-                self.on_slot(k, slot)
-            if self.tiled:
-                self.acc.add(slot, self.offsets.table(k), index=self.offsets.index_map())
-            else:
-                self.acc.add(slot, self.offsets[k])
-            self.done.append(k)
+        else:
+            for g, k in enumerate(self._slots(j)):
+                slot = image[:, g * W:(g + 1) * W]
+                if self.on_slot is not None:
+                    self.on_slot(k, slot)
+                if self.tiled:
+                    self.acc.add(slot, self.offsets.table(k), index=self.offsets.index_map())
+                else:
+                    self.acc.add(slot, self.offsets[k])
+                self.done.append(k)
         self.timings["reconstruct"] += time.perf_counter() - t
         self._next = j + 1
         if self.progress is not None:
