@@ -717,7 +717,7 @@ def case_files(st: Stress) -> None:
 
     t = time.perf_counter()
     raised = None
-    with patched(subpass_cache.os, "replace", fail_manifest):
+    with patched(os, "replace", fail_manifest):  # exr_io.publish renames through os
         try:
             render_blocking(scene, settings(subpasses=2), cache_dir=str(sub))
         except OSError as exc:

@@ -123,8 +123,9 @@ def test_written_files_get_the_umask_default_mode(tmp_path):
 
 
 def test_write_atomic_publishes_whole_files_and_leaves_nothing_on_failure(tmp_path, monkeypatch):
-    """The one atomic writer behind the cache manifest, pattern cache, schedules, probe memo and
-    subpass-count PNGs: bytes or text, the umask's mode, no temp file after a failed rename."""
+    """exr_io.published (behind write_exr, the cache's subpass copies and PNG previews) through
+    write_atomic (the cache manifest, pattern cache, schedules, probe memo, subpass-count PNGs):
+    bytes or text, the umask's mode, no temp file after a failed rename."""
     p = exr_io.write_atomic(tmp_path / "a.json", '{"k": 1}')
     assert p.read_text() == '{"k": 1}' and exr_io.write_atomic(tmp_path / "b.bin", b"\x00\x01").read_bytes() == b"\x00\x01"
     mask = os.umask(0)

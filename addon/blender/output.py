@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -54,12 +53,10 @@ def write_png_preview(scene, pixels: np.ndarray, path) -> Path:
     path = check_writable(path)
     h, w = pixels.shape[:2]
     image = bpy.data.images.new("Custom Sampling PNG preview", w, h, alpha=True, float_buffer=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
         # Blender images are stored bottom-up.
         image.pixels.foreach_set(np.ascontiguousarray(pixels[::-1], np.float32).ravel())
-        with SceneStateGuard(scene):
+        with SceneStateGuard(scene), exr_io.published(path, suffix=".png") as tmp:
             im = scene.render.image_settings
             if hasattr(im, "media_type"):
                 im.media_type = "IMAGE"
@@ -68,9 +65,6 @@ def write_png_preview(scene, pixels: np.ndarray, path) -> Path:
             im.color_depth = "8"
             im.color_management = "FOLLOW_SCENE"
             image.save_render(tmp, scene=scene)
-        exr_io.publish(tmp, path)
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
         bpy.data.images.remove(image)
     return path

@@ -6,6 +6,7 @@ then ``os.replace``) so a failed or cancelled render never leaves a half-written
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -34,20 +35,27 @@ def publish(tmp, path) -> None:
     os.replace(tmp, path)
 
 
-def write_atomic(path, data) -> Path:
-    """Write ``data`` (bytes, or str as UTF-8) to ``path`` through a temp file in its folder and
-    ``publish``: readers never see half a file, and a failed write leaves nothing behind."""
+@contextlib.contextmanager
+def published(path, suffix: str = ""):
+    """A temp file's path beside ``path`` to write: on a clean exit it becomes ``path``
+    (``publish``), on an error it is removed, so readers never see half a file."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else ".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix,
+                               dir=path.parent if str(path.parent) else ".")
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
+        yield tmp
         publish(tmp, path)
-    except BaseException:
+    finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-        raise
-    return path
+
+
+def write_atomic(path, data) -> Path:
+    """Write ``data`` (bytes, or str as UTF-8) to ``path`` through ``published``."""
+    with published(path) as tmp:
+        Path(tmp).write_bytes(data.encode() if isinstance(data, str) else data)
+    return Path(path)
 
 
 def _import_openexr():
@@ -118,14 +126,6 @@ def write_exr(
         name: np.ascontiguousarray(pixels[:, :, i], dtype=np.float32)
         for i, name in enumerate(channel_names)
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.exr", dir=folder)
-    os.close(fd)
-    try:
-        with OpenEXR.File(header, data) as f:
-            f.write(tmp)
-        publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with published(path, suffix=".tmp.exr") as tmp, OpenEXR.File(header, data) as f:
+        f.write(tmp)
     return path

@@ -11,15 +11,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Any, Dict, List, Mapping
 
 import numpy as np
 
-from .exr_io import publish, read_exr, write_atomic
+from .exr_io import published, read_exr, write_atomic
 
 MANIFEST = "manifest.json"
 FORMAT = "custom-sampling-subpass-cache"
@@ -116,16 +114,9 @@ class CacheEntry:
         """Copy a rendered subpass EXR into the entry, then record it (file first, manifest last)."""
         self.path.mkdir(parents=True, exist_ok=True)
         name = f"subpass_{index:05d}.exr"
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=self.path)
-        os.close(fd)
-        try:
-            shutil.copyfile(exr_path, tmp)
-            publish(tmp, self.path / name)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
         file = self.path / name
+        with published(file) as tmp:
+            shutil.copyfile(exr_path, tmp)
         self.manifest["subpasses"][str(index)] = {
             "file": name, "offset": [float(offset[0]), float(offset[1])],
             "size": file.stat().st_size, "sha256": _sha256(file),
