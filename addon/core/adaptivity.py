@@ -399,6 +399,17 @@ def _blocks_any(tiles: np.ndarray, block: int) -> np.ndarray:
     return np.repeat(np.repeat(coarse, block, axis=0), block, axis=1)[:h, :w]
 
 
+def coarse_rects(tiles: np.ndarray, rects, limit: int = MERGE_RECTS) -> list:
+    """``rects(tiles)``, or ``rects`` of blocks of 2x2, 4x4, ... tiles (any tile set) until there
+    are at most ``limit``: a cover of every given tile that stays cheap to merge or to walk."""
+    out = rects(tiles)
+    block = 1
+    while len(out) > limit and block < max(tiles.shape):
+        block *= 2
+        out = rects(_blocks_any(tiles, block))
+    return out
+
+
 def dilate(a: np.ndarray, radius: int) -> np.ndarray:
     """Square (Chebyshev) dilation of a mask, or running maximum of an array, by ``radius``
     pixels, clipped at the frame edge."""
@@ -709,14 +720,10 @@ class AdaptiveSampler:
         needed = self.needed_mask(tiles)
         if auto and o + float(np.count_nonzero(needed)) > worth:
             return [full]  # nor fewer than the pixels they read (the same bound, with the margin)
-        cover = self.cover(tiles)
         # Greedy merging costs O(n^3) in the n rectangles (100 ms for 250 scattered tiles): above
         # MERGE_RECTS, merge a coarser cover - blocks of 2x2, 4x4, ... tiles, any tile active -
         # which still contains every needed pixel.
-        block = 1
-        while auto and len(cover) > MERGE_RECTS and block < max(self.grid.shape):
-            block *= 2
-            cover = self.cover(_blocks_any(tiles, block))
+        cover = coarse_rects(tiles, self.cover) if auto else self.cover(tiles)
         if auto and plan_cost(cover, o) > self.partial_worth * plan_cost([full], o) \
                 and sum(rect_area(r) for r in cover) >= full[2] * full[3]:
             # Active tiles whose dilation alone covers the frame: one full render.
@@ -833,12 +840,7 @@ class AdaptiveSampler:
             # still sampling are a band and a block far apart (flat_and_detail at 1280x960: the
             # box was most of the frame, the estimate 0.85 s of a 3.9 s render).  Coarsened like
             # the planner's cover, so there are few; each is grown by the support on its own.
-            block = 1
-            boxes = mask_to_rects(want)
-            while len(boxes) > MERGE_RECTS and block < max(self.grid.shape):
-                block *= 2
-                boxes = mask_to_rects(_blocks_any(want, block))
-            for tx0, ty0, tx1, ty1 in boxes:
+            for tx0, ty0, tx1, ty1 in coarse_rects(want, mask_to_rects):
                 self._estimate_errors(errors, want, (ty0, tx0, ty1, tx1))
         self._estimated |= want
         return errors
