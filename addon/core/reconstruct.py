@@ -186,7 +186,6 @@ class Accumulator:
         m = self._margin = int(math.ceil(filter.radius)) + 1
         shape = (self.height + 2 * m, self.width + 2 * m)
         self._num = np.zeros(shape + (self.channels,))
-        self._flat_num = self._num.reshape(shape[0], -1)  # a view: _num is contiguous
         self._wsum = _WeightSum(shape, 2 * m + 1)
         self._fallback = bool(filter.negative_lobes)
         if self._fallback:
@@ -194,7 +193,7 @@ class Accumulator:
             self._box = np.zeros((self.height, self.width, self.channels))
             self._box_frames = 0  # full-frame subpasses without rejected samples
             self._box_count: Optional[np.ndarray] = None  # the others, allocated when needed
-        self._buffers: dict = {}
+        self._derive()
 
         self.subpasses = 0
         self.nonfinite_count = 0
@@ -203,6 +202,22 @@ class Accumulator:
         self.uncovered_count = 0
         self._guard_mask = np.zeros((self.height, self.width), dtype=bool)
         self._uncovered_mask = np.zeros((self.height, self.width), dtype=bool)
+
+    def _derive(self) -> None:
+        """The attributes that are not state: a view of the numerator and scratch buffers."""
+        self._flat_num = self._num.reshape(self._num.shape[0], -1)  # a view: _num is contiguous
+        self._buffers: dict = {}
+
+    # Pickle would turn the view _flat_num into an independent copy, which later adds would
+    # write instead of _num; the scratch buffers (often larger than the sums) are not state.
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        del state["_flat_num"], state["_buffers"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._derive()
 
     def __repr__(self) -> str:
         return (
