@@ -5,8 +5,11 @@ a throw-away user folder with the add-on installed as a legacy add-on, and the a
 dependencies for Blender's own Python, then asserts on what the driver recorded.  Screenshots are
 kept in tests/artifacts/gui/ (not committed) so a person can look at them.
 
-Skipped, with the reason, when Xvfb, xdotool, ImageMagick's ``import`` or a ``blender`` binary
-are missing (``apt-get install -y blender xvfb xdotool imagemagick``; CUSTOM_SAMPLING_GUI_BLENDER
+Blender runs with ``--enable-event-simulate``: the driver's key presses go through Blender's own
+event queue into the window it names, so no test depends on the pointer, the focus or the load.
+
+Skipped, with the reason, when Xvfb, ImageMagick's ``import`` or a ``blender`` binary are
+missing (``apt-get install -y blender xvfb imagemagick``; CUSTOM_SAMPLING_GUI_BLENDER
 picks another binary), or when numpy/OpenEXR cannot be installed for Blender's Python.
 """
 from __future__ import annotations
@@ -32,7 +35,7 @@ TIMEOUT = 150
 def _need(tool: str) -> str:
     path = shutil.which(tool)
     if path is None:
-        pytest.skip(f"{tool!r} is not installed (apt-get install -y blender xvfb xdotool imagemagick)")
+        pytest.skip(f"{tool!r} is not installed (apt-get install -y blender xvfb imagemagick)")
     return path
 
 
@@ -101,7 +104,6 @@ def _stop(proc):
 @pytest.fixture(scope="module")
 def gui_run(tmp_path_factory):
     xvfb = _need("Xvfb")
-    _need("xdotool")
     _need("import")
     blender = os.environ.get("CUSTOM_SAMPLING_GUI_BLENDER") or _need("blender")
     version, py_version, system_exr = _blender_python(blender)
@@ -126,7 +128,7 @@ def gui_run(tmp_path_factory):
     bproc = None
     try:
         bproc = subprocess.Popen([blender, "--factory-startup", "--window-geometry", "0", "0", "1400", "900",
-                                  "--python", str(DRIVER)], env=env, stdout=log, stderr=subprocess.STDOUT,
+                                  "--enable-event-simulate", "--python", str(DRIVER)], env=env, stdout=log, stderr=subprocess.STDOUT,
                                  cwd=user)
         try:
             bproc.wait(timeout=TIMEOUT)
@@ -170,7 +172,7 @@ def test_modal_render_shows_progress(gui_run):
 
 
 def test_escape_cancels_and_restores_the_scene(gui_run):
-    assert gui_run["escape"]["key"][0] == 0, gui_run["escape"]
+    assert gui_run["escape"]["window"] == 0, gui_run["escape"]
     after = gui_run["after_cancel"]
     assert not after["running"] and not after["render_job"]
     assert after["text"].startswith("Cancelled"), after["text"]
@@ -191,6 +193,22 @@ def test_full_render_shows_the_result_image(gui_run):
     assert re.match(r"Done: 4 subpasses rendered, 0 from cache", full["state"]["text"]), full["state"]
 
 
+@pytest.mark.parametrize("name", ["other_window", "operator"])
+def test_escape_in_another_window_and_the_cancel_operator_cancel(gui_run, name):
+    run = gui_run[name]
+    assert run["invoke"] == ["RUNNING_MODAL"]
+    assert run["at_cancel"]["running"] and run["at_cancel"]["fraction"] < 1, run
+    if name == "other_window":
+        # The render window the full run opened, not the window the render was started from.
+        assert run["how"]["windows"] >= 2 and run["how"]["window"] != 0, run["how"]
+    else:
+        assert run["how"] == ["FINISHED"] and run["poll_running"] and not run["poll_idle"], run
+    assert not run["after"]["running"] and not run["after"]["render_job"]
+    assert run["after"]["text"].startswith("Cancelled"), run["after"]
+    assert run["restored"], "scene settings differ after the cancel"
+    assert not run["exr_exists"]
+
+
 def test_disabling_the_addon_mid_render_stops_it_and_leaves_nothing(gui_run):
     assert gui_run["disable_run_invoke"] == ["RUNNING_MODAL"]
     d = gui_run["disable"]
@@ -198,5 +216,7 @@ def test_disabling_the_addon_mid_render_stops_it_and_leaves_nothing(gui_run):
     assert not d["scene_property"] and not d["panel_registered"]
     assert d["handlers"] == {name: [] for name in d["handlers"]}, d["handlers"]
     assert d["display"] == gui_run["display_before"]
-    assert d["scene_restored"] and d["scene_restored_after_job"]
+    # Restored once Cycles' job has ended, never under it (that crashed Blender).
+    assert d["scene_restored_after_job"]
+    assert d["temp_files_left"] == []
     assert not d["exr_exists"]

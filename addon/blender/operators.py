@@ -247,6 +247,52 @@ def _render_job_running() -> bool:
     return bpy.app.is_job_running("RENDER")
 
 
+def _scene_writable(scene) -> bool:
+    """Blender refuses ID writes for a moment while it finishes a cancelled render job (seen on a
+    loaded machine: AttributeError "Writing to ID classes in this context is not allowed")."""
+    try:
+        scene.render.filepath = scene.render.filepath
+        return True
+    except (AttributeError, ReferenceError):
+        return False
+
+
+def _restore_after_render_job(job, restore) -> None:
+    """Call ``restore()`` (which leaves ``job``'s context and so restores the scene) once Blender's
+    render job has really ended.  Restoring while Cycles still renders changes view-layer passes
+    under the running engine: Blender then calls Cycles' ``update_render_passes`` from the main
+    thread beside the render thread, and crashed in ``register_passes`` when the add-on was
+    disabled mid-render.  The timer is persistent so that loading a file cannot drop the restore,
+    and it keeps no reference to the operator, which may already be freed."""
+    def tick():
+        try:
+            if _render_job_running() or not _scene_writable(job.scene):
+                return 0.1
+        except ReferenceError:  # the scene is gone (file loaded): nothing to restore
+            return None
+        try:
+            restore()
+        except Exception as exc:  # noqa: BLE001 - a timer must not raise into Blender
+            print(f"Custom Sampling could not restore the scene: {exc}")
+        _redraw_properties(None)
+        return None
+
+    bpy.app.timers.register(tick, first_interval=0.0, persistent=True)
+
+
+def request_cancel(reason: str = "Cancelling after the current subpass...") -> bool:
+    """Ask the running modal render to stop after its current Cycles render (the scene is then
+    restored).  Esc in any Blender window, ``custom_sampling.cancel`` and scripts all end here.
+    Returns False when no render is running."""
+    op = CUSTOMSAMPLING_OT_render._active
+    if op is None or op._closed:
+        return False
+    op._cancel = True
+    properties.STATUS.text = reason
+    _redraw_properties(None)
+    return True
+
+
 # -- Re-filter availability, memoised: a scene fingerprint is too slow for every redraw --------
 class _CacheProbe:
     def __init__(self):
@@ -492,6 +538,7 @@ class CUSTOMSAMPLING_OT_render(Operator):
         self._stopped_at = None  # when the render job was first seen stopped without a handler
         self._cancel = False
         self._closed = False
+        self._listening = {context.window.as_pointer()}  # this window's Esc reaches modal()
         self._wm = context.window_manager
         self._mode = req.mode
         wm = context.window_manager
@@ -526,12 +573,13 @@ class CUSTOMSAMPLING_OT_render(Operator):
             # after it returned FINISHED (seen in Blender 3.4); the work is done, just leave.
             return {"FINISHED"}
         if event.type == "ESC" and event.value == "PRESS":
-            self._cancel = True
-            self._set_status(context, "Cancelling after the current subpass...")
+            request_cancel()
+            self._set_status(context, properties.STATUS.text)
             return {"RUNNING_MODAL"}
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
         try:
+            self._listen_in_every_window(context)
             return self._step(context)
         except RenderCancelled as exc:
             return self._close(context, f"{exc}; scene restored", cancelled=True)
@@ -539,6 +587,18 @@ class CUSTOMSAMPLING_OT_render(Operator):
             msg = _error_text(exc)
             self.report({"ERROR"}, msg)
             return self._close(context, f"Failed: {msg}", cancelled=True)
+
+    def _listen_in_every_window(self, context) -> None:
+        """Esc must cancel from any window (the render window, a second main window), but this
+        modal handler only sees the events of the window it was started in: every other window,
+        including ones opened later, gets a small listener of its own."""
+        for win in context.window_manager.windows:
+            key = win.as_pointer()
+            if key in self._listening:
+                continue
+            self._listening.add(key)
+            with context.temp_override(window=win, screen=win.screen):
+                bpy.ops.custom_sampling.cancel_listener("INVOKE_DEFAULT")
 
     def _render_finished(self) -> bool:
         if _render_job_running():
@@ -615,8 +675,14 @@ class CUSTOMSAMPLING_OT_render(Operator):
         self._closed = True
         wm = context.window_manager
         self._restore_display(context)
+        job = self._job
         try:
-            self._job.__exit__(None, None, None)
+            if _render_job_running() or not _scene_writable(job.scene):
+                # Only when the add-on is disabled mid-render (stop_active): see
+                # _restore_after_render_job.
+                _restore_after_render_job(job, lambda: job.__exit__(None, None, None))
+            else:
+                job.__exit__(None, None, None)
         except Exception as exc:  # noqa: BLE001 - the user must hear that the scene was not restored
             self.report({"ERROR"}, f"Custom Sampling could not restore the scene: {exc}")
         finally:
@@ -696,17 +762,71 @@ class CUSTOMSAMPLING_OT_preset(Operator):
         return {"FINISHED"}
 
 
-classes = (CUSTOMSAMPLING_OT_render, CUSTOMSAMPLING_OT_refilter, CUSTOMSAMPLING_OT_preset)
+class CUSTOMSAMPLING_OT_cancel(Operator):
+    """Stop the running Custom Sampling render after its current subpass (the scene is restored)"""
+
+    bl_idname = "custom_sampling.cancel"
+    bl_label = "Cancel Render"
+    bl_options = {"REGISTER"}
+
+    @classmethod
+    def poll(cls, context):
+        if CUSTOMSAMPLING_OT_render._active is None:
+            _poll_message(cls, "No Custom Sampling render is running")
+            return False
+        return True
+
+    def execute(self, context):
+        if not request_cancel():
+            self.report({"WARNING"}, "No Custom Sampling render is running")
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+class CUSTOMSAMPLING_OT_cancel_listener(Operator):
+    """Cancels the running Custom Sampling render on Esc in this window"""
+
+    bl_idname = "custom_sampling.cancel_listener"
+    bl_label = "Custom Sampling Esc Listener"
+    bl_options = {"INTERNAL"}
+
+    def invoke(self, context, event):
+        context.window_manager.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        op = CUSTOMSAMPLING_OT_render._active
+        if op is None or op._closed:
+            # The render is over: leave, and let this event through.
+            return {"FINISHED", "PASS_THROUGH"}
+        if event.type == "ESC" and event.value == "PRESS":
+            request_cancel()
+            return {"RUNNING_MODAL"}  # Esc is ours while a render runs (not the image editor's)
+        return {"PASS_THROUGH"}
+
+
+def draw_status_bar(self, context):
+    """A Cancel button in the status bar while a modal render runs."""
+    if CUSTOMSAMPLING_OT_render._active is not None:
+        self.layout.operator(CUSTOMSAMPLING_OT_cancel.bl_idname, text="Cancel Custom Sampling", icon="CANCEL")
+
+
+classes = (CUSTOMSAMPLING_OT_render, CUSTOMSAMPLING_OT_refilter, CUSTOMSAMPLING_OT_preset,
+           CUSTOMSAMPLING_OT_cancel, CUSTOMSAMPLING_OT_cancel_listener)
 
 
 def register_handlers():
     if _on_depsgraph_update not in bpy.app.handlers.depsgraph_update_post:
         bpy.app.handlers.depsgraph_update_post.append(_on_depsgraph_update)
+    if hasattr(bpy.types, "STATUSBAR_HT_header"):
+        bpy.types.STATUSBAR_HT_header.append(draw_status_bar)
 
 
 def unregister_handlers():
     LIVE.cancel()
     CUSTOMSAMPLING_OT_render.stop_active()
+    if hasattr(bpy.types, "STATUSBAR_HT_header"):
+        bpy.types.STATUSBAR_HT_header.remove(draw_status_bar)
     _remove_render_handlers()
     while _on_depsgraph_update in bpy.app.handlers.depsgraph_update_post:
         bpy.app.handlers.depsgraph_update_post.remove(_on_depsgraph_update)

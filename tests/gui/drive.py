@@ -1,9 +1,17 @@
 """Runs inside a real Blender window (Debian's 3.4 under Xvfb), started by tests/test_gui.py.
 
 A timer-driven script: it shows Properties > Render with the Custom Sampling panel, starts the
-modal render the way the Render button does (INVOKE_DEFAULT in the window's context), presses a
-real Esc key with xdotool in the middle of the render, checks that the scene came back
-unchanged, then lets a second render run to the end and checks the result image.  Screenshots
+modal render the way the Render button does (INVOKE_DEFAULT in the window's context), presses Esc
+in the middle of the render, checks that the scene came back unchanged, then lets a second render
+run to the end and checks the result image.  Two more renders are cancelled by Esc in the render
+window (another window than the one that started the render) and by ``custom_sampling.cancel``,
+and a last one by disabling the add-on mid-render.
+
+Blender runs with ``--enable-event-simulate``: it ignores the X server's input, and Esc is a real
+event put into the chosen window's queue with ``Window.event_simulate``, handled by the same
+handlers a key press reaches.  So nothing depends on where the pointer is, which window has the
+focus, or how loaded the machine is; every wait is on the add-on's own state (deadlines only turn
+a hang into a recorded error).  Screenshots
 of the whole X screen (all Blender windows) go to $CS_GUI_ARTIFACTS; every observation goes to
 results.json there, which the pytest side asserts on.  The script never raises into Blender:
 errors are recorded and Blender quits, so a failure cannot leave a window hanging.
@@ -70,9 +78,15 @@ def ui_context():
     return {"window": win, "screen": win.screen, "area": area, "region": region}
 
 
-def xdotool(*args):
-    proc = subprocess.run(["xdotool", *args], capture_output=True, text=True, timeout=10, env=TOOL_ENV)
-    return proc.returncode, (proc.stdout + proc.stderr).strip()
+def press_escape(win):
+    """Esc pressed and released in ``win``, through Blender's own event queue."""
+    win.event_simulate(type="ESC", value="PRESS")
+    win.event_simulate(type="ESC", value="RELEASE")
+    return {"window": window_index(win), "windows": len(bpy.context.window_manager.windows)}
+
+
+def window_index(win):
+    return [w.as_pointer() for w in bpy.context.window_manager.windows].index(win.as_pointer())
 
 
 def cs_state():
@@ -116,8 +130,7 @@ def image_editors_showing(name):
 def step_setup():
     # A fresh user folder shows the first-run splash over the window centre; Esc closes it.
     bpy.context.preferences.view.show_splash = False
-    xdotool("mousemove", "700", "500")
-    RESULTS["splash_closed"] = xdotool("key", "Escape")
+    RESULTS["splash_closed"] = press_escape(main_window())
     mod = addon_utils.enable(MODULE, default_set=True)
     log("enabled add-on", module=getattr(mod, "__file__", None))
     scene = bpy.context.scene
@@ -203,11 +216,8 @@ def step_wait_mid_render():
 
 
 def step_press_escape():
-    # No window manager runs, so keys go to the window under the pointer: put it on the main
-    # window's left edge (the Properties tabs), away from the render window Blender centres.
-    rc1, out1 = xdotool("mousemove", "40", "400")
-    rc2, out2 = xdotool("key", "Escape")
-    RESULTS["escape"] = {"mousemove": [rc1, out1], "key": [rc2, out2], "state": cs_state()}
+    # The main window: the one the render was started from.
+    RESULTS["escape"] = {**press_escape(main_window()), "state": cs_state()}
     log("pressed Esc", **RESULTS["escape"])
     STATE["deadline"] = time.monotonic() + 60
     return 0.2
@@ -252,7 +262,6 @@ def step_start_full_run():
     cs.subpasses, cs.samples = 4, 2
     cs.seed = 1  # other offsets than the cancelled run, so nothing comes from its cache
     cs.output_path = os.path.join(ART, "result.exr")
-    xdotool("mousemove", "700", "550")  # the result window opens under the pointer
     with bpy.context.temp_override(**ui_context()):
         ret = bpy.ops.custom_sampling.render("INVOKE_DEFAULT")
     RESULTS["full_run_invoke"] = sorted(ret)
@@ -289,6 +298,84 @@ def step_result_screenshot():
     return 0.0
 
 
+def _start_cancellable(name, seed):
+    cs = bpy.context.scene.custom_sampling
+    if not _writable(cs) and time.monotonic() < STATE["deadline"]:
+        return RETRY(0.2)
+    cs.subpasses, cs.samples, cs.seed = 24, 32, seed
+    cs.output_path = os.path.join(ART, f"{name}.exr")
+    RESULTS[name] = {"before": snapshot()}
+    with bpy.context.temp_override(**ui_context()):
+        RESULTS[name]["invoke"] = sorted(bpy.ops.custom_sampling.render("INVOKE_DEFAULT"))
+    STATE["deadline"] = time.monotonic() + 60
+    return 0.2
+
+
+def _cancel_when_running(name, cancel):
+    """Once the render runs (a subpass done, a Cycles job going), cancel it with ``cancel()``."""
+    s = cs_state()
+    if not (s["running"] and s["render_job"] and s["fraction"] > 0):
+        if time.monotonic() > STATE["deadline"]:
+            RESULTS["errors"].append(f"the {name} render never got going: {s}")
+            return 0.0
+        return RETRY(0.05)
+    RESULTS[name]["at_cancel"] = s
+    RESULTS[name]["how"] = cancel()
+    log(f"cancelled {name}", how=RESULTS[name]["how"])
+    STATE["deadline"] = time.monotonic() + 60
+    return 0.2
+
+
+def _wait_cancelled(name):
+    s = cs_state()
+    if s["running"] or s["render_job"]:
+        if time.monotonic() > STATE["deadline"]:
+            RESULTS["errors"].append(f"the {name} render did not stop within 60 s: {s}")
+            return 0.0
+        return RETRY(0.1)
+    RESULTS[name].update(after=s, restored=snapshot() == RESULTS[name]["before"],
+                         exr_exists=os.path.exists(os.path.join(ART, f"{name}.exr")))
+    log(f"{name} stopped", **RESULTS[name])
+    return 0.2
+
+
+def step_start_other_window_run():
+    return _start_cancellable("other_window", 3)
+
+
+def step_escape_in_other_window():
+    # The render window the full run opened: a window other than the one that started this render.
+    def cancel():
+        others = [w for w in bpy.context.window_manager.windows if w.as_pointer() != main_window().as_pointer()]
+        if not others:
+            RESULTS["errors"].append("no second window to press Esc in")
+            return None
+        return press_escape(others[0])
+    return _cancel_when_running("other_window", cancel)
+
+
+def step_wait_other_window():
+    return _wait_cancelled("other_window")
+
+
+def step_start_operator_run():
+    return _start_cancellable("operator", 4)
+
+
+def step_cancel_operator():
+    def cancel():
+        RESULTS["operator"]["poll_running"] = bpy.ops.custom_sampling.cancel.poll()
+        return sorted(bpy.ops.custom_sampling.cancel())
+    return _cancel_when_running("operator", cancel)
+
+
+def step_wait_operator():
+    r = _wait_cancelled("operator")
+    if not isinstance(r, RETRY):
+        RESULTS["operator"]["poll_idle"] = bpy.ops.custom_sampling.cancel.poll()
+    return r
+
+
 def step_start_disable_run():
     cs = bpy.context.scene.custom_sampling
     if not _writable(cs) and time.monotonic() < STATE["deadline"]:
@@ -318,7 +405,7 @@ def step_disable_mid_render():
         "panel_registered": hasattr(bpy.types, "CUSTOMSAMPLING_PT_render"),
         "handlers": our_handlers(),
         "display": bpy.context.preferences.view.render_display_type,
-        "scene_restored": snapshot() == RESULTS["before_disable"],
+        "render_job_at_disable": bpy.app.is_job_running("RENDER"),
     }
     log("disabled mid-render", **RESULTS["disable"])
     STATE["deadline"] = time.monotonic() + 60
@@ -326,9 +413,12 @@ def step_disable_mid_render():
 
 
 def step_wait_job_gone():
-    if bpy.app.is_job_running("RENDER"):
+    # The add-on restores the scene only once Cycles' job has ended (restoring view-layer passes
+    # under a running render crashed Blender): wait for both.
+    if bpy.app.is_job_running("RENDER") or snapshot() != RESULTS["before_disable"]:
         if time.monotonic() > STATE["deadline"]:
-            RESULTS["errors"].append("the render job never ended after disabling")
+            RESULTS["errors"].append("the render job never ended, or the scene was not restored, "
+                                     "after disabling")
             return 0.0
         return RETRY(0.1)
     RESULTS["disable"]["temp_files_left"] = temp_subpasses()
@@ -343,7 +433,9 @@ class RETRY(float):
 
 STEPS = [step_setup, step_render_tab, step_full_area, step_scroll_to_panel, step_panel_screenshot, step_start_cancel_run,
          step_wait_mid_render, step_press_escape, step_wait_cancelled, step_cancel_screenshot,
-         step_start_full_run, step_wait_full, step_result_screenshot, step_start_disable_run,
+         step_start_full_run, step_wait_full, step_result_screenshot,
+         step_start_other_window_run, step_escape_in_other_window, step_wait_other_window,
+         step_start_operator_run, step_cancel_operator, step_wait_operator, step_start_disable_run,
          step_disable_mid_render, step_wait_job_gone]
 STATE = {"i": 0, "deadline": 0.0}
 
