@@ -335,7 +335,8 @@ class OffsetCamera:
         cam = self.scene.camera.data
         bad = unsupported_camera_features(self.scene)
         if bad:
-            raise ValueError("the OSL camera mode cannot reproduce: " + "; ".join(bad))
+            raise ValueError(f"camera {self.scene.camera.name!r}: the OSL camera of the per-pixel "
+                             f"modes (camera, atlas, mapped) cannot reproduce: " + "; ".join(bad))
         r = self.scene.render
         _, h = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
         self.params = camera_parameters(self.scene, self.frame_width, h, self.atlas_width,

@@ -45,7 +45,8 @@ from .osl_camera import (MAX_SHADER_CONSTANTS, SHADER_SOURCE, OffsetCamera,
                          write_offsets_exr)
 from .scene_state import SceneStateGuard
 from .subpass_renderer import (Progress, RenderCancelled, RenderError, RenderOutput, Task,
-                               apply_point_sampling, fast_temp_dir, run_blocking)
+                               apply_point_sampling, check_engine, check_render_size, fast_temp_dir,
+                               run_blocking)
 
 # Bounds the atlas render: G·W·H·4 floats for Cycles' film plus our copy, ~64 MB at this size.
 DEFAULT_ATLAS_PIXELS = 1 << 22
@@ -79,10 +80,10 @@ def _check(scene) -> None:
     reason = custom_camera_unavailable()
     if reason:
         raise RenderError(reason)
-    if scene.render.engine != "CYCLES":
-        raise RenderError(f"render engine is {scene.render.engine!r}; Custom Sampling needs 'CYCLES'")
+    check_engine(scene)
     if scene.camera is None or scene.camera.type != "CAMERA":
         raise RenderError(f"scene {scene.name!r} has no active camera object")
+    check_render_size(scene)  # else the offsets' "width=0" would be the message
     if scene.render.use_border:
         raise RenderError("render border (render.use_border=True) is not supported in the "
                           "per-pixel modes (camera, atlas, mapped); use mode 'shift'")

@@ -139,9 +139,29 @@ def border_rect(scene) -> Tuple[int, int, int, int]:
     return x0, h - yb1, x1, h - yb0
 
 
-def check_scene(scene) -> None:
+def check_engine(scene) -> None:
+    """Refuse a scene set to another render engine, saying how to switch.
+
+    Refused rather than switched to Cycles in memory: the add-on's panel shows only under
+    Cycles (``panels._CyclesOnly``) and never changes the engine, and a scene set up for EEVEE
+    or Workbench (their own light, material and world settings) would silently render as
+    something its author never looked at."""
     if scene.render.engine != "CYCLES":
-        raise RenderError(f"render engine is {scene.render.engine!r}; Custom Sampling needs 'CYCLES'")
+        raise RenderError(f"scene {scene.name!r} renders with {scene.render.engine!r}; Custom Sampling "
+                          f"renders with Cycles: set Render Properties > Render Engine to Cycles "
+                          f"(scene.render.engine = 'CYCLES')")
+
+
+def check_render_size(scene) -> None:
+    r = scene.render
+    w, h = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
+    if w < 1 or h < 1:
+        raise RenderError(f"render size {w}x{h} ({r.resolution_x}x{r.resolution_y} at "
+                          f"{r.resolution_percentage}%) has no pixels")
+
+
+def check_scene(scene) -> None:
+    check_engine(scene)
     cam = scene.camera
     if cam is None:
         raise RenderError(f"scene {scene.name!r} has no active camera")
@@ -152,10 +172,7 @@ def check_scene(scene) -> None:
             f"camera {cam.name!r} is {cam.data.type!r}; subpixel shifts need a perspective or "
             "orthographic camera (panoramic and custom cameras have no planar pixel grid)"
         )
-    r = scene.render
-    w, h = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
-    if w < 1 or h < 1:
-        raise RenderError(f"render size {w}x{h} ({r.resolution_percentage}%) has no pixels")
+    check_render_size(scene)
 
 
 def apply_point_sampling(scene, adaptive_sampling: bool = False) -> None:
