@@ -132,6 +132,22 @@ def check_setup(height, width, channels, filter, negative, alpha_channel):
     return height, width, channels, filter, negative, alpha_channel
 
 
+def check_mergeable(acc, other) -> None:
+    """ValueError unless ``other`` is an accumulator of the class of ``acc`` with the same size,
+    filter, negative policy and alpha channel, i.e. one whose sums can be added to those of acc."""
+    if type(other) is not type(acc):
+        raise ValueError(f"cannot merge a {type(other).__name__} into a {type(acc).__name__}")
+    for name in ("height", "width", "channels", "filter", "negative", "alpha_channel"):
+        mine, theirs = getattr(acc, name), getattr(other, name)
+        # Filters compare by their description (name, radius, parameters: Filter.__eq__), not by
+        # identity; repr rounds to 4 digits, so the message then shows the descriptions.
+        if mine != theirs:
+            if name == "filter" and repr(mine) == repr(theirs):
+                mine, theirs = mine.to_dict(), theirs.to_dict()
+            raise ValueError(f"cannot merge: {name} differs, {mine!r} here and {theirs!r} in the "
+                             "other accumulator")
+
+
 def finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int]):
     """The per-pixel tail of a result, in place: the negative policy (alpha left alone) and
     saturation to the float32 range.  Returns (out, how many values it changed)."""
@@ -163,6 +179,11 @@ class Accumulator:
     ``guard_count`` / ``guard_mask()`` (pixels that took the box fallback), ``uncovered_count`` /
     ``uncovered_mask()`` (pixels with no usable estimate, set to 0) and ``clamp_count`` (values
     changed by the negative policy or by saturation to the float32 range).
+
+    ``merge(other)`` adds the partial sums of another accumulator of the same setup (subpasses
+    accumulated elsewhere, e.g. in another process and pickled): the result is that of one
+    accumulator fed both sequences, up to the order of the float64 additions (bound in
+    ``merge``), and merging into a fresh accumulator copies the other bit for bit.
     """
 
     # Rows per chunk are chosen so that the chunk buffers stay in cache.
@@ -255,6 +276,46 @@ class Accumulator:
         window = None if region is None else self._check_region(region)
         with np.errstate(under="ignore"):
             return self._result(window).astype(dtype)
+
+    def merge(self, other: "Accumulator") -> None:
+        """Add the partial sums of ``other`` into this accumulator (``other`` is left as it is).
+
+        ``other`` must be an ``Accumulator`` with the same height, width and channels, an equal
+        filter (the same name, radius and parameters), the same negative policy and alpha
+        channel, or ValueError names the field and both values.  The counters ``subpasses`` and
+        ``nonfinite_count`` add; the others come from the next ``result()``.
+
+        Rounding.  Merging changes only the order of the additions: either way each element of
+        each sum adds the same n terms, each computed the same way (one per subpass and column
+        tap: n <= K (2m + 1) for K subpasses, m = ceil(radius) + 1).  Any order of adding n terms
+        t lies within gamma(n - 1) sum|t| of the exact sum, gamma(k) = k u / (1 - k u),
+        u = 2^-53 (Higham, Accuracy and Stability of Numerical Algorithms, 2nd ed., sec. 4.2), so
+        the merged and the serial sums differ by at most 2 gamma(n - 1) sum|t|.  For the weight
+        sum, sum|t| <= wabs = sum |w|; for the numerator, sum|t| <= wabs * Lmax, Lmax the largest
+        |sample| that reaches the pixel (range-compressed under 'compress'), both up to factors
+        1 + O(m u).  To first order a pixel r = numerator / wsum then differs by at most
+
+            2 gamma(n - 1) (wabs / wsum) (Lmax + |r|) + 2 u |r|
+
+        (wabs / wsum < 1 / GUARD_RATIO where the guard lets the division through), a pixel of the
+        box fallback by 2 gamma(K - 1) Lmax + 2 u |r|, and under 'compress' the expansion
+        multiplies the difference by its slope, at most max(1, (|r| + 1 / _C) / _B).  A pixel
+        whose sums lie that close to a threshold (the guard ratio, TINY_WEIGHT) may take the other
+        branch in one of the two.  Merging into a fresh accumulator is exact (0 + x = x).
+        """
+        check_mergeable(self, other)
+        np.add(self._num, other._num, out=self._num)  # in place: _flat_num stays its view
+        self._wsum.merge(other._wsum)
+        if self._fallback:
+            self._wabs.merge(other._wabs)
+            np.add(self._box, other._box, out=self._box)
+            self._box_frames += other._box_frames
+            if other._box_count is not None:
+                if self._box_count is None:
+                    self._box_count = np.zeros((self.height, self.width))
+                np.add(self._box_count, other._box_count, out=self._box_count)
+        self.subpasses += other.subpasses
+        self.nonfinite_count += other.nonfinite_count
 
     def weight_sum(self) -> np.ndarray:
         """A copy of the per-pixel weight sum (float64, (H, W)), e.g. to find thin coverage."""
@@ -491,6 +552,16 @@ class _WeightSum:
         if self._dense is None:
             self._dense = np.zeros(self.shape)
         return self._dense
+
+    def merge(self, other: "_WeightSum") -> None:
+        """Add another sum over the same frame (the same shape and border) into this one."""
+        self._const += other._const
+        if self._structured:
+            for mine, theirs in ((self._top, other._top), (self._bottom, other._bottom),
+                                 (self._left, other._left), (self._right, other._right)):
+                np.add(mine, theirs, out=mine)
+        if other._dense is not None:
+            np.add(self.dense(), other._dense, out=self._dense)
 
     def add_outer(self, wy: np.ndarray, wx: np.ndarray, full: bool) -> None:
         if full and self._structured:

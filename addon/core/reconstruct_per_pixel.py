@@ -24,8 +24,8 @@ from typing import Optional
 
 import numpy as np
 
-from .reconstruct import (FLOAT32_MAX, GUARD_RATIO, TINY_WEIGHT, check_setup, compress_colour,
-                          finish_values)
+from .reconstruct import (FLOAT32_MAX, GUARD_RATIO, TINY_WEIGHT, check_mergeable, check_setup,
+                          compress_colour, finish_values)
 
 
 def check_offsets(offsets, height: int, width: int) -> np.ndarray:
@@ -79,6 +79,11 @@ class PerPixelAccumulator:
     ``add(image, offsets)`` adds one slot (``offsets`` is (H, W, 2)), ``result()`` may be called
     at any time.  Counters as in ``Accumulator``: ``slots``, ``nonfinite_count``, and from the
     latest ``result()``: ``guard_count``, ``uncovered_count``, ``clamp_count``.
+
+    ``merge(other)`` adds the partial sums of another accumulator of the same setup, as
+    ``Accumulator.merge`` does (the same checks and rounding bound, with n <= K (2m + 1)^2 terms
+    per element for K slots: one per slot and tap pair); merging into a fresh accumulator copies
+    the other bit for bit.
     """
 
     _BAND_BYTES = 1 << 20  # one band's values and weights (float64): measured best of 2^18..2^22
@@ -174,6 +179,17 @@ class PerPixelAccumulator:
                     if self._fallback:
                         np.abs(ww, out=ww)
                         self._wabs[rows, cols] += ww
+
+    def merge(self, other: "PerPixelAccumulator") -> None:
+        """Add the partial sums of ``other`` into this accumulator (see the class docstring);
+        ``slots`` and ``nonfinite_count`` add."""
+        check_mergeable(self, other)
+        sums = ["_num", "_wsum"] + (["_wabs", "_box", "_count"] if self._fallback else [])
+        for name in sums:
+            mine = getattr(self, name)
+            np.add(mine, getattr(other, name), out=mine)
+        self.slots += other.slots
+        self.nonfinite_count += other.nonfinite_count
 
     def _taps(self, d: np.ndarray, table: np.ndarray, index):
         """g(d + 0.5 - o_x) and g(d + 0.5 - o_y) for every tap d and pixel: two (len(d), H, W).
