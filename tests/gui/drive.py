@@ -31,6 +31,10 @@ MODULE = "custom_sampling"
 # Helper tools must not inherit the OpenEXR preload that test_gui.py gives Blender itself.
 TOOL_ENV = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
 RESULTS = {"blender": bpy.app.version_string, "steps": [], "progress": [], "errors": []}
+# Now, while Blender parses its arguments: the first-run splash opens after this script has run,
+# and on a loaded machine it could open after a step had pressed Esc to close it, then swallow
+# the Esc meant for the render.
+bpy.context.preferences.view.show_splash = False
 T0 = time.monotonic()
 
 
@@ -128,9 +132,6 @@ def image_editors_showing(name):
 
 # -- steps: each returns the delay before the next one, or a (delay, same step) retry -------------
 def step_setup():
-    # A fresh user folder shows the first-run splash over the window centre; Esc closes it.
-    bpy.context.preferences.view.show_splash = False
-    RESULTS["splash_closed"] = press_escape(main_window())
     mod = addon_utils.enable(MODULE, default_set=True)
     log("enabled add-on", module=getattr(mod, "__file__", None))
     scene = bpy.context.scene
@@ -246,18 +247,23 @@ def step_cancel_screenshot():
 
 
 def _writable(cs):
-    """Blender refuses ID writes while it finishes a cancelled render job (seen on a loaded
-    machine); wait for that instead of failing the run."""
+    """Blender refuses ID writes for a while as it finishes a render job (seen on a loaded
+    machine); wait for that, with a deadline of its own, instead of failing the run."""
     try:
         cs.seed = cs.seed
+        STATE.pop("write_deadline", None)
         return True
     except AttributeError:
+        STATE.setdefault("write_deadline", time.monotonic() + 60)
+        if time.monotonic() > STATE["write_deadline"]:
+            RESULTS["errors"].append("the scene stayed read-only for 60 s after a render")
+            return True  # go on: the write that follows records the traceback
         return False
 
 
 def step_start_full_run():
     cs = bpy.context.scene.custom_sampling
-    if not _writable(cs) and time.monotonic() < STATE["deadline"]:
+    if not _writable(cs):
         return RETRY(0.2)
     cs.subpasses, cs.samples = 4, 2
     cs.seed = 1  # other offsets than the cancelled run, so nothing comes from its cache
@@ -300,7 +306,7 @@ def step_result_screenshot():
 
 def _start_cancellable(name, seed):
     cs = bpy.context.scene.custom_sampling
-    if not _writable(cs) and time.monotonic() < STATE["deadline"]:
+    if not _writable(cs):
         return RETRY(0.2)
     cs.subpasses, cs.samples, cs.seed = 24, 32, seed
     cs.output_path = os.path.join(ART, f"{name}.exr")
@@ -378,7 +384,7 @@ def step_wait_operator():
 
 def step_start_disable_run():
     cs = bpy.context.scene.custom_sampling
-    if not _writable(cs) and time.monotonic() < STATE["deadline"]:
+    if not _writable(cs):
         return RETRY(0.2)
     cs.subpasses, cs.samples, cs.seed = 24, 32, 2
     cs.output_path = os.path.join(ART, "disabled.exr")
