@@ -632,7 +632,7 @@ def case_files(st: Stress) -> None:
             except BaseException as exc:  # noqa: B036 - KeyboardInterrupt is the injected failure
                 raised = exc
         row = Row("files", f"write_exr fails mid-write ({label})", (w, h), 0, seconds=time.perf_counter() - t)
-        row.checks["error propagated"] = type(raised) is type(error)
+        row.checks["error propagated"] = isinstance(raised, type(error))  # OSError: as exr_io.WriteError
         row.checks["no temp file left"] = not hidden_temp_files(folder)
         row.checks["previous output intact"] = target.read_bytes() == before
         row.checks["previous output readable"] = bool(np.array_equal(exr_io.read_exr(target)[0], good))

@@ -125,7 +125,8 @@ def test_written_files_get_the_umask_default_mode(tmp_path):
 def test_write_atomic_publishes_whole_files_and_leaves_nothing_on_failure(tmp_path, monkeypatch):
     """exr_io.published (behind write_exr, the cache's subpass copies and PNG previews) through
     write_atomic (the cache manifest, pattern cache, schedules, probe memo, subpass-count PNGs):
-    bytes or text, the umask's mode, no temp file after a failed rename."""
+    bytes or text, the umask's mode, no temp file after a failed rename; with ``what``, the
+    error names the file and what it is."""
     p = exr_io.write_atomic(tmp_path / "a.json", '{"k": 1}')
     assert p.read_text() == '{"k": 1}' and exr_io.write_atomic(tmp_path / "b.bin", b"\x00\x01").read_bytes() == b"\x00\x01"
     mask = os.umask(0)
@@ -134,4 +135,6 @@ def test_write_atomic_publishes_whole_files_and_leaves_nothing_on_failure(tmp_pa
     monkeypatch.setattr(exr_io.os, "replace", lambda *a: (_ for _ in ()).throw(OSError("rename failed")))
     with pytest.raises(OSError, match="rename failed"):
         exr_io.write_atomic(tmp_path / "c.json", "x")
+    with pytest.raises(exr_io.WriteError, match=f"^cannot write the memo '{tmp_path}/d.json': rename failed$"):
+        exr_io.write_atomic(tmp_path / "d.json", "x", what="the memo")
     assert sorted(f.name for f in tmp_path.iterdir()) == ["a.json", "b.bin"]

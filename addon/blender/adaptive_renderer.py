@@ -113,11 +113,11 @@ class AdaptiveRender(SubpassRender):
         path = self._schedule_path()
         if path is None or self.replayed:
             return
-        path.parent.mkdir(parents=True, exist_ok=True)
+        exr_io.make_dirs(path.parent, "the adaptive schedule folder")
         data = {"rounds": [[list(r) for r in plan] for plan in self._rounds],
                 "counts": self.sampler.counts.tolist(), "margin": self.adaptive_margin,
                 "tile_size": self.adaptive.tile_size, "region": list(self.region)}
-        exr_io.write_atomic(path, json.dumps(data))
+        exr_io.write_atomic(path, json.dumps(data), what="the adaptive schedule")
 
     def _open_cache(self) -> None:
         if self.cache_dir is not None:
@@ -378,6 +378,6 @@ def write_count_map(path, counts: np.ndarray, k_max: int, metadata: Optional[dic
     path = Path(path)
     if path.suffix.lower() == ".png":
         rgb8 = np.round(count_display_colours(counts, k_max) * 255).astype(np.uint8)
-        return exr_io.write_atomic(path, _png_bytes(rgb8))
+        return exr_io.write_atomic(path, _png_bytes(rgb8), what="the subpass map")
     return exr_io.write_exr(path, np.asarray(counts, np.float32)[..., None], ("Y",),
-                            {"subpasses": k_max, **(metadata or {})})
+                            {"subpasses": k_max, **(metadata or {})}, what="the subpass map")

@@ -45,7 +45,7 @@ def frame_path(path, frame: int, many_frames: bool) -> Path:
 
 
 def write_exr(path, pixels: np.ndarray, metadata: dict) -> Path:
-    return exr_io.write_exr(check_writable(path), pixels, ("R", "G", "B", "A"), metadata)
+    return exr_io.write_exr(check_writable(path), pixels, ("R", "G", "B", "A"), metadata, what="the output EXR")
 
 
 def write_png_preview(scene, pixels: np.ndarray, path) -> Path:
@@ -56,7 +56,7 @@ def write_png_preview(scene, pixels: np.ndarray, path) -> Path:
     try:
         # Blender images are stored bottom-up.
         image.pixels.foreach_set(np.ascontiguousarray(pixels[::-1], np.float32).ravel())
-        with SceneStateGuard(scene), exr_io.published(path, suffix=".png") as tmp:
+        with SceneStateGuard(scene), exr_io.published(path, suffix=".png", what="the PNG preview") as tmp:
             im = scene.render.image_settings
             if hasattr(im, "media_type"):
                 im.media_type = "IMAGE"

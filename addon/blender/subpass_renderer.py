@@ -412,7 +412,7 @@ class SubpassRender:
         path = self._probe_memo_path()
         if path is None:
             return
-        path.parent.mkdir(parents=True, exist_ok=True)
+        exr_io.make_dirs(path.parent, "the subpass cache folder")
         memo = {}
         if path.is_file():
             try:
@@ -422,7 +422,7 @@ class SubpassRender:
         if not isinstance(memo, dict):
             memo = {}
         memo[self._probe_key()] = bool(noise_free)
-        exr_io.write_atomic(path, json.dumps(memo, indent=1, sort_keys=True))
+        exr_io.write_atomic(path, json.dumps(memo, indent=1, sort_keys=True), what="the noise-probe memo")
 
     def _start_probe(self) -> None:
         if not self.noise_probe or self.settings.samples == 1:

@@ -7,6 +7,7 @@ then ``os.replace``) so a failed or cancelled render never leaves a half-written
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import tempfile
@@ -35,25 +36,82 @@ def publish(tmp, path) -> None:
     os.replace(tmp, path)
 
 
+class WriteError(OSError, ValueError):
+    """A file that could not be written (disk full, read-only or vanished folder), naming the file
+    and what it is.  An OSError (``errno`` kept) and a ValueError: the user errors the scripts
+    report in one line with exit status 2 are ValueErrors."""
+
+
+# OpenEXR reports a failed write as a bare RuntimeError whose text ends in strerror.
+_EXR_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG, errno.EIO)
+
+
+def _reason(exc: BaseException) -> tuple:
+    """(errno or None, the words for the user) of a failed write."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.errno, exc.strerror
+    text = str(exc)
+    for code in _EXR_ERRNOS:
+        if os.strerror(code) in text:
+            return code, os.strerror(code)
+    return getattr(exc, "errno", None), text
+
+
 @contextlib.contextmanager
-def published(path, suffix: str = ""):
-    """A temp file's path beside ``path`` to write: on a clean exit it becomes ``path``
-    (``publish``), on an error it is removed, so readers never see half a file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix,
-                               dir=path.parent if str(path.parent) else ".")
-    os.close(fd)
+def _naming(what, path):
+    """Re-raise an OSError (or OpenEXR's RuntimeError) as a WriteError naming ``what`` and ``path``;
+    nothing when ``what`` is None (callers that handle OSError themselves)."""
+    if what is None:
+        yield
+        return
     try:
-        yield tmp
-        publish(tmp, path)
+        yield
+    except WriteError:
+        raise
+    except (OSError, RuntimeError) as exc:
+        code, reason = _reason(exc)
+        err = WriteError(f"cannot write {what} {str(path)!r}: {reason}")
+        err.errno = code
+        raise err from exc
+
+
+def make_dirs(path, what: str) -> Path:
+    """``mkdir -p`` whose failure is a WriteError naming ``what`` ("the subpass cache folder")."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        err = WriteError(f"cannot create {what} {str(path)!r}: {exc.strerror or exc}")
+        err.errno = exc.errno
+        raise err from exc
+    return path
+
+
+@contextlib.contextmanager
+def published(path, suffix: str = "", what: str | None = None):
+    """A temp file's path beside ``path`` to write: on a clean exit it becomes ``path``
+    (``publish``), on an error it is removed, so readers never see half a file.
+
+    With ``what`` ("the output EXR"), a failure to create, write or publish it is a
+    ``WriteError`` naming ``what`` and ``path`` (not the temp file, which the user never sees).
+    """
+    path = Path(path)
+    with _naming(what, path):
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix,
+                                   dir=path.parent if str(path.parent) else ".")
+        os.close(fd)
+    try:
+        with _naming(what, path):
+            yield tmp
+            publish(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
 
 
-def write_atomic(path, data) -> Path:
+def write_atomic(path, data, what: str | None = None) -> Path:
     """Write ``data`` (bytes, or str as UTF-8) to ``path`` through ``published``."""
-    with published(path) as tmp:
+    with published(path, what=what) as tmp:
         Path(tmp).write_bytes(data.encode() if isinstance(data, str) else data)
     return Path(path)
 
@@ -107,8 +165,10 @@ def write_exr(
     pixels: np.ndarray,
     channel_names: Sequence[str] = ("R", "G", "B", "A"),
     metadata: Mapping[str, object] | None = None,
+    what: str | None = None,
 ) -> Path:
-    """Write float32 ``pixels`` (H, W, C) to ``path`` atomically, with JSON-encoded metadata."""
+    """Write float32 ``pixels`` (H, W, C) to ``path`` atomically, with JSON-encoded metadata;
+    ``what`` as for ``published``."""
     OpenEXR = _import_openexr()
     pixels = np.asarray(pixels)
     if pixels.ndim != 3 or pixels.shape[2] != len(channel_names):
@@ -126,6 +186,6 @@ def write_exr(
         name: np.ascontiguousarray(pixels[:, :, i], dtype=np.float32)
         for i, name in enumerate(channel_names)
     }
-    with published(path, suffix=".tmp.exr") as tmp, OpenEXR.File(header, data) as f:
+    with published(path, suffix=".tmp.exr", what=what) as tmp, OpenEXR.File(header, data) as f:
         f.write(tmp)
     return path
