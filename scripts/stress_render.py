@@ -687,11 +687,8 @@ def case_files(st: Stress) -> None:
         after = (cam.shift_x, cam.shift_y, scene.cycles.pixel_filter_type, scene.cycles.filter_width,
                  scene.render.filepath, scene.cycles.samples)
         sub = cache / ("a" if label.startswith("read") else "b")
-        entries = [p for p in sub.iterdir() if p.is_dir()] if sub.exists() else []
-        cached = None
-        if entries:
-            manifest = json.loads((entries[0] / subpass_cache.MANIFEST).read_text())
-            cached = len(manifest["subpasses"])
+        entries = subpass_cache.SubpassCache(sub).entries()
+        cached = len(entries[0].available()) if entries else None
         row = Row("files", f"render: {label}", (w, h), 4, seconds=time.perf_counter() - t)
         row.stats = {"cached_subpasses": cached if cached is not None else 0}
         row.checks["error propagated"] = raised is not None
@@ -706,31 +703,32 @@ def case_files(st: Stress) -> None:
             row.checks["re-run finite"] = bool(np.isfinite(out.pixels).all())
         st.add(row)
 
-    # The cache's manifest write failing half-way (its rename).
+    # A subpass record's write failing half-way (its rename), after its EXR was published.
     sub = cache / "c"
     real_replace = os.replace
 
-    def fail_manifest(src, dst, *a, **kw):
-        if str(dst).endswith(subpass_cache.MANIFEST):
+    def fail_record(src, dst, *a, **kw):
+        if Path(dst).name.startswith("subpass_") and str(dst).endswith(".json"):
             raise OSError("rename failed (injected)")
         return real_replace(src, dst, *a, **kw)
 
     t = time.perf_counter()
     raised = None
-    with patched(os, "replace", fail_manifest):  # exr_io.publish renames through os
+    with patched(os, "replace", fail_record):  # exr_io.publish renames through os
         try:
             render_blocking(scene, settings(subpasses=2), cache_dir=str(sub))
         except OSError as exc:
             raised = exc
     left = hidden_temp_files(sub)
-    row = Row("files", "cache manifest rename fails", (w, h), 2, seconds=time.perf_counter() - t)
+    row = Row("files", "cache record rename fails", (w, h), 2, seconds=time.perf_counter() - t)
     row.stats = {"temp_files_left": len(left)}
     row.checks["error propagated"] = raised is not None
     row.checks["no subpass temp file left"] = not subpass_temp_files()
+    row.checks["no cached EXR without its record"] = not list(sub.glob("*/subpass_*.exr"))
     if left:
-        st.finding(f"exr_io.write_atomic (the cache manifest) leaves its temp file behind when the write or the "
-                   f"rename fails (found {left[0]!r}): it has no cleanup, unlike store_file and exr_io.write_exr")
-        row.note = "temp manifest left behind (see findings)"
+        st.finding(f"exr_io.write_atomic (a cache record) leaves its temp file behind when the write or the "
+                   f"rename fails (found {left[0]!r})")
+        row.note = "temp record left behind (see findings)"
     st.add(row)
     bpy.ops.wm.read_factory_settings(use_empty=True)
 

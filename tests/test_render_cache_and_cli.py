@@ -1,6 +1,7 @@
 """Subpass cache with real Cycles, and scripts/render.py end to end (subprocess, real files)."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,7 @@ from render_cli import assert_refused, run_cli  # noqa: E402
 from addon.blender import subpass_renderer as sr  # noqa: E402
 from addon.core import exr_io  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
-from addon.core.subpass_cache import CacheError  # noqa: E402
+from addon.core.subpass_cache import CacheError, SubpassCache  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,13 +63,46 @@ def test_a_changed_scene_never_uses_the_old_cache(tmp_path):
         sr.render_blocking(scene, settings(), cache_dir=tmp_path, refilter_only=True)
 
 
-def test_a_corrupt_cached_subpass_is_an_error(tmp_path):
-    scene = scenes.checker_scene()
-    sr.render_blocking(scene, settings(), cache_dir=tmp_path)
-    victim = next(tmp_path.glob("*/subpass_00002.exr"))
-    victim.write_bytes(victim.read_bytes()[:100])
-    with pytest.raises(CacheError, match="corrupt"):
-        sr.render_blocking(scene, settings(), cache_dir=tmp_path)
+def test_damaged_cached_subpasses_are_noted_by_file_and_rendered_again(tmp_path):
+    """A cache damaged five ways: re-filtering refuses naming the damage, a render notes each
+    damaged file and renders those subpasses again, bit for bit; nothing damaged is ever used."""
+    scene = scenes.lit_scene(32, 24)
+    first = sr.render_blocking(scene, settings(subpasses=6), cache_dir=tmp_path)
+    (entry,) = SubpassCache(tmp_path).entries()
+
+    def exr(k):
+        return entry.path / json.loads((entry.path / f"subpass_{k:05d}.json").read_text())["file"]
+
+    files = {k: exr(k) for k in range(6)}
+    data = bytearray(files[0].read_bytes())
+    data[len(data) // 2] ^= 0x01  # same size: only the hash can tell
+    files[0].write_bytes(bytes(data))
+    files[1].write_bytes(files[1].read_bytes()[:100])
+    (entry.path / "subpass_00002.json").unlink()
+    (entry.path / "subpass_00003.json").write_text("{")
+    files[4].unlink()
+    with pytest.raises(sr.RenderError, match=r"lacks subpasses \[1, 2, 3, 4\].*; cached subpass 1: file "
+                                             rf"'{files[1]}' is 100 bytes, its record says"):
+        sr.render_blocking(scene, settings(subpasses=6), cache_dir=tmp_path, refilter_only=True)
+    again = sr.render_blocking(scene, settings(subpasses=6), cache_dir=tmp_path)
+    assert (again.rendered, again.cached) == (5, 1)
+    assert np.array_equal(again.pixels, first.pixels)
+    assert again.notes == [
+        f"cached subpass 0: file '{files[0]}' does not match its record's SHA-256 (changed on disk); rendered again",
+        f"cached subpass 1: file '{files[1]}' is 100 bytes, its record says {files[5].stat().st_size} "
+        f"(truncated or rewritten); rendered again",
+        f"cached subpass 2: file '{files[2]}' has no record (its write was interrupted); rendered again",
+        f"cached subpass 3: record '{entry.path / 'subpass_00003.json'}' is not valid JSON (Expecting property "
+        f"name enclosed in double quotes: line 1 column 2 (char 1)); rendered again",
+        f"cached subpass 4: file '{files[4]}' named by its record is missing; rendered again",
+    ]
+    assert again.metadata["notes"] == again.notes
+    # Re-filtering cannot render, so a changed file is its error (the size check passes it).
+    changed = exr(5)
+    changed.write_bytes(changed.read_bytes()[::-1])
+    with pytest.raises(CacheError, match=f"cannot re-filter without rendering: cached subpass 5: file "
+                                         f"'{changed}' does not match its record's SHA-256"):
+        sr.render_blocking(scene, settings(subpasses=6), cache_dir=tmp_path, refilter_only=True)
 
 
 # -- the command line ----------------------------------------------------------------------

@@ -160,19 +160,25 @@ class AdaptiveRender(SubpassRender):
             return True
         return not self._is_full(task) and self._region_entry(task.rect).has(k, self.offsets[k])
 
-    def _load_from_cache(self, task: Task) -> None:
-        t = time.perf_counter()
+    def _cached_image(self, task: Task) -> Optional[np.ndarray]:
         k = task.subpass
         if self.is_cached(k):
             image = self.cache_entry.load(k, self.offsets[k])
             x0, y0 = self.rect[:2]
             a, b, c, d = task.rect
-            image = image[b - y0:d - y0, a - x0:c - x0]
-        else:
-            image = self._region_entry(task.rect).load(k, self.offsets[k])
-        self.timings["cache"] += time.perf_counter() - t
+            return image[b - y0:d - y0, a - x0:c - x0, :4]
+        if self._is_full(task):
+            return None
+        entry = self._region_entry(task.rect)
+        return entry.load(k, self.offsets[k])[:, :, :4] if entry.has(k, self.offsets[k]) else None
+
+    def _task_damage(self, task: Task) -> Optional[str]:
+        entry = self.cache_entry if self._is_full(task) else self._region_entry(task.rect)
+        return entry.damage(task.subpass)
+
+    def _add_cached(self, task: Task, image: np.ndarray) -> None:
         self.cached += 1
-        self._deliver(task, image[:, :, :4])
+        self._deliver(task, image)
         self._report(from_cache=True)
 
     def _store(self, task: Task, path: Path) -> None:

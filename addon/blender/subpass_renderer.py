@@ -50,7 +50,7 @@ from ..core import exr_io
 from ..core.camera_shift import effective_resolution, offset_to_shift
 from ..core.reconstruct import Accumulator
 from ..core.settings import SamplingSettings
-from ..core.subpass_cache import CacheError, SubpassCache
+from ..core.subpass_cache import CacheError, CorruptCacheFile, SubpassCache
 from .scene_fingerprint import scene_fingerprint
 from .scene_state import SceneStateGuard, view_layer_cycles_pass_attrs, view_layer_pass_attrs
 
@@ -214,7 +214,8 @@ class SubpassRender:
 
     Use inside ``with``; then loop ``task = next_task()`` until None, and per task either
     ``load_task(task)`` when ``task_cached(task)``, or ``prepare_task(task)``, a Cycles render and
-    ``collect_task(task)``; then ``finish()``.  The per-subpass methods ``pending()``,
+    ``collect_task(task)``; then ``finish()``.  ``task_cached`` reads and checks the cached image
+    (a damaged one is noted in ``notes`` and rendered again), ``load_task`` adds it.  The per-subpass methods ``pending()``,
     ``is_cached(k)``, ``load_cached(k)``, ``prepare(k)`` and ``collect(k)`` are the same protocol
     for whole subpasses.
     """
@@ -272,6 +273,7 @@ class SubpassRender:
         self._probe_todo: List[int] = []
         self._probe_images: List[np.ndarray] = []
         self._probe_gift = None  # (path, image): probe render 1, which is subpass 0 at N = 1
+        self._fetched = None  # (task, image): what task_cached read, for load_task to add
         self._border_set = None
 
     def __repr__(self):
@@ -336,8 +338,11 @@ class SubpassRender:
     def _missing_text(self, missing) -> str:
         if self.cache_entry is None:
             return "no cache folder was given"
+        damaged = [f"cached subpass {k}: {d}" for k in missing[:3]
+                   if (d := self.cache_entry.damage(k)) is not None]
         return (f"cache {str(self.cache_entry.path)!r} lacks subpasses "
-                f"{missing[:8]}{'...' if len(missing) > 8 else ''} for this scene and settings")
+                f"{missing[:8]}{'...' if len(missing) > 8 else ''} for this scene and settings"
+                + "".join(f"; {d}" for d in damaged))
 
     def _apply_fixed_settings(self) -> None:
         c = self.scene.cycles
@@ -491,13 +496,53 @@ class SubpassRender:
             and tuple(task.rect) == tuple(self.rect)
 
     def task_cached(self, task: Task) -> bool:
-        """True when ``task`` needs no Cycles render (on disk, or the probe already rendered it)."""
+        """True when ``task`` needs no Cycles render (whole on disk, or the probe rendered it).
+
+        The cached image is read and checked here rather than in ``load_task``: a damaged one
+        (truncated, changed, record lost) must be rendered instead, and the callers choose
+        between the two from this answer."""
+        self._fetched = None
         if task.probe >= 0:
             return False
-        return self._is_gift(task) or self._task_in_cache(task)
+        if self._is_gift(task):
+            return True
+        image = self._fetch(task)
+        if image is not None:
+            self._fetched = (task, image)
+        return image is not None
 
     def _task_in_cache(self, task: Task) -> bool:
+        """Whether ``task`` looks cached (record and file size; the hash is checked on loading)."""
         return self.is_cached(task.subpass)
+
+    def _cached_image(self, task: Task) -> Optional[np.ndarray]:
+        """``task``'s image from the cache, None when not cached; CorruptCacheFile when damaged."""
+        k = task.subpass
+        if not self.is_cached(k):
+            return None
+        return self.cache_entry.load(k, self.offsets[k])[:, :, :4]
+
+    def _task_damage(self, task: Task) -> Optional[str]:
+        return self.cache_entry.damage(task.subpass)
+
+    def _fetch(self, task: Task) -> Optional[np.ndarray]:
+        """The cached image of ``task``, or None: then it renders, after a note if its cached
+        files are damaged.  Re-filtering cannot render, so there damage is the error."""
+        if self.cache_entry is None:
+            return None
+        t = time.perf_counter()
+        try:
+            image = self._cached_image(task)
+            damage = None if image is not None else self._task_damage(task)
+        except CorruptCacheFile as exc:
+            image, damage = None, str(exc)
+        self.timings["cache"] += time.perf_counter() - t
+        if damage is not None:
+            text = damage if damage.startswith("cached subpass") else f"cached subpass {task.subpass}: {damage}"
+            if self.refilter_only:
+                raise CorruptCacheFile(f"cannot re-filter without rendering: {text}")
+            self.notes.append(f"{text}; rendered again")
+        return image
 
     def load_task(self, task: Task) -> None:
         if self._is_gift(task):
@@ -509,10 +554,19 @@ class SubpassRender:
             self._deliver(task, image)
             self._report(from_cache=False)
             return
-        self._load_from_cache(task)
+        fetched, self._fetched = self._fetched, None
+        if fetched is not None and fetched[0] == task:
+            image = fetched[1]
+        else:  # a caller that did not ask task_cached first
+            image = self._fetch(task)
+            if image is None:
+                raise RenderError(f"{task} is not cached")
+        self._add_cached(task, image)
 
-    def _load_from_cache(self, task: Task) -> None:
-        self.load_cached(task.subpass)
+    def _add_cached(self, task: Task, image: np.ndarray) -> None:
+        self._add(task.subpass, image)
+        self.cached += 1
+        self._report(from_cache=True)
 
     def prepare_task(self, task: Task) -> Path:
         if task.probe >= 0:
@@ -538,11 +592,9 @@ class SubpassRender:
 
     def load_cached(self, k: int) -> None:
         t = time.perf_counter()
-        image = self.cache_entry.load(k, self.offsets[k])
+        image = self.cache_entry.load(k, self.offsets[k])[:, :, :4]
         self.timings["cache"] += time.perf_counter() - t
-        self._add(k, image)
-        self.cached += 1
-        self._report(from_cache=True)
+        self._add_cached(Task(k, self.rect), image)
 
     def _set_camera(self, k: int) -> None:
         r = self.scene.render
