@@ -20,7 +20,8 @@ from addon.core.reconstruct import NEGATIVE_POLICIES  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 
 OUR_CLASSES = ("CustomSamplingSettings", "CUSTOMSAMPLING_OT_render", "CUSTOMSAMPLING_OT_refilter",
-               "CUSTOMSAMPLING_OT_preset", "CUSTOMSAMPLING_PT_render", "CUSTOMSAMPLING_PT_pattern",
+               "CUSTOMSAMPLING_OT_preset", "CUSTOMSAMPLING_OT_cancel", "CUSTOMSAMPLING_OT_cancel_listener",
+               "CUSTOMSAMPLING_PT_render", "CUSTOMSAMPLING_PT_pattern",
                "CUSTOMSAMPLING_PT_reconstruction", "CUSTOMSAMPLING_PT_output")
 HANDLER_LISTS = ("render_complete", "render_cancel", "depsgraph_update_post", "load_post",
                  "frame_change_post", "render_pre", "render_post")
