@@ -13,7 +13,8 @@ bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
 import addon  # noqa: E402
-from addon.blender import operators, previews, properties  # noqa: E402
+from addon.blender.ui import (cache_probe, live_refilter, modal_render, operators, presets,  # noqa: E402
+                             previews, properties, request, result_image, status)
 from addon.blender.scene_state import snapshot  # noqa: E402
 from addon.core import exr_io, filters, patterns  # noqa: E402
 from addon.core.reconstruct import NEGATIVE_POLICIES  # noqa: E402
@@ -84,8 +85,8 @@ def test_register_and_unregister_twice_leave_nothing_behind():
         assert not any(_operator_exists(n) for n in ("render", "refilter", "preset"))
         assert _our_handlers() == before == {name: [] for name in HANDLER_LISTS}
         assert previews.SLOTS._collection is None
-        assert operators.CUSTOMSAMPLING_OT_render._active is None
-        assert not properties.STATUS.running
+        assert modal_render.active() is None
+        assert not status.STATUS.running
 
 
 def test_the_package_root_imports_without_bpy():
@@ -118,7 +119,7 @@ def test_every_property_has_a_description_limits_and_a_sane_default(registered):
 def test_defaults_are_the_core_defaults(registered):
     cs = bpy.context.scene.custom_sampling
     core = SamplingSettings()
-    got = properties.to_settings(cs)
+    got = request.to_settings(cs)
     for field in ("pattern", "subpasses", "samples", "seed", "filter", "negative"):
         assert getattr(got, field) == getattr(core, field), field
     assert cs.radius == pytest.approx(filters.FILTERS[core.filter].default_radius)
@@ -178,18 +179,18 @@ def test_choosing_a_filter_resets_its_radius_and_settings_follow(registered):
     cs.filter = "lanczos"
     assert cs.radius == pytest.approx(3.0)
     cs.lanczos_tau = 2.0
-    s = properties.to_settings(cs)
+    s = request.to_settings(cs)
     assert (s.filter, s.radius, s.filter_params) == ("lanczos", pytest.approx(3.0), {"tau": 2.0})
     cs.filter = "box"
     assert cs.radius == pytest.approx(0.5)
     cs.filter = "cycles-gaussian"
     cs.cycles_width = 2.0
-    s = properties.to_settings(cs)
+    s = request.to_settings(cs)
     assert s.radius is None and s.make_filter().radius == pytest.approx(3.0)
     cs.filter = "lanczos"
     assert cs.lanczos_tau == pytest.approx(2.0), "switching filters lost the user's tau"
-    properties.from_settings(cs, SamplingSettings())
-    assert properties.to_settings(cs).filter == SamplingSettings().filter
+    request.from_settings(cs, SamplingSettings())
+    assert request.to_settings(cs).filter == SamplingSettings().filter
 
 
 @pytest.mark.parametrize("preset, filter_name, radius, params", [
@@ -202,16 +203,14 @@ def test_presets(registered, preset, filter_name, radius, params):
     cs = bpy.context.scene.custom_sampling
     cs.filter, cs.radius = "triangle", 5.0
     assert bpy.ops.custom_sampling.preset(preset=preset) == {"FINISHED"}
-    s = properties.to_settings(cs)
+    s = request.to_settings(cs)
     assert s.filter == filter_name
     assert s.radius == (None if radius is None else pytest.approx(radius))
     assert s.filter_params == pytest.approx(params, abs=1e-6)
-    assert set(properties.PRESETS) == {"MATCH_CYCLES", "SHARP", "CRISP", "SMOOTH"}
+    assert set(presets.PRESETS) == {"MATCH_CYCLES", "SHARP", "CRISP", "SMOOTH"}
 
 
 def test_panels_show_only_for_cycles(scene):
-    from addon.blender import panels
-
     assert all(cls.poll(bpy.context) for cls in panels.classes)
     scene.render.engine = "BLENDER_WORKBENCH"
     assert not any(cls.poll(bpy.context) for cls in panels.classes)
@@ -249,7 +248,7 @@ def test_previews_follow_the_choice(registered):
     first_filter = previews.SLOTS.pixels("filter").copy()
     assert first_pattern.shape == (previews.SIZE, previews.SIZE, 4)
     # Previews hold 8-bit pixels.
-    np.testing.assert_allclose(first_pattern[::-1], previews.draw_points(properties.to_settings(cs).offsets()),
+    np.testing.assert_allclose(first_pattern[::-1], previews.draw_points(request.to_settings(cs).offsets()),
                                atol=0.6 / 255)
     previews.pattern_icon(cs)  # unchanged choice: same picture, no rebuild
     np.testing.assert_array_equal(previews.SLOTS.pixels("pattern"), first_pattern)
@@ -267,7 +266,7 @@ def test_render_operator_exec_renders_the_image_and_the_exr(scene, tmp_path):
     before = snapshot(scene)
     assert bpy.ops.custom_sampling.render() == {"FINISHED"}
     assert snapshot(scene) == before, "the scene was not restored"
-    img = bpy.data.images[operators.RESULT_IMAGE]
+    img = bpy.data.images[result_image.RESULT_IMAGE]
     assert img.is_float and tuple(img.size) == (32, 24)
     pixels, channels, meta = exr_io.read_exr(tmp_path / "result.exr")
     assert pixels.shape == (24, 32, 4) and channels[:4] == ("R", "G", "B", "A")
@@ -276,13 +275,13 @@ def test_render_operator_exec_renders_the_image_and_the_exr(scene, tmp_path):
     np.testing.assert_allclose(flat.reshape(24, 32, 4)[::-1], pixels, atol=1e-6)
     assert 0.05 < float(pixels[..., :3].mean()) < 0.95  # a checkerboard, not black or white
     assert meta["subpasses"] == 4 and meta["filter"] == "mitchell"
-    assert properties.STATUS.text.startswith("Done") and not properties.STATUS.running
+    assert status.STATUS.text.startswith("Done") and not status.STATUS.running
 
 
 def test_refilter_is_greyed_out_without_a_cache_and_instant_with_one(scene, tmp_path):
     cs = scene.custom_sampling
     assert not bpy.ops.custom_sampling.refilter.poll()
-    ok, why = operators.PROBE.status(bpy.context)
+    ok, why = cache_probe.PROBE.status(bpy.context)
     assert not ok and "render first" in why
     assert bpy.ops.custom_sampling.render() == {"FINISHED"}
     assert bpy.ops.custom_sampling.refilter.poll()
@@ -296,7 +295,7 @@ def test_refilter_is_greyed_out_without_a_cache_and_instant_with_one(scene, tmp_
     cs.seed = 3  # other offsets: nothing cached for them
     assert not bpy.ops.custom_sampling.refilter.poll()
     cs.use_cache = False
-    ok, why = operators.PROBE.status(bpy.context)
+    ok, why = cache_probe.PROBE.status(bpy.context)
     assert not ok and "Use Cache" in why
 
 
@@ -336,15 +335,14 @@ def test_errors_are_reported_and_cancel_cleanly(scene, tmp_path, breaker, messag
     breaker(scene, tmp_path)
     before = snapshot(scene)
     images = set(bpy.data.images.keys())
-    op = operators.CUSTOMSAMPLING_OT_render
     # A report({'ERROR'}) makes bpy.ops raise with the message; the operator returned CANCELLED.
     with pytest.raises(RuntimeError, match=message):
         bpy.ops.custom_sampling.render()
     assert snapshot(scene) == before
     assert set(bpy.data.images.keys()) == images
     assert not (tmp_path / "result.exr").exists()
-    assert op._active is None and not properties.STATUS.running
-    assert properties.STATUS.text.startswith("Failed") and message in properties.STATUS.text
+    assert modal_render.active() is None and not status.STATUS.running
+    assert status.STATUS.text.startswith("Failed") and message in status.STATUS.text
 
 
 def test_invoke_without_a_window_falls_back_to_the_blocking_render(scene, tmp_path):
@@ -357,17 +355,17 @@ def test_invoke_without_a_window_falls_back_to_the_blocking_render(scene, tmp_pa
 def test_the_panel_says_what_the_cache_holds_and_when_a_pattern_re_renders(scene):
     cs = scene.custom_sampling
     ctx = bpy.context
-    assert operators.PROBE.report(ctx).startswith("Nothing cached yet")
+    assert cache_probe.PROBE.report(ctx).startswith("Nothing cached yet")
     assert bpy.ops.custom_sampling.render() == {"FINISHED"}
-    assert operators.PROBE.report(ctx) == "All 4 subpasses cached: filter changes re-filter without rendering"
+    assert cache_probe.PROBE.report(ctx) == "All 4 subpasses cached: filter changes re-filter without rendering"
     cs.subpasses = 6  # best-candidate is progressive: the first 4 are reused
-    operators.PROBE.invalidate()
-    assert operators.PROBE.report(ctx) == "4 of 6 subpasses cached; rendering the other 2"
+    cache_probe.PROBE.invalidate()
+    assert cache_probe.PROBE.report(ctx) == "4 of 6 subpasses cached; rendering the other 2"
     cs.pattern, cs.subpasses = "jittered", 4
     assert bpy.ops.custom_sampling.render() == {"FINISHED"}
     cs.subpasses = 6
-    operators.PROBE.invalidate()
-    assert "'jittered' is not progressive" in operators.PROBE.report(ctx)
+    cache_probe.PROBE.invalidate()
+    assert "'jittered' is not progressive" in cache_probe.PROBE.report(ctx)
 
 
 def test_adaptive_render_from_the_panel_makes_the_subpass_image_and_refilters(scene, tmp_path):
@@ -375,19 +373,19 @@ def test_adaptive_render_from_the_panel_makes_the_subpass_image_and_refilters(sc
     cs.use_adaptive, cs.target_error, cs.tile_size, cs.subpasses = True, 0.0, 8, 6
     cs.patience, cs.patience_near = 2, 6
     assert bpy.ops.custom_sampling.render() == {"FINISHED"}
-    assert "adaptive:" in properties.STATUS.text
-    counts = bpy.data.images[operators.COUNTS_IMAGE]
+    assert "adaptive:" in status.STATUS.text
+    counts = bpy.data.images[result_image.COUNTS_IMAGE]
     assert tuple(counts.size) == (32, 24)
     _, _, meta = exr_io.read_exr(tmp_path / "result.exr")
     assert meta["adaptive"]["mode"] == "target" and meta["adaptive"]["tile_size"] == 8
-    operators.PROBE.invalidate()
+    cache_probe.PROBE.invalidate()
     assert bpy.ops.custom_sampling.refilter.poll()
     cs.filter = "gaussian"
     assert bpy.ops.custom_sampling.refilter() == {"FINISHED"}
     _, _, meta = exr_io.read_exr(tmp_path / "result.exr")
     assert meta["filter"] == "gaussian" and meta["adaptive"]["replayed"] and meta["subpasses_rendered"] == 0
     cs.adaptive_mode = "BUDGET"
-    assert properties.to_adaptive(cs).time_budget == pytest.approx(cs.time_budget)
+    assert request.to_adaptive(cs).time_budget == pytest.approx(cs.time_budget)
     cs.pattern = "jittered"
     with pytest.raises(RuntimeError, match="not progressive"):
         bpy.ops.custom_sampling.render()
@@ -397,18 +395,18 @@ def test_live_refilter_reconstructs_from_the_cache_after_a_filter_edit(scene, tm
     cs = scene.custom_sampling
     assert bpy.ops.custom_sampling.render() == {"FINISHED"}
     cs.filter = "lanczos"  # background mode: the timer is not started, so tick it by hand
-    operators.LIVE.scene_name = scene.name
-    assert operators.LIVE.tick() is None and operators.LIVE.last_error is None
+    live_refilter.LIVE.scene_name = scene.name
+    assert live_refilter.LIVE.tick() is None and live_refilter.LIVE.last_error is None
     _, _, meta = exr_io.read_exr(tmp_path / "result.exr")
     assert meta["filter"] == "lanczos" and meta["subpasses_rendered"] == 0
-    assert properties.STATUS.text.startswith("Re-filtered")
+    assert status.STATUS.text.startswith("Re-filtered")
 
 
 def test_noise_probe_from_the_panel_reports_one_sample_per_subpass(scene, tmp_path):
     cs = scene.custom_sampling
     cs.samples = 4  # the checker scene is emission only
     assert bpy.ops.custom_sampling.render() == {"FINISHED"}
-    assert "noise-free scene: using 1 sample per subpass" in properties.STATUS.text
+    assert "noise-free scene: using 1 sample per subpass" in status.STATUS.text
     _, _, meta = exr_io.read_exr(tmp_path / "result.exr")
     assert meta["samples_per_subpass"] == 1 and meta["noise_free"] is True
     cs.noise_probe = False
@@ -418,7 +416,8 @@ def test_noise_probe_from_the_panel_reports_one_sample_per_subpass(scene, tmp_pa
 
 
 # -- render modes (shift / camera / atlas) ----------------------------------------------------
-from addon.blender import osl_camera, panels, render_modes  # noqa: E402
+from addon.blender import osl_camera, render_modes  # noqa: E402
+from addon.blender.ui import panels  # noqa: E402
 from addon.core.image_plane_patterns import IMAGE_PLANE_PATTERNS  # noqa: E402
 
 needs_custom_cameras = pytest.mark.skipif(osl_camera.custom_camera_unavailable() is not None,
@@ -499,7 +498,7 @@ def test_mode_property_comes_from_the_render_modes_registry(registered):
     for item in p.enum_items:
         assert item.name and item.description.strip(), item.identifier
     assert len({item.description for item in p.enum_items}) == len(render_modes.MODE_NAMES)
-    assert properties.to_mode(bpy.context.scene.custom_sampling) == render_modes.DEFAULT_MODE
+    assert request.to_mode(bpy.context.scene.custom_sampling) == render_modes.DEFAULT_MODE
 
 
 @pytest.mark.parametrize("mode", render_modes.MODE_NAMES)
@@ -568,18 +567,18 @@ def test_render_operator_renders_in_the_per_pixel_modes(scene, tmp_path, mode):
     before = snapshot(scene)
     assert bpy.ops.custom_sampling.render("INVOKE_DEFAULT") == {"FINISHED"}
     assert snapshot(scene) == before, "the scene was not restored"
-    img = bpy.data.images[operators.RESULT_IMAGE]
+    img = bpy.data.images[result_image.RESULT_IMAGE]
     assert img.is_float and tuple(img.size) == (32, 24)
     pixels, _, meta = exr_io.read_exr(tmp_path / "result.exr")
     assert pixels.shape == (24, 32, 4) and np.isfinite(pixels).all()
     assert 0.05 < float(pixels[..., :3].mean()) < 0.95
     assert meta["mode"] == mode and meta["subpasses"] == 4 and "adaptive" not in meta
     assert meta["cycles_renders"] == (4 if mode == "camera" else 1)  # atlas: 4 slots side by side
-    assert properties.STATUS.text.startswith("Done") and f"mode {mode!r}" in properties.STATUS.text
+    assert status.STATUS.text.startswith("Done") and f"mode {mode!r}" in status.STATUS.text
     assert not (tmp_path / "cache").exists(), "the per-pixel modes keep no subpass cache"
     # No cache to re-filter from: Re-filter is greyed out and says why.
     assert not bpy.ops.custom_sampling.refilter.poll()
-    ok, why = operators.PROBE.status(bpy.context)
+    ok, why = cache_probe.PROBE.status(bpy.context)
     assert not ok and "mode 'shift'" in why and repr(mode) in why
 
 
@@ -604,4 +603,4 @@ def test_per_pixel_mode_errors_are_reported(scene, tmp_path, breaker, message):
         bpy.ops.custom_sampling.render()
     assert snapshot(scene) == before
     assert not (tmp_path / "result.exr").exists()
-    assert properties.STATUS.text.startswith("Failed") and message in properties.STATUS.text
+    assert status.STATUS.text.startswith("Failed") and message in status.STATUS.text

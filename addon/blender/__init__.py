@@ -1,12 +1,16 @@
-"""The Blender layer: properties on ``Scene.custom_sampling``, operators, panels and previews.
+"""The Blender layer: the user interface (``ui``: properties on ``Scene.custom_sampling``,
+operators, panels and previews) over the renderers (``subpass_renderer``, ``adaptive_renderer``,
+``per_pixel_renderer``, chosen by ``render_modes``).
 
 ``register``/``unregister`` are symmetric and repeatable: everything added here (classes, the
-Scene property, preview images, app handlers, a running modal render and its timer) is removed
-again, so disabling and re-enabling the add-on leaves nothing behind.
+Scene property, preview images, app handlers, the live re-filter hook, the status bar button, a
+running modal render and its timer) is removed again, so disabling and re-enabling the add-on
+leaves nothing behind.
 """
 import bpy
 
-from . import operators, panels, previews, properties
+from .ui import cache_probe, live_refilter, modal_render, operators, panels, previews, properties, status
+from .ui.operators import cancel
 
 classes = (properties.CustomSamplingSettings, *operators.classes, *panels.classes)
 
@@ -19,15 +23,20 @@ def register():
         description="Subpixel pattern, reconstruction filter and output of Custom Sampling renders",
     )
     previews.register()
-    operators.register_handlers()
+    cache_probe.register()
+    cancel.register()
+    live_refilter.register()
 
 
 def unregister():
-    operators.unregister_handlers()  # stops a running render first, which restores the scene
+    live_refilter.unregister()
+    modal_render.stop_active()  # stops a running render first, which restores the scene
+    cancel.unregister()
+    cache_probe.unregister()
     previews.unregister()
     if hasattr(bpy.types.Scene, "custom_sampling"):
         del bpy.types.Scene.custom_sampling
     for cls in reversed(classes):
         if getattr(cls, "is_registered", False):
             bpy.utils.unregister_class(cls)
-    properties.STATUS.reset()
+    status.STATUS.reset()

@@ -1,6 +1,9 @@
-"""The add-on's settings on ``Scene.custom_sampling`` and their one mapping to the core settings.
+"""The declarations of the add-on's settings on ``Scene.custom_sampling`` (the PropertyGroup).
 
-Enum items, limits, defaults and descriptions come from the core registries and from
+Declarations only: what a render does with these properties is ``request``'s, the presets are
+``presets``', and the update callbacks only keep dependent properties consistent (a new filter's
+own radius) and announce a changed reconstruction through ``hooks``; nothing here imports the
+operators.  Enum items, limits, defaults and descriptions come from the core registries and from
 ``SamplingSettings``' own defaults, so the panel, the CLI and the renderer never disagree.  Every
 pattern or filter parameter gets its own property (``mitchell_b``, ``lanczos_tau``...) so that
 switching filters back and forth keeps what the user typed; the Cycles-compatible filters share
@@ -11,19 +14,18 @@ class annotations and needs them evaluated, not as strings.
 """
 import dataclasses
 import math
-import os
-import tempfile
 from collections.abc import Mapping
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy.types import PropertyGroup
 
-from ..core import adaptivity, filters, patterns
-from ..core.image_plane_patterns import IMAGE_PLANE_PATTERNS
-from ..core.reconstruct import NEGATIVE_POLICIES
-from ..core.settings import MAX_SAMPLES, MAX_SUBPASSES, SamplingSettings
-from . import render_modes
+from ...core import adaptivity, filters, patterns
+from ...core.reconstruct import NEGATIVE_POLICIES
+from ...core.settings import MAX_SAMPLES, MAX_SUBPASSES, SamplingSettings
+from .. import render_modes
+from . import hooks
+from .status import STATUS
 
 _CORE_DEFAULTS = {f.name: f.default for f in dataclasses.fields(SamplingSettings)
                   if f.default is not dataclasses.MISSING}
@@ -32,10 +34,10 @@ _CORE_DEFAULTS = {f.name: f.default for f in dataclasses.fields(SamplingSettings
 _INT_MAX = 2**31 - 1
 # Wide enough for any sensible filter, narrow enough that a slider stays usable.
 RADIUS_MIN, RADIUS_MAX, RADIUS_SOFT_MAX = 0.05, float(filters.MAX_RADIUS), 8.0
-SHARED_PARAMS = ("cycles_width",)
+SHARED_PARAMS = ("cycles_width",)  # one property serves every variant with this parameter
 # Blender 5.0 warns about '//' in path properties that do not declare support for it; older
 # versions reject the flag at registration.
-_BLEND_RELATIVE = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (5, 0, 0) else set()  # one property serves every variant with this parameter
+_BLEND_RELATIVE = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (5, 0, 0) else set()
 
 _PARAM_LABELS = {"b": "B", "c": "C", "tau": "\u03c4", "sigma": "\u03c3", "cycles_width": "Width",
                  "m": "Candidates (m)", "radius": "Disk Radius"}
@@ -133,7 +135,8 @@ def _param_table(registry):
     return props, by_variant
 
 
-_FILTER_PARAM_PROPS, FILTER_PARAMS = _param_table(filters.FILTERS)
+# FILTER_PARAM_PROPS is public for the presets, which reset parameters to these declared defaults.
+FILTER_PARAM_PROPS, FILTER_PARAMS = _param_table(filters.FILTERS)
 _PATTERN_PARAM_PROPS, PATTERN_PARAMS = _param_table(patterns.PATTERNS)
 
 
@@ -147,31 +150,10 @@ def default_radius(filter_name: str) -> float:
     return float(r) if r is not None else 1.0
 
 
-# -- live render status: read-only properties backed by Python state, never saved ---------
-class RenderStatus:
-    """What the modal render reports; the panel shows it through the getter properties below."""
-
-    def __init__(self):
-        self.reset()
-
-    def reset(self, text=""):
-        self.running = False
-        self.fraction = 0.0
-        self.text = text
-
-    def __repr__(self):
-        return f"RenderStatus(running={self.running}, fraction={self.fraction:.3f}, text={self.text!r})"
-
-
-STATUS = RenderStatus()
-
-
 def _on_reconstruction_changed(self, context):
-    # Changing how subpasses are filtered never needs a render: re-filter from the cache, after
-    # a short pause so that dragging a slider re-filters once, not at every step.
-    from . import operators
-
-    operators.schedule_live_refilter(self)
+    # Changing how subpasses are filtered never needs a render: whoever listens (live re-filter)
+    # re-filters from the cache.  Only announced here: declarations do no work.
+    hooks.reconstruction_changed(self)
 
 
 def _on_filter_changed(self, context):
@@ -309,144 +291,6 @@ class CustomSamplingSettings(PropertyGroup):
 
 for _prop, (_p, _label) in _PATTERN_PARAM_PROPS.items():
     CustomSamplingSettings.__annotations__[_prop] = _param_property(_p, _label)
-for _prop, (_p, _label) in _FILTER_PARAM_PROPS.items():
+for _prop, (_p, _label) in FILTER_PARAM_PROPS.items():
     CustomSamplingSettings.__annotations__[_prop] = _param_property(_p, _label, _on_reconstruction_changed)
 del _prop, _p, _label
-
-
-# -- presets -------------------------------------------------------------------------------
-# key: (label, tooltip, filter, radius or None for the filter's own, {parameter: value})
-PRESETS = {
-    "MATCH_CYCLES": ("Match Cycles", "Blackman-Harris of width 1.5 px, the same filter as Cycles' default",
-                     "cycles-blackman-harris", None, {"cycles_width": 1.5}),
-    "SHARP": ("Sharp", "Mitchell-Netravali with B = C = 1/3: sharp with little ringing",
-              "mitchell", None, {"b": 1 / 3, "c": 1 / 3}),
-    "CRISP": ("Crisp", "Lanczos 3 (windowed sinc, radius 3): the sharpest, rings on hard edges",
-              "lanczos", 3.0, {"tau": 3.0}),
-    "SMOOTH": ("Smooth", "Gaussian with the filter's own sigma and radius: soft, no ringing",
-               "gaussian", None, {}),
-}
-PRESET_ITEMS = [(key, label, desc) for key, (label, desc, *_rest) in PRESETS.items()]
-
-
-def apply_preset(cs, key: str) -> None:
-    if key not in PRESETS:
-        raise ValueError(f"{key!r} is not a preset; choose one of {sorted(PRESETS)}")
-    _label, _desc, filter_name, radius, params = PRESETS[key]
-    cs.filter = filter_name  # resets the radius to the filter's own
-    if radius is not None:
-        cs.radius = radius
-    wanted = dict(params)
-    for name, prop in FILTER_PARAMS.get(filter_name, []):
-        p = _FILTER_PARAM_PROPS[prop][0]
-        setattr(cs, prop, wanted.pop(name, p.default))
-    if wanted:
-        raise ValueError(f"preset {key!r}: {filter_name!r} has no parameter(s) {sorted(wanted)}")
-
-
-# -- the properties <-> core mapping ----------------------------------------------------------
-def filter_params(cs) -> dict:
-    return {name: getattr(cs, prop) for name, prop in FILTER_PARAMS.get(cs.filter, [])}
-
-
-def pattern_params(cs) -> dict:
-    return {name: getattr(cs, prop) for name, prop in PATTERN_PARAMS.get(cs.pattern, [])}
-
-
-def to_settings(cs) -> SamplingSettings:
-    """The validated core settings; ValueError naming the bad value otherwise."""
-    return SamplingSettings(
-        pattern=cs.pattern, subpasses=cs.subpasses, samples=cs.samples, seed=cs.seed,
-        filter=cs.filter, radius=cs.radius if uses_radius(cs.filter) else None,
-        filter_params=filter_params(cs), pattern_params=pattern_params(cs), negative=cs.negative,
-    )
-
-
-def is_per_pixel(cs) -> bool:
-    """True in the modes with per-pixel offsets (no cache, re-filter, adaptive or noise probe)."""
-    return cs.mode != "shift"
-
-
-def to_mode(cs) -> str:
-    """The validated render mode name (``render_modes.get`` names the bad value otherwise)."""
-    render_modes.get(cs.mode)
-    return cs.mode
-
-
-def mode_pattern_problem(cs):
-    """Why the chosen pattern cannot be used in the chosen mode, or None."""
-    if is_per_pixel(cs) and cs.pattern not in IMAGE_PLANE_PATTERNS:
-        return (f"pattern {cs.pattern!r} has no image-plane version for mode {cs.mode!r}; choose one "
-                f"of {list(IMAGE_PLANE_PATTERNS)}")
-    if cs.mode == "mapped":
-        try:
-            return render_modes.mapped_problem(to_settings(cs))
-        except ValueError as exc:  # the settings themselves are invalid: the render says so too
-            return str(exc)
-    return None
-
-
-def mode_problem(scene):
-    """Why the chosen mode cannot render ``scene`` (the panel greys Render out), or None."""
-    cs = scene.custom_sampling
-    try:
-        reason = render_modes.mode_unavailable_reason(scene, cs.mode)
-    except ValueError as exc:
-        return str(exc)
-    if reason:
-        return f"mode {cs.mode!r} is unavailable: {reason}"
-    return mode_pattern_problem(cs)
-
-
-def to_adaptive(cs):
-    """The validated ``AdaptiveSettings``, or None when Adaptive is off or the mode has no adaptivity."""
-    if not cs.use_adaptive or is_per_pixel(cs):
-        return None
-    budget = cs.adaptive_mode == "BUDGET"
-    return adaptivity.AdaptiveSettings(
-        target_error=None if budget else cs.target_error, time_budget=cs.time_budget if budget else None,
-        tile_size=cs.tile_size, min_subpasses=cs.min_subpasses, patience=cs.patience,
-        patience_near=cs.patience_near, merge=cs.merge.lower(),
-    )
-
-
-def from_settings(cs, settings: SamplingSettings) -> None:
-    """Set the properties from core settings (the CLI's, a preset's, a test's)."""
-    cs.pattern = settings.pattern
-    cs.subpasses = settings.subpasses
-    cs.samples = settings.samples
-    cs.seed = settings.seed
-    cs.filter = settings.filter
-    if settings.radius is not None:
-        cs.radius = settings.radius
-    for name, prop in FILTER_PARAMS.get(settings.filter, []):
-        if name in settings.filter_params:
-            setattr(cs, prop, settings.filter_params[name])
-    for name, prop in PATTERN_PARAMS.get(settings.pattern, []):
-        if name in settings.pattern_params:
-            setattr(cs, prop, settings.pattern_params[name])
-    cs.negative = settings.negative
-
-
-def resolve_output(scene) -> str:
-    """The absolute EXR path for the current frame, or ValueError when '//' has no .blend folder."""
-    from .output import frame_path
-
-    raw = scene.custom_sampling.output_path.strip()
-    if not raw:
-        raise ValueError("output path is empty; choose an EXR file in Custom Sampling > Output")
-    if raw.startswith("//") and not bpy.data.filepath:
-        raise ValueError(f"output path {raw!r} is relative to the .blend file, which is not saved yet; "
-                         "save the file or choose an absolute path")
-    path = bpy.path.abspath(raw)
-    return str(frame_path(path, scene.frame_current, many_frames=False))
-
-
-def resolve_cache_dir(cs):
-    """The cache folder, or None when caching is off."""
-    if not cs.use_cache:
-        return None
-    raw = cs.cache_dir.strip()
-    if not raw or (raw.startswith("//") and not bpy.data.filepath):
-        return os.path.join(tempfile.gettempdir(), "custom_sampling_cache")
-    return bpy.path.abspath(raw)

@@ -11,12 +11,21 @@ out with a line saying why.
 """
 from bpy.types import Panel
 
-from . import operators, previews, properties
+from ...core.patterns import PATTERNS
+from . import previews
+from .cache_probe import PROBE
+from .operators import CUSTOMSAMPLING_OT_preset, CUSTOMSAMPLING_OT_refilter, CUSTOMSAMPLING_OT_render
+from .properties import FILTER_PARAMS, PATTERN_PARAMS, uses_radius
+from .request import is_per_pixel, mode_pattern_problem, mode_problem
+from .result_image import COUNTS_IMAGE
 
 PREVIEW_SCALE = 6.0  # template_icon scale: 6 x 20 UI px
 
 
 class _CyclesOnly:
+    """What every Custom Sampling panel shares: its place (Properties > Render) and its poll,
+    which shows it only under Cycles and while the add-on's settings exist on the scene."""
+
     bl_space_type = "PROPERTIES"
     bl_region_type = "WINDOW"
     bl_context = "render"
@@ -58,7 +67,7 @@ def _draw_preview(layout, icon_id, error, caption):
 
 def _not_in_mode(layout, cs, what):
     """Grey out ``layout`` and say why when the mode is per-pixel; True when it did."""
-    if not properties.is_per_pixel(cs):
+    if not is_per_pixel(cs):
         return False
     layout.active = False
     layout.label(text=f"{what} works in mode 'shift' only, not {cs.mode!r}", icon="INFO")
@@ -71,7 +80,7 @@ def _draw_adaptive(layout, cs):
     box.prop(cs, "use_adaptive")
     col = box.column()
     col.active = cs.use_adaptive and not per_pixel
-    if cs.use_adaptive and not properties.patterns.PATTERNS[cs.pattern].progressive:
+    if cs.use_adaptive and not PATTERNS[cs.pattern].progressive:
         col.label(text=f"{cs.pattern!r} is not progressive: choose another pattern", icon="ERROR")
     col.prop(cs, "adaptive_mode")
     col.prop(cs, "target_error" if cs.adaptive_mode == "TARGET" else "time_budget")
@@ -80,7 +89,7 @@ def _draw_adaptive(layout, cs):
     col.prop(cs, "patience_near")
     col.prop(cs, "tile_size")
     col.prop(cs, "merge")
-    col.label(text=f"Subpasses per pixel: image {operators.COUNTS_IMAGE!r}", icon="IMAGE_DATA")
+    col.label(text=f"Subpasses per pixel: image {COUNTS_IMAGE!r}", icon="IMAGE_DATA")
 
 
 class CUSTOMSAMPLING_PT_render(_CyclesOnly, Panel):
@@ -91,13 +100,13 @@ class CUSTOMSAMPLING_PT_render(_CyclesOnly, Panel):
         layout = self.layout
         cs = context.scene.custom_sampling
         layout.prop(cs, "mode", expand=True)
-        problem = properties.mode_problem(context.scene)
+        problem = mode_problem(context.scene)
         row = layout.row(align=True)
         row.scale_y = 1.4
         sub = row.row(align=True)
         sub.enabled = problem is None
-        sub.operator(operators.CUSTOMSAMPLING_OT_render.bl_idname, icon="RENDER_STILL")
-        row.operator(operators.CUSTOMSAMPLING_OT_refilter.bl_idname, icon="FILE_REFRESH")
+        sub.operator(CUSTOMSAMPLING_OT_render.bl_idname, icon="RENDER_STILL")
+        row.operator(CUSTOMSAMPLING_OT_refilter.bl_idname, icon="FILE_REFRESH")
         if problem:
             layout.label(text=problem[0].upper() + problem[1:], icon="ERROR")
         total = cs.subpasses * cs.samples
@@ -113,7 +122,7 @@ class CUSTOMSAMPLING_PT_render(_CyclesOnly, Panel):
         else:
             layout.label(text=f"{cs.subpasses} subpasses x {cs.samples} samples = {total} samples per pixel")
         if not cs.is_rendering:
-            report = operators.PROBE.report(context)
+            report = PROBE.report(context)
             if report:
                 layout.label(text=report, icon="FILE_CACHE")
 
@@ -125,19 +134,19 @@ class CUSTOMSAMPLING_PT_pattern(_SubPanel, Panel):
         layout, cs = _split_layout(self.layout, context)
         col = layout.column()
         col.prop(cs, "pattern")
-        problem = properties.mode_pattern_problem(cs)
+        problem = mode_pattern_problem(cs)
         if problem:
             col.label(text=f"No image-plane {cs.pattern!r} for mode {cs.mode!r}", icon="ERROR")
-        if properties.is_per_pixel(cs):
+        if is_per_pixel(cs):
             col.prop(cs, "subpasses", text="Slots")  # one image-plane offset per pixel per slot
         else:
             col.prop(cs, "subpasses")
         col.prop(cs, "samples")
         col.prop(cs, "seed")
         params = col.column()
-        if properties.is_per_pixel(cs):
+        if is_per_pixel(cs):
             params.active = False  # the image-plane patterns have no parameters
-        _draw_param_props(params, cs, properties.PATTERN_PARAMS.get(cs.pattern, []))
+        _draw_param_props(params, cs, PATTERN_PARAMS.get(cs.pattern, []))
         probe = col.column()
         _not_in_mode(probe, cs, "Noise Probe")
         probe.prop(cs, "noise_probe")
@@ -151,13 +160,13 @@ class CUSTOMSAMPLING_PT_reconstruction(_SubPanel, Panel):
 
     def draw(self, context):
         layout, cs = _split_layout(self.layout, context)
-        layout.operator_menu_enum(operators.CUSTOMSAMPLING_OT_preset.bl_idname, "preset",
+        layout.operator_menu_enum(CUSTOMSAMPLING_OT_preset.bl_idname, "preset",
                                   text="Presets", icon="PRESET")
         col = layout.column()
         col.prop(cs, "filter")
-        if properties.uses_radius(cs.filter):
+        if uses_radius(cs.filter):
             col.prop(cs, "radius")
-        _draw_param_props(col, cs, properties.FILTER_PARAMS.get(cs.filter, []))
+        _draw_param_props(col, cs, FILTER_PARAMS.get(cs.filter, []))
         col.prop(cs, "negative")
         live = col.column()
         _not_in_mode(live, cs, "Re-filter")

@@ -179,21 +179,22 @@ SLOTS = PreviewSlots()
 
 
 def _filter_key(cs):
-    from .properties import filter_params, uses_radius
+    from .properties import uses_radius
+    from .request import filter_params
 
     radius = round(cs.radius, 6) if uses_radius(cs.filter) else None
     return (cs.filter, radius, tuple(sorted((k, round(v, 6)) for k, v in filter_params(cs).items())))
 
 
 def pattern_icon(cs) -> Tuple[int, Optional[str]]:
-    from .properties import pattern_params, to_settings
+    from .request import pattern_params, to_settings
 
     key = (cs.pattern, cs.subpasses, cs.seed, tuple(sorted(pattern_params(cs).items())))
     return SLOTS.icon("pattern", key, lambda: draw_points(to_settings(cs).offsets()))
 
 
 def filter_icon(cs) -> Tuple[int, Optional[str]]:
-    from .properties import to_settings
+    from .request import to_settings
 
     def make():
         f = to_settings(cs).make_filter()

@@ -1,0 +1,182 @@
+"""What the panel asks to render: ``RenderRequest.from_scene(scene)``, the one reading of it.
+
+The Render button (modal and blocking), Re-filter, live re-filter and the cache probe all render
+what ``RenderRequest.from_scene`` reads from ``Scene.custom_sampling``, so they cannot disagree on
+the settings, the mode, the cache folder or the output.  The property -> core mapping it is built
+from (``to_settings``, ``to_adaptive``, ``mode_problem``, ...) is public for the panel, which
+greys out what cannot render, and for the previews, which draw the chosen pattern and filter.
+"""
+import dataclasses
+import os
+import tempfile
+from typing import Optional
+
+import bpy
+
+from ...core import adaptivity
+from ...core.image_plane_patterns import IMAGE_PLANE_PATTERNS
+from ...core.settings import SamplingSettings
+from .. import render_modes
+from ..output import check_writable, frame_path
+from ..subpass_renderer import RenderError, check_scene
+from .properties import FILTER_PARAMS, PATTERN_PARAMS, uses_radius
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RenderRequest:
+    """Everything a render of ``scene`` needs, validated before anything starts."""
+
+    scene: object
+    mode: str
+    settings: SamplingSettings
+    adaptive: Optional[adaptivity.AdaptiveSettings]  # None: Adaptive off, or a per-pixel mode
+    noise_probe: bool
+    cache: Optional[str]  # the subpass cache folder; None: Use Cache off, or a per-pixel mode
+    out: Optional[str]  # the checked EXR path; None when read with check=False
+
+    @classmethod
+    def from_scene(cls, scene, *, check: bool = True) -> "RenderRequest":
+        """The render the panel shows for ``scene``; ValueError (RenderError, OutputError) naming
+        what cannot render.  ``check=False`` reads only the settings, not the scene, the mode's
+        availability or the output, for the cache probe: it answers on every redraw, also while
+        the output path is still unsaved or the camera missing, and renders nothing."""
+        if check:
+            check_scene(scene)
+        cs = scene.custom_sampling
+        mode = to_mode(cs)
+        settings = to_settings(cs)
+        if check:
+            problem = mode_problem(scene)
+            if problem:
+                raise RenderError(problem)
+        per_pixel = is_per_pixel(cs)
+        adaptive = to_adaptive(cs)
+        out = str(check_writable(resolve_output(scene))) if check else None
+        return cls(scene=scene, mode=mode, settings=settings, adaptive=adaptive,
+                   # Greyed out in the panel for the per-pixel modes: they do not apply there.
+                   noise_probe=bool(cs.noise_probe) and not per_pixel,
+                   cache=None if per_pixel else resolve_cache_dir(cs), out=out)
+
+    @property
+    def per_pixel(self) -> bool:
+        return self.mode != "shift"
+
+    def __repr__(self):
+        return (f"RenderRequest({self.scene.name!r}, mode={self.mode!r}, {self.settings!r}, "
+                f"adaptive={self.adaptive!r})")
+
+    def kwargs(self) -> dict:
+        """The engine's keyword arguments (``render_modes.make_job`` and the blocking render)."""
+        if self.per_pixel:
+            return {}
+        return dict(adaptive=self.adaptive, cache_dir=self.cache, noise_probe=self.noise_probe)
+
+    def render(self, **kw):
+        """The blocking render of the chosen mode (``render_modes.get``)."""
+        return render_modes.get(self.mode)(self.scene, self.settings, **self.kwargs(), **kw)
+
+
+# -- the properties <-> core mapping ----------------------------------------------------------
+def filter_params(cs) -> dict:
+    return {name: getattr(cs, prop) for name, prop in FILTER_PARAMS.get(cs.filter, [])}
+
+
+def pattern_params(cs) -> dict:
+    return {name: getattr(cs, prop) for name, prop in PATTERN_PARAMS.get(cs.pattern, [])}
+
+
+def to_settings(cs) -> SamplingSettings:
+    """The validated core settings; ValueError naming the bad value otherwise."""
+    return SamplingSettings(
+        pattern=cs.pattern, subpasses=cs.subpasses, samples=cs.samples, seed=cs.seed,
+        filter=cs.filter, radius=cs.radius if uses_radius(cs.filter) else None,
+        filter_params=filter_params(cs), pattern_params=pattern_params(cs), negative=cs.negative,
+    )
+
+
+def from_settings(cs, settings: SamplingSettings) -> None:
+    """Set the properties from core settings (the inverse of ``to_settings``)."""
+    cs.pattern = settings.pattern
+    cs.subpasses = settings.subpasses
+    cs.samples = settings.samples
+    cs.seed = settings.seed
+    cs.filter = settings.filter
+    if settings.radius is not None:
+        cs.radius = settings.radius
+    for name, prop in FILTER_PARAMS.get(settings.filter, []):
+        if name in settings.filter_params:
+            setattr(cs, prop, settings.filter_params[name])
+    for name, prop in PATTERN_PARAMS.get(settings.pattern, []):
+        if name in settings.pattern_params:
+            setattr(cs, prop, settings.pattern_params[name])
+    cs.negative = settings.negative
+
+
+def is_per_pixel(cs) -> bool:
+    """True in the modes with per-pixel offsets (no cache, re-filter, adaptive or noise probe)."""
+    return cs.mode != "shift"
+
+
+def to_mode(cs) -> str:
+    """The validated render mode name (``render_modes.get`` names the bad value otherwise)."""
+    render_modes.get(cs.mode)
+    return cs.mode
+
+
+def mode_pattern_problem(cs):
+    """Why the chosen pattern cannot be used in the chosen mode, or None."""
+    if is_per_pixel(cs) and cs.pattern not in IMAGE_PLANE_PATTERNS:
+        return (f"pattern {cs.pattern!r} has no image-plane version for mode {cs.mode!r}; choose one "
+                f"of {list(IMAGE_PLANE_PATTERNS)}")
+    if cs.mode == "mapped":
+        try:
+            return render_modes.mapped_problem(to_settings(cs))
+        except ValueError as exc:  # the settings themselves are invalid: the render says so too
+            return str(exc)
+    return None
+
+
+def mode_problem(scene):
+    """Why the chosen mode cannot render ``scene`` (the panel greys Render out), or None."""
+    cs = scene.custom_sampling
+    try:
+        reason = render_modes.mode_unavailable_reason(scene, cs.mode)
+    except ValueError as exc:
+        return str(exc)
+    if reason:
+        return f"mode {cs.mode!r} is unavailable: {reason}"
+    return mode_pattern_problem(cs)
+
+
+def to_adaptive(cs):
+    """The validated ``AdaptiveSettings``, or None when Adaptive is off or the mode has no adaptivity."""
+    if not cs.use_adaptive or is_per_pixel(cs):
+        return None
+    budget = cs.adaptive_mode == "BUDGET"
+    return adaptivity.AdaptiveSettings(
+        target_error=None if budget else cs.target_error, time_budget=cs.time_budget if budget else None,
+        tile_size=cs.tile_size, min_subpasses=cs.min_subpasses, patience=cs.patience,
+        patience_near=cs.patience_near, merge=cs.merge.lower(),
+    )
+
+
+def resolve_output(scene) -> str:
+    """The absolute EXR path for the current frame, or ValueError when '//' has no .blend folder."""
+    raw = scene.custom_sampling.output_path.strip()
+    if not raw:
+        raise ValueError("output path is empty; choose an EXR file in Custom Sampling > Output")
+    if raw.startswith("//") and not bpy.data.filepath:
+        raise ValueError(f"output path {raw!r} is relative to the .blend file, which is not saved yet; "
+                         "save the file or choose an absolute path")
+    path = bpy.path.abspath(raw)
+    return str(frame_path(path, scene.frame_current, many_frames=False))
+
+
+def resolve_cache_dir(cs):
+    """The cache folder, or None when caching is off."""
+    if not cs.use_cache:
+        return None
+    raw = cs.cache_dir.strip()
+    if not raw or (raw.startswith("//") and not bpy.data.filepath):
+        return os.path.join(tempfile.gettempdir(), "custom_sampling_cache")
+    return bpy.path.abspath(raw)
