@@ -13,8 +13,8 @@ bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
 import addon  # noqa: E402
-from addon.blender.ui import (cache_probe, live_refilter, modal_render, operators, presets,  # noqa: E402
-                             previews, properties, request, result_image, status)
+from addon.blender.ui import (cache_probe, hooks, live_refilter, modal_render, operators,  # noqa: E402
+                             presets, previews, properties, request, result_image, status)
 from addon.blender.scene_state import snapshot  # noqa: E402
 from addon.core import exr_io, filters, patterns  # noqa: E402
 from addon.core.reconstruct import NEGATIVE_POLICIES  # noqa: E402
@@ -87,6 +87,7 @@ def test_register_and_unregister_twice_leave_nothing_behind():
         assert previews.SLOTS._collection is None
         assert modal_render.active() is None
         assert not status.STATUS.running
+        assert hooks._RECONSTRUCTION_CHANGED == [], "live re-filter still listens"
 
 
 def test_the_package_root_imports_without_bpy():
@@ -191,6 +192,28 @@ def test_choosing_a_filter_resets_its_radius_and_settings_follow(registered):
     assert cs.lanczos_tau == pytest.approx(2.0), "switching filters lost the user's tau"
     request.from_settings(cs, SamplingSettings())
     assert request.to_settings(cs).filter == SamplingSettings().filter
+
+
+def test_reconstruction_edits_are_announced_through_the_hook(registered):
+    # The properties do not import live re-filter: it listens on the hook from register() on.
+    assert hooks._RECONSTRUCTION_CHANGED == [live_refilter.LIVE.schedule]
+    cs = bpy.context.scene.custom_sampling
+    cs.filter, cs.negative = "lanczos", "keep"
+    seen = []
+
+    def spy(settings):
+        seen.append(settings.as_pointer())
+
+    hooks.connect_reconstruction_changed(spy)
+    try:
+        cs.negative = "clamp"
+        cs.lanczos_tau = 2.5
+        cs.subpasses += 1  # not a reconstruction setting: it needs a render
+    finally:
+        hooks.disconnect_reconstruction_changed(spy)
+    assert seen == [cs.as_pointer()] * 2
+    cs.negative = "keep"
+    assert len(seen) == 2, "a disconnected listener was still called"
 
 
 @pytest.mark.parametrize("preset, filter_name, radius, params", [

@@ -147,6 +147,8 @@ def test_built_zip_installs_and_enables(tmp_path):
     assert result["after_disable"] is False
     installed = user / "extensions" / "user_default" / "custom_sampling"
     assert (installed / "blender_manifest.toml").is_file()
+    # bl_pkg packs subfolders: the UI package and its operators/ are installed too.
+    assert (installed / "blender" / "ui" / "operators" / "render.py").is_file()
     # Blender installs the wheel matching this Python and platform into the shared site-packages.
     site = user / "extensions" / ".local" / "lib" / f"python{sys.version_info[0]}.{sys.version_info[1]}" / "site-packages"
     assert list(site.glob("OpenEXR*.so")) or list(site.glob("OpenEXR*.pyd")), sorted(p.name for p in site.iterdir())
