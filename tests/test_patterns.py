@@ -18,6 +18,8 @@ from hypothesis import given, settings, strategies as st
 from scipy import stats
 
 from addon.core import pattern_cache, patterns
+from addon.core.analysis import hex_spacing
+from addon.core.patterns import best_candidate
 from addon.core.patterns import PATTERNS, generate, make, most_square_factors, poisson_disk
 from addon.core.registry import Parameter
 
@@ -177,7 +179,7 @@ def test_poisson_disk_is_near_maximal(n):
 
     assert relative_radius(p) >= 0.75
     if d is not None:
-        assert d / patterns.hex_spacing(n) >= 0.75
+        assert d / hex_spacing(n) >= 0.75
 
 
 def test_poisson_disk_keeps_the_insertion_order():
@@ -229,7 +231,7 @@ def test_best_candidate_bounds_hold(monkeypatch):
     cells, and a tight cell's list scores every location in it exactly.  Checked at random
     locations after some of the blocks of a run."""
     checked = []
-    block = patterns._bc_block
+    block = best_candidate._place_block
     rng = np.random.default_rng(0)
 
     def check(points, bounds, grid):
@@ -239,9 +241,9 @@ def test_best_candidate_bounds_hold(monkeypatch):
         ij = np.minimum((x * bounds.gr).astype(int), bounds.gr - 1)
         cell = ij[:, 1] * bounds.gr + ij[:, 0]
         assert (bounds.U[cell] >= true).all()
-        blk = (ij[:, 1] // patterns._BC_BLOCK) * bounds.nb + ij[:, 0] // patterns._BC_BLOCK
+        blk = (ij[:, 1] // best_candidate._BLOCK) * bounds.nb + ij[:, 0] // best_candidate._BLOCK
         assert (bounds.BU[blk] >= bounds.U[cell]).all()
-        s = patterns._BC_SUB
+        s = best_candidate._SUB
         sij = np.minimum((x * bounds.gr * s).astype(int) - ij * s, s - 1)
         tight = bounds.tight[cell]
         assert tight.mean() > 0.2
@@ -255,7 +257,7 @@ def test_best_candidate_bounds_hold(monkeypatch):
         checked.append(k0)
         return out
 
-    monkeypatch.setattr(patterns, "_bc_block", spy)
+    monkeypatch.setattr(best_candidate, "_place_block", spy)
     generate("best-candidate", 700, seed=3, m=32)
     assert len(checked) > 20
 
@@ -277,7 +279,7 @@ def test_best_candidate_matches_mitchells_algorithm_in_distribution(monkeypatch)
     places must have the same distribution as in the plain algorithm (two-sample KS on fixed
     seeds, so the test is deterministic).  Brute force is cut short to exercise the fast path
     from the fourth point, through its small, wrapping rasters."""
-    monkeypatch.setattr(patterns, "_BC_BRUTE_FORCE", 64)
+    monkeypatch.setattr(best_candidate, "_BRUTE_FORCE", 64)
     n, m, runs, ks = 30, 6, 100, (5, 15, 29)
 
     def scores(p):

@@ -231,12 +231,6 @@ def pixel_offsets(name: str, width: int, height: int, k: int, seed=None, tile: i
                                                          tiles, shift)))
 
 
-def periodic_offsets(offsets_k2, width: int, height: int) -> np.ndarray:
-    """Pixel-periodic (camera-shift) offsets broadcast to (k, H, W, 2), for comparisons."""
-    o = np.asarray(offsets_k2, dtype=np.float64)
-    return np.ascontiguousarray(np.broadcast_to(o[:, None, None, :], (len(o), height, width, 2)))
-
-
 def sample_positions(offsets_khw2) -> np.ndarray:
     """All sample positions in image pixels (x right, y down) as (k H W, 2)."""
     k, H, W, _ = offsets_khw2.shape
