@@ -1,14 +1,34 @@
-"""scripts/render.py as the user runs it: a subprocess, and the check for a refused input."""
+"""scripts/render.py as the user runs it: a subprocess, and the check for a refused input.
+
+Run as a script (``start_cli(..., pause_before_publish=GLOBS)`` does), this file runs render.py
+with one change: just before ``exr_io.publish`` renames a finished temp file onto a path matching
+one of the '|'-separated GLOBS, it prints ``publishing PATH`` and waits for a line on stdin.
+That is the one moment of a write a test cannot otherwise catch from outside: a kill -9 there is
+a kill during that write (the temp file complete, the rename not done).
+"""
+import fnmatch
+import runpy
 import subprocess
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+RENDER = ROOT / "scripts" / "render.py"
 
 
 def run_cli(*args, cwd=None):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / "render.py"), *map(str, args)],
+    return subprocess.run([sys.executable, str(RENDER), *map(str, args)],
                           capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def start_cli(*args, pause_before_publish=None):
+    """render.py running, stdout and stderr merged and read line by line (progress lines are
+    flushed as they happen), stdin a pipe: for tests that act at a moment of the render."""
+    cmd = [sys.executable, str(RENDER), *map(str, args)]
+    if pause_before_publish is not None:
+        cmd[1:1] = [__file__, str(pause_before_publish)]
+    return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, bufsize=1)
 
 
 def assert_refused(p, message, out: Path) -> None:
@@ -16,3 +36,21 @@ def assert_refused(p, message, out: Path) -> None:
     assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
     assert message in p.stderr and "Traceback" not in p.stderr
     assert not out.exists()
+
+
+if __name__ == "__main__":
+    pattern, script, *argv = sys.argv[1:]
+    sys.path.insert(0, str(ROOT))
+    from addon.core import exr_io
+
+    real_publish = exr_io.publish
+
+    def paused_publish(tmp, path):
+        if any(fnmatch.fnmatch(str(path), p) for p in pattern.split("|")):
+            print(f"publishing {path}", flush=True)
+            sys.stdin.readline()
+        real_publish(tmp, path)
+
+    exr_io.publish = paused_publish  # published() looks it up at each call
+    sys.argv = [script, *argv]
+    runpy.run_path(script, run_name="__main__")
