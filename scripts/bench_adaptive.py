@@ -44,7 +44,7 @@ import bpy  # noqa: E402
 
 from addon.blender import subpass_renderer as sr  # noqa: E402
 from addon.blender.adaptive_renderer import write_count_map  # noqa: E402
-from addon.core.adaptivity import AdaptiveSettings  # noqa: E402
+from addon.core.adaptive import AdaptiveSettings  # noqa: E402
 from addon.core.reconstruct import Accumulator  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 
@@ -301,8 +301,9 @@ def bench_seeds(args, seeds=range(5)):
             u = sr.render_blocking(scene, s)
             meta = out.metadata["adaptive"]
             per_seed.append({"seed": seed, "work_fraction": meta["work_fraction"],
-                             "patience": job.sampler.patience_now(), "woke_after": job.sampler.woke_after,
-                             "woke_near_after": job.sampler.woke_near_after,
+                             "patience": job.sampler.retirement.patience_now(),
+                             "woke_after": job.sampler.retirement.woke_after,
+                             "woke_near_after": job.sampler.retirement.woke_near_after,
                              "identical_to_uniform": bool(np.array_equal(out.pixels, u.pixels))})
         rows[name] = per_seed
         works = [r["work_fraction"] for r in per_seed]

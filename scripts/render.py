@@ -22,7 +22,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from addon.core import adaptivity, cli  # noqa: E402
+from addon.core import cli  # noqa: E402
+from addon.core.adaptive import (DEFAULT_MIN_SUBPASSES, DEFAULT_PATIENCE, DEFAULT_PATIENCE_NEAR,  # noqa: E402
+                                 DEFAULT_TARGET_ERROR, DEFAULT_TILE_SIZE, MERGE_STRATEGIES, AdaptiveSettings)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,20 +57,20 @@ def build_parser() -> argparse.ArgumentParser:
     stop = a.add_mutually_exclusive_group()
     stop.add_argument("--target-error", type=float, metavar="E",
                       help=f"stop a tile when its estimated RMS error is below E (linear colour; "
-                           f"default {adaptivity.DEFAULT_TARGET_ERROR})")
+                           f"default {DEFAULT_TARGET_ERROR})")
     stop.add_argument("--time-budget", type=float, metavar="SECONDS",
                       help="instead of a target: spend this long on the frame, worst tiles first")
-    a.add_argument("--tile-size", type=int, default=adaptivity.DEFAULT_TILE_SIZE, metavar="PX",
-                   help=f"tile side in pixels (default {adaptivity.DEFAULT_TILE_SIZE})")
-    a.add_argument("--min-subpasses", type=int, default=adaptivity.DEFAULT_MIN_SUBPASSES, metavar="K0",
-                   help=f"subpasses every pixel gets first (default {adaptivity.DEFAULT_MIN_SUBPASSES})")
-    a.add_argument("--patience", type=int, default=adaptivity.DEFAULT_PATIENCE, metavar="R",
+    a.add_argument("--tile-size", type=int, default=DEFAULT_TILE_SIZE, metavar="PX",
+                   help=f"tile side in pixels (default {DEFAULT_TILE_SIZE})")
+    a.add_argument("--min-subpasses", type=int, default=DEFAULT_MIN_SUBPASSES, metavar="K0",
+                   help=f"subpasses every pixel gets first (default {DEFAULT_MIN_SUBPASSES})")
+    a.add_argument("--patience", type=int, default=DEFAULT_PATIENCE, metavar="R",
                    help=f"rounds in a row a tile must look done before it stops (default "
-                        f"{adaptivity.DEFAULT_PATIENCE}; 2 is faster, and risks missing sub-pixel detail)")
-    a.add_argument("--patience-near", type=int, default=adaptivity.DEFAULT_PATIENCE_NEAR, metavar="R",
-                   help=f"the same for a tile next to one still sampling (default {adaptivity.DEFAULT_PATIENCE_NEAR})")
+                        f"{DEFAULT_PATIENCE}; 2 is faster, and risks missing sub-pixel detail)")
+    a.add_argument("--patience-near", type=int, default=DEFAULT_PATIENCE_NEAR, metavar="R",
+                   help=f"the same for a tile next to one still sampling (default {DEFAULT_PATIENCE_NEAR})")
     a.add_argument("--merge", default="auto", metavar="HOW",
-                   help=f"how tiles become render borders, one of {sorted(adaptivity.MERGE_STRATEGIES)} (default auto)")
+                   help=f"how tiles become render borders, one of {sorted(MERGE_STRATEGIES)} (default auto)")
     a.add_argument("--subpass-map", metavar="PATH",
                    help="write the subpasses each pixel got: .png as colours, else EXR (channel Y)")
     return p
@@ -85,10 +87,10 @@ def adaptive_from_args(args):
     if args.tile_size < 4:
         raise ValueError(f"--tile-size {args.tile_size!r} must be at least 4 pixels")
     try:
-        return adaptivity.AdaptiveSettings(target_error=args.target_error, time_budget=args.time_budget,
-                                           tile_size=args.tile_size, min_subpasses=args.min_subpasses,
-                                           patience=args.patience, patience_near=args.patience_near,
-                                           merge=args.merge)
+        return AdaptiveSettings(target_error=args.target_error, time_budget=args.time_budget,
+                                tile_size=args.tile_size, min_subpasses=args.min_subpasses,
+                                patience=args.patience, patience_near=args.patience_near,
+                                merge=args.merge)
     except ValueError as exc:
         text = str(exc)
         for field in ("target_error", "time_budget", "tile_size", "min_subpasses", "patience_near", "patience",

@@ -20,7 +20,7 @@ from addon.blender import adaptive_renderer as ar  # noqa: E402
 from addon.blender import subpass_renderer as sr  # noqa: E402
 from addon.blender.scene_state import snapshot, view_layer_pass_attrs  # noqa: E402
 from addon.core import exr_io  # noqa: E402
-from addon.core.adaptivity import AdaptiveSettings  # noqa: E402
+from addon.core.adaptive import AdaptiveSettings  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

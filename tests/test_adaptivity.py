@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings as hsettings, strategies as st
 
-from addon.core import adaptivity as ad
+from addon.core import adaptive as ad
+from addon.core.adaptive.estimate import smooth
+from addon.core.adaptive.rects import mask_to_rects, merge_rects, plan_cost, plan_rects, split_pieces
+from addon.core.adaptive.retirement import budget_threshold, rounds_needed
+from addon.core.adaptive.tiles import PixelStats, TileGrid, VariationMask, dilate
 from addon.core import patterns
 from addon.core.reconstruct import Accumulator
 
@@ -90,41 +94,41 @@ masks = st.integers(0, 2**31 - 1).map(
 @hsettings(max_examples=60, deadline=None)
 @given(masks)
 def test_mask_to_rects_is_an_exact_disjoint_cover(mask):
-    rects = ad.mask_to_rects(mask)
+    rects = mask_to_rects(mask)
     count = np.zeros(mask.shape, int)
     for x0, y0, x1, y1 in rects:
         assert 0 <= x0 < x1 <= mask.shape[1] and 0 <= y0 < y1 <= mask.shape[0]
         count[y0:y1, x0:x1] += 1
     assert np.array_equal(count, mask.astype(int))
-    assert rects == ad.mask_to_rects(mask.copy()), "not deterministic"
+    assert rects == mask_to_rects(mask.copy()), "not deterministic"
 
 
 def test_mask_to_rects_keeps_a_union_of_squares_to_few_rectangles():
     mask = np.zeros((40, 40), bool)
     mask[5:15, 5:35] = True
     mask[15:30, 20:35] = True
-    assert len(ad.mask_to_rects(mask)) == 2
-    assert ad.mask_to_rects(np.zeros((3, 3), bool)) == []
+    assert len(mask_to_rects(mask)) == 2
+    assert mask_to_rects(np.zeros((3, 3), bool)) == []
 
 
 @hsettings(max_examples=40, deadline=None)
 @given(masks, st.sampled_from(sorted(ad.MERGE_STRATEGIES)), st.sampled_from([0.0, 4.0, 50.0, 1e4]))
 def test_every_strategy_covers_the_needed_pixels_and_pieces_add_each_sample_once(mask, strategy, overhead):
-    cover = ad.mask_to_rects(mask)  # stands in for the dilated tile rectangles
-    plan = ad.plan_rects(mask, cover, strategy, overhead)
+    cover = mask_to_rects(mask)  # stands in for the dilated tile rectangles
+    plan = plan_rects(mask, cover, strategy, overhead)
     union = np.zeros(mask.shape, bool)
     for x0, y0, x1, y1 in plan:
         union[y0:y1, x0:x1] = True
     assert not (mask & ~union).any()
     if strategy == "regions":
-        assert plan == ad.mask_to_rects(mask)
+        assert plan == mask_to_rects(mask)
     if strategy == "bbox":
         assert len(plan) <= 1
     if strategy == "auto" and plan:
-        worst = min(ad.plan_cost(ad.mask_to_rects(mask), overhead), ad.plan_cost(plan_bbox(mask), overhead))
-        assert ad.plan_cost(plan, overhead) <= worst
+        worst = min(plan_cost(mask_to_rects(mask), overhead), plan_cost(plan_bbox(mask), overhead))
+        assert plan_cost(plan, overhead) <= worst
     count = np.zeros(mask.shape, int)
-    for render, pieces in zip(plan, ad.split_pieces(plan, mask.shape)):
+    for render, pieces in zip(plan, split_pieces(plan, mask.shape)):
         for px0, py0, px1, py1 in pieces:
             assert render[0] <= px0 and render[1] <= py0 and px1 <= render[2] and py1 <= render[3]
             count[py0:py1, px0:px1] += 1
@@ -132,25 +136,25 @@ def test_every_strategy_covers_the_needed_pixels_and_pieces_add_each_sample_once
 
 
 def plan_bbox(mask):
-    return ad.plan_rects(mask, [], "bbox", 0.0)
+    return plan_rects(mask, [], "bbox", 0.0)
 
 
 def test_auto_prefers_the_whole_frame_unless_a_partial_round_saves_enough():
     mask = np.zeros((40, 40), bool)
     mask[:, :36] = True  # 90 % of the frame
     full = (0, 0, 40, 40)
-    assert ad.plan_rects(mask, ad.mask_to_rects(mask), "auto", 0.0, full) == [full]
+    assert plan_rects(mask, mask_to_rects(mask), "auto", 0.0, full) == [full]
     mask[:, 20:] = False  # half: worth a partial render
-    assert ad.plan_rects(mask, ad.mask_to_rects(mask), "auto", 0.0, full) == [(0, 0, 20, 40)]
-    assert ad.plan_rects(mask, ad.mask_to_rects(mask), "regions", 0.0, full) == [(0, 0, 20, 40)]
+    assert plan_rects(mask, mask_to_rects(mask), "auto", 0.0, full) == [(0, 0, 20, 40)]
+    assert plan_rects(mask, mask_to_rects(mask), "regions", 0.0, full) == [(0, 0, 20, 40)]
 
 
 def test_merging_pays_off_only_when_the_overhead_is_worth_more_than_the_gap():
     a, b = (0, 0, 10, 10), (12, 0, 22, 10)  # a 2-pixel gap, 20 wasted pixels if merged
-    assert ad.merge_rects([a, b], overhead_pixels=10.0) == [a, b]
-    assert ad.merge_rects([a, b], overhead_pixels=30.0) == [(0, 0, 22, 10)]
+    assert merge_rects([a, b], overhead_pixels=10.0) == [a, b]
+    assert merge_rects([a, b], overhead_pixels=30.0) == [(0, 0, 22, 10)]
     # A box swallows what it contains.
-    assert ad.merge_rects([a, b, (5, 2, 8, 4)], overhead_pixels=30.0) == [(0, 0, 22, 10)]
+    assert merge_rects([a, b, (5, 2, 8, 4)], overhead_pixels=30.0) == [(0, 0, 22, 10)]
 
 
 # -- tiles ---------------------------------------------------------------------------------------------
@@ -160,12 +164,12 @@ def test_dilate_matches_brute_force():
     for r in (0, 1, 2, 5):
         want = np.array([[a[max(0, y - r):y + r + 1, max(0, x - r):x + r + 1].max() for x in range(23)]
                          for y in range(20)])
-        assert np.array_equal(ad.dilate(a, r), want)
-        assert np.array_equal(ad.dilate(a > 0.9, r), want > 0.9)
+        assert np.array_equal(dilate(a, r), want)
+        assert np.array_equal(dilate(a > 0.9, r), want > 0.9)
 
 
 def test_tile_grid_sums_and_masks_with_cut_edge_tiles():
-    g = ad.TileGrid(30, 41, 8, region=(3, 2, 38, 27))
+    g = TileGrid(30, 41, 8, region=(3, 2, 38, 27))
     assert g.shape == (4, 5) and g.pixels.sum() == 35 * 25
     rng = np.random.default_rng(0)
     v = rng.random((25, 35))
@@ -186,7 +190,7 @@ def test_smooth_matches_brute_force_with_renormalised_edges():
     rng = np.random.default_rng(5)
     a = rng.standard_normal((9, 11, 2))
     k = np.array([0.1, 0.2, 0.4, 0.2, 0.1])
-    got = ad.smooth(a, k)
+    got = smooth(a, k)
     w = np.outer(k, k)
     for y in range(9):
         for x in range(11):
@@ -199,7 +203,7 @@ def test_smooth_matches_brute_force_with_renormalised_edges():
             np.testing.assert_allclose(got[y, x], num / den, rtol=1e-12)
     zeros = np.zeros((6, 6, 3))
     zeros[0, 0] = 1.0
-    out = ad.smooth(zeros, k)
+    out = smooth(zeros, k)
     assert (out[3:, :] == 0).all() and (out[:, 3:] == 0).all(), "exact zeros must stay exact"
 
 
@@ -360,11 +364,11 @@ def test_budget_threshold_fits_the_budget():
     errors = np.array([0.1, 0.05, 0.01])
     counts = np.array([4, 4, 4])
     pixels = np.array([64, 64, 64])
-    t = ad.budget_threshold(errors, counts, pixels, 64, 1.0, seconds_left=500.0)
-    cost = (ad.rounds_needed(errors, counts, t, 64) * pixels).sum()
+    t = budget_threshold(errors, counts, pixels, 64, 1.0, seconds_left=500.0)
+    cost = (rounds_needed(errors, counts, t, 64) * pixels).sum()
     assert cost <= 500.0
-    assert (ad.rounds_needed(errors, counts, t * 0.9, 64) * pixels).sum() > 500.0
-    assert ad.budget_threshold(errors, counts, pixels, 64, 1.0, seconds_left=1e9) == 0.0
+    assert (rounds_needed(errors, counts, t * 0.9, 64) * pixels).sum() > 500.0
+    assert budget_threshold(errors, counts, pixels, 64, 1.0, seconds_left=1e9) == 0.0
 
 
 def test_replaying_a_schedule_gives_the_same_image_bit_for_bit():
@@ -423,7 +427,7 @@ def test_the_zero_target_flatness_test_is_the_brute_force_one():
     """VariationMask + reduce_any (the fast, sticky path) decide exactly what a brute-force
     "has any pixel within reach ever taken two values" over the stored renders does."""
     s = ad.AdaptiveSampler(H, W, K, ad.AdaptiveSettings(target_error=0.0, tile_size=8), margin=3, support=2)
-    assert isinstance(s.stats, ad.VariationMask)
+    assert isinstance(s.estimate.stats, VariationMask)
     seen = []  # (values, mask of pixels the round rendered)
     for k in range(6):
         plan = s.plan()
@@ -440,19 +444,19 @@ def test_the_zero_target_flatness_test_is_the_brute_force_one():
         ever = np.zeros((H, W), bool)
         for values, got in seen[1:]:
             ever |= got & np.any(values[..., :3] != first[..., :3], axis=-1)
-        varied = ad.dilate(ever, s.support)
+        varied = dilate(ever, s.estimate.support)
         if k >= 1:
             errors = s.tile_errors()
             assert set(np.unique(errors[s.active])) <= {0.0, np.inf}
             np.testing.assert_array_equal((errors == 0)[s.active], ~s.grid.reduce_any(varied)[s.active])
             # sticky: a tile that varied is marked for good
-            assert not (s.varied_tiles & (errors == 0)).any()
-    assert s.varied_tiles.any() and not s.varied_tiles.all()
+            assert not (s.estimate.varied_tiles & (errors == 0)).any()
+    assert s.estimate.varied_tiles.any() and not s.estimate.varied_tiles.all()
 
 
 def test_variation_mask_is_sticky_where_the_halves_means_agree():
     """Values a, b, b, a: the halves' means agree after four, the samples never did."""
-    m = ad.VariationMask(1, 2, stored=4)
+    m = VariationMask(1, 2, stored=4)
     where = np.ones((1, 2), bool)
     a = np.array([[[0.25, 0.5, 1.0, 1.0], [0.0, 0.0, 0.0, 1.0]]], np.float32)
     b = a.copy()
@@ -461,7 +465,7 @@ def test_variation_mask_is_sticky_where_the_halves_means_agree():
     for n, v in enumerate([a, b, b, a], start=1):
         m.update(0, 0, v, where, n)
     assert m.varied.tolist() == [[True, False]]
-    p = ad.PixelStats(1, 2, stored=4)
+    p = PixelStats(1, 2, stored=4)
     for n, v in enumerate([a, b, b, a], start=1):
         p.update(0, 0, v, where, n)
     assert not np.any(p.difference())  # what the old test would have called flat
@@ -503,12 +507,12 @@ def test_patience_follows_the_frames_own_wake_ups():
         for _ in range(2):  # two quiet rounds everywhere, no tile wakes up
             sampler._decide(quiet, 0.0, 0.0)
             sampler.counts += 1
-    assert small.patience_now() == settings.patience  # too few tiles to tell
-    assert big.patience_now() == settings.patience_min
+    assert small.retirement.patience_now() == settings.patience  # too few tiles to tell
+    assert big.retirement.patience_now() == settings.patience_min
     errors = np.zeros(big.grid.shape)
     errors[0, :5] = 1.0  # five tiles wake up after two quiet rounds: two prove nothing here
     stop = big._decide(errors, 0.0, 0.0)
-    assert big.woke_after == 2 and big.patience_now() == min(settings.patience, 4)
+    assert big.retirement.woke_after == 2 and big.retirement.patience_now() == min(settings.patience, 4)
     assert not stop.any(), "no tile has had 4 quiet rounds yet"
     assert ad.AdaptiveSettings(patience=1).patience_min == 1  # never above the patience asked for
 
@@ -524,18 +528,18 @@ def test_wake_ups_beside_detail_set_the_near_patience_not_the_far_one():
     for _ in range(3):
         s._decide(errors, 0.0, 0.0)
         s.counts += 1
-    p = s.patience_now()
-    assert p == settings.patience_min and s.patience_near_now(p) == 6  # 3x, nothing woke
+    p = s.retirement.patience_now()
+    assert p == settings.patience_min and s.retirement.patience_near_now(p) == 6  # 3x, nothing woke
     woken = errors.copy()
     woken[11, 12:18] = 1.0  # tiles just below the detail wake after 3 quiet rounds
     s._decide(woken, 0.0, 0.0)
-    assert (s.woke_after, s.woke_near_after) == (0, 3)
-    assert s.patience_now() == settings.patience_min  # the flat area is as safe as it was
-    assert s.patience_near_now(s.patience_now()) == 6  # 3 + 2 = 5 < the 3x prior
+    assert (s.retirement.woke_after, s.retirement.woke_near_after) == (0, 3)
+    assert s.retirement.patience_now() == settings.patience_min  # the flat area is as safe as it was
+    assert s.retirement.patience_near_now(s.retirement.patience_now()) == 6  # 3 + 2 = 5 < the 3x prior
     far = woken.copy()
     far[25, 35] = 1.0  # a tile deep in the flat area wakes: that is the far risk
     s._decide(far, 0.0, 0.0)
-    assert s.woke_after == 4 and s.patience_now() == settings.patience
+    assert s.retirement.woke_after == 4 and s.retirement.patience_now() == settings.patience
 
 
 def test_the_estimate_over_tile_rectangles_is_the_whole_frame_one():
@@ -550,14 +554,14 @@ def test_the_estimate_over_tile_rectangles_is_the_whole_frame_one():
         for rect in s.plan():
             s.observe(rect, render(k, rect, noise=0.05, noisy_rows=noisy))
         s.end_round()
-        want = s._candidates()
+        want = s.estimate.candidates(s.active, s.last_errors, s.round)
         if not want.any() or s.counts[s.active].min() < 2:
             continue
         errors = s.tile_errors()
-        d = ad.smooth(s.stats.difference(), s._estimate_kernel) ** 2
+        d = smooth(s.estimate.stats.difference(), s.estimate.estimate_kernel) ** 2
         per_pixel = d.sum(axis=-1).astype(np.float64) * (0.25 / d.shape[-1])
         whole = np.sqrt(s.grid.reduce_sum(per_pixel) / s.grid.pixels)
         np.testing.assert_allclose(errors[want], whole[want], rtol=1e-5, atol=1e-9)
         checked += int(want.sum())
-        split |= len(ad.mask_to_rects(want)) > 1
+        split |= len(mask_to_rects(want)) > 1
     assert checked > 0 and split and not s.active.all()

@@ -1,6 +1,6 @@
 """Adaptive subpasses in Cycles: after K0 full subpasses, render the rest only where tiles need them.
 
-The decisions are ``core.adaptivity``'s (tile error estimates, retirement, rectangle planning);
+The decisions are ``core.adaptive``'s (tile error estimates, retirement, rectangle planning);
 this module renders the rectangles it asks for with a render border and crop, through the same
 task protocol as ``SubpassRender``, so ``render_blocking`` and the modal operator drive both.
 
@@ -24,8 +24,8 @@ from typing import Dict, List, Optional
 import numpy as np
 
 from ..core import exr_io, patterns
-from ..core.adaptivity import (RENDER_OVERHEAD_SECONDS, AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings,
-                               ReplaySampler, filter_reach, overhead_pixels, pixel_kernel, rect_area)
+from ..core.adaptive import (RENDER_OVERHEAD_SECONDS, AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings,
+                             ReplaySampler, filter_reach, overhead_pixels, pixel_kernel, rect_area)
 from ..core.subpass_cache import SubpassCache
 from .subpass_renderer import Progress, RenderError, SubpassRender, Task
 

@@ -20,7 +20,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy.types import PropertyGroup
 
-from ...core import adaptivity, filters, patterns
+from ...core import adaptive, filters, patterns
 from ...core.reconstruct import NEGATIVE_POLICIES
 from ...core.settings import MAX_SAMPLES, MAX_SUBPASSES, SamplingSettings
 from .. import render_modes
@@ -167,7 +167,7 @@ ADAPTIVE_MODE_ITEMS = [
     ("TARGET", "Error Target", "Stop each tile once its estimated error is below the target"),
     ("BUDGET", "Time Budget", "Spend a fixed time on the frame, on the tiles with the largest errors first"),
 ]
-MERGE_ITEMS = [(name.upper(), name.title(), text) for name, text in adaptivity.MERGE_STRATEGIES.items()]
+MERGE_ITEMS = [(name.upper(), name.title(), text) for name, text in adaptive.MERGE_STRATEGIES.items()]
 
 
 class CustomSamplingSettings(PropertyGroup):
@@ -231,7 +231,7 @@ class CustomSamplingSettings(PropertyGroup):
         description="What decides when a tile stops getting subpasses",
     )
     target_error: FloatProperty(
-        name="Target Error", default=adaptivity.DEFAULT_TARGET_ERROR, min=0.0, max=10.0, soft_max=0.1,
+        name="Target Error", default=adaptive.DEFAULT_TARGET_ERROR, min=0.0, max=10.0, soft_max=0.1,
         precision=4, step=0.01,
         description="Estimated RMS error per tile (linear colour, 1.0 = white) below which a tile stops",
     )
@@ -240,20 +240,20 @@ class CustomSamplingSettings(PropertyGroup):
         description="Seconds for the whole frame; tiles with the largest errors get the time first",
     )
     tile_size: IntProperty(
-        name="Tile Size", default=adaptivity.DEFAULT_TILE_SIZE, min=4, max=adaptivity.MAX_TILE_SIZE, soft_max=64,
+        name="Tile Size", default=adaptive.DEFAULT_TILE_SIZE, min=4, max=adaptive.MAX_TILE_SIZE, soft_max=64,
         subtype="PIXEL", description="Side of the square tiles whose errors decide where to keep sampling",
     )
     min_subpasses: IntProperty(
-        name="First Subpasses", default=adaptivity.DEFAULT_MIN_SUBPASSES, min=2, max=MAX_SUBPASSES,
+        name="First Subpasses", default=adaptive.DEFAULT_MIN_SUBPASSES, min=2, max=MAX_SUBPASSES,
         soft_max=16, description="Subpasses every pixel gets before any tile may stop",
     )
     patience: IntProperty(
-        name="Patience", default=adaptivity.DEFAULT_PATIENCE, min=1, max=64, soft_max=16,
+        name="Patience", default=adaptive.DEFAULT_PATIENCE, min=1, max=64, soft_max=16,
         description="Rounds in a row a tile must look done before it stops; 2 is faster and may miss "
                     "sub-pixel detail in flat-looking areas",
     )
     patience_near: IntProperty(
-        name="Patience Near Detail", default=adaptivity.DEFAULT_PATIENCE_NEAR, min=1, max=64, soft_max=32,
+        name="Patience Near Detail", default=adaptive.DEFAULT_PATIENCE_NEAR, min=1, max=64, soft_max=32,
         description="The same, for a tile next to one that is still sampling",
     )
     merge: EnumProperty(

@@ -13,7 +13,7 @@ from typing import Optional
 
 import bpy
 
-from ...core import adaptivity
+from ...core.adaptive import AdaptiveSettings
 from ...core.image_plane_patterns import IMAGE_PLANE_PATTERNS
 from ...core.settings import SamplingSettings
 from .. import render_modes
@@ -29,7 +29,7 @@ class RenderRequest:
     scene: object
     mode: str
     settings: SamplingSettings
-    adaptive: Optional[adaptivity.AdaptiveSettings]  # None: Adaptive off, or a per-pixel mode
+    adaptive: Optional[AdaptiveSettings]  # None: Adaptive off, or a per-pixel mode
     noise_probe: bool
     cache: Optional[str]  # the subpass cache folder; None: Use Cache off, or a per-pixel mode
     out: Optional[str]  # the checked EXR path; None when read with check=False
@@ -153,7 +153,7 @@ def to_adaptive(cs):
     if not cs.use_adaptive or is_per_pixel(cs):
         return None
     budget = cs.adaptive_mode == "BUDGET"
-    return adaptivity.AdaptiveSettings(
+    return AdaptiveSettings(
         target_error=None if budget else cs.target_error, time_budget=cs.time_budget if budget else None,
         tile_size=cs.tile_size, min_subpasses=cs.min_subpasses, patience=cs.patience,
         patience_near=cs.patience_near, merge=cs.merge.lower(),
