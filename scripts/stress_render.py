@@ -5,7 +5,8 @@
 Cases (each a real Cycles render, tiny):
   hdr        highlights of 1e4-1e6 next to a 0.01 background, Mitchell and Lanczos, each negative-lobe
              policy (keep / clamp / compress), re-filtered from one cached render: negative pixels,
-             ringing depth and overshoot above the brightest sample;
+             ringing depth and overshoot above the brightest sample (compress's at most keep's and
+             clamp's);
   firefly    a path-traced scene whose tiny, very bright light makes fireflies (indirect clamp off);
   nonfinite  a shader that computes inf and inf - inf (Cycles sanitises it), then NaN/+Inf/-Inf
              injected into the real subpass pixels by wrapping ``addon.core.exr_io.read_exr``
@@ -361,15 +362,16 @@ def case_hdr(st: Stress) -> None:
                     row.checks["clamped = negatives of keep"] = (
                         row.stats["clamped"] == int(np.count_nonzero(keep_pixels < 0)))
                 results[policy] = row
+            # Range compression is there to tame ringing: clamped to the range of the samples that
+            # reach a pixel, it cannot overshoot the brightest one (before that clamp, rangeexpand
+            # exponentiated the compressed-domain overshoot: Lanczos +359 % at 1e6, keep +9 %).
+            over = {p: results[p].stats["overshoot"] for p in results}
+            results["compress"].checks["overshoot <= keep and clamp"] = (
+                over["compress"] <= min(over["keep"], over["clamp"]))
             keep_sum = float(np.sum(keep_pixels[..., :3], dtype=np.float64))
             for row in results.values():
                 row.stats["energy_vs_keep"] = row.stats.pop("_sum") / keep_sum
                 st.add(row)
-            over = {p: results[p].stats["overshoot"] for p in results}
-            if over["compress"] > over["keep"] + 0.01:
-                st.finding(f"negative='compress' raises the overshoot above the brightest sample for {fname} "
-                           f"(peak {strength:.0e}: {over['compress']:+.0%} vs {over['keep']:+.0%} with keep): "
-                           "ringing in the compressed domain is exponentiated by rangeexpand")
             energy = results["compress"].stats["energy_vs_keep"]
             if abs(energy - 1.0) > 0.1:
                 st.finding(f"negative='compress' does not conserve energy around HDR highlights: {fname}, peak "

@@ -107,9 +107,11 @@ def test_pickle_carries_the_sums_but_not_the_scratch_buffers(negative):
         acc.add(image, offset, region)
     m = acc._margin
     padded = (H + 2 * m) * (W + 2 * m)
-    # Every sum at its full size: numerator, weight sum and |w| sum (each a dense part and border
-    # strips smaller than the frame), box sums and counts, the two masks; plus 4 KiB of pickle.
-    arrays = 8 * (padded * C + 4 * padded + H * W * (C + 1))
+    # Every sum at its full size: numerator (under compress also the samples' min and max),
+    # weight sum and |w| sum (each a dense part and border strips smaller than the frame), box
+    # sums and counts, the two masks; plus 4 KiB of pickle.
+    values = 3 if negative == "compress" else 1
+    arrays = 8 * (values * padded * C + 4 * padded + H * W * (C + 1))
     bound = arrays + 2 * H * W + 4096
     scratch = sum(a.nbytes for buffers in acc._buffers.values() for a in buffers[1:])
     assert scratch > bound - arrays  # so carrying them (or a second numerator) would fail
@@ -321,17 +323,20 @@ def test_merge_refuses_a_different_setup_naming_the_field(cls):
          r"filter differs, Lanczos\(radius=3.0, tau=3.0\) here and Lanczos\(radius=2.0, tau=3.0\)"),
         (cls(4, 5, 3, make("mitchell"), "compress", 2), r"filter differs, Lanczos.*Mitchell"),
         (cls(4, 5, 3, make("lanczos", tau=2.0), "compress", 2),
-         r"filter differs, Lanczos\(radius=3.0, tau=3.0\) here and Lanczos\(radius=3.0, tau=2.0\)"),
+         r"filter differs, Lanczos\(radius=3.0, tau=3.0\) here and "
+         r"Lanczos\(radius=3.0, tau=2.0\)"),
         (cls(4, 5, 3, make("lanczos", 3.00001), "compress", 2),
          r"filter differs, \{'name': 'lanczos', 'radius': 3.0, .* and \{.*'radius': 3.00001"),
-        (cls(4, 5, 3, make("lanczos"), "clamp", 2), "negative differs, 'compress' here and 'clamp'"),
+        (cls(4, 5, 3, make("lanczos"), "clamp", 2),
+         "negative differs, 'compress' here and 'clamp'"),
         (cls(4, 5, 3, make("lanczos"), "compress", None), "alpha_channel differs, 2 here and None"),
     ]
     for other, message in cases:
         with pytest.raises(ValueError, match=message):
             acc.merge(other)
     other_cls = PerPixelAccumulator if cls is Accumulator else Accumulator
-    with pytest.raises(ValueError, match=f"cannot merge a {other_cls.__name__} into a {cls.__name__}"):
+    message = f"cannot merge a {other_cls.__name__} into a {cls.__name__}"
+    with pytest.raises(ValueError, match=message):
         acc.merge(other_cls(4, 5, 3, make("lanczos"), "compress", 2))
     # An equal filter built separately is the same filter.
     acc.merge(cls(4, 5, 3, make("lanczos", 3.0), "compress", 2))

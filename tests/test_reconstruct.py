@@ -160,7 +160,11 @@ def test_constant_hdr_image_survives_range_compression():
     rng = np.random.default_rng(1)
     for k in range(5):
         acc.add(np.full((6, 6, 4), 5000.0), tuple(rng.random(2)))
-    np.testing.assert_allclose(acc.result(np.float64), 5000.0, rtol=1e-12)
+    out = acc.result(np.float64)
+    # Colour is clamped to the samples' range [5000, 5000]: exact, and the few-ulp moves of that
+    # clamp are not counted as changes; alpha is filtered as it is.
+    assert np.all(out[..., :3] == 5000.0) and acc.clamp_count == 0
+    np.testing.assert_allclose(out[..., 3], 5000.0, rtol=1e-12)
 
 
 @pytest.mark.parametrize("name", NON_NEGATIVE)
@@ -340,6 +344,20 @@ def test_negative_policies():
     assert np.abs(compressed[ring] - 0.5).max() < 0.1 * np.abs(keep[ring] - 0.5).max()
     with pytest.raises(ValueError, match="negative='wrap'"):
         Accumulator(2, 2, 1, make("box"), negative="wrap")
+
+
+def test_compress_stays_within_the_samples_that_reach_each_pixel():
+    acc, compressed = highlight_case("compress")
+    # Samples 0.5 and 1e4: neither above the highlight nor below the background.
+    assert compressed.max() <= 1e4 and compressed.min() == 0.5
+    assert acc.clamp_count > 0  # the ringing it cut off is counted
+    # A windowed result clamps with the window's ranges: the same bits as the whole.
+    rng = np.random.default_rng(13)
+    subs = random_subpasses(rng, 12, 15, 4, 7, regions=True, scale=1e5)
+    acc = run(12, 15, 4, make("lanczos"), subs, negative="compress", alpha_channel=3)
+    whole = acc.result(np.float64)
+    assert np.array_equal(acc.result(np.float64, region=(3, 2, 11, 9)), whole[2:9, 3:11])
+    assert_matches_reference(acc, subs)
 
 
 def test_saturation_keeps_float32_output_finite():

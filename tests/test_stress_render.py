@@ -60,6 +60,13 @@ def test_hdr_policies(small):
         else:
             assert r["stats"]["negative_pixels"] == 0 and r["stats"]["min"] >= 0 and r["stats"]["clamped"] > 0
         assert math.isfinite(r["stats"]["overshoot"])
+    # Range compression may not overshoot the brightest sample more than keep or clamp do (it
+    # did: +106 % and +173 % with Lanczos at these sizes, keep +6 %).
+    over = {tuple(r["setting"].split()): r["stats"]["overshoot"] for r in rows}
+    for peak, fname, policy in over:
+        if policy == "compress":
+            assert over[peak, fname, "compress"] <= min(over[peak, fname, "keep"],
+                                                        over[peak, fname, "clamp"]), (peak, fname)
 
 
 def test_fireflies_are_real(small):

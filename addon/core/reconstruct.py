@@ -26,6 +26,13 @@ Stability policy (each part is counted, see the ``Accumulator`` attributes):
 * negative output: ``keep``, ``clamp`` to >= 0, or ``compress``: colour samples are range-
   compressed before filtering and expanded after (OpenImageIO's rangecompress/rangeexpand), which
   tames the ringing of negative lobes around HDR highlights; the result is then clamped to >= 0.
+  The expansion is exponential (each 0.18 of compressed value is a factor e), so the overshoot
+  that negative lobes add next to an edge comes out multiplied: Lanczos' 8.5 % of a 0.01 to 1e6
+  step (3.0 compressed) is 0.26, i.e. 4x the brightest sample.  Under ``compress`` a divided
+  pixel's colour is therefore clamped to the range of the samples that reached it (non-zero
+  weight; the curve being monotonic, that is the compressed value clamped to the compressed
+  samples' range), kept per pixel beside the sums: O(image) memory still.  Box-fallback pixels
+  average their own samples and need no clamp.  Alpha is never compressed nor range-clamped.
 """
 from __future__ import annotations
 
@@ -49,6 +56,11 @@ FLOAT32_MAX = float(np.finfo(np.float32).max)
 # rounds to even, i.e. up).  Values below it round to FLOAT32_MAX anyway, so only values at or
 # above it count as saturated; averages of float32-max samples do not, whatever their rounding.
 FLOAT32_LIMIT = 2.0**128 - 2.0**103
+
+# Under 'compress', a value that lies outside its pixel's sample range by less than this (relative
+# to the range's magnitude) is clamped but not counted in clamp_count: equal samples average to a
+# few ulp off their value, real ringing is percent-sized.
+RANGE_SLACK = 1e-9
 
 # OpenImageIO's rangecompress (coefficients "courtesy of Sony Pictures Imageworks"): identity up
 # to the knee 0.18, then a + b log(1 + c |x|).  OIIO's float32 `a` leaves a 5e-6 step at the knee;
@@ -83,14 +95,17 @@ def _compress_inplace(v: np.ndarray) -> None:
     np.copyto(v, np.copysign(_A + _B * np.log1p(_C * ax), v), where=ax > _KNEE)
 
 
+def colour_parts(a: np.ndarray, alpha_channel: Optional[int]) -> list:
+    """Views of the colour channels of ``a`` (..., C): all of it, or the parts beside alpha."""
+    c = alpha_channel
+    return [a] if c is None else [a[..., :c], a[..., c + 1 :]]
+
+
 def compress_colour(v: np.ndarray, alpha_channel: Optional[int]) -> None:
     """Range-compress the colour channels of samples ``v`` (..., C) in place; alpha is left as
     it is (the "compress" negative policy, before accumulation)."""
-    if alpha_channel is None:
-        _compress_inplace(v)
-    else:
-        _compress_inplace(v[..., :alpha_channel])
-        _compress_inplace(v[..., alpha_channel + 1 :])
+    for part in colour_parts(v, alpha_channel):
+        _compress_inplace(part)
 
 
 def _taps(filt: Filter, offsets, margin: int):
@@ -148,19 +163,29 @@ def check_mergeable(acc, other) -> None:
                              "other accumulator")
 
 
-def finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int]):
+def finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int],
+                  sample_range: Optional[Tuple[np.ndarray, np.ndarray]] = None):
     """The per-pixel tail of a result, in place: the negative policy (alpha left alone) and
-    saturation to the float32 range.  Returns (out, how many values it changed)."""
+    saturation to the float32 range.  Returns (out, how many values it changed).
+
+    ``sample_range`` (``compress`` only): (lo, hi) like ``out``, the smallest and largest sample
+    that reached each value, NaN where no clamp applies; the expanded colour is clamped to it."""
     changed = np.zeros(out.shape, dtype=bool)
     if negative == "compress":
-        a = alpha_channel
-        colour = [out] if a is None else [out[..., :a], out[..., a + 1 :]]
-        flags = [changed] if a is None else [changed[..., :a], changed[..., a + 1 :]]
-        for v, f in zip(colour, flags):
+        colour, flags = colour_parts(out, alpha_channel), colour_parts(changed, alpha_channel)
+        ranges = ([colour_parts(b, alpha_channel) for b in sample_range]
+                  if sample_range is not None else [[None] * len(colour)] * 2)
+        for v, f, lo, hi in zip(colour, flags, *ranges):
             f |= (v > _YMAX) | (v < -_YMAX)
             np.clip(v, -_YMAX, _YMAX, out=v)
             for r in range(0, len(v), 64):  # row blocks keep the temporaries small
                 v[r : r + 64] = rangeexpand(v[r : r + 64])
+            if lo is not None:
+                # fmin/fmax ignore a NaN bound, and comparisons with NaN are False.
+                slack = RANGE_SLACK * np.fmax(np.abs(lo), np.abs(hi))
+                f |= (v > hi + slack) | (v < lo - slack)
+                np.fmin(v, hi, out=v)
+                np.fmax(v, lo, out=v)
     if negative in ("clamp", "compress"):
         changed |= out < 0.0
         np.maximum(out, 0.0, out=out)
@@ -178,7 +203,8 @@ class Accumulator:
     (rejected samples, i.e. pixel-subpass pairs), and from the most recent ``result()``:
     ``guard_count`` / ``guard_mask()`` (pixels that took the box fallback), ``uncovered_count`` /
     ``uncovered_mask()`` (pixels with no usable estimate, set to 0) and ``clamp_count`` (values
-    changed by the negative policy or by saturation to the float32 range).
+    changed by the negative policy or by saturation to the float32 range; 'compress' range clamps
+    count from RANGE_SLACK on).
 
     ``merge(other)`` adds the partial sums of another accumulator of the same setup (subpasses
     accumulated elsewhere, e.g. in another process and pickled): the result is that of one
@@ -214,6 +240,12 @@ class Accumulator:
             self._box = np.zeros((self.height, self.width, self.channels))
             self._box_frames = 0  # full-frame subpasses without rejected samples
             self._box_count: Optional[np.ndarray] = None  # the others, allocated when needed
+        self._range = self.negative == "compress"
+        if self._range:
+            # The smallest and largest sample each padded-frame value received with non-zero
+            # weight (NaN: none yet), for the clamp of finish_values.
+            self._lo = np.full(self._num.shape, np.nan)
+            self._hi = np.full(self._num.shape, np.nan)
         self._derive()
 
         self.subpasses = 0
@@ -301,7 +333,8 @@ class Accumulator:
         box fallback by 2 gamma(K - 1) Lmax + 2 u |r|, and under 'compress' the expansion
         multiplies the difference by its slope, at most max(1, (|r| + 1 / _C) / _B).  A pixel
         whose sums lie that close to a threshold (the guard ratio, TINY_WEIGHT) may take the other
-        branch in one of the two.  Merging into a fresh accumulator is exact (0 + x = x).
+        branch in one of the two.  The sample ranges of 'compress' merge exactly (min and max),
+        and merging into a fresh accumulator is exact (0 + x = x).
         """
         check_mergeable(self, other)
         np.add(self._num, other._num, out=self._num)  # in place: _flat_num stays its view
@@ -314,6 +347,9 @@ class Accumulator:
                 if self._box_count is None:
                     self._box_count = np.zeros((self.height, self.width))
                 np.add(self._box_count, other._box_count, out=self._box_count)
+        if self._range:
+            np.fmin(self._lo, other._lo, out=self._lo)  # exact: no rounding to bound
+            np.fmax(self._hi, other._hi, out=self._hi)
         self.subpasses += other.subpasses
         self.nonfinite_count += other.nonfinite_count
 
@@ -371,11 +407,14 @@ class Accumulator:
     def _add(self, image: np.ndarray, ox: float, oy: float, x0: int, y0: int) -> None:
         h, w, _ = image.shape
         valid = self._valid(image)
+        tx, ty = _taps(self.filter, (ox, oy), self._margin)
+        kernel = None if tx is None or ty is None else (tx, ty)
+        if self._range and kernel is not None:
+            self._add_range(image if valid is None else
+                            np.where(valid[..., None], image, np.nan), x0, y0, kernel)
         if valid is not None:
             self.nonfinite_count += int(valid.size - np.count_nonzero(valid))
             image = np.where(valid[..., None], image, 0.0)
-        tx, ty = _taps(self.filter, (ox, oy), self._margin)
-        kernel = None if tx is None or ty is None else (tx, ty)
         self._filter_rows(
             image, x0, y0, kernel, self._flat_num, self.negative == "compress", self._fallback
         )
@@ -458,6 +497,30 @@ class Accumulator:
                 np.multiply(rowed, v, out=scaled)
                 np.add(dst, scaled, out=dst)
 
+    def _add_range(self, src: np.ndarray, x0: int, y0: int, kernel) -> None:
+        """Fold src (h, w, c; NaN: rejected) into the running min and max of the samples each
+        value receives with non-zero weight.  Min and max over the product of the non-zero taps
+        are separable: a row pass, then a column pass, in bands of rows."""
+        (lo_x, hx), (lo_y, hy) = kernel
+        h, w, c = src.shape
+        m = self._margin
+        xs, ys = np.flatnonzero(hx), np.flatnonzero(hy)
+        span = w + len(hx) - 1  # padded columns m + x0 + lo_x ... that the band reaches
+        col = m + x0 + lo_x
+        rows = int(max(1, min(h, self._CHUNK_BYTES // (8 * span * c))))
+        buffer = np.empty((rows, span, c))
+        for a in range(0, h, rows):
+            s = min(rows, h - a)
+            reach = buffer[:s]
+            for target, op in ((self._lo, np.fmin), (self._hi, np.fmax)):
+                reach.fill(np.nan)
+                for i in xs:
+                    op(reach[:, i : i + w], src[a : a + s], out=reach[:, i : i + w])
+                for j in ys:
+                    r = m + y0 + a + lo_y + j
+                    dst = target[r : r + s, col : col + span]
+                    op(dst, reach, out=dst)
+
     def _add_weights(self, tx, ty, x0, y0, w, h, valid) -> None:
         """Weight sums of one subpass: separable, so an outer product of two 1-D sums."""
         m = self._margin
@@ -501,18 +564,18 @@ class Accumulator:
                 count += self._box_count[y0:y1, x0:x1]
             fallback = covered & ~good & (count > 0)
             np.divide(self._box[y0:y1, x0:x1], count[..., None], out=out, where=fallback[..., None])
+        sample_range = None
+        if self._range:  # only divided pixels can leave their samples' range
+            sample_range = tuple(np.where(good[..., None], b[rows, cols], np.nan)
+                                 for b in (self._lo, self._hi))
+        out, clamped = finish_values(out, self.negative, self.alpha_channel, sample_range)
         if window is not None:
-            return self._finish_values(out)
+            return out
         self._guard_mask = fallback
         self._uncovered_mask = ~good & ~fallback
         self.guard_count = int(np.count_nonzero(fallback))
         self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
-        out = self._finish_values(out)
-        self.clamp_count = self._last_clamped
-        return out
-
-    def _finish_values(self, out: np.ndarray) -> np.ndarray:
-        out, self._last_clamped = finish_values(out, self.negative, self.alpha_channel)
+        self.clamp_count = clamped
         return out
 
 

@@ -14,7 +14,8 @@ Same conventions and stability policy as ``reconstruct`` (see its docstring): ro
 offsets in [0, 1)^2 with y down; a sample with a NaN/Inf/float32-overflowing channel gets zero
 weight and is counted; weight-sum guard with the box fallback (each sample lies inside its own
 pixel square, so the fallback is the mean of the pixel's own usable samples); uncovered pixels are
-0; negative policy keep / clamp / compress.  With the same offset in every pixel the result equals
+0; negative policy keep / clamp / compress (with the clamp of a divided pixel's colour to the range
+of the samples that reached it).  With the same offset in every pixel the result equals
 ``Accumulator``'s up to rounding (tested to 1e-12 relative).
 """
 from __future__ import annotations
@@ -104,6 +105,10 @@ class PerPixelAccumulator:
             self._wabs = np.zeros(shape)
             self._box = np.zeros((self.height, self.width, self.channels))
             self._count = np.zeros((self.height, self.width))
+        self._range = self.negative == "compress"
+        if self._range:  # as in Accumulator: the samples' range per value, NaN until reached
+            self._lo = np.full(self._num.shape, np.nan)
+            self._hi = np.full(self._num.shape, np.nan)
         self.slots = 0
         self.nonfinite_count = 0
         self.guard_count = self.clamp_count = self.uncovered_count = 0
@@ -140,6 +145,9 @@ class PerPixelAccumulator:
         if not ok.all():
             self.nonfinite_count += int(ok.size - np.count_nonzero(ok))
             values[~ok] = 0.0
+        if self._range:  # the linear samples for the range, rejected ones NaN (ignored by it)
+            linear = values.copy()
+            linear[~ok] = np.nan
         if self.negative == "compress":
             compress_colour(values, self.alpha_channel)
         if self._fallback:
@@ -162,6 +170,8 @@ class PerPixelAccumulator:
         rows_per_band = max(1, min(H, self._BAND_BYTES // (8 * W * (self.channels + 1))))
         w = np.empty((rows_per_band, W))
         wv = np.empty((rows_per_band, W, self.channels))
+        if self._range:
+            unit, reach = np.empty_like(w), np.empty_like(wv)
         for a in range(0, H, rows_per_band):
             b = min(H, a + rows_per_band)
             n = b - a
@@ -173,6 +183,18 @@ class PerPixelAccumulator:
                     ww, wwv = w[:n], wv[:n]
                     np.multiply(gx[i][a:b], gyj, out=ww)
                     cols = slice(m + d[i], m + d[i] + W)
+                    if self._range:
+                        lin = linear[a:b]
+                        if not ww.all():
+                            # Samples of zero weight do not reach: NaN them (x * 1 is exact;
+                            # 0 / 0 is NaN).  A where= mask broadcast over the channels was 10x
+                            # slower than the fmin and fmax themselves.
+                            with np.errstate(invalid="ignore"):
+                                np.divide(ww, ww, out=unit[:n])
+                            lin = np.multiply(lin, unit[:n, :, None], out=reach[:n])
+                        lo, hi = self._lo[rows, cols], self._hi[rows, cols]
+                        np.fmin(lo, lin, out=lo)
+                        np.fmax(hi, lin, out=hi)
                     np.multiply(v, ww[..., None], out=wwv)
                     self._num[rows, cols] += wwv
                     self._wsum[rows, cols] += ww
@@ -188,6 +210,9 @@ class PerPixelAccumulator:
         for name in sums:
             mine = getattr(self, name)
             np.add(mine, getattr(other, name), out=mine)
+        if self._range:
+            np.fmin(self._lo, other._lo, out=self._lo)
+            np.fmax(self._hi, other._hi, out=self._hi)
         self.slots += other.slots
         self.nonfinite_count += other.nonfinite_count
 
@@ -237,7 +262,11 @@ class PerPixelAccumulator:
         self._uncovered_mask = ~good & ~fallback
         self.guard_count = int(np.count_nonzero(fallback))
         self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
-        out, self.clamp_count = finish_values(out, self.negative, self.alpha_channel)
+        sample_range = None
+        if self._range:
+            sample_range = tuple(np.where(good[..., None], self._interior(b), np.nan)
+                                 for b in (self._lo, self._hi))
+        out, self.clamp_count = finish_values(out, self.negative, self.alpha_channel, sample_range)
         return out
 
 

@@ -11,6 +11,7 @@ from .reconstruct import (
     FLOAT32_LIMIT,
     FLOAT32_MAX,
     GUARD_RATIO,
+    RANGE_SLACK,
     TINY_WEIGHT,
     rangecompress,
     rangeexpand,
@@ -24,14 +25,17 @@ def reconstruct_reference(height, width, channels, filt, subpasses, negative="ke
     """Reconstruct from ``subpasses``, an iterable of (image, (ox, oy), region or None).
 
     Returns a dict: ``image`` (float64), ``raw`` (the image before the negative policy and
-    saturation), ``weight_sum``, ``guard_mask``, ``uncovered_mask``, ``nonfinite_count``,
-    ``guard_count``, ``uncovered_count``, ``clamp_count``.
+    saturation), ``range`` (lo, hi: the smallest and largest sample that reached each value with
+    non-zero weight, +inf and -inf where none did), ``weight_sum``, ``guard_mask``,
+    ``uncovered_mask``, ``nonfinite_count``, ``guard_count``, ``uncovered_count``,
+    ``clamp_count``.
     """
     H, W, C = height, width, channels
     colour = np.array([c != alpha_channel for c in range(C)])
     wsum, wabs = np.zeros((H, W)), np.zeros((H, W))
     num = np.zeros((H, W, C))
     box, count = np.zeros((H, W, C)), np.zeros((H, W))
+    lo, hi = np.full((H, W, C), np.inf), np.full((H, W, C), -np.inf)
     nonfinite = 0
     with np.errstate(under="ignore"):
         for image, (ox, oy), region in subpasses:
@@ -40,6 +44,7 @@ def reconstruct_reference(height, width, channels, filt, subpasses, negative="ke
             ok = np.all(np.abs(values) <= FLOAT32_MAX, axis=2)
             nonfinite += int(np.count_nonzero(~ok))
             values[~ok] = 0.0
+            linear = values.copy()
             if negative == "compress":
                 values[..., colour] = rangecompress(values[..., colour])
             # dx[p, q] = (p + 0.5) - (x0 + q + ox), the integer part first so that it is exact
@@ -48,6 +53,11 @@ def reconstruct_reference(height, width, channels, filt, subpasses, negative="ke
             dy = (np.arange(H)[:, None] - (y0 + np.arange(y1 - y0))[None, :] + 0.5) - oy
             # f for every (output row, output column, input row, input column)
             f = filt.evaluate(dx[None, :, None, :], dy[:, None, :, None]) * ok[None, None]
+            # Reached: both 1-D factors non-zero (their product may underflow) and usable.
+            reached = ((filt.evaluate(dx) != 0)[None, :, None, :]
+                       & (filt.evaluate(dy) != 0)[:, None, :, None] & ok[None, None])[..., None]
+            lo = np.minimum(lo, np.where(reached, linear[None, None], np.inf).min(axis=(2, 3)))
+            hi = np.maximum(hi, np.where(reached, linear[None, None], -np.inf).max(axis=(2, 3)))
             wsum += f.sum(axis=(2, 3))
             wabs += np.abs(f).sum(axis=(2, 3))
             num += np.einsum("yxqr,qrc->yxc", f, values)
@@ -69,7 +79,15 @@ def reconstruct_reference(height, width, channels, filt, subpasses, negative="ke
         if negative == "compress":
             y = out[..., colour]
             changed[..., colour] |= np.abs(y) > _YMAX
-            out[..., colour] = rangeexpand(np.clip(y, -_YMAX, _YMAX))
+            x = rangeexpand(np.clip(y, -_YMAX, _YMAX))
+            # Divided pixels are clamped to the range of their samples; beyond the slack, counted.
+            lo_c, hi_c, xg = lo[..., colour][good], hi[..., colour][good], x[good]
+            slack = RANGE_SLACK * np.maximum(np.abs(lo_c), np.abs(hi_c))
+            flags = changed[..., colour]
+            flags[good] |= (xg > hi_c + slack) | (xg < lo_c - slack)
+            changed[..., colour] = flags
+            x[good] = np.clip(xg, lo_c, hi_c)
+            out[..., colour] = x
         if negative in ("clamp", "compress"):
             changed |= out < 0
             out = np.maximum(out, 0.0)
@@ -78,6 +96,7 @@ def reconstruct_reference(height, width, channels, filt, subpasses, negative="ke
     return {
         "image": out,
         "raw": raw,
+        "range": (lo, hi),
         "weight_sum": wsum,
         "guard_mask": fallback,
         "uncovered_mask": uncovered,
@@ -94,7 +113,8 @@ def compare(acc, ref, subpasses, rel=1e-9, got=None):
     ``deviation``: max |fast - reference| relative to the larger of the value and the largest
     usable sample (range expansion can make outputs far larger than the samples).  ``agree``:
     masks and counters equal, where a clamp count may differ only by values that sit within
-    ``rel`` of a clamp threshold (0, or the float32 limit), whose side is decided by rounding.
+    ``rel`` of a clamp threshold (0, the float32 limit, or under 'compress' the compression limit
+    and the sample range plus its slack), whose side is decided by rounding.
     ``got``: the float64 result if already taken.
     """
     scale = max(
@@ -109,6 +129,17 @@ def compare(acc, ref, subpasses, rel=1e-9, got=None):
         raw = np.abs(ref["raw"])
         near = (raw <= rel * max(scale, 1e-300)) | (np.abs(raw / FLOAT32_LIMIT - 1) <= rel)
         near |= np.abs(raw / _YMAX - 1) <= rel
+        if acc.negative == "compress":
+            x = rangeexpand(np.clip(ref["raw"], -_YMAX, _YMAX))
+            lo, hi = ref["range"]
+            with np.errstate(invalid="ignore"):  # inf - inf where no sample reached
+                mag = np.maximum(np.abs(lo), np.abs(hi))
+                at_edge = np.zeros_like(near)
+                for edge in (hi + RANGE_SLACK * mag, lo - RANGE_SLACK * mag):
+                    at_edge |= np.abs(x - edge) <= rel * mag
+            if acc.alpha_channel is not None:
+                at_edge[..., acc.alpha_channel] = False  # alpha has no range clamp
+            near |= at_edge
     agree = (
         np.array_equal(acc.guard_mask(), ref["guard_mask"])
         and np.array_equal(acc.uncovered_mask(), ref["uncovered_mask"])
