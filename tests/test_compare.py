@@ -18,6 +18,11 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import compare  # noqa: E402
 from addon.core import filters  # noqa: E402
+from kit.compare.measure import auto_crop  # noqa: E402
+from kit.compare.options import Spec, parse_methods  # noqa: E402
+from kit.compare.render import Eta, Renderer  # noqa: E402
+from kit.native import cycles_equivalent  # noqa: E402
+from kit.plots import read_png  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 
 SCENE = ROOT / "blend" / "checker_horizon.blend"
@@ -72,7 +77,7 @@ def test_it_writes_every_file(first_run):
     for row in report["methods"]:
         assert (out / row["png"]).is_file() and (out / row["crop_png"]).is_file()
     for key, path in report["files"].items():
-        image = compare.read_png(out / path)
+        image = read_png(out / path)
         assert image.ndim == 3 and image.shape[0] > 100 and np.isfinite(image).all(), key
         assert image[..., :3].std() > 0.01, key  # not a blank figure
 
@@ -139,8 +144,8 @@ def test_crops_are_nearest_neighbour_magnified(first_run):
     x0, y0, x1, y1 = report["crop"]["box"]
     assert (x1 - x0, y1 - y0) == (8, 8) and 0 <= x0 and x1 <= 32 and 0 <= y0 and y1 <= 24
     row = next(r for r in report["methods"] if r["kind"] == "custom")
-    crop = compare.read_png(root / "out" / row["crop_png"])
-    full = compare.read_png(root / "out" / row["png"])
+    crop = read_png(root / "out" / row["crop_png"])
+    full = read_png(root / "out" / row["png"])
     assert crop.shape[:2] == (8 * 8, 8 * 8)
     np.testing.assert_allclose(crop[::8, ::8, :3], full[y0:y1, x0:x1, :3], atol=1 / 255)
 
@@ -217,7 +222,7 @@ def test_per_pixel_method_without_custom_cameras_exits_2_with_the_reason(tmp_pat
 
 
 def test_parse_methods():
-    specs = compare.parse_methods("jittered, best-candidate@atlas,poisson-disk@camera,random@shift")
+    specs = parse_methods("jittered, best-candidate@atlas,poisson-disk@camera,random@shift")
     assert [(s.pattern, s.mode, s.label) for s in specs] == [
         ("jittered", "shift", "jittered"), ("best-candidate", "atlas", "best-candidate@atlas"),
         ("poisson-disk", "camera", "poisson-disk@camera"), ("random", "shift", "random")]
@@ -302,8 +307,8 @@ def test_per_pixel_methods_render_once_for_every_filter(per_pixel_run):
     assert rows["best-candidate@atlas + mitchell"]["rendered"] == 0
     # ... and yet the filters' images differ: each was reconstructed from the same slots.
     for label in ("best-candidate@atlas", "poisson-disk@camera"):
-        box = compare.read_png(root / "out" / rows[f"{label} + box"]["png"])
-        mitchell = compare.read_png(root / "out" / rows[f"{label} + mitchell"]["png"])
+        box = read_png(root / "out" / rows[f"{label} + box"]["png"])
+        mitchell = read_png(root / "out" / rows[f"{label} + mitchell"]["png"])
         assert np.abs(box[..., :3] - mitchell[..., :3]).max() > 2 / 255, label
         assert rows[f"{label} + box"]["rmse"] != rows[f"{label} + mitchell"]["rmse"]
 
@@ -318,9 +323,9 @@ def test_per_pixel_reconstruction_matches_the_renderers_own(tmp_path):
     import scenes
 
     scene = scenes.checker_scene(32, 24)
-    renderer = compare.Renderer(scene, tmp_path / "cache", compare.Eta(4, quiet=True))
+    renderer = Renderer(scene, tmp_path / "cache", Eta(4, quiet=True))
     settings = [SamplingSettings(pattern="best-candidate", subpasses=3, samples=1, filter=f) for f in FILTERS]
-    out, images, rec, render_s = renderer.per_pixel(compare.Spec("best-candidate", "atlas"), settings, "t")
+    out, images, rec, render_s = renderer.per_pixel(Spec("best-candidate", "atlas"), settings, "t")
     np.testing.assert_allclose(images[0], out.pixels, rtol=1e-6, atol=1e-7)
     assert images[1].shape == (24, 32, 4) and not np.allclose(images[0], images[1])
     assert renderer.per_pixel_slots == 3 and renderer.per_pixel_rendered == out.rendered == 1
@@ -341,19 +346,19 @@ def test_auto_crop_finds_where_the_methods_disagree():
     a, b = shared.copy(), shared.copy()
     a[20:28, 30:38] += 1.0
     b[20:28, 30:38] -= 1.0
-    assert compare.auto_crop([a, b], 8) == (30, 20, 38, 28)
+    assert auto_crop([a, b], 8) == (30, 20, 38, 28)
 
 
 def test_auto_crop_clips_its_size_to_the_image():
-    assert compare.auto_crop([np.zeros((5, 7)), np.ones((5, 7))], 32) == (0, 0, 7, 5)
+    assert auto_crop([np.zeros((5, 7)), np.ones((5, 7))], 32) == (0, 0, 7, 5)
 
 
 def test_cycles_equivalents():
-    assert compare.cycles_equivalent(filters.make("box")) == ("BOX", 1.0)
-    assert compare.cycles_equivalent(filters.make("blackman-harris")) == ("BLACKMAN_HARRIS", 1.5)
-    assert compare.cycles_equivalent(filters.make("cycles-gaussian", cycles_width=2.0)) == ("GAUSSIAN", 2.0)
-    assert compare.cycles_equivalent(filters.make("mitchell")) is None
-    assert compare.cycles_equivalent(filters.make("box", radius=1.0)) is None
+    assert cycles_equivalent(filters.make("box")) == ("BOX", 1.0)
+    assert cycles_equivalent(filters.make("blackman-harris")) == ("BLACKMAN_HARRIS", 1.5)
+    assert cycles_equivalent(filters.make("cycles-gaussian", cycles_width=2.0)) == ("GAUSSIAN", 2.0)
+    assert cycles_equivalent(filters.make("mitchell")) is None
+    assert cycles_equivalent(filters.make("box", radius=1.0)) is None
 
 
 def test_a_mapped_method_is_the_box_image_in_one_render(tmp_path):
@@ -372,7 +377,7 @@ def test_a_mapped_method_is_the_box_image_in_one_render(tmp_path):
     mapped, atlas = rows["best-candidate@mapped + box"], rows["best-candidate@atlas + box"]
     assert mapped["mode"] == "mapped" and mapped["rendered"] == 1 and mapped["samples_per_pixel"] == 2
     assert report["renders"]["per_pixel_rendered"] == 2  # one each
-    a = compare.read_png(tmp_path / "out" / mapped["png"])
-    b = compare.read_png(tmp_path / "out" / atlas["png"])
+    a = read_png(tmp_path / "out" / mapped["png"])
+    b = read_png(tmp_path / "out" / atlas["png"])
     assert np.abs(a - b).max() <= 1 / 255 + 1e-6  # pure emission: the same samples
     assert abs(mapped["rmse"] - atlas["rmse"]) < 1e-4

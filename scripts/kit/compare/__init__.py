@@ -1,0 +1,4 @@
+"""The parts of scripts/compare.py: ``options`` (what the flags ask for), ``render`` (custom,
+per-pixel and native renders, cached), ``measure`` (the methods and their errors),
+``comparison`` (the passes, in order), ``plots`` (contact sheets, pattern panels) and
+``report`` (results.json and results.md)."""
