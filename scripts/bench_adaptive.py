@@ -30,16 +30,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "scripts"))
-
+import kit.bootstrap  # noqa: F401  the repository root on sys.path
 import bpy  # noqa: E402
 
 from addon.blender import subpass_renderer as sr  # noqa: E402
@@ -47,6 +45,9 @@ from addon.blender.adaptive_renderer import write_count_map  # noqa: E402
 from addon.core.adaptive import AdaptiveSettings  # noqa: E402
 from addon.core.reconstruct import Accumulator  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
+from kit.bootstrap import ROOT  # noqa: E402
+from kit.metrics import rmse, rmse_compressed  # noqa: E402
+from kit.seeds import REFERENCE_SEED_OFFSET, cycles_seed  # noqa: E402
 
 # name -> (resolution, samples per subpass N, reference subpasses, reference N)
 SCENES = {
@@ -58,7 +59,6 @@ SCENES = {
     "text": ((640, 480), 1, 128, 1),
     "interior": ((128, 96), 4, 128, 4),
 }
-REFERENCE_SEED_OFFSET = 7919  # the reference's Cycles noise must not be the tested renders'
 # Adaptive targets as multiples of the uniform render's RMSE at K, each with K_max = K and 2K.
 # 0 stops only tiles whose estimate is exactly 0 (flat within the filter's reach): the image is
 # then the uniform one wherever anything varies.
@@ -99,9 +99,8 @@ def parse_args(argv=None):
 def open_scene(name, resolution):
     name = name.split("@")[0]
     if name == "flat_and_detail" and not (ROOT / "blend" / "flat_and_detail.blend").is_file():
-        import make_adaptive_scene
-
-        make_adaptive_scene.main(["--out", str(ROOT / "blend")])
+        subprocess.run([sys.executable, str(ROOT / "scripts" / "make_adaptive_scene.py"), "--out",
+                        str(ROOT / "blend")], check=True)
     bpy.ops.wm.open_mainfile(filepath=str(ROOT / "blend" / f"{name}.blend"))
     scene = bpy.context.scene
     scene.render.resolution_x, scene.render.resolution_y = resolution
@@ -109,27 +108,12 @@ def open_scene(name, resolution):
     return scene
 
 
-def rmse(image, ref):
-    return float(np.sqrt(np.mean((image[..., :3].astype(np.float64) - ref[..., :3]) ** 2)))
-
-
-def rmse_compressed(image, ref):
-    """RMSE of x / (1 + x): bounded, so a few HDR fireflies cannot stand for the whole image."""
-    a = np.maximum(image[..., :3].astype(np.float64), 0.0)
-    b = np.maximum(ref[..., :3].astype(np.float64), 0.0)
-    return float(np.sqrt(np.mean((a / (1 + a) - b / (1 + b)) ** 2)))
-
-
 def reference(scene, n_ref, samples, cache):
     s = SamplingSettings(pattern="jittered", subpasses=n_ref, samples=samples, seed=1)
-    seed = scene.cycles.seed
-    scene.cycles.seed = seed + REFERENCE_SEED_OFFSET
-    try:
+    with cycles_seed(scene, REFERENCE_SEED_OFFSET):  # its Cycles noise must not be the tested renders'
         t = time.perf_counter()
         out = sr.render_blocking(scene, s, cache_dir=cache)
         return out.pixels, time.perf_counter() - t
-    finally:
-        scene.cycles.seed = seed
 
 
 def uniform_curve(scene, settings, ref):

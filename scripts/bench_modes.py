@@ -29,27 +29,22 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 import tracemalloc
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
+import kit.bootstrap  # noqa: F401  the repository root on sys.path
 import bpy  # noqa: E402
 
 from addon.blender import per_pixel_renderer as ppr  # noqa: E402
-from addon.blender.scene_state import SceneStateGuard  # noqa: E402
-from addon.blender.subpass_renderer import fast_temp_dir, render_blocking  # noqa: E402
-from addon.core import exr_io  # noqa: E402
+from addon.blender.subpass_renderer import render_blocking  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
+from kit import metrics, native as cycles_native  # noqa: E402
+from kit.bootstrap import ROOT  # noqa: E402
 
 OUT = ROOT / "bench_out" / "modes"
 FILTER = "cycles-blackman-harris"  # matches Cycles' default pixel filter, for the native runs
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def load(name: str, size):
@@ -66,29 +61,10 @@ NATIVE_FILTER = {"cycles-blackman-harris": ("BLACKMAN_HARRIS", 1.5), "box": ("BO
 
 
 def native(scene, samples: int, seed: int = 0, filter_name: str = FILTER):
-    tmp = Path(fast_temp_dir()) / "cs_bench_native.exr"
-    with SceneStateGuard(scene):
-        c, r = scene.cycles, scene.render
-        (c.pixel_filter_type, c.filter_width), c.samples = NATIVE_FILTER[filter_name], samples
-        c.use_sample_subset, c.sample_offset, c.seed = False, 0, seed
-        c.use_adaptive_sampling = c.use_denoising = False
-        c.time_limit = 0.0
-        for layer in scene.view_layers:
-            layer.cycles.use_denoising = False
-        r.use_persistent_data = True
-        r.use_compositing = r.use_sequencer = r.use_multiview = r.use_stamp = False
-        r.use_border, r.use_file_extension = False, False
-        im = r.image_settings
-        if hasattr(im, "media_type"):
-            im.media_type = "IMAGE"
-        im.file_format, im.color_depth, im.exr_codec, im.color_mode = "OPEN_EXR", "32", "NONE", "RGBA"
-        r.filepath = str(tmp)
-        t = time.perf_counter()
-        bpy.ops.render.render(write_still=True)
-        dt = time.perf_counter() - t
-    img = exr_io.read_exr(tmp)[0][..., :4].copy()
-    tmp.unlink()
-    return img, dt
+    """Cycles' own render (kit.native) with the pixel filter of ``filter_name``, Cycles seed
+    ``seed`` -> (pixels, render seconds)."""
+    out = cycles_native.render(scene, *NATIVE_FILTER[filter_name], samples, seed=seed)
+    return out.pixels, out.seconds
 
 
 def _box(settings: SamplingSettings) -> SamplingSettings:
@@ -208,33 +184,15 @@ def camera_floor(args):
     (OUT / f"camera_floor_{args.scene}_{size[0]}x{size[1]}.json").write_text(json.dumps(row, indent=1))
 
 
-def aliasing_peak(err_lum: np.ndarray) -> float:
-    """max / median of the radially averaged power of the error (DC and its ring excluded)."""
-    e = err_lum - err_lum.mean()
-    p = np.abs(np.fft.fftshift(np.fft.fft2(e))) ** 2
-    h, w = p.shape
-    yy, xx = np.mgrid[0:h, 0:w]
-    # 2-D peaks (moire is directional), normalised by the median power at the same radius.
-    rr = np.hypot((yy - h // 2) / h, (xx - w // 2) / w)
-    bins = np.minimum((rr * 2 * 32).astype(int), 32)
-    med = np.array([np.median(p[bins == b]) if np.any(bins == b) else 1.0 for b in range(33)])
-    ratio = p / np.maximum(med[bins], 1e-30)
-    ratio[rr < 2.0 / min(h, w)] = 0.0
-    return float(ratio.max())
-
-
 def display(img):
     x = np.clip(img[..., :3], 0, 1)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055).astype(np.float32)
 
 
 def measure(test, ref):
-    import flip_evaluator
-
-    d = test[..., :3].astype(np.float64) - ref[..., :3]
-    _, flip, _ = flip_evaluator.evaluate(display(ref), display(test), "LDR", applyMagma=False)
-    return {"rmse": float(np.sqrt(np.mean(d ** 2))), "flip": float(flip),
-            "alias_peak": aliasing_peak(d @ LUMA)}
+    """RMSE, mean ꟻLIP (LDR, sRGB-encoded) and the aliasing peak of the error (kit.metrics)."""
+    e = metrics.errors(test, ref, ("rmse", "alias_peak"))
+    return {"rmse": e["rmse"], "flip": metrics.flip(display(test), display(ref)), "alias_peak": e["alias_peak"]}
 
 
 def evidence(args):

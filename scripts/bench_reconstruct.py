@@ -21,7 +21,7 @@ import time
 import tracemalloc
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import kit.bootstrap  # noqa: E402,F401  the repository root on sys.path
 
 import numpy as np  # noqa: E402
 

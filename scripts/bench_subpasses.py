@@ -4,7 +4,8 @@
                                       [--ks 4,16,64] [--ns 1,4] [--repeats 3] [--out DIR]
 
 Both are timed side by side in one run (alternating, median of --repeats), on the same loaded
-scene with persistent data, so machine noise hits both alike.  The subpass time is split into
+scene with persistent data (the native render is kit.native's, with the scene's pixel filter),
+so machine noise hits both alike.  The subpass time is split into
 Cycles (render call), EXR read and reconstruction.  Writes results.json and overhead.png.
 """
 from __future__ import annotations
@@ -17,31 +18,10 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
+import kit.bootstrap  # noqa: F401  the repository root on sys.path
 from addon.core import cli  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def native_render(bpy, scene, samples: int, path: str) -> float:
-    c, r = scene.cycles, scene.render
-    c.samples = samples
-    c.use_sample_subset = False
-    c.use_adaptive_sampling = False
-    c.use_denoising = False
-    # Off, as in a user's plain render: with it on, a render that changes only the sample count
-    # was seen to return the previous image in 0.02 s instead of rendering.
-    r.use_persistent_data = False
-    r.use_compositing = False
-    r.image_settings.file_format = "OPEN_EXR"
-    r.image_settings.color_depth = "32"
-    r.image_settings.exr_codec = "NONE"
-    r.use_file_extension = False
-    r.filepath = path
-    t = time.perf_counter()
-    bpy.ops.render.render(write_still=True)
-    return time.perf_counter() - t
+from kit import native  # noqa: E402
+from kit.bootstrap import ROOT  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -65,22 +45,26 @@ def main(argv=None) -> int:
         p.error(str(exc))
     import bpy
 
-    from addon.blender.subpass_renderer import fast_temp_dir, render_blocking
+    from addon.blender.subpass_renderer import render_blocking
     from addon.core.settings import SamplingSettings
 
     bpy.ops.wm.open_mainfile(filepath=str(Path(args.scene).resolve()))
     scene = bpy.context.scene
     scene.render.resolution_x, scene.render.resolution_y = w, h
     scene.render.resolution_percentage = 100
-    tmp = os.path.join(fast_temp_dir(), f"bench_native_{os.getpid()}.exr")
-    native_render(bpy, scene, 1, tmp)  # warm-up: first sync and BVH build are paid once by both
+    pixel_filter = scene.cycles.pixel_filter_type, scene.cycles.filter_width
+
+    def native_seconds(samples: int) -> float:
+        return native.render(scene, *pixel_filter, samples).seconds
+
+    native_seconds(1)  # warm-up: first sync and BVH build are paid once by both
     rows = []
     for n in ns:
         for k in ks:
             settings = SamplingSettings(pattern=args.pattern, subpasses=k, samples=n, filter=args.filter)
             nat, sub, parts = [], [], []
             for _ in range(args.repeats):
-                nat.append(native_render(bpy, scene, k * n, tmp))
+                nat.append(native_seconds(k * n))
                 t = time.perf_counter()
                 out = render_blocking(scene, settings)
                 sub.append(time.perf_counter() - t)
@@ -95,8 +79,6 @@ def main(argv=None) -> int:
             print(f"K={k:3d} N={n}  native {med_nat:7.3f} s  subpasses {med_sub:7.3f} s  "
                   f"ratio {med_sub / med_nat:5.2f}  cycles {share['cycles']:.0%}  "
                   f"exr {share['exr_read']:.0%}  reconstruct {share['reconstruct']:.0%}", flush=True)
-    if os.path.exists(tmp):
-        os.unlink(tmp)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = {"scene": args.scene, "resolution": [w, h], "repeats": args.repeats, "cpu_count": os.cpu_count(),

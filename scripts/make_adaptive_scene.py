@@ -17,15 +17,16 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Iterable, Optional, Tuple
 
 import bpy
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # scene_kit, also under blender -P
-
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/, for blender -P
+import kit.bootstrap  # noqa: E402,F401  the repository root on sys.path
+import kit.cli  # noqa: E402
 import scene_kit  # noqa: E402
 from addon.core import cli  # noqa: E402
 
@@ -103,21 +104,15 @@ def save(out_dir: Path) -> Path:
     return path
 
 
+@kit.cli.user_errors("make_adaptive_scene.py")
 def main(argv: Optional[Iterable[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="make_adaptive_scene.py", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "blend"),
                         help="folder for flat_and_detail.blend (default: the repository's blend/)")
     args = parser.parse_args(cli.script_argv(argv))
-    try:
-        out = scene_kit.out_folder(args.out)
-    except ValueError as exc:
-        print(f"make_adaptive_scene.py: error: {exc}", file=sys.stderr)
-        return 2
-    scene_kit.wrote(save(out))
+    scene_kit.wrote(save(scene_kit.out_folder(args.out)))
     return 0
 
 
 if __name__ == "__main__":
-    code = main()
-    if code:
-        sys.exit(code)
+    kit.cli.main_exit(main)

@@ -18,15 +18,16 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import bpy
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # scene_kit, also under blender -P
-
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/, for blender -P
+import kit.bootstrap  # noqa: E402,F401  the repository root on sys.path
+import kit.cli  # noqa: E402
 import scene_kit  # noqa: E402
 from scene_kit import math_node  # noqa: E402
 from addon.core import cli  # noqa: E402
@@ -477,23 +478,18 @@ def parse_only(text: Optional[str]) -> List[str]:
     return cli.parse_names(text, SCENES, "scene", "--only") if text else list(SCENES)
 
 
+@kit.cli.user_errors("make_scenes.py")
 def main(argv: Optional[Iterable[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="make_scenes.py", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="blend", help="folder for the .blend files (default blend/)")
     parser.add_argument("--only", metavar="NAME[,NAME]", help=f"build only these, from {sorted(SCENES)}")
     args = parser.parse_args(cli.script_argv(argv))
-    try:
-        names = parse_only(args.only)
-        out = scene_kit.out_folder(args.out)
-    except ValueError as exc:
-        print(f"make_scenes.py: error: {exc}", file=sys.stderr)
-        return 2
+    names = parse_only(args.only)
+    out = scene_kit.out_folder(args.out)
     for name in names:
         scene_kit.wrote(save(name, out))
     return 0
 
 
 if __name__ == "__main__":
-    code = main()
-    if code:
-        sys.exit(code)
+    kit.cli.main_exit(main)

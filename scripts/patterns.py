@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import kit.bootstrap  # noqa: E402,F401  the repository root on sys.path
 
 import numpy as np  # noqa: E402
 

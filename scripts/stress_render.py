@@ -43,13 +43,11 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "scripts"))
-
+import kit.bootstrap  # noqa: F401  the repository root on sys.path
 from addon.core import exr_io, filters  # noqa: E402
 from addon.core.reconstruct import Accumulator  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
+from kit.bootstrap import ROOT  # noqa: E402
 
 CASES = ("hdr", "firefly", "nonfinite", "guard", "k1024", "extreme", "files")
 DARK = 0.01
@@ -417,7 +415,7 @@ def case_firefly(st: Stress) -> None:
 def case_nonfinite(st: Stress) -> None:
     from addon.blender.subpass_renderer import render_blocking
 
-    from benchmark import render_job
+    from kit.jobs import render_job
 
     w, h, k = st.size["nonfinite"]
     # 1. A shader that computes inf and NaN: Cycles sanitises it before the film.
@@ -471,7 +469,7 @@ def case_nonfinite(st: Stress) -> None:
 
 
 def case_guard(st: Stress) -> None:
-    from benchmark import render_job
+    from kit.jobs import render_job
 
     w, h = st.size["guard"]
     scene = gradient_scene(w, h)
@@ -514,7 +512,7 @@ def case_guard(st: Stress) -> None:
 
 
 def case_k1024(st: Stress) -> None:
-    from benchmark import render_job
+    from kit.jobs import render_job
 
     w, h = st.size["k1024"]
     k = 1024
@@ -560,7 +558,7 @@ def case_k1024(st: Stress) -> None:
 
 
 def case_extreme(st: Stress) -> None:
-    from benchmark import render_job
+    from kit.jobs import render_job
 
     k = st.size["extreme_k"]
     # Blender's smallest resolution is 4 px: 1 px comes from the percentage (4 x 25 % = 1).
