@@ -15,6 +15,7 @@ import re
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -160,7 +161,7 @@ def test_kill_9_at_six_moments_then_the_same_command_reuses_every_stored_subpass
     # An earlier complete output: after every kill the output path must still hold exactly it.
     exr_io.write_exr(out, np.zeros((24, 32, 4), np.float32), metadata={"earlier": True})
     earlier = out.read_bytes()
-    stored = []
+    stored, killed_temps = [], []
     for moment in KILLS:
         at_line = int(moment.split()[-1]) if moment.startswith("after") else None
         # Two subpasses past what is stored: a record this run is sure to write.
@@ -180,6 +181,10 @@ def test_kill_9_at_six_moments_then_the_same_command_reuses_every_stored_subpass
         p.wait()
         p.stdout.close()
         assert p.returncode == -signal.SIGKILL, f"the render ended before the moment '{moment}'"
+        # Cycles' subpass EXR in the fast temp folder, which a killed process cannot remove.
+        for left in Path(sr.fast_temp_dir()).glob(f"cs_{p.pid}_*.exr"):
+            killed_temps.append(left.name)
+            left.unlink()
         # What the last kill left is reused, all of it, before anything renders.
         assert sources[:len(stored)] == ["cached"] * len(stored) and "cached" not in sources[len(stored):]
         assert out.read_bytes() == earlier
@@ -202,7 +207,8 @@ def test_kill_9_at_six_moments_then_the_same_command_reuses_every_stored_subpass
     assert same_bits(exr_io.read_exr(out)[0], reference[1])
     # One record and one EXR per subpass: the file whose record a kill prevented is gone.
     assert the_entry(cache).available() == list(range(K)) and len(visible_files(entry)) == 1 + 2 * K
-    print(f"leftover temp files: {[os.path.basename(f) for f in hidden_files(tmp_path)]}")
+    print(f"leftover temp files: {[os.path.basename(f) for f in hidden_files(tmp_path)]}, "
+          f"removed from the fast temp folder: {killed_temps}")
 
 
 # -- part 6: disk full and read-only folders -----------------------------------------------------
