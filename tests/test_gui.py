@@ -163,6 +163,14 @@ def test_panel_is_registered_and_screenshots_show_something(gui_run):
         assert float(img[..., :3].std()) > 0.02, f"{name} is blank"
 
 
+def test_the_write_gate_lifts_blenders_read_only_state(gui_run):
+    # In a panel's draw Blender refuses scene writes; the add-on's gate (used for its scene
+    # changes, which a render can leave refused for a long time) still writes.
+    probe = gui_run["write_probe"]
+    assert "not allowed" in probe["direct"], probe
+    assert probe["gate"] == "written", probe
+
+
 def test_modal_render_shows_progress(gui_run):
     assert gui_run["cancel_run_invoke"] == ["RUNNING_MODAL"]
     mid = gui_run["mid_render"]

@@ -11,11 +11,13 @@ import bpy
 
 from .ui import cache_probe, live_refilter, modal_render, operators, panels, previews, properties, status
 from .ui.operators import cancel
+from . import writes
 
 classes = (properties.CustomSamplingSettings, *operators.classes, *panels.classes)
 
 
 def register():
+    writes.register()
     for cls in classes:
         bpy.utils.register_class(cls)
     bpy.types.Scene.custom_sampling = bpy.props.PointerProperty(
@@ -29,6 +31,13 @@ def register():
 
 
 def unregister():
+    # Through the write gate: Blender can be stuck refusing Python writes after a render (see
+    # writes.py), and then unregister stopped half-way at deleting the Scene property.
+    writes.call(_unregister)
+    writes.unregister()
+
+
+def _unregister():
     live_refilter.unregister()
     modal_render.stop_active()  # stops a running render first, which restores the scene
     cancel.unregister()

@@ -181,6 +181,43 @@ def step_scroll_to_panel():
     return 1.0
 
 
+class CS_PT_write_probe(bpy.types.Panel):
+    """Tries a scene write directly and through the add-on's write gate, in a draw callback."""
+    bl_space_type, bl_region_type, bl_context, bl_label = "PROPERTIES", "WINDOW", "render", "Write probe"
+
+    def draw(self, context):
+        from custom_sampling.blender import writes
+
+        scene, out = context.scene, {}
+        try:
+            scene.render.filepath = scene.render.filepath
+            out["direct"] = "written"
+        except AttributeError as exc:
+            out["direct"] = str(exc)
+        try:
+            writes.call(setattr, scene.render, "filepath", scene.render.filepath)
+            out["gate"] = "written"
+        except AttributeError as exc:
+            out["gate"] = str(exc)
+        RESULTS.setdefault("write_probe", out)
+        self.layout.label(text="probe")
+
+
+def step_write_probe():
+    if "write_probe" not in RESULTS:
+        if "probe_deadline" not in STATE:
+            bpy.utils.register_class(CS_PT_write_probe)
+            STATE["probe_deadline"] = time.monotonic() + 60
+        for area in main_window().screen.areas:
+            area.tag_redraw()
+        if time.monotonic() > STATE["probe_deadline"]:
+            RESULTS["errors"].append("the write-probe panel was never drawn")
+            return 0.0
+        return RETRY(0.1)
+    bpy.utils.unregister_class(CS_PT_write_probe)
+    return 0.2
+
+
 def step_panel_screenshot():
     screenshot("01_panel.png")
     RESULTS["before"] = snapshot()
@@ -217,7 +254,11 @@ def step_wait_mid_render():
 
 
 def step_press_escape():
-    # The main window: the one the render was started from.
+    # Inside a Cycles render (where Blender's render operator swallows Esc unless the add-on's
+    # listener is in front of it), in the main window: the one the render was started from.
+    s = cs_state()
+    if s["running"] and not s["render_job"]:
+        return RETRY(0.005)
     RESULTS["escape"] = {**press_escape(main_window()), "state": cs_state()}
     log("pressed Esc", **RESULTS["escape"])
     STATE["deadline"] = time.monotonic() + 60
@@ -246,28 +287,18 @@ def step_cancel_screenshot():
     return 0.2
 
 
-def _writable(cs):
-    """Blender refuses ID writes for a while as it finishes a render job (seen on a loaded
-    machine); wait for that, with a deadline of its own, instead of failing the run."""
-    try:
-        cs.seed = cs.seed
-        STATE.pop("write_deadline", None)
-        return True
-    except AttributeError:
-        STATE.setdefault("write_deadline", time.monotonic() + 60)
-        if time.monotonic() > STATE["write_deadline"]:
-            RESULTS["errors"].append("the scene stayed read-only for 60 s after a render")
-            return True  # go on: the write that follows records the traceback
-        return False
+def set_settings(**values):
+    """Set Custom Sampling settings through the add-on's write gate: after a render Blender can
+    stay in its read-only state, refusing the driver's writes as it refuses the add-on's."""
+    from custom_sampling.blender import writes
+
+    cs = bpy.context.scene.custom_sampling
+    writes.call(lambda: [setattr(cs, k, v) for k, v in values.items()])
 
 
 def step_start_full_run():
-    cs = bpy.context.scene.custom_sampling
-    if not _writable(cs):
-        return RETRY(0.2)
-    cs.subpasses, cs.samples = 4, 2
-    cs.seed = 1  # other offsets than the cancelled run, so nothing comes from its cache
-    cs.output_path = os.path.join(ART, "result.exr")
+    # Other offsets than the cancelled run (seed 1), so nothing comes from its cache.
+    set_settings(subpasses=4, samples=2, seed=1, output_path=os.path.join(ART, "result.exr"))
     with bpy.context.temp_override(**ui_context()):
         ret = bpy.ops.custom_sampling.render("INVOKE_DEFAULT")
     RESULTS["full_run_invoke"] = sorted(ret)
@@ -305,11 +336,7 @@ def step_result_screenshot():
 
 
 def _start_cancellable(name, seed):
-    cs = bpy.context.scene.custom_sampling
-    if not _writable(cs):
-        return RETRY(0.2)
-    cs.subpasses, cs.samples, cs.seed = 24, 32, seed
-    cs.output_path = os.path.join(ART, f"{name}.exr")
+    set_settings(subpasses=24, samples=32, seed=seed, output_path=os.path.join(ART, f"{name}.exr"))
     RESULTS[name] = {"before": snapshot()}
     with bpy.context.temp_override(**ui_context()):
         RESULTS[name]["invoke"] = sorted(bpy.ops.custom_sampling.render("INVOKE_DEFAULT"))
@@ -383,11 +410,7 @@ def step_wait_operator():
 
 
 def step_start_disable_run():
-    cs = bpy.context.scene.custom_sampling
-    if not _writable(cs):
-        return RETRY(0.2)
-    cs.subpasses, cs.samples, cs.seed = 24, 32, 2
-    cs.output_path = os.path.join(ART, "disabled.exr")
+    set_settings(subpasses=24, samples=32, seed=2, output_path=os.path.join(ART, "disabled.exr"))
     RESULTS["before_disable"] = snapshot()
     with bpy.context.temp_override(**ui_context()):
         ret = bpy.ops.custom_sampling.render("INVOKE_DEFAULT")
@@ -403,6 +426,17 @@ def step_disable_mid_render():
             RESULTS["errors"].append(f"the third render never got going: {s}")
             return 0.0
         return RETRY(0.05)
+    # Disable inside Blender's read-only state (Cycles' render callback running on the render
+    # thread), the moment that left the add-on half unregistered, when this Blender shows it.
+    scene = bpy.context.scene
+    try:
+        scene.render.filepath = scene.render.filepath
+        readonly = False
+    except AttributeError:
+        readonly = True
+    tries = STATE["readonly_tries"] = STATE.get("readonly_tries", 0) + 1
+    if not readonly and tries < 400 and s["fraction"] < 0.5:
+        return RETRY(0.005)
     # Disabling the add-on mid-render must stop it, restore the scene and leave nothing behind.
     addon_utils.disable(MODULE, default_set=True)
     RESULTS["disable"] = {
@@ -412,6 +446,7 @@ def step_disable_mid_render():
         "handlers": our_handlers(),
         "display": bpy.context.preferences.view.render_display_type,
         "render_job_at_disable": bpy.app.is_job_running("RENDER"),
+        "readonly_at_disable": readonly, "tries": tries,
     }
     log("disabled mid-render", **RESULTS["disable"])
     STATE["deadline"] = time.monotonic() + 60
@@ -437,7 +472,7 @@ class RETRY(float):
     """A delay that repeats the current step."""
 
 
-STEPS = [step_setup, step_render_tab, step_full_area, step_scroll_to_panel, step_panel_screenshot, step_start_cancel_run,
+STEPS = [step_setup, step_render_tab, step_full_area, step_scroll_to_panel, step_write_probe, step_panel_screenshot, step_start_cancel_run,
          step_wait_mid_render, step_press_escape, step_wait_cancelled, step_cancel_screenshot,
          step_start_full_run, step_wait_full, step_result_screenshot,
          step_start_other_window_run, step_escape_in_other_window, step_wait_other_window,

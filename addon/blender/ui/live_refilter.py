@@ -10,6 +10,7 @@ import time
 import bpy
 
 from ..subpass_renderer import RenderError, render_blocking
+from .. import writes
 from . import hooks
 from .cache_probe import PROBE
 from .request import RenderRequest
@@ -27,8 +28,9 @@ def refilter_now(context) -> str:
         raise RenderError(f"re-filtering needs mode 'shift'; mode {req.mode!r} keeps no subpass cache")
     if req.cache is None:
         raise RenderError("re-filtering needs Use Cache (the subpasses to re-filter)")
-    result = render_blocking(req.scene, req.settings, refilter_only=True, **req.kwargs())
-    deliver(context, result, req.out)
+    # Through the write gate: the re-filter sets the scene up as a render does (see writes.py).
+    result = writes.call(lambda: render_blocking(req.scene, req.settings, refilter_only=True, **req.kwargs()))
+    writes.call(deliver, context, result, req.out)
     msg = summary(result, req.out, time.perf_counter() - t0)
     STATUS.reset(msg.replace("Custom Sampling: ", "Re-filtered: "))
     return msg

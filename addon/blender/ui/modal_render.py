@@ -13,7 +13,7 @@ import time
 
 import bpy
 
-from .. import render_modes
+from .. import render_modes, writes
 from ..subpass_renderer import RenderCancelled, RenderError
 from .cache_probe import PROBE
 from .result_image import deliver, summary
@@ -67,16 +67,6 @@ def _render_job_running() -> bool:
     return bpy.app.is_job_running("RENDER")
 
 
-def _scene_writable(scene) -> bool:
-    """Blender refuses ID writes for a moment while it finishes a cancelled render job (seen on a
-    loaded machine: AttributeError "Writing to ID classes in this context is not allowed")."""
-    try:
-        scene.render.filepath = scene.render.filepath
-        return True
-    except (AttributeError, ReferenceError):
-        return False
-
-
 def _restore_after_render_job(job, restore) -> None:
     """Call ``restore()`` (which leaves ``job``'s context and so restores the scene) once Blender's
     render job has really ended.  Restoring while Cycles still renders changes view-layer passes
@@ -85,19 +75,26 @@ def _restore_after_render_job(job, restore) -> None:
     disabled mid-render.  The timer is persistent so that loading a file cannot drop the restore,
     and it keeps no reference to the operator, which may already be freed."""
     def tick():
+        if _render_job_running():
+            return 0.1
         try:
-            if _render_job_running() or not _scene_writable(job.scene):
-                return 0.1
+            job.scene.name
         except ReferenceError:  # the scene is gone (file loaded): nothing to restore
             return None
         try:
-            restore()
+            writes.call(restore)
         except Exception as exc:  # noqa: BLE001 - a timer must not raise into Blender
             print(f"Custom Sampling could not restore the scene: {exc}")
         redraw(None)
         return None
 
     bpy.app.timers.register(tick, first_interval=0.0, persistent=True)
+
+
+def _listen(context, win) -> None:
+    """Start ``custom_sampling.cancel_listener`` in ``win``, in front of its other handlers."""
+    with context.temp_override(window=win, screen=win.screen):
+        bpy.ops.custom_sampling.cancel_listener("INVOKE_DEFAULT")
 
 
 def active():
@@ -145,7 +142,7 @@ class ModalRender:
         self._mode = req.mode
         self.job = render_modes.make_job(req.mode, req.scene, req.settings, progress=self._on_progress,
                                          **req.kwargs())
-        self.job.__enter__()
+        writes.call(self.job.__enter__)
         self._out, self._t0 = req.out, time.perf_counter()
         self._task = None  # the task whose render job is running
         self._stopped_at = None  # when the render job was first seen stopped without a handler
@@ -219,8 +216,7 @@ class ModalRender:
             if key in self._listening:
                 continue
             self._listening.add(key)
-            with context.temp_override(window=win, screen=win.screen):
-                bpy.ops.custom_sampling.cancel_listener("INVOKE_DEFAULT")
+            _listen(context, win)
 
     def _render_finished(self) -> bool:
         if _render_job_running():
@@ -244,7 +240,7 @@ class ModalRender:
                 # Esc in Blender's own render job cancels it; treat that as cancelling ours too.
                 self.cancel_requested = True
             else:
-                job.collect_task(task)
+                writes.call(job.collect_task, task)
                 self._set_status(context, STATUS.text)
         if self.cancel_requested:
             return self.close(context, f"Cancelled after {len(job.done)} of {job.settings.subpasses} "
@@ -260,13 +256,18 @@ class ModalRender:
             if time.perf_counter() > deadline:  # stay responsive while a big cache loads
                 self._set_status(context, STATUS.text)
                 return {"PASS_THROUGH"}
-        job.prepare_task(task)
+        writes.call(job.prepare_task, task)
         FLAGS.reset()
         self._stopped_at = None
         started = bpy.ops.render.render("INVOKE_DEFAULT", write_still=True, scene=job.scene.name)
         if "RUNNING_MODAL" not in started:
             raise RenderError(f"Blender did not start the render of {task} ({sorted(started)}); "
                               "is another render running?")
+        # Blender's render operator put its own modal handler in front of ours, and it swallows
+        # Esc while its job runs; a fresh listener in front of that one sees Esc first.  (A real
+        # key press may also stop Blender's job, which render_cancel reports; a simulated one
+        # does not, and under load most Esc presses land inside a render.)
+        _listen(context, context.window)
         self._task = task
         if task.probe >= 0 or not STATUS.text.startswith(("Subpass", "Render")):
             self._set_status(context, task_text(job, task))
@@ -281,7 +282,7 @@ class ModalRender:
         self._restore_display(context)
         try:
             result = self.job.finish()
-            deliver(context, result, self._out)
+            writes.call(deliver, context, result, self._out)
         except Exception as exc:  # noqa: BLE001 - see modal()
             msg = error_text(exc)
             self._op.report({"ERROR"}, msg)
@@ -299,12 +300,12 @@ class ModalRender:
         self._restore_display(context)
         job = self.job
         try:
-            if _render_job_running() or not _scene_writable(job.scene):
+            if _render_job_running():
                 # Only when the add-on is disabled mid-render (stop_active): see
                 # _restore_after_render_job.
                 _restore_after_render_job(job, lambda: job.__exit__(None, None, None))
             else:
-                job.__exit__(None, None, None)
+                writes.call(job.__exit__, None, None, None)
         except Exception as exc:  # noqa: BLE001 - the user must hear that the scene was not restored
             self._op.report({"ERROR"}, f"Custom Sampling could not restore the scene: {exc}")
         finally:

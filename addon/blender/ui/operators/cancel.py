@@ -1,8 +1,10 @@
 """Cancelling a running modal render: ``custom_sampling.cancel``, the Esc listener, the status bar.
 
-The modal render's own handler only sees the events of the window it started in, so it starts
-``custom_sampling.cancel_listener`` in every other window; Esc there, the Cancel operator and the
-status bar's button all end in ``modal_render.request_cancel``.
+The modal render's own handler only sees the events of the window it started in, and there
+Blender's render operator puts a handler in front of it that swallows Esc while Cycles renders.
+So the modal render starts ``custom_sampling.cancel_listener`` in every other window, and again in
+its own window after each render starts; Esc there, the Cancel operator and the status bar's
+button all end in ``modal_render.request_cancel``.
 """
 import bpy
 from bpy.types import Operator
@@ -32,6 +34,9 @@ class CUSTOMSAMPLING_OT_cancel(Operator):
         return {"FINISHED"}
 
 
+_NEWEST = {}  # window pointer -> serial number of the newest listener started there
+
+
 class CUSTOMSAMPLING_OT_cancel_listener(Operator):
     """Cancels the running Custom Sampling render on Esc in this window"""
 
@@ -40,13 +45,17 @@ class CUSTOMSAMPLING_OT_cancel_listener(Operator):
     bl_options = {"INTERNAL"}
 
     def invoke(self, context, event):
+        # The newest listener of a window is in front of every other handler there; the older
+        # ones leave at their next event, so one is started per subpass without piling up.
+        self._window = context.window.as_pointer()
+        self._serial = _NEWEST[self._window] = _NEWEST.get(self._window, 0) + 1
         context.window_manager.modal_handler_add(self)
         return {"RUNNING_MODAL"}
 
     def modal(self, context, event):
         render = modal_render.active()
-        if render is None or render.closed:
-            # The render is over: leave, and let this event through.
+        if render is None or render.closed or _NEWEST.get(self._window) != self._serial:
+            # The render is over, or a newer listener took over: leave, letting this event through.
             return {"FINISHED", "PASS_THROUGH"}
         if event.type == "ESC" and event.value == "PRESS":
             modal_render.request_cancel()
