@@ -40,8 +40,8 @@ import numpy as np
 import kit.bootstrap  # noqa: F401  the repository root on sys.path
 import bpy  # noqa: E402
 
-from addon.blender import subpass_renderer as sr  # noqa: E402
-from addon.blender.adaptive_renderer import write_count_map  # noqa: E402
+from addon.blender import jobs  # noqa: E402
+from addon.blender.jobs.adaptive_job import write_count_map  # noqa: E402
 from addon.core.adaptive import AdaptiveSettings  # noqa: E402
 from addon.core.reconstruct import Accumulator  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
@@ -112,7 +112,7 @@ def reference(scene, n_ref, samples, cache):
     s = SamplingSettings(pattern="jittered", subpasses=n_ref, samples=samples, seed=1)
     with cycles_seed(scene, REFERENCE_SEED_OFFSET):  # its Cycles noise must not be the tested renders'
         t = time.perf_counter()
-        out = sr.render_blocking(scene, s, cache_dir=cache)
+        out = jobs.render_frame("shift", scene, s, cache_dir=cache)
         return out.pixels, time.perf_counter() - t
 
 
@@ -124,7 +124,7 @@ def uniform_curve(scene, settings, ref):
         times.append(p.elapsed)
 
     t0 = time.perf_counter()
-    out = sr.render_blocking(scene, settings, progress=progress,
+    out = jobs.render_frame("shift", scene, settings, progress=progress,
                              on_subpass=lambda k, img: images.append(img.copy()))
     total = time.perf_counter() - t0
     acc = Accumulator(*images[0].shape, settings.make_filter(), alpha_channel=3)
@@ -142,13 +142,13 @@ def uniform_curve(scene, settings, ref):
 
 def time_uniform(scene, settings):
     t = time.perf_counter()
-    out = sr.render_blocking(scene, settings)
+    out = jobs.render_frame("shift", scene, settings)
     return time.perf_counter() - t, out
 
 
 def adaptive_run(scene, settings, ad, ref):
     t = time.perf_counter()
-    out = sr.render_blocking(scene, settings, adaptive=ad)
+    out = jobs.render_frame("shift", scene, settings, adaptive=ad)
     seconds = time.perf_counter() - t
     meta = out.metadata["adaptive"]
     return {"target_error": ad.target_error, "k_max": settings.subpasses, "seconds": round(seconds, 4),
@@ -255,7 +255,7 @@ def bench_strategies(args):
     for _ in range(REPEATS):
         for merge in rows:
             t = time.perf_counter()
-            out = sr.render_blocking(scene, s, adaptive=AdaptiveSettings(target_error=0.0, merge=merge))
+            out = jobs.render_frame("shift", scene, s, adaptive=AdaptiveSettings(target_error=0.0, merge=merge))
             rows[merge]["seconds"].append(round(time.perf_counter() - t, 4))
             meta = out.metadata["adaptive"]
             rows[merge].update({"renders": meta["renders"], "rendered_pixel_fraction": meta["rendered_pixel_fraction"],
@@ -280,9 +280,9 @@ def bench_seeds(args, seeds=range(5)):
         per_seed = []
         for seed in seeds:
             s = SamplingSettings(subpasses=args.subpasses, samples=n, seed=seed)
-            with sr.make_job(scene, s, adaptive=AdaptiveSettings(target_error=0.0)) as job:
-                out = sr.run_blocking(job)
-            u = sr.render_blocking(scene, s)
+            with jobs.make_job("shift", scene, s, adaptive=AdaptiveSettings(target_error=0.0)) as job:
+                out = jobs.run_blocking(job)
+            u = jobs.render_frame("shift", scene, s)
             meta = out.metadata["adaptive"]
             per_seed.append({"seed": seed, "work_fraction": meta["work_fraction"],
                              "patience": job.sampler.retirement.patience_now(),
@@ -302,7 +302,7 @@ def bench_probe(args):
     s = SamplingSettings(subpasses=args.subpasses, samples=4)
     t_off, off = time_uniform(scene, s)
     t = time.perf_counter()
-    on = sr.render_blocking(scene, s, noise_probe=True)
+    on = jobs.render_frame("shift", scene, s, noise_probe=True)
     t_on = time.perf_counter() - t
     print(f"[probe] N = 4 requested: {t_off:.2f} s without the probe, {t_on:.2f} s with it ({on.notes})", flush=True)
     return {"requested_samples": 4, "seconds_without": round(t_off, 4), "seconds_with": round(t_on, 4),
@@ -322,14 +322,14 @@ def _bench_refilter(cache):
     scene = open_scene("checker_horizon", (1920, 1080))
     s = SamplingSettings(subpasses=16, samples=1)
     t = time.perf_counter()
-    first = sr.render_blocking(scene, s, cache_dir=cache)
+    first = jobs.render_frame("shift", scene, s, cache_dir=cache)
     render_s = time.perf_counter() - t
     if first.rendered != s.subpasses:
         raise RuntimeError(f"the 1080p render rendered {first.rendered} of {s.subpasses} subpasses")
     rows = {"render_seconds": round(render_s, 3), "rendered": first.rendered}
     for f in ("mitchell", "lanczos", "gaussian"):
         t = time.perf_counter()
-        out = sr.render_blocking(scene, SamplingSettings(subpasses=16, samples=1, filter=f), cache_dir=cache,
+        out = jobs.render_frame("shift", scene, SamplingSettings(subpasses=16, samples=1, filter=f), cache_dir=cache,
                                  refilter_only=True)
         rows[f] = {"seconds": round(time.perf_counter() - t, 3),
                    "reconstruct": round(out.timings["reconstruct"], 3), "cache_read": round(out.timings["cache"], 3)}

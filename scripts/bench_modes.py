@@ -37,8 +37,8 @@ import numpy as np
 import kit.bootstrap  # noqa: F401  the repository root on sys.path
 import bpy  # noqa: E402
 
-from addon.blender import per_pixel_renderer as ppr  # noqa: E402
-from addon.blender.subpass_renderer import render_blocking  # noqa: E402
+from addon.blender import jobs  # noqa: E402
+from addon.blender.jobs.per_pixel_job import slot_offsets  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 from kit import metrics, native as cycles_native  # noqa: E402
 from kit.bootstrap import ROOT  # noqa: E402
@@ -80,13 +80,13 @@ def run_mode(mode, scene, settings, trace=False, **kw):
         tracemalloc.start()
     t = time.perf_counter()
     if mode == "shift":
-        out = render_blocking(scene, settings, **kw)
+        out = jobs.render_frame("shift", scene, settings, **kw)
     elif mode == "camera":
-        out = ppr.render_camera_mode(scene, settings, **kw)
+        out = jobs.render_frame("camera", scene, settings, **kw)
     elif mode == "mapped":
-        out = ppr.render_mapped(scene, _box(settings), **kw)
+        out = jobs.render_frame("mapped", scene, _box(settings), **kw)
     else:
-        out = ppr.render_atlas(scene, settings, **kw)
+        out = jobs.render_frame("atlas", scene, settings, **kw)
     dt = time.perf_counter() - t
     peak = None
     if trace:
@@ -106,7 +106,7 @@ def overhead(args):
         st = SamplingSettings(pattern="best-candidate", subpasses=k, samples=1, filter=FILTER)
         # Offsets are generated outside the timing, and timed on their own.
         t = time.perf_counter()
-        off = ppr.slot_offsets(st, *size)
+        off = slot_offsets(st, *size)
         row = {"K": k, "offsets_s": round(time.perf_counter() - t, 3)}
         t_native, times, outs = [], {m: [] for m in args.modes}, {}
         for _ in range(args.repeat):

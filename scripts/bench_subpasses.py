@@ -45,7 +45,7 @@ def main(argv=None) -> int:
         p.error(str(exc))
     import bpy
 
-    from addon.blender.subpass_renderer import render_blocking
+    from addon.blender.jobs import render_frame
     from addon.core.settings import SamplingSettings
 
     bpy.ops.wm.open_mainfile(filepath=str(Path(args.scene).resolve()))
@@ -66,7 +66,7 @@ def main(argv=None) -> int:
             for _ in range(args.repeats):
                 nat.append(native_seconds(k * n))
                 t = time.perf_counter()
-                out = render_blocking(scene, settings)
+                out = render_frame("shift", scene, settings)
                 sub.append(time.perf_counter() - t)
                 parts.append(out.timings)
             med_nat, med_sub = statistics.median(nat), statistics.median(sub)

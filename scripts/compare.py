@@ -38,7 +38,7 @@ from kit.compare.options import DEFAULT_FILTERS, DEFAULT_PATTERNS  # noqa: E402
 
 # -- arguments --------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    from addon.blender.render_modes import DEFAULT_MODE, MODE_NAMES  # imports no bpy
+    from addon.core.modes import DEFAULT_MODE, MODE_NAMES  # imports no bpy
 
     p = argparse.ArgumentParser(prog="compare.py", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)

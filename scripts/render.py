@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="render.py", description=__doc__.split("\n\n")[0])
     p.add_argument("blend", nargs="?", help="scene to open (omit when Blender already opened one)")
     cli.add_sampling_arguments(p)
-    from addon.blender.render_modes import DEFAULT_MODE, MODE_NAMES  # imports no bpy
+    from addon.core.modes import DEFAULT_MODE, MODE_NAMES  # imports no bpy
 
     p.add_argument("--mode", choices=MODE_NAMES, default=DEFAULT_MODE,
                    help="shift: camera-shift subpasses, the same offsets in every pixel (default, "
@@ -110,11 +110,10 @@ def main(argv=None) -> int:
         if args.refilter and not args.cache:
             raise ValueError("--refilter needs --cache DIR (the subpasses to re-filter)")
         from addon.blender.output import check_writable, frame_path, write_exr, write_png_preview
-        from addon.blender import render_modes
-        from addon.blender.subpass_renderer import cache_report
+        from addon.blender import jobs
 
         if adaptive is not None:
-            from addon.blender.adaptive_renderer import check_adaptive_pattern, write_count_map
+            from addon.blender.jobs.adaptive_job import check_adaptive_pattern, write_count_map
 
             check_adaptive_pattern(settings.pattern)
 
@@ -143,8 +142,8 @@ def main(argv=None) -> int:
         for frame in frames:
             t = time.perf_counter()
             if args.cache and adaptive is None and not args.quiet and frame == scene.frame_current:
-                print(f"cache: {cache_report(scene, settings, args.cache, args.noise_probe).message()}", flush=True)
-            out = render_modes.get(args.mode)(scene, settings, adaptive=adaptive, cache_dir=args.cache,
+                print(f"cache: {jobs.cache_report(scene, settings, args.cache, args.noise_probe).message()}", flush=True)
+            out = jobs.render_frame(args.mode, scene, settings, adaptive=adaptive, cache_dir=args.cache,
                                   refilter_only=args.refilter, progress=progress, frame=frame,
                                   # The probe picks N for camera-shift subpasses only.
                                   noise_probe=args.noise_probe and args.mode == "shift")
@@ -169,7 +168,7 @@ def main(argv=None) -> int:
         print("render.py: cancelled; scene settings restored", file=sys.stderr)
         return 130
     except Exception as exc:
-        from addon.blender.subpass_renderer import RenderCancelled
+        from addon.blender.jobs import RenderCancelled
 
         if isinstance(exc, RenderCancelled):
             print(f"render.py: {exc}", file=sys.stderr)

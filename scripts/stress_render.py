@@ -247,7 +247,7 @@ def nonfinite_shader_scene(width, height):
 # -- helpers ----------------------------------------------------------------------------------
 def subpass_temp_files() -> List[str]:
     """The renderer's subpass temp EXRs of this process (``cs_<pid>_*``) still on disk."""
-    from addon.blender.subpass_renderer import fast_temp_dir
+    from addon.blender.jobs import fast_temp_dir
 
     return sorted(p for p in os.listdir(fast_temp_dir()) if p.startswith(f"cs_{os.getpid()}_"))
 
@@ -322,7 +322,7 @@ def settings(**kw) -> SamplingSettings:
 
 # -- cases ------------------------------------------------------------------------------------
 def case_hdr(st: Stress) -> None:
-    from addon.blender.subpass_renderer import render_blocking
+    from addon.blender.jobs import render_frame
 
     w, h, k, strengths = st.size["hdr"]
     for strength in strengths:
@@ -334,14 +334,14 @@ def case_hdr(st: Stress) -> None:
             peak[0] = max(peak[0], float(np.max(image[..., :3])))
 
         t = time.perf_counter()
-        render_blocking(scene, settings(subpasses=k), cache_dir=str(cache), on_subpass=look)
+        render_frame("shift", scene, settings(subpasses=k), cache_dir=str(cache), on_subpass=look)
         render_s = time.perf_counter() - t
         for fname in ("mitchell", "lanczos"):
             keep_pixels = None
             results = {}
             for policy in ("keep", "clamp", "compress"):
                 t = time.perf_counter()
-                out = render_blocking(scene, settings(subpasses=k, filter=fname, negative=policy),
+                out = render_frame("shift", scene, settings(subpasses=k, filter=fname, negative=policy),
                                       cache_dir=str(cache), refilter_only=True)
                 row = Row("hdr", f"{strength:.0e} {fname} {policy}", (w, h), k, seconds=time.perf_counter() - t)
                 row.stats = {**image_stats(out.pixels, peak[0]), **render_stats(out),
@@ -379,7 +379,7 @@ def case_hdr(st: Stress) -> None:
 
 
 def case_firefly(st: Stress) -> None:
-    from addon.blender.subpass_renderer import render_blocking
+    from addon.blender.jobs import render_frame
 
     w, h, k = st.size["firefly"]
     scene = firefly_scene(w, h)
@@ -391,14 +391,14 @@ def case_firefly(st: Stress) -> None:
         lum.append(image[..., :3].astype(np.float64) @ [0.2126, 0.7152, 0.0722])
         peak[0] = max(peak[0], float(np.max(image[..., :3])))
 
-    render_blocking(scene, settings(subpasses=k), cache_dir=str(cache), on_subpass=look)
+    render_frame("shift", scene, settings(subpasses=k), cache_dir=str(cache), on_subpass=look)
     stack = np.stack(lum)
     med = float(np.median(stack))
     # A firefly is a sample far above its own pixel's other samples (a highlight is bright in all).
     flies = int(np.count_nonzero(stack > 20.0 * (np.median(stack, axis=0)[None] + med)))
     for fname, policy in (("mitchell", "keep"), ("lanczos", "keep"), ("lanczos", "clamp"), ("lanczos", "compress")):
         t = time.perf_counter()
-        out = render_blocking(scene, settings(subpasses=k, filter=fname, negative=policy),
+        out = render_frame("shift", scene, settings(subpasses=k, filter=fname, negative=policy),
                               cache_dir=str(cache), refilter_only=True)
         row = Row("firefly", f"{fname} {policy}", (w, h), k, seconds=time.perf_counter() - t)
         row.stats = {**image_stats(out.pixels, peak[0]), **render_stats(out),
@@ -413,7 +413,7 @@ def case_firefly(st: Stress) -> None:
 
 
 def case_nonfinite(st: Stress) -> None:
-    from addon.blender.subpass_renderer import render_blocking
+    from addon.blender.jobs import render_frame
 
     from kit.jobs import render_job
 
@@ -426,7 +426,7 @@ def case_nonfinite(st: Stress) -> None:
         bad[0] += int(np.count_nonzero(~np.isfinite(image)))
 
     t = time.perf_counter()
-    out = render_blocking(scene, settings(subpasses=k, filter="lanczos"), on_subpass=count)
+    out = render_frame("shift", scene, settings(subpasses=k, filter="lanczos"), on_subpass=count)
     row = Row("nonfinite", "shader inf and inf-inf, lanczos", (w, h), k, seconds=time.perf_counter() - t)
     row.stats = {**image_stats(out.pixels), **render_stats(out), "nonfinite_in_exr": bad[0]}
     row.checks["finite"] = row.stats["finite"]
@@ -464,7 +464,7 @@ def case_nonfinite(st: Stress) -> None:
             if "uncovered" not in out.stats:
                 st.finding("RenderOutput.stats and the EXR metadata have no uncovered-pixel count: pixels "
                            "that no usable sample reaches are set to 0 silently (Accumulator.uncovered_count "
-                           "has it; subpass_renderer.SubpassRender.finish does not pass it on)")
+                           "has it; jobs.subpass_job.SubpassRender.finish does not pass it on)")
         st.add(row)
 
 
@@ -589,7 +589,7 @@ def case_files(st: Stress) -> None:
     import OpenEXR
 
     from addon.blender import output
-    from addon.blender.subpass_renderer import RenderCancelled, render_blocking
+    from addon.blender.jobs import RenderCancelled, render_frame
     from addon.core import subpass_cache
 
     w, h = st.size["files"]
@@ -679,9 +679,9 @@ def case_files(st: Stress) -> None:
         try:
             if label.startswith("read"):
                 with inject_reads(broken):
-                    render_blocking(scene, settings(subpasses=4), cache_dir=str(cache / "a"))
+                    render_frame("shift", scene, settings(subpasses=4), cache_dir=str(cache / "a"))
             else:
-                render_blocking(scene, settings(subpasses=4), cache_dir=str(cache / "b"), cancel=cancel)
+                render_frame("shift", scene, settings(subpasses=4), cache_dir=str(cache / "b"), cancel=cancel)
         except (exr_io.ExrError, RenderCancelled) as exc:
             raised = exc
         after = (cam.shift_x, cam.shift_y, scene.cycles.pixel_filter_type, scene.cycles.filter_width,
@@ -698,7 +698,7 @@ def case_files(st: Stress) -> None:
         row.checks["cache keeps the finished subpasses"] = cached == 2
         if cached == 2:
             # Those subpasses must be reusable: a re-run renders only what is missing.
-            out = render_blocking(scene, settings(subpasses=4), cache_dir=str(sub))
+            out = render_frame("shift", scene, settings(subpasses=4), cache_dir=str(sub))
             row.checks["re-run reuses the cache"] = out.cached == 2 and out.rendered == 2
             row.checks["re-run finite"] = bool(np.isfinite(out.pixels).all())
         st.add(row)
@@ -716,7 +716,7 @@ def case_files(st: Stress) -> None:
     raised = None
     with patched(os, "replace", fail_record):  # exr_io.publish renames through os
         try:
-            render_blocking(scene, settings(subpasses=2), cache_dir=str(sub))
+            render_frame("shift", scene, settings(subpasses=2), cache_dir=str(sub))
         except OSError as exc:
             raised = exc
     left = hidden_temp_files(sub)

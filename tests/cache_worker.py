@@ -3,9 +3,9 @@
     python tests/cache_worker.py --frame F --only 0,2,4 -- scene.blend --subpasses 16 --samples 1 --cache DIR
 
 The arguments after ``--`` are scripts/render.py's, parsed by its own parser into the same settings,
-so the cache entry is the one ``render.py --cache DIR`` reads.  render.py has no flag for a subset
-of the subpasses, so the worker drives the engine's per-subpass protocol itself: ``prepare(k)``,
-a Cycles render, ``collect(k)`` (which stores subpass k into the cache), printing ``stored k``.
+so the cache entry is the one ``render.py --cache DIR`` reads.  The worker renders only its share
+(the job's ``only``) through the job interface: ``prepare_task``, a Cycles render, ``collect_task``
+(which stores the subpass into the cache), printing ``stored k``.
 
 Before rendering it prints ``ready`` and waits for a line on stdin, with the scene open and the
 cache entry open (where version 1 read its manifest into memory): the test releases all workers
@@ -33,19 +33,20 @@ def main() -> None:
     settings = cli.settings_from_args(args)
 
     import bpy
-    from addon.blender import subpass_renderer as sr
+    from addon.blender.jobs import SubpassRender
     from addon.blender.scene_loading import apply_size_overrides, open_scene
 
     scene = open_scene(args.blend)
     apply_size_overrides(scene, args.resolution, args.percentage)
-    with sr.SubpassRender(scene, settings, cache_dir=args.cache, frame=mine.frame) as job:
+    only = [int(k) for k in mine.only.split(",")]
+    with SubpassRender(scene, settings, cache_dir=args.cache, frame=mine.frame, only=only) as job:
         print("ready", flush=True)
         sys.stdin.readline()
-        for k in map(int, mine.only.split(",")):
-            job.prepare(k)
+        while (task := job.next_task()) is not None:
+            job.prepare_task(task)
             bpy.ops.render.render(write_still=True)
-            job.collect(k)
-            print(f"stored {k}", flush=True)
+            job.collect_task(task)
+            print(f"stored {task.subpass}", flush=True)
 
 
 if __name__ == "__main__":

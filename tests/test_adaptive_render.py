@@ -16,8 +16,8 @@ bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
 from render_cli import assert_refused, run_cli  # noqa: E402
-from addon.blender import adaptive_renderer as ar  # noqa: E402
-from addon.blender import subpass_renderer as sr  # noqa: E402
+from addon.blender import jobs  # noqa: E402
+from addon.blender.jobs import adaptive_job as ar  # noqa: E402
 from addon.blender.scene_state import snapshot, view_layer_pass_attrs  # noqa: E402
 from addon.core import exr_io  # noqa: E402
 from addon.core.adaptive import AdaptiveSettings  # noqa: E402
@@ -63,7 +63,7 @@ class RenderLog:
         r, c = self.scene.render, self.scene.cycles
         layer = self.scene.view_layers[0]
         self.renders.append({
-            "border": sr.border_rect(self.scene),
+            "border": jobs.border_rect(self.scene),
             "motion_blur": r.use_motion_blur, "dof": self.scene.camera.data.dof.use_dof,
             "layer_motion_blur": layer.use_motion_blur,
             "passes": {a: getattr(layer, a) for a in view_layer_pass_attrs(layer)},
@@ -77,10 +77,10 @@ class RenderLog:
 # -- adaptive = uniform where tiles stay active -------------------------------------------------
 def test_adaptive_equals_uniform_wherever_every_tile_stayed_active(tmp_path):
     scene = flat_scene()
-    uniform = sr.render_blocking(scene, settings())
+    uniform = jobs.render_frame("shift", scene, settings())
     with RenderLog(scene) as log:
         # "regions": at 96x72 the cost model would rather render whole frames (see the next test).
-        out = sr.render_blocking(scene, settings(), adaptive=adaptive(merge="regions"))
+        out = jobs.render_frame("shift", scene, settings(), adaptive=adaptive(merge="regions"))
     counts = out.subpass_counts
     assert counts.shape == (72, 96) and counts.min() == FIRST_STOP and counts.max() == K
     assert 0.05 < (counts == K).mean() < 0.7, "the flat regions should stop, the detail should not"
@@ -118,103 +118,103 @@ def test_tiles_marked_done_get_no_further_samples_and_keep_their_prefix():
     # Every pixel is the uniform render with its own number of subpasses (a prefix).
     for n in np.unique(out.subpass_counts):
         where = out.subpass_counts == n
-        ref = sr.render_blocking(scene, settings(samples=2, subpasses=int(n)))
+        ref = jobs.render_frame("shift", scene, settings(samples=2, subpasses=int(n)))
         np.testing.assert_allclose(out.pixels[where], ref.pixels[where], rtol=1e-6, atol=1e-6)
 
 
 def test_auto_renders_whole_frames_when_partial_rounds_would_not_pay():
     scene = flat_scene(48, 36)  # tiny: the fixed cost of each render outweighs the pixels saved
     with RenderLog(scene) as log:
-        out = sr.render_blocking(scene, settings(), adaptive=adaptive(overhead_pixels=4096.0))
+        out = jobs.render_frame("shift", scene, settings(), adaptive=adaptive(overhead_pixels=4096.0))
     assert all(r["border"] == (0, 0, 48, 36) for r in log.renders) and len(log.renders) == K
     # The uniform fallback: while every round is the whole frame anyway, quiet tiles do not stop
     # (their next subpass costs nothing more), so nothing is stored or split and the render is
     # the uniform one, sample for sample.
     meta = out.metadata["adaptive"]
     assert meta["work_fraction"] == 1.0 and meta["min_subpasses_got"] == K
-    np.testing.assert_array_equal(out.pixels, sr.render_blocking(scene, settings()).pixels)
+    np.testing.assert_array_equal(out.pixels, jobs.render_frame("shift", scene, settings()).pixels)
 
 
 def test_measured_render_overhead_merges_small_renders():
     """The fixed cost per render comes from the frame's own partial renders."""
     scene = flat_scene()
-    out = sr.render_blocking(scene, settings(), adaptive=adaptive())
+    out = jobs.render_frame("shift", scene, settings(), adaptive=adaptive())
     used = out.metadata["adaptive"]["overhead_pixels_used"]
     assert used >= 1.0 and math.log2(used) == int(math.log2(used))  # a power of two: stable plans
-    np.testing.assert_array_equal(out.pixels, sr.render_blocking(scene, settings()).pixels)
+    np.testing.assert_array_equal(out.pixels, jobs.render_frame("shift", scene, settings()).pixels)
 
 
 def test_non_progressive_patterns_are_refused_for_adaptive():
     scene = flat_scene(32, 24)
-    with pytest.raises(sr.RenderError, match="'jittered' is not progressive"):
-        sr.render_blocking(scene, settings(pattern="jittered"), adaptive=adaptive())
+    with pytest.raises(jobs.RenderError, match="'jittered' is not progressive"):
+        jobs.render_frame("shift", scene, settings(pattern="jittered"), adaptive=adaptive())
 
 
 # -- cache and re-filter ---------------------------------------------------------------------------
 def test_adaptive_cache_refilters_without_rendering_and_shares_full_subpasses(tmp_path):
     scene = flat_scene()
     ad = adaptive(merge="regions")
-    first = sr.render_blocking(scene, settings(), adaptive=ad, cache_dir=tmp_path)
+    first = jobs.render_frame("shift", scene, settings(), adaptive=ad, cache_dir=tmp_path)
     assert first.rendered > 0 and first.cached == 0
     # Same filter: the schedule is replayed from the cache, bit for bit, nothing rendered.
-    again = sr.render_blocking(scene, settings(), adaptive=ad, cache_dir=tmp_path, refilter_only=True)
+    again = jobs.render_frame("shift", scene, settings(), adaptive=ad, cache_dir=tmp_path, refilter_only=True)
     assert again.rendered == 0 and again.metadata["adaptive"]["replayed"]
     np.testing.assert_array_equal(again.pixels, first.pixels)
     # Another filter re-filters the same samples: where all subpasses went, that is the uniform
     # render with that filter.
-    lanczos = sr.render_blocking(scene, settings(filter="lanczos"), adaptive=ad, cache_dir=tmp_path,
+    lanczos = jobs.render_frame("shift", scene, settings(filter="lanczos"), adaptive=ad, cache_dir=tmp_path,
                                  refilter_only=True)
     assert lanczos.rendered == 0
     full = lanczos.subpass_counts == K
-    ref = sr.render_blocking(scene, settings(filter="lanczos"))
+    ref = jobs.render_frame("shift", scene, settings(filter="lanczos"))
     np.testing.assert_allclose(lanczos.pixels[full], ref.pixels[full], atol=1e-6)
     # The full subpasses the adaptive render made are the uniform cache's too.
-    uniform = sr.render_blocking(scene, settings(), cache_dir=tmp_path)
+    uniform = jobs.render_frame("shift", scene, settings(), cache_dir=tmp_path)
     assert uniform.cached == FIRST_STOP and uniform.rendered == K - FIRST_STOP
 
 
 def test_refilter_of_an_adaptive_render_that_was_never_made_is_an_error(tmp_path):
     scene = flat_scene(32, 24)
-    with pytest.raises(sr.RenderError, match="cannot re-filter"):
-        sr.render_blocking(scene, settings(), adaptive=adaptive(), cache_dir=tmp_path, refilter_only=True)
+    with pytest.raises(jobs.RenderError, match="cannot re-filter"):
+        jobs.render_frame("shift", scene, settings(), adaptive=adaptive(), cache_dir=tmp_path, refilter_only=True)
 
 
 # -- noise probe -------------------------------------------------------------------------------------
 def test_noise_probe_triggers_on_an_emission_only_scene(tmp_path):
     scene = scenes.checker_scene(32, 24)
     with RenderLog(scene) as log:
-        out = sr.render_blocking(scene, settings(samples=4), noise_probe=True, cache_dir=tmp_path)
-    assert out.notes == [sr.NOISE_FREE_NOTE]
+        out = jobs.render_frame("shift", scene, settings(samples=4), noise_probe=True, cache_dir=tmp_path)
+    assert out.notes == [jobs.NOISE_FREE_NOTE]
     assert out.metadata["noise_free"] is True and out.metadata["samples_per_subpass"] == 1
     assert out.metadata["requested_samples_per_subpass"] == 4
     # Two probe renders (one sample, two seeds), then K - 1 subpasses: probe 1 *is* subpass 0.
     assert len(log.renders) == 2 + K - 1
     assert [r["seed"] for r in log.renders[:2]] == [scene.cycles.seed, scene.cycles.seed + 1]
     assert all(r["subset"] == 1 for r in log.renders)
-    np.testing.assert_array_equal(out.pixels, sr.render_blocking(scene, settings(samples=1)).pixels)
+    np.testing.assert_array_equal(out.pixels, jobs.render_frame("shift", scene, settings(samples=1)).pixels)
     # The verdict is remembered with the cache: the next render does not probe again.
     with RenderLog(scene) as log:
-        again = sr.render_blocking(scene, settings(samples=4), noise_probe=True, cache_dir=tmp_path)
-    assert len(log.renders) == 0 and again.cached == K and again.notes == [sr.NOISE_FREE_NOTE]
-    assert sr.missing_subpasses(scene, settings(samples=4), tmp_path, noise_probe=True) == []
+        again = jobs.render_frame("shift", scene, settings(samples=4), noise_probe=True, cache_dir=tmp_path)
+    assert len(log.renders) == 0 and again.cached == K and again.notes == [jobs.NOISE_FREE_NOTE]
+    assert jobs.missing_subpasses(scene, settings(samples=4), tmp_path, noise_probe=True) == []
 
 
 def test_noise_probe_does_not_trigger_on_a_path_traced_scene():
     scene = scenes.lit_scene(32, 24)
     with RenderLog(scene) as log:
-        out = sr.render_blocking(scene, settings(samples=2, subpasses=4), noise_probe=True)
+        out = jobs.render_frame("shift", scene, settings(samples=2, subpasses=4), noise_probe=True)
     assert out.notes == [] and out.metadata["noise_free"] is False
     assert out.metadata["samples_per_subpass"] == 2 and len(log.renders) == 2 + 4
     # The probe leaves no trace in the result.
-    np.testing.assert_array_equal(out.pixels, sr.render_blocking(scene, settings(samples=2, subpasses=4)).pixels)
+    np.testing.assert_array_equal(out.pixels, jobs.render_frame("shift", scene, settings(samples=2, subpasses=4)).pixels)
     assert scene.cycles.seed == 0
 
 
 def test_noise_probe_with_adaptive_on_the_flat_and_detail_scene():
     scene = flat_scene(64, 48)
-    out = sr.render_blocking(scene, settings(samples=4), adaptive=adaptive(), noise_probe=True)
-    assert out.notes == [sr.NOISE_FREE_NOTE]
-    ref = sr.render_blocking(scene, settings(samples=1))
+    out = jobs.render_frame("shift", scene, settings(samples=4), adaptive=adaptive(), noise_probe=True)
+    assert out.notes == [jobs.NOISE_FREE_NOTE]
+    ref = jobs.render_frame("shift", scene, settings(samples=1))
     np.testing.assert_array_equal(out.pixels, ref.pixels)
 
 
@@ -235,7 +235,7 @@ def test_unused_passes_denoising_and_compositing_are_off_while_motion_blur_and_d
     before = snapshot(scene)
     assert before["view_layers['ViewLayer'].use_pass_z"] is True  # the guard knows the passes
     with RenderLog(scene) as log:
-        out = sr.render_blocking(scene, settings(samples=1, subpasses=2))
+        out = jobs.render_frame("shift", scene, settings(samples=1, subpasses=2))
     for r in log.renders:
         assert not any(r["passes"].values()), r["passes"]
         assert r["combined"] and r["motion_blur"] and r["dof"] and r["layer_motion_blur"]
@@ -244,7 +244,7 @@ def test_unused_passes_denoising_and_compositing_are_off_while_motion_blur_and_d
     # Combined does not depend on the other passes.
     for attr in ("use_pass_z", "use_pass_normal", "use_pass_mist", "use_pass_diffuse_direct"):
         setattr(layer, attr, False)
-    np.testing.assert_array_equal(sr.render_blocking(scene, settings(samples=1, subpasses=2)).pixels, out.pixels)
+    np.testing.assert_array_equal(jobs.render_frame("shift", scene, settings(samples=1, subpasses=2)).pixels, out.pixels)
 
 
 # -- command line ---------------------------------------------------------------------------------------
@@ -264,7 +264,7 @@ def test_cli_adaptive_writes_the_subpass_map_and_refilters_from_the_cache(flat_b
               "--merge", "regions"]
     p = run_cli(*common, "--out", tmp_path / "a.exr", "--subpass-map", tmp_path / "n.png", "--quiet")
     assert p.returncode == 0, p.stderr
-    assert sr.NOISE_FREE_NOTE in p.stdout and "subpasses per pixel on average" in p.stdout
+    assert jobs.NOISE_FREE_NOTE in p.stdout and "subpasses per pixel on average" in p.stdout
     assert (tmp_path / "n.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     meta = exr_io.read_exr(tmp_path / "a.exr")[2]
     assert meta["adaptive"]["mode"] == "target" and meta["noise_free"] is True

@@ -439,7 +439,8 @@ def test_noise_probe_from_the_panel_reports_one_sample_per_subpass(scene, tmp_pa
 
 
 # -- render modes (shift / camera / atlas) ----------------------------------------------------
-from addon.blender import osl_camera, render_modes  # noqa: E402
+from addon.blender import jobs, osl_camera  # noqa: E402
+from addon.core import modes  # noqa: E402
 from addon.blender.ui import panels  # noqa: E402
 from addon.core.image_plane_patterns import IMAGE_PLANE_PATTERNS  # noqa: E402
 
@@ -514,17 +515,17 @@ def _errors(log):
     return [e[1] for e in log if e[0] == "label" and e[2] == "ERROR"]
 
 
-def test_mode_property_comes_from_the_render_modes_registry(registered):
+def test_mode_property_comes_from_the_modes_registry(registered):
     p = _props()["mode"]
-    assert tuple(p.enum_items.keys()) == render_modes.MODE_NAMES
-    assert p.default == render_modes.DEFAULT_MODE
+    assert tuple(p.enum_items.keys()) == modes.MODE_NAMES
+    assert p.default == modes.DEFAULT_MODE
     for item in p.enum_items:
         assert item.name and item.description.strip(), item.identifier
-    assert len({item.description for item in p.enum_items}) == len(render_modes.MODE_NAMES)
-    assert request.to_mode(bpy.context.scene.custom_sampling) == render_modes.DEFAULT_MODE
+    assert len({item.description for item in p.enum_items}) == len(modes.MODE_NAMES)
+    assert request.to_mode(bpy.context.scene.custom_sampling) == modes.DEFAULT_MODE
 
 
-@pytest.mark.parametrize("mode", render_modes.MODE_NAMES)
+@pytest.mark.parametrize("mode", modes.MODE_NAMES)
 def test_every_panel_draws_in_every_mode(scene, mode):
     cs = scene.custom_sampling
     cs.mode = mode
@@ -533,7 +534,7 @@ def test_every_panel_draws_in_every_mode(scene, mode):
     log = _draw_all(bpy.context)
     render_btn = _entry(log, "operator", operators.CUSTOMSAMPLING_OT_render.bl_idname)[2]
     _entry(log, "prop", "mode")
-    reason = render_modes.mode_unavailable_reason(scene, mode)
+    reason = jobs.mode_unavailable_reason(scene, mode)
     assert render_btn.greyed() == (reason is not None)
     if reason is None:
         assert _errors(log) == []
@@ -557,7 +558,7 @@ def test_the_panel_says_why_mapped_cannot_use_the_filter_or_counts(scene):
     assert any("subpasses=12" in t.lower() for t in _errors(log))
     cs.subpasses = 8
     log = _draw_all(bpy.context)
-    assert _errors(log) == [] or render_modes.mode_unavailable_reason(scene, "mapped") is not None
+    assert _errors(log) == [] or jobs.mode_unavailable_reason(scene, "mapped") is not None
 
 
 @pytest.mark.parametrize("mode", ["camera", "atlas", "mapped"])

@@ -237,30 +237,31 @@ PER_PIXEL = ["jittered", "best-candidate@atlas", "poisson-disk@camera"]
 def per_pixel_run(tmp_path_factory):
     """One comparison with two per-pixel methods; records each per-pixel render call, its slot
     callbacks and the Cycles renders it made."""
-    from addon.blender import osl_camera, per_pixel_renderer
+    from addon.blender import jobs, osl_camera
 
     if osl_camera.custom_camera_unavailable() is not None:
         pytest.skip("no custom cameras in this Blender")
     root = tmp_path_factory.mktemp("compare_pp")
     calls = []
     mp = pytest.MonkeyPatch()
-    for name in ("render_atlas", "render_camera_mode"):
-        real = getattr(per_pixel_renderer, name)
+    real = jobs.render_frame
 
-        def wrapper(scene, settings, *, _real=real, _name=name, on_slot=None, **kw):
-            call = {"fn": _name, "slots": [], "filter": settings.filter}
+    def wrapper(mode, scene, settings, *, on_slot=None, **kw):
+        if mode not in ("atlas", "camera"):
+            return real(mode, scene, settings, on_slot=on_slot, **kw)
+        call = {"fn": mode, "slots": [], "filter": settings.filter}
 
-            def count(k, image):
-                call["slots"].append(k)
-                on_slot(k, image)
+        def count(k, image):
+            call["slots"].append(k)
+            on_slot(k, image)
 
-            with RenderCounter() as counter:
-                out = _real(scene, settings, on_slot=count, **kw)
-            call["cycles_renders"] = counter.calls
-            calls.append(call)
-            return out
+        with RenderCounter() as counter:
+            out = real(mode, scene, settings, on_slot=count, **kw)
+        call["cycles_renders"] = counter.calls
+        calls.append(call)
+        return out
 
-        mp.setattr(per_pixel_renderer, name, wrapper)
+    mp.setattr(jobs, "render_frame", wrapper)
     try:
         argv = ["compare.py", str(SCENE), "--patterns", ",".join(PER_PIXEL), "--filters", ",".join(FILTERS),
                 "--out", str(root / "out"), "--cache", str(root / "cache"), *TINY]
@@ -295,12 +296,12 @@ def test_per_pixel_methods_are_listed_with_their_mode(per_pixel_run):
 def test_per_pixel_methods_render_once_for_every_filter(per_pixel_run):
     root, report, calls = per_pixel_run
     K = 2
-    assert sorted(c["fn"] for c in calls) == ["render_atlas", "render_camera_mode"]
+    assert sorted(c["fn"] for c in calls) == ["atlas", "camera"]
     for c in calls:
         assert sorted(c["slots"]) == list(range(K))  # each slot once, not once per filter
     by_fn = {c["fn"]: c for c in calls}
-    assert by_fn["render_atlas"]["cycles_renders"] == 1  # both slots side by side
-    assert by_fn["render_camera_mode"]["cycles_renders"] == K
+    assert by_fn["atlas"]["cycles_renders"] == 1  # both slots side by side
+    assert by_fn["camera"]["cycles_renders"] == K
     assert report["renders"]["per_pixel_rendered"] == 1 + K
     rows = {r["method"]: r for r in report["methods"]}
     assert rows["best-candidate@atlas + box"]["rendered"] == 1

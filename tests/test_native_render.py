@@ -40,7 +40,7 @@ def check(scene, previous, samples):
 def test_persistent_renders_equal_fresh_ones_when_one_setting_changes():
     pytest.importorskip("bpy")
     import scenes
-    from addon.blender.subpass_renderer import render_blocking
+    from addon.blender.jobs import render_frame
     from addon.core.camera_shift import offset_to_shift
     from addon.core.settings import SamplingSettings
 
@@ -62,7 +62,7 @@ def test_persistent_renders_equal_fresh_ones_when_one_setting_changes():
     # After a subpass job (point filter, sample subsets, shifts; persistent data on), whose
     # last subpass is the image that must not come back; the scene is as before the job.
     subpasses = []
-    render_blocking(scene, SamplingSettings(pattern="jittered", subpasses=2, samples=1, filter="box"),
+    render_frame("shift", scene, SamplingSettings(pattern="jittered", subpasses=2, samples=1, filter="box"),
                     on_subpass=lambda k, image: subpasses.append(np.array(image)))
     after_job = check(scene, subpasses[-1], 8)
     assert np.array_equal(after_job, previous)  # the same settings as the last native render

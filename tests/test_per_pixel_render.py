@@ -1,11 +1,18 @@
 """Real Cycles renders through the OSL offset camera (tiny images, few samples)."""
+import functools
+
 import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
-from addon.blender import osl_camera, per_pixel_renderer as ppr, render_modes  # noqa: E402
+from addon.blender import jobs, osl_camera  # noqa: E402
+from addon.blender.jobs import per_pixel_job as ppr  # noqa: E402
+
+render_camera_mode = functools.partial(jobs.render_frame, "camera")
+render_atlas = functools.partial(jobs.render_frame, "atlas")
+render_mapped = functools.partial(jobs.render_frame, "mapped")
 from addon.blender.scene_state import snapshot  # noqa: E402
 from addon.core import filters, image_plane_patterns as ipp  # noqa: E402
 from addon.core.exr_io import read_exr  # noqa: E402
@@ -42,8 +49,8 @@ def _slots(fn, scene, settings, offsets, **kw):
 
 
 @pytest.mark.parametrize("form", ["dense", "tiled"])
-@pytest.mark.parametrize("fn,kw", [(ppr.render_camera_mode, {}), (ppr.render_atlas, {"group": 3}),
-                                   (ppr.render_atlas, {"group": 2})])
+@pytest.mark.parametrize("fn,kw", [(render_camera_mode, {}), (render_atlas, {"group": 3}),
+                                   (render_atlas, {"group": 2})])
 def test_samples_land_on_per_pixel_offsets(fn, kw, form):
     # dense: offsets through the EXR texture; tiled: compiled into the shader (partial tiles at
     # the frame's edge, and with group 2 a padded slot in the second render).
@@ -79,7 +86,7 @@ def test_centre_offsets_reproduce_blender_camera(setup, tmp_path):
     if setup == "ortho-shift":
         cam.shift_x, cam.shift_y = 0.1, 0.2
     native = _native(scene, tmp_path)
-    _, got = _slots(ppr.render_camera_mode, scene, SamplingSettings(subpasses=1, samples=1),
+    _, got = _slots(render_camera_mode, scene, SamplingSettings(subpasses=1, samples=1),
                     np.full((1, H, W, 2), 0.5))
     # Emission = hit position: a 1e-3 world-unit match is far below a pixel here.
     assert np.abs(got[0][..., :3] - native[..., :3]).max() < 2e-3
@@ -106,7 +113,7 @@ def test_depth_of_field_matches_within_noise(tmp_path):
     cam.dof.use_dof = False
     sharp = _native(scene, tmp_path, n, seed=1)
     cam.dof.use_dof = True
-    _, got = _slots(ppr.render_camera_mode, scene, SamplingSettings(subpasses=1, samples=n),
+    _, got = _slots(render_camera_mode, scene, SamplingSettings(subpasses=1, samples=n),
                     np.full((1, H, W, 2), 0.5))
     noise = np.abs(native_a - native_b)[..., :3].mean()
     diff = np.abs(got[0] - native_a)[..., :3].mean()
@@ -119,8 +126,8 @@ def test_render_camera_mode_reconstructs_and_atlas_agrees():
     W, H = 32, 24
     scene = scenes.checker_scene(W, H)
     st = SamplingSettings(pattern="best-candidate", subpasses=4, samples=1, filter="gaussian")
-    cam_out = ppr.render_camera_mode(scene, st)
-    atlas_out = ppr.render_atlas(scene, st, group=4)
+    cam_out = render_camera_mode(scene, st)
+    atlas_out = render_atlas(scene, st, group=4)
     assert cam_out.rendered == 4 and atlas_out.rendered == 1
     assert cam_out.pixels.shape == (H, W, 4) and np.isfinite(cam_out.pixels).all()
     # The checker is pure emission, so both modes see the very same samples.
@@ -133,7 +140,7 @@ def test_render_camera_mode_reconstructs_and_atlas_agrees():
     # The default offsets are tiled (compiled into the shader); the same offsets as a dense map
     # go through the EXR texture and the dense accumulator path: the very same image.
     dense = np.asarray(ppr.slot_offsets(st, W, H))
-    assert np.array_equal(ppr.render_atlas(scene, st, group=4, offsets=dense).pixels,
+    assert np.array_equal(render_atlas(scene, st, group=4, offsets=dense).pixels,
                           atlas_out.pixels)
 
 
@@ -142,21 +149,21 @@ def test_unsupported_camera_named_and_scene_restored():
     scene.camera.data.type = "PANO"
     before = snapshot(scene)
     with pytest.raises(ValueError, match="PANO"):
-        ppr.render_camera_mode(scene, SamplingSettings(subpasses=1, samples=1))
+        render_camera_mode(scene, SamplingSettings(subpasses=1, samples=1))
     assert snapshot(scene) == before and scene.camera.data.type == "PANO"
     scene.camera.data.type = "ORTHO"
     scene.render.use_motion_blur = True
     with pytest.raises(ValueError, match="motion blur"):
-        ppr.render_camera_mode(scene, SamplingSettings(subpasses=1, samples=1))
+        render_camera_mode(scene, SamplingSettings(subpasses=1, samples=1))
 
 
 def test_render_modes_registry():
-    assert set(render_modes.MODES) == {"shift", "camera", "atlas", "mapped"}
+    assert set(jobs.MODE_NAMES) == {"shift", "camera", "atlas", "mapped"}
     scene = scenes.coordinate_scene(8, 6)
-    assert render_modes.mode_unavailable_reason(scene, "camera") is None
-    assert render_modes.mode_unavailable_reason(scene, "shift") is None
+    assert jobs.mode_unavailable_reason(scene, "camera") is None
+    assert jobs.mode_unavailable_reason(scene, "shift") is None
     with pytest.raises(ValueError, match="'warp'"):
-        render_modes.get("warp")
+        jobs.check_mode("warp")
 
 
 @pytest.mark.parametrize("clip_start,clip_end", [(0.1, 5.0), (11.0, 100.0), (0.1, 100.0)])
@@ -164,24 +171,24 @@ def test_clipping_matches_blender(clip_start, clip_end, tmp_path):
     scene = scenes.coordinate_scene(8, 6)  # the plane is 10 units in front of the camera
     scene.camera.data.clip_start, scene.camera.data.clip_end = clip_start, clip_end
     native = _native(scene, tmp_path)
-    _, got = _slots(ppr.render_camera_mode, scene, SamplingSettings(subpasses=1, samples=1),
+    _, got = _slots(render_camera_mode, scene, SamplingSettings(subpasses=1, samples=1),
                     np.full((1, 6, 8, 2), 0.5))
     assert np.abs(got[0] - native).max() < 1e-4
 
 
-def test_render_modes_camera_runs_like_render_blocking():
+def test_render_frame_camera_runs_like_the_blocking_render():
     scene = scenes.checker_scene(16, 12)
     st = SamplingSettings(pattern="poisson-disk", subpasses=2, samples=1, filter="gaussian")
     scene.frame_end = 5
-    out = render_modes.get("camera")(scene, st, cache_dir=None, refilter_only=False, frame=3,
+    out = jobs.render_frame("camera", scene, st, cache_dir=None, refilter_only=False, frame=3,
                                      noise_probe=False, progress=None)
     assert out.metadata["frame"] == 3 and scene.frame_current == 1
     with pytest.raises(ValueError, match="cache_dir"):
-        render_modes.get("atlas")(scene, st, cache_dir="/tmp/x")
+        jobs.render_frame("atlas", scene, st, cache_dir="/tmp/x")
 
 
 def test_job_steps_like_the_modal_operator_and_cancel_restores(tmp_path):
-    # The panel's modal operator drives render_modes.make_job through next_task / prepare_task /
+    # The panel's modal operator drives jobs.make_job through next_task / prepare_task /
     # a Cycles render / collect_task; step it the same way here (blocking renders), then cancel.
     scene = scenes.checker_scene(16, 12)
     st = SamplingSettings(pattern="best-candidate", subpasses=3, samples=1, filter="gaussian")
@@ -189,7 +196,7 @@ def test_job_steps_like_the_modal_operator_and_cancel_restores(tmp_path):
     scene.cycles.tile_size = 16
     tiling = (scene.cycles.use_auto_tile, scene.cycles.tile_size, scene.render.resolution_x)
     seen = []
-    with render_modes.make_job("atlas", scene, st, group=2, temp_dir=tmp_path,
+    with jobs.make_job("atlas", scene, st, group=2, temp_dir=tmp_path,
                                progress=seen.append) as job:
         assert job.renders == 2 and job.group == 2
         assert scene.render.resolution_x == 32
@@ -202,19 +209,19 @@ def test_job_steps_like_the_modal_operator_and_cancel_restores(tmp_path):
         out = job.finish()
     assert [p.subpass for p in seen] == [1, 2] and seen[-1].total == 2
     assert sorted(job.done) == [0, 1, 2] and out.rendered == 2
-    assert np.array_equal(out.pixels, ppr.render_atlas(scene, st, group=2).pixels)
+    assert np.array_equal(out.pixels, render_atlas(scene, st, group=2).pixels)
     assert snapshot(scene) == before and _camera_state(scene) == cam_before
     assert (scene.cycles.use_auto_tile, scene.cycles.tile_size, scene.render.resolution_x) == tiling
     assert not list(tmp_path.glob("cs_pp_*"))
 
     calls = []
-    with pytest.raises(ppr.RenderCancelled, match="after 1 of 3 renders"):
-        ppr.render_camera_mode(scene, st, temp_dir=tmp_path,
+    with pytest.raises(jobs.RenderCancelled, match="after 1 of 3 renders"):
+        render_camera_mode(scene, st, temp_dir=tmp_path,
                                cancel=lambda: calls.append(1) or len(calls) > 1)
     assert snapshot(scene) == before and _camera_state(scene) == cam_before
     assert not list(tmp_path.glob("cs_pp_*"))
     with pytest.raises(ValueError, match="noise_probe=True"):
-        render_modes.make_job("camera", scene, st, noise_probe=True)
+        jobs.make_job("camera", scene, st, noise_probe=True)
 
 
 def test_too_big_a_shader_falls_back_to_the_texture(monkeypatch):
@@ -222,9 +229,9 @@ def test_too_big_a_shader_falls_back_to_the_texture(monkeypatch):
     # the compiled shader: the same samples, so the same image.
     scene = scenes.checker_scene(24, 16)
     st = SamplingSettings(pattern="poisson-disk", subpasses=2, samples=1, filter="mitchell")
-    compiled = ppr.render_atlas(scene, st, group=2)
+    compiled = render_atlas(scene, st, group=2)
     monkeypatch.setattr(ppr, "MAX_SHADER_CONSTANTS", 0)
-    texture = ppr.render_atlas(scene, st, group=2)
+    texture = render_atlas(scene, st, group=2)
     assert compiled.metadata["offsets_in_shader"] and not texture.metadata["offsets_in_shader"]
     assert np.array_equal(compiled.pixels, texture.pixels)
 
@@ -240,7 +247,7 @@ def test_mapped_samples_take_each_of_their_pixels_offsets(K, N, filt):
     scene = scenes.coordinate_scene(W, H)  # 0.5 world units per pixel
     st = SamplingSettings(pattern="best-candidate", subpasses=K, samples=N, filter=filt, seed=2)
     before, cam_before = snapshot(scene), _camera_state(scene)
-    out = ppr.render_mapped(scene, st)
+    out = render_mapped(scene, st)
     assert snapshot(scene) == before and _camera_state(scene) == cam_before
     assert out.rendered == 1 and out.metadata["mode"] == "mapped" and out.metadata["cycles_renders"] == 1
     assert out.metadata["mapped_sampling"] == ("box" if filt == "box" else "filter importance")
@@ -265,8 +272,8 @@ def test_mapped_is_the_box_reconstruction_of_the_camera_mode():
     scene = scenes.checker_scene(W, H)
     for K in (4, 16):
         st = SamplingSettings(pattern="poisson-disk", subpasses=K, samples=1, filter="box")
-        slots = ppr.render_camera_mode(scene, st)
-        mapped = ppr.render_mapped(scene, st)
+        slots = render_camera_mode(scene, st)
+        mapped = render_mapped(scene, st)
         assert slots.rendered == K and mapped.rendered == 1
         # Pure emission: the very same samples, averaged by Cycles' film instead of ours.
         assert np.abs(slots.pixels - mapped.pixels).max() < 1e-6
@@ -282,10 +289,10 @@ def test_mapped_depth_of_field_matches_the_camera_mode_within_noise():
     runs = {}
     for seed in (1, 2):
         scene.cycles.seed = seed
-        runs[seed] = ppr.render_camera_mode(scene, st).pixels
-    mapped = ppr.render_mapped(scene, st).pixels
+        runs[seed] = render_camera_mode(scene, st).pixels
+    mapped = render_mapped(scene, st).pixels
     cam.dof.use_dof = False
-    sharp = ppr.render_camera_mode(scene, st).pixels
+    sharp = render_camera_mode(scene, st).pixels
     noise = np.abs(runs[1] - runs[2])[..., :3].mean()
     assert np.abs(sharp - runs[1])[..., :3].mean() > 3 * noise  # the test can tell DOF from no DOF
     assert np.abs(mapped - runs[1])[..., :3].mean() < 1.5 * noise + 1e-3
@@ -300,7 +307,7 @@ def test_mapped_refuses_what_the_film_cannot_average(change, match):
     before = snapshot(scene)
     st = SamplingSettings(**{"pattern": "best-candidate", "subpasses": 4, "samples": 1, "filter": "box", **change})
     with pytest.raises(ValueError, match=match):
-        render_modes.get("mapped")(scene, st)
+        jobs.render_frame("mapped", scene, st)
     assert snapshot(scene) == before
 
 
@@ -308,9 +315,9 @@ def test_mapped_refuses_dense_offsets_and_slot_callbacks():
     scene = scenes.checker_scene(8, 6)
     st = SamplingSettings(pattern="best-candidate", subpasses=2, samples=1, filter="box")
     with pytest.raises(ValueError, match="dense offset map"):
-        ppr.render_mapped(scene, st, offsets=np.full((2, 6, 8, 2), 0.5))
+        render_mapped(scene, st, offsets=np.full((2, 6, 8, 2), 0.5))
     with pytest.raises(ValueError, match="on_slot"):
-        ppr.make_job(scene, st, mode="mapped", on_slot=print)
+        jobs.make_job("mapped", scene, st, on_slot=print)
 
 
 def test_mapped_gaussian_converges_to_cycles_own_gaussian(tmp_path):
@@ -320,9 +327,9 @@ def test_mapped_gaussian_converges_to_cycles_own_gaussian(tmp_path):
     scene = scenes.checker_scene(W, H)
     ref = _native(scene, tmp_path, 1024, seed=5, pixel_filter=("GAUSSIAN", 1.5))
     native = _native(scene, tmp_path, 64, seed=1, pixel_filter=("GAUSSIAN", 1.5))
-    got = ppr.render_mapped(scene, SamplingSettings(pattern="best-candidate", subpasses=64, samples=1,
+    got = render_mapped(scene, SamplingSettings(pattern="best-candidate", subpasses=64, samples=1,
                                                     filter="cycles-gaussian")).pixels
-    box = ppr.render_mapped(scene, SamplingSettings(pattern="best-candidate", subpasses=64, samples=1,
+    box = render_mapped(scene, SamplingSettings(pattern="best-candidate", subpasses=64, samples=1,
                                                     filter="box")).pixels
     rmse = lambda a: float(np.sqrt(np.mean((a[..., :3] - ref[..., :3]) ** 2)))  # noqa: E731
     assert rmse(got) < 1.5 * rmse(native) + 1e-3
@@ -337,7 +344,7 @@ def test_mapped_undoes_a_scrambling_distance_for_its_render_only():
     c = scene.cycles
     c.sampling_pattern, c.scrambling_distance, c.auto_scrambling_distance = "TABULATED_SOBOL", 0.2, False
     st = SamplingSettings(pattern="best-candidate", subpasses=4, samples=1, filter="box", seed=2)
-    out = ppr.render_mapped(scene, st)
+    out = render_mapped(scene, st)
     off = np.asarray(ppr.slot_offsets(st, W, H)).mean(axis=0)
     xx = np.mgrid[0:H, 0:W][1]
     ex = (xx + off[..., 0] - W / 2) * 0.5 + scenes.OFFSET
@@ -345,4 +352,4 @@ def test_mapped_undoes_a_scrambling_distance_for_its_render_only():
     assert (c.scrambling_distance, c.auto_scrambling_distance) == (pytest.approx(0.2), False)
     assert any("scrambling distance 0.2 set to 1" in n for n in out.notes) and out.metadata["notes"] == out.notes
     c.scrambling_distance = 1.0
-    assert ppr.render_mapped(scene, st).notes == []
+    assert render_mapped(scene, st).notes == []

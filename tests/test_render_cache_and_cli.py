@@ -11,7 +11,7 @@ bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
 from render_cli import assert_refused, run_cli  # noqa: E402
-from addon.blender import subpass_renderer as sr  # noqa: E402
+from addon.blender import jobs  # noqa: E402
 from addon.core import exr_io  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 from addon.core.subpass_cache import CacheError, SubpassCache  # noqa: E402
@@ -25,15 +25,15 @@ def settings(**kw):
 
 def test_refilter_from_cache_equals_a_fresh_render_bit_for_bit(tmp_path):
     scene = scenes.lit_scene(32, 24)
-    fresh = sr.render_blocking(scene, settings())
-    first = sr.render_blocking(scene, settings(), cache_dir=tmp_path)
+    fresh = jobs.render_frame("shift", scene, settings())
+    first = jobs.render_frame("shift", scene, settings(), cache_dir=tmp_path)
     assert first.rendered == 4 and first.cached == 0
     assert np.array_equal(first.pixels, fresh.pixels)
-    again = sr.render_blocking(scene, settings(), cache_dir=tmp_path, refilter_only=True)
+    again = jobs.render_frame("shift", scene, settings(), cache_dir=tmp_path, refilter_only=True)
     assert again.rendered == 0 and again.cached == 4
     assert np.array_equal(again.pixels, fresh.pixels)
     # Another filter from the same subpasses: no Cycles call, a different image.
-    lanczos = sr.render_blocking(scene, settings(filter="lanczos"), cache_dir=tmp_path, refilter_only=True)
+    lanczos = jobs.render_frame("shift", scene, settings(filter="lanczos"), cache_dir=tmp_path, refilter_only=True)
     assert lanczos.rendered == 0 and not np.array_equal(lanczos.pixels, fresh.pixels)
 
 
@@ -42,32 +42,32 @@ def test_raising_k_renders_only_the_new_subpasses_bit_for_bit(tmp_path):
     renders = []
     bpy.app.handlers.render_pre.append(lambda *a: renders.append(1))
     try:
-        sr.render_blocking(scene, settings(subpasses=16, pattern="best-candidate"), cache_dir=tmp_path)
+        jobs.render_frame("shift", scene, settings(subpasses=16, pattern="best-candidate"), cache_dir=tmp_path)
         renders.clear()
-        grown = sr.render_blocking(scene, settings(subpasses=32, pattern="best-candidate"), cache_dir=tmp_path)
+        grown = jobs.render_frame("shift", scene, settings(subpasses=32, pattern="best-candidate"), cache_dir=tmp_path)
         assert len(renders) == 16 and grown.rendered == 16 and grown.cached == 16
     finally:
         bpy.app.handlers.render_pre.clear()
-    at_once = sr.render_blocking(scene, settings(subpasses=32, pattern="best-candidate"))
+    at_once = jobs.render_frame("shift", scene, settings(subpasses=32, pattern="best-candidate"))
     assert np.array_equal(grown.pixels, at_once.pixels)
 
 
 def test_a_changed_scene_never_uses_the_old_cache(tmp_path):
     scene = scenes.checker_scene()
-    sr.render_blocking(scene, settings(), cache_dir=tmp_path)
+    jobs.render_frame("shift", scene, settings(), cache_dir=tmp_path)
     bpy.data.materials["Checker"].node_tree.nodes["Checker Texture"].inputs["Scale"].default_value = 3.0
-    with pytest.raises(sr.RenderError, match="cannot re-filter"):
-        sr.render_blocking(scene, settings(), cache_dir=tmp_path, refilter_only=True)
+    with pytest.raises(jobs.RenderError, match="cannot re-filter"):
+        jobs.render_frame("shift", scene, settings(), cache_dir=tmp_path, refilter_only=True)
     scene.render.resolution_x = 30
-    with pytest.raises(sr.RenderError, match="cannot re-filter"):
-        sr.render_blocking(scene, settings(), cache_dir=tmp_path, refilter_only=True)
+    with pytest.raises(jobs.RenderError, match="cannot re-filter"):
+        jobs.render_frame("shift", scene, settings(), cache_dir=tmp_path, refilter_only=True)
 
 
 def test_damaged_cached_subpasses_are_noted_by_file_and_rendered_again(tmp_path):
     """A cache damaged five ways: re-filtering refuses naming the damage, a render notes each
     damaged file and renders those subpasses again, bit for bit; nothing damaged is ever used."""
     scene = scenes.lit_scene(32, 24)
-    first = sr.render_blocking(scene, settings(subpasses=6), cache_dir=tmp_path)
+    first = jobs.render_frame("shift", scene, settings(subpasses=6), cache_dir=tmp_path)
     (entry,) = SubpassCache(tmp_path).entries()
 
     def exr(k):
@@ -81,10 +81,10 @@ def test_damaged_cached_subpasses_are_noted_by_file_and_rendered_again(tmp_path)
     (entry.path / "subpass_00002.json").unlink()
     (entry.path / "subpass_00003.json").write_text("{")
     files[4].unlink()
-    with pytest.raises(sr.RenderError, match=r"lacks subpasses \[1, 2, 3, 4\].*; cached subpass 1: file "
+    with pytest.raises(jobs.RenderError, match=r"lacks subpasses \[1, 2, 3, 4\].*; cached subpass 1: file "
                                              rf"'{files[1]}' is 100 bytes, its record says"):
-        sr.render_blocking(scene, settings(subpasses=6), cache_dir=tmp_path, refilter_only=True)
-    again = sr.render_blocking(scene, settings(subpasses=6), cache_dir=tmp_path)
+        jobs.render_frame("shift", scene, settings(subpasses=6), cache_dir=tmp_path, refilter_only=True)
+    again = jobs.render_frame("shift", scene, settings(subpasses=6), cache_dir=tmp_path)
     assert (again.rendered, again.cached) == (5, 1)
     assert np.array_equal(again.pixels, first.pixels)
     assert again.notes == [
@@ -102,7 +102,7 @@ def test_damaged_cached_subpasses_are_noted_by_file_and_rendered_again(tmp_path)
     changed.write_bytes(changed.read_bytes()[::-1])
     with pytest.raises(CacheError, match=f"cannot re-filter without rendering: cached subpass 5: file "
                                          f"'{changed}' does not match its record's SHA-256"):
-        sr.render_blocking(scene, settings(subpasses=6), cache_dir=tmp_path, refilter_only=True)
+        jobs.render_frame("shift", scene, settings(subpasses=6), cache_dir=tmp_path, refilter_only=True)
 
 
 # -- the command line ----------------------------------------------------------------------

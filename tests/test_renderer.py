@@ -11,7 +11,8 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
-from addon.blender import subpass_renderer as sr  # noqa: E402
+from addon.blender import jobs  # noqa: E402
+from addon.blender.jobs import subpass_job  # noqa: E402
 from addon.blender.scene_state import snapshot  # noqa: E402
 from addon.core import exr_io  # noqa: E402
 from addon.core.camera_shift import fit_size  # noqa: E402
@@ -23,7 +24,7 @@ def render(scene, offsets=None, **kw):
         "cache_dir", "refilter_only", "progress", "cancel", "on_subpass", "frame")}
     n = len(offsets) if offsets is not None else kw.pop("subpasses", 4)
     settings = SamplingSettings(subpasses=n, **{"samples": 1, "filter": "box", **kw})
-    return sr.render_blocking(scene, settings, offsets=offsets, **opts)
+    return jobs.render_frame("shift", scene, settings, offsets=offsets, **opts)
 
 
 def native(scene, filter_type, width, samples):
@@ -135,17 +136,17 @@ def test_every_touched_setting_is_restored_after_a_failure(stage, monkeypatch):
     elif stage == "cancel":
         kwargs["cancel"] = iter([False, False, True, True]).__next__
     elif stage == "read_exr":
-        monkeypatch.setattr(sr.exr_io, "read_exr", _raise)
+        monkeypatch.setattr(subpass_job.exr_io, "read_exr", _raise)
     elif stage == "accumulate":
-        monkeypatch.setattr(sr.Accumulator, "add", _raise)
+        monkeypatch.setattr(subpass_job.Accumulator, "add", _raise)
     else:
         kwargs["on_subpass"] = _raise
-    expected = sr.RenderCancelled if stage == "cancel" else Boom
+    expected = jobs.RenderCancelled if stage == "cancel" else Boom
     with pytest.raises(expected):
         render(scene, subpasses=4, **kwargs)
     after = snapshot(scene)
     assert after == before
-    assert not list(Path(sr.fast_temp_dir()).glob(f"cs_{os.getpid()}_*.exr")), "temp files left"
+    assert not list(Path(jobs.fast_temp_dir()).glob(f"cs_{os.getpid()}_*.exr")), "temp files left"
 
 
 def test_restored_after_success_and_blend_on_disk_untouched(tmp_path):
@@ -164,15 +165,15 @@ def test_restored_after_success_and_blend_on_disk_untouched(tmp_path):
 def test_panoramic_camera_and_wrong_engine_are_refused():
     scene = scenes.checker_scene()
     scene.camera.data.type = "PANO"
-    with pytest.raises(sr.RenderError, match="PANO"):
+    with pytest.raises(jobs.RenderError, match="PANO"):
         render(scene)
     scene.camera.data.type = "ORTHO"
     scene.render.engine = "BLENDER_WORKBENCH"
-    with pytest.raises(sr.RenderError, match="CYCLES"):
+    with pytest.raises(jobs.RenderError, match="CYCLES"):
         render(scene)
     scene.render.engine = "CYCLES"
     scene.camera = None
-    with pytest.raises(sr.RenderError, match="no active camera"):
+    with pytest.raises(jobs.RenderError, match="no active camera"):
         render(scene)
 
 
@@ -185,7 +186,7 @@ def test_border_render_equals_that_region_of_the_full_render(crop):
     scene.render.use_crop_to_border = crop
     scene.render.border_min_x, scene.render.border_max_x = 0.21, 0.74
     scene.render.border_min_y, scene.render.border_max_y = 0.3, 0.9
-    x0, y0, x1, y1 = sr.border_rect(scene)
+    x0, y0, x1, y1 = jobs.border_rect(scene)
     assert (x0, x1) == (int(np.float32(0.21) * np.float32(48)), int(np.float32(0.74) * np.float32(48)))
     part = render(scene, subpasses=4, filter="mitchell", pattern="best-candidate").pixels
     if crop:
@@ -233,13 +234,12 @@ def test_every_persistent_data_subpass_equals_a_fresh_render_of_its_subset():
 def test_a_view_layer_sample_count_does_not_replace_the_subpass_samples():
     """view_layer.samples overrides the scene's count in a plain render (measured: 256 spp
     instead of 1); the subpasses' sample subsets keep it out, so the render is unchanged."""
-    from addon.blender import subpass_renderer as sr
 
     scene = scenes.lit_scene(24, 16)  # path traced: the sample count shows in the noise
     st = SamplingSettings(pattern="jittered", subpasses=2, samples=1, filter="box")
-    plain = sr.render_blocking(scene, st).pixels
+    plain = jobs.render_frame("shift", scene, st).pixels
     scene.view_layers[0].samples = 9
     before = snapshot(scene)
-    overridden = sr.render_blocking(scene, st).pixels
+    overridden = jobs.render_frame("shift", scene, st).pixels
     assert snapshot(scene) == before and scene.cycles.use_layer_samples == "USE"
     assert np.array_equal(plain, overridden)

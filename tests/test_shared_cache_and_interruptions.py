@@ -25,7 +25,7 @@ bpy = pytest.importorskip("bpy")
 import scenes  # noqa: E402
 from render_cli import ROOT, assert_refused, run_cli, start_cli  # noqa: E402
 from addon.blender import output  # noqa: E402
-from addon.blender import subpass_renderer as sr  # noqa: E402
+from addon.blender import jobs  # noqa: E402
 from addon.core import exr_io  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 from addon.core.subpass_cache import SubpassCache  # noqa: E402
@@ -182,7 +182,7 @@ def test_kill_9_at_six_moments_then_the_same_command_reuses_every_stored_subpass
         p.stdout.close()
         assert p.returncode == -signal.SIGKILL, f"the render ended before the moment '{moment}'"
         # Cycles' subpass EXR in the fast temp folder, which a killed process cannot remove.
-        for left in Path(sr.fast_temp_dir()).glob(f"cs_{p.pid}_*.exr"):
+        for left in Path(jobs.fast_temp_dir()).glob(f"cs_{p.pid}_*.exr"):
             killed_temps.append(left.name)
             left.unlink()
         # What the last kill left is reused, all of it, before anything renders.
@@ -290,7 +290,7 @@ def settings(**kw):
 def test_a_read_only_cache_folder_by_chmod_is_one_error_and_stays_as_it_was(tmp_path):
     """chmod 0555 on the entry folder mid-use (2 subpasses cached, 4 asked for), where chmod binds."""
     scene = scenes.lit_scene(32, 24)
-    sr.render_blocking(scene, settings(subpasses=2), cache_dir=tmp_path)
+    jobs.render_frame("shift", scene, settings(subpasses=2), cache_dir=tmp_path)
     entry = the_entry(tmp_path)
     files = visible_files(entry)
     entry.path.chmod(0o555)
@@ -306,11 +306,11 @@ def test_a_read_only_cache_folder_by_chmod_is_one_error_and_stays_as_it_was(tmp_
         with pytest.raises(exr_io.WriteError, match=rf"^cannot write the subpass cache file "
                                                     rf"'{re.escape(str(entry.path))}/subpass_00002_[0-9a-f]{{16}}"
                                                     rf"\.exr': Permission denied$"):
-            sr.render_blocking(scene, settings(), cache_dir=tmp_path)
+            jobs.render_frame("shift", scene, settings(), cache_dir=tmp_path)
     finally:
         entry.path.chmod(0o755)
     assert visible_files(entry) == files and not hidden_files(tmp_path)
-    again = sr.render_blocking(scene, settings(), cache_dir=tmp_path)
+    again = jobs.render_frame("shift", scene, settings(), cache_dir=tmp_path)
     assert (again.rendered, again.cached) == (2, 2)
 
 
@@ -318,7 +318,7 @@ def test_a_read_only_cache_folder_by_chmod_is_one_error_and_stays_as_it_was(tmp_
 def test_injected_disk_full_in_a_render_names_the_file_and_loses_nothing(tmp_path, monkeypatch, failing):
     """ENOSPC injected at one write of an in-process render (works without mounting anything)."""
     scene = scenes.lit_scene(32, 24)
-    fresh = sr.render_blocking(scene, settings())
+    fresh = jobs.render_frame("shift", scene, settings())
     cache, out = tmp_path / "cache", tmp_path / "out.exr"
     real_replace, calls = os.replace, []
 
@@ -334,7 +334,7 @@ def test_injected_disk_full_in_a_render_names_the_file_and_loses_nothing(tmp_pat
 
     monkeypatch.setattr(exr_io.os, "replace", full)
     with pytest.raises(exr_io.WriteError) as info:
-        result = sr.render_blocking(scene, settings(), cache_dir=cache)
+        result = jobs.render_frame("shift", scene, settings(), cache_dir=cache)
         output.write_exr(out, result.pixels, result.metadata)
     monkeypatch.undo()
     assert isinstance(info.value, ValueError) and info.value.errno == errno.ENOSPC
@@ -343,10 +343,10 @@ def test_injected_disk_full_in_a_render_names_the_file_and_loses_nothing(tmp_pat
     assert str(info.value).startswith(f"cannot write the {failing} {where}")
     assert str(info.value).endswith("': No space left on device")
     assert not hidden_files(tmp_path) and not out.exists()
-    assert not [f for f in os.listdir(sr.fast_temp_dir()) if f.startswith(f"cs_{os.getpid()}_")]
+    assert not [f for f in os.listdir(jobs.fast_temp_dir()) if f.startswith(f"cs_{os.getpid()}_")]
     stored = entry.available()
     assert stored == ([0, 1, 2, 3] if failing == "output EXR" else [0, 1])
     assert len(visible_files(entry)) == 1 + 2 * len(stored)
-    again = sr.render_blocking(scene, settings(), cache_dir=cache)
+    again = jobs.render_frame("shift", scene, settings(), cache_dir=cache)
     assert (again.rendered, again.cached) == (4 - len(stored), len(stored))
     assert same_bits(again.pixels, fresh.pixels)

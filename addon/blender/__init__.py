@@ -1,6 +1,6 @@
 """The Blender layer: the user interface (``ui``: properties on ``Scene.custom_sampling``,
-operators, panels and previews) over the renderers (``subpass_renderer``, ``adaptive_renderer``,
-``per_pixel_renderer``, chosen by ``render_modes``).
+operators, panels and previews) over the render jobs (``jobs``: one per way of rendering a frame,
+picked by ``jobs.make_job``).
 
 ``register``/``unregister`` are symmetric and repeatable: everything added here (classes, the
 Scene property, preview images, app handlers, the live re-filter hook, the status bar button, a

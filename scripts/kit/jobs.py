@@ -16,7 +16,7 @@ def render_job(scene, settings, offsets=None, on_image: Optional[Callable[[int, 
     """
     import bpy
 
-    from addon.blender.subpass_renderer import SubpassRender
+    from addon.blender.jobs import SubpassRender
 
     def keep(k, image):
         if on_image is not None:
@@ -24,12 +24,12 @@ def render_job(scene, settings, offsets=None, on_image: Optional[Callable[[int, 
 
     times = []
     with SubpassRender(scene, settings, offsets=offsets, on_subpass=keep, cancel=cancel) as job:
-        for k in job.pending():
+        while (task := job.next_task()) is not None:  # no cache, no probe: one task per subpass
             job.check_cancel()
             c0, r0 = job.timings["cycles"], job.timings["exr_read"]
-            job.prepare(k)
+            job.prepare_task(task)
             bpy.ops.render.render(write_still=True)
-            job.collect(k)
+            job.collect_task(task)
             times.append((job.timings["cycles"] - c0, job.timings["exr_read"] - r0))
         out = job.finish()
         return out, times, job.accumulator

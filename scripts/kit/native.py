@@ -92,7 +92,7 @@ def _render(scene, filter_type, width, samples, seed, persistent: bool) -> Nativ
     import bpy
 
     from addon.blender.scene_state import SceneStateGuard
-    from addon.blender.subpass_renderer import fast_temp_dir
+    from addon.blender.jobs import fast_temp_dir
     from addon.core import exr_io
 
     t0 = time.perf_counter()

@@ -7,7 +7,7 @@ depsgraph update (any scene edit) bumps.
 """
 import bpy
 
-from ..subpass_renderer import cache_report, effective_settings, missing_subpasses
+from ..jobs.cache_queries import cache_report, effective_settings, missing_subpasses
 from .request import RenderRequest, is_per_pixel
 
 
@@ -76,7 +76,7 @@ class _CacheProbe:
         scene, settings, cache_dir = req.scene, req.settings, req.cache
         try:
             if req.adaptive is not None:
-                from ..adaptive_renderer import missing_renders
+                from ..jobs.adaptive_job import missing_renders
 
                 eff = effective_settings(scene, settings, cache_dir, req.noise_probe)
                 missing = missing_renders(scene, eff, req.adaptive, cache_dir)

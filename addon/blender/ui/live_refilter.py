@@ -9,7 +9,7 @@ import time
 
 import bpy
 
-from ..subpass_renderer import RenderError, render_blocking
+from ..jobs import RenderError, render_frame
 from .. import writes
 from . import hooks
 from .cache_probe import PROBE
@@ -29,7 +29,7 @@ def refilter_now(context) -> str:
     if req.cache is None:
         raise RenderError("re-filtering needs Use Cache (the subpasses to re-filter)")
     # Through the write gate: the re-filter sets the scene up as a render does (see writes.py).
-    result = writes.call(lambda: render_blocking(req.scene, req.settings, refilter_only=True, **req.kwargs()))
+    result = writes.call(lambda: render_frame("shift", req.scene, req.settings, refilter_only=True, **req.kwargs()))
     writes.call(deliver, context, result, req.out)
     msg = summary(result, req.out, time.perf_counter() - t0)
     STATUS.reset(msg.replace("Custom Sampling: ", "Re-filtered: "))

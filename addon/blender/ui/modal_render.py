@@ -1,7 +1,7 @@
 """The modal render: steps a render job's tasks one Cycles render at a time, the UI staying live.
 
 The Render button's operator (``operators/render.py``) hands its request to ``ModalRender``,
-which enters the job of the chosen mode (``render_modes.make_job``: ``SubpassRender``,
+which enters the job of the chosen mode (``jobs.make_job``: ``SubpassRender``,
 ``AdaptiveRender`` or ``PerPixelRender``, all with the same task interface) and, on a timer,
 renders one task (a subpass, a partial subpass, a noise-probe render or a per-pixel slot render)
 per step with ``render.render('INVOKE_DEFAULT')``; cached tasks are loaded in between.  Esc in any
@@ -13,8 +13,8 @@ import time
 
 import bpy
 
-from .. import render_modes, writes
-from ..subpass_renderer import RenderCancelled, RenderError
+from .. import jobs, writes
+from ..jobs import RenderCancelled, RenderError
 from .cache_probe import PROBE
 from .result_image import deliver, summary
 from .status import STATUS, error_text, progress_text, redraw, task_text
@@ -140,7 +140,7 @@ class ModalRender:
         self._op = op
         self._wm = context.window_manager
         self._mode = req.mode
-        self.job = render_modes.make_job(req.mode, req.scene, req.settings, progress=self._on_progress,
+        self.job = jobs.make_job(req.mode, req.scene, req.settings, progress=self._on_progress,
                                          **req.kwargs())
         writes.call(self.job.__enter__)
         self._out, self._t0 = req.out, time.perf_counter()

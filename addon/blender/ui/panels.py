@@ -4,7 +4,7 @@ The Pattern subpanel also holds what decides how many subpasses each part of the
 (the noise probe and Adaptive); the main panel says what the cache already holds, so the user
 knows before pressing Render whether it will render or only re-filter.
 
-The Mode row picks how offsets reach Cycles (``render_modes``).  When the chosen mode cannot run
+The Mode row picks how offsets reach Cycles (``core.modes``, ``jobs``).  When the chosen mode cannot run
 here, Render is greyed out and the reason shown; options the per-pixel modes do not have
 (adaptive, cache and re-filter, noise probe, patterns without an image-plane version) are greyed
 out with a line saying why.

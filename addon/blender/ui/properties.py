@@ -23,7 +23,7 @@ from bpy.types import PropertyGroup
 from ...core import adaptive, filters, patterns
 from ...core.reconstruct import NEGATIVE_POLICIES
 from ...core.settings import MAX_SAMPLES, MAX_SUBPASSES, SamplingSettings
-from .. import render_modes
+from ...core import modes
 from . import hooks
 from .status import STATUS
 
@@ -71,7 +71,7 @@ def _negative_items():
     return out
 
 
-# Labels and tooltips only; the list of modes itself is render_modes.MODE_NAMES.
+# Labels and tooltips only; the list of modes itself is core.modes.MODE_NAMES.
 _MODE_TEXT = {
     "shift": ("Camera Shift", "One Cycles render per subpass with the camera shifted by the subpass's "
                               "offset: every pixel gets the same offsets; cache, re-filter, adaptive "
@@ -92,7 +92,7 @@ _MODE_TEXT = {
 
 def _mode_items():
     out = []
-    for name in render_modes.MODE_NAMES:
+    for name in modes.MODE_NAMES:
         label, desc = _MODE_TEXT.get(name, (name.replace("-", " ").title(), f"Render mode {name!r}"))
         out.append((name, label, desc))
     return out
@@ -174,7 +174,7 @@ class CustomSamplingSettings(PropertyGroup):
     """Pattern, subpasses, reconstruction filter and output of a Custom Sampling render."""
 
     mode: EnumProperty(
-        name="Mode", items=MODE_ITEMS, default=render_modes.DEFAULT_MODE,
+        name="Mode", items=MODE_ITEMS, default=modes.DEFAULT_MODE,
         description="How the subpixel offsets reach Cycles: the same offsets in every pixel (camera "
                     "shift) or offsets that vary from pixel to pixel (OSL camera)",
     )

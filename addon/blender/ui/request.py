@@ -16,9 +16,10 @@ import bpy
 from ...core.adaptive import AdaptiveSettings
 from ...core.image_plane_patterns import IMAGE_PLANE_PATTERNS
 from ...core.settings import SamplingSettings
-from .. import render_modes
+from ...core import modes
+from .. import jobs
 from ..output import check_writable, frame_path
-from ..subpass_renderer import RenderError, check_scene
+from ..jobs import RenderError, check_scene
 from .properties import FILTER_PARAMS, PATTERN_PARAMS, uses_radius
 
 
@@ -66,14 +67,14 @@ class RenderRequest:
                 f"adaptive={self.adaptive!r})")
 
     def kwargs(self) -> dict:
-        """The engine's keyword arguments (``render_modes.make_job`` and the blocking render)."""
+        """The engine's keyword arguments (``jobs.make_job`` and the blocking render)."""
         if self.per_pixel:
             return {}
         return dict(adaptive=self.adaptive, cache_dir=self.cache, noise_probe=self.noise_probe)
 
     def render(self, **kw):
-        """The blocking render of the chosen mode (``render_modes.get``)."""
-        return render_modes.get(self.mode)(self.scene, self.settings, **self.kwargs(), **kw)
+        """The blocking render of the chosen mode."""
+        return jobs.render_frame(self.mode, self.scene, self.settings, **self.kwargs(), **kw)
 
 
 # -- the properties <-> core mapping ----------------------------------------------------------
@@ -118,8 +119,8 @@ def is_per_pixel(cs) -> bool:
 
 
 def to_mode(cs) -> str:
-    """The validated render mode name (``render_modes.get`` names the bad value otherwise)."""
-    render_modes.get(cs.mode)
+    """The validated render mode name (``modes.check_mode`` names the bad value otherwise)."""
+    modes.check_mode(cs.mode)
     return cs.mode
 
 
@@ -130,7 +131,7 @@ def mode_pattern_problem(cs):
                 f"of {list(IMAGE_PLANE_PATTERNS)}")
     if cs.mode == "mapped":
         try:
-            return render_modes.mapped_problem(to_settings(cs))
+            return modes.mapped_problem(to_settings(cs))
         except ValueError as exc:  # the settings themselves are invalid: the render says so too
             return str(exc)
     return None
@@ -140,7 +141,7 @@ def mode_problem(scene):
     """Why the chosen mode cannot render ``scene`` (the panel greys Render out), or None."""
     cs = scene.custom_sampling
     try:
-        reason = render_modes.mode_unavailable_reason(scene, cs.mode)
+        reason = jobs.mode_unavailable_reason(scene, cs.mode)
     except ValueError as exc:
         return str(exc)
     if reason:

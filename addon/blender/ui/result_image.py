@@ -59,7 +59,7 @@ def show_result(context, img) -> bool:
 
 def store_counts(counts: np.ndarray, k_max: int):
     """Subpasses per pixel as the colour image "Custom Sampling Subpasses" (dark: few, bright: many)."""
-    from ..adaptive_renderer import count_colours
+    from ..jobs.adaptive_job import count_colours
 
     rgba = count_colours(counts, k_max)
     h, w = counts.shape

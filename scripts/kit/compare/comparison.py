@@ -89,7 +89,7 @@ class Comparison:
     def _check_mapped(self) -> None:
         """Mode 'mapped' renders each filter without negative lobes on its own (Cycles' film
         averages importance-sampled samples) and skips the others; it needs at least one."""
-        from addon.blender.render_modes import mapped_problem  # imports no bpy
+        from addon.core.modes import mapped_problem  # imports no bpy
 
         for spec in self.specs:
             if spec.mode != "mapped":

@@ -34,7 +34,7 @@ class Spec:
 
 def parse_methods(text: str) -> List[Spec]:
     """``--patterns`` entries ``pattern`` or ``pattern@mode``, each valid and once."""
-    from addon.blender.render_modes import DEFAULT_MODE, MODE_NAMES  # imports no bpy
+    from addon.core.modes import DEFAULT_MODE, MODE_NAMES  # imports no bpy
     from addon.core.image_plane_patterns import IMAGE_PLANE_PATTERNS
 
     entries = [n.strip() for n in (text or "").split(",") if n.strip()]
@@ -63,7 +63,7 @@ def parse_methods(text: str) -> List[Spec]:
 
 def check_modes_available(specs: Sequence[Spec], scene=None) -> None:
     """ValueError with ``mode_unavailable_reason`` when a per-pixel mode cannot run (here, on ``scene``)."""
-    from addon.blender.render_modes import mode_unavailable_reason
+    from addon.blender.jobs import mode_unavailable_reason
 
     for spec in specs:
         if spec.per_pixel:

@@ -114,7 +114,7 @@ class Renderer:
 
     def custom(self, settings, label: str, refilter: bool) -> Tuple[object, float]:
         """One pattern with one filter; ``refilter`` reads the cache only.  -> (RenderOutput, render s)."""
-        from addon.blender.subpass_renderer import render_blocking
+        from addon.blender import jobs
 
         spp = settings.samples
         last = [time.perf_counter()]
@@ -127,7 +127,7 @@ class Renderer:
 
         timing_key = _key("custom", self._scene_key(), self.scene.frame_current, self.size, settings.pattern,
                           settings.pattern_params, settings.seed, settings.subpasses, settings.samples)
-        out = render_blocking(self.scene, settings, cache_dir=str(self.cache_dir), refilter_only=refilter,
+        out = jobs.render_frame("shift", self.scene, settings, cache_dir=str(self.cache_dir), refilter_only=refilter,
                               progress=None if refilter else progress)
         self.subpasses_rendered += out.rendered
         self.subpasses_cached += out.cached if not refilter else 0
@@ -145,12 +145,13 @@ class Renderer:
         ``PerPixelAccumulator`` per other filter as they arrive, so no filter costs a render of
         its own.  -> (RenderOutput, [pixels], [reconstruct s], render s).
         """
-        from addon.blender import per_pixel_renderer, render_modes
+        from addon.blender import jobs
+        from addon.blender.jobs.per_pixel_job import slot_offsets
         from addon.core.reconstruct_per_pixel import PerPixelAccumulator
 
         first = settings_list[0]
         w, h = self.size
-        offsets = per_pixel_renderer.slot_offsets(first, w, h)
+        offsets = slot_offsets(first, w, h)
         accs = [PerPixelAccumulator(h, w, 4, s.make_filter(), s.negative, alpha_channel=3)
                 for s in settings_list[1:]]
         rec = [0.0] * len(accs)
@@ -172,7 +173,7 @@ class Renderer:
 
         # Mapped: one filter (box, Cycles' film) and no slots to stream.
         slots = {} if spec.mode == "mapped" else {"on_slot": on_slot}
-        out = render_modes.get(spec.mode)(self.scene, first, offsets=offsets, progress=progress, **slots)
+        out = jobs.render_frame(spec.mode, self.scene, first, offsets=offsets, progress=progress, **slots)
         self.per_pixel_rendered += out.rendered
         pixels = [out.pixels]
         for i, acc in enumerate(accs):

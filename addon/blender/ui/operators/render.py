@@ -13,7 +13,7 @@ import time
 import bpy
 from bpy.types import Operator
 
-from ...subpass_renderer import RenderCancelled
+from ...jobs import RenderCancelled
 from .. import modal_render
 from ..cache_probe import PROBE
 from ..request import RenderRequest

@@ -32,21 +32,20 @@ import numpy as np
 
 import bpy
 
-from .. import __version__
-from ..core import exr_io
-from ..core import image_plane_patterns as ipp
-from ..core.camera_shift import effective_resolution
-from ..core.filters import inverse_cdf
-from ..core.reconstruct_per_pixel import PerPixelAccumulator
-from ..core.settings import SamplingSettings
-from .render_modes import mapped_problem
-from .osl_camera import (MAX_SHADER_CONSTANTS, SHADER_SOURCE, OffsetCamera,
+from ... import __version__
+from ...core import exr_io
+from ...core import image_plane_patterns as ipp
+from ...core.camera_shift import effective_resolution
+from ...core.filters import inverse_cdf
+from ...core.reconstruct_per_pixel import PerPixelAccumulator
+from ...core.settings import SamplingSettings
+from ...core.modes import mapped_problem
+from ..osl_camera import (MAX_SHADER_CONSTANTS, SHADER_SOURCE, OffsetCamera,
                          custom_camera_unavailable, tiled_shader_constants, tiled_shader_source,
                          write_offsets_exr)
-from .scene_state import SceneStateGuard
-from .subpass_renderer import (Progress, RenderCancelled, RenderError, RenderOutput, Task,
-                               apply_point_sampling, check_engine, check_render_size, fast_temp_dir,
-                               run_blocking)
+from ..scene_state import SceneStateGuard
+from .cycles_setup import apply_point_sampling, check_engine, check_render_size, fast_temp_dir
+from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput, Task
 
 # Bounds the atlas render: G·W·H·4 floats for Cycles' film plus our copy, ~64 MB at this size.
 DEFAULT_ATLAS_PIXELS = 1 << 22
@@ -70,10 +69,6 @@ class _AtlasGuard:
             if getattr(self.render, a) != v:
                 setattr(self.render, a, v)
         return False
-
-
-def mode_unavailable_reason(scene=None) -> Optional[str]:
-    return custom_camera_unavailable()
 
 
 def _check(scene) -> None:
@@ -111,7 +106,7 @@ def slot_offsets(settings: SamplingSettings, width: int, height: int, tile: int 
                              tile=tile, tiles=tiles)
 
 
-class PerPixelRender:
+class PerPixelRender(Job):
     """One per-pixel render as a job with the task interface of ``SubpassRender`` (``next_task``,
     ``prepare_task``, ``collect_task``, ``finish``), so that ``run_blocking`` and the panel's
     modal operator (progress, Esc) drive both the same way.  Task j is Cycles render j, holding
@@ -370,7 +365,7 @@ class PerPixelRender:
         return pixels, {"nonfinite_samples": 0, "guard_pixels": 0, "clamped": 0, "uncovered_pixels": n}
 
 
-def make_job(scene, settings: SamplingSettings, *, mode: str = "camera", group=None,
+def make_per_pixel_job(scene, settings: SamplingSettings, *, mode: str = "camera", group=None,
              max_pixels: int = DEFAULT_ATLAS_PIXELS, **kw) -> PerPixelRender:
     """The job of mode ``camera`` (one slot per render) or ``atlas`` (G slots per render; G
     defaults to the most slots within ``max_pixels`` render pixels, a memory bound)."""
@@ -387,35 +382,3 @@ def make_job(scene, settings: SamplingSettings, *, mode: str = "camera", group=N
     if group * W > 65536:
         raise ValueError(f"group={group} makes the atlas {group * W} px wide (Blender's limit is 65536)")
     return PerPixelRender(scene, settings, group=group, mode=mode, **kw)
-
-
-def render_camera_mode(scene, settings: SamplingSettings, *, offsets=None, temp_dir=None,
-                       progress=None, on_slot=None, cancel=None, frame=None,
-                       **_ignored) -> RenderOutput:
-    """K Cycles renders through the offset camera, slot k at ``offsets[k]`` (K, H, W, 2); by
-    default the image-plane version of ``settings.pattern``.  ``on_slot(k, image)`` sees each
-    raw slot image (tests, benchmarks)."""
-    with make_job(scene, settings, mode="camera", offsets=offsets, temp_dir=temp_dir,
-                  progress=progress, on_slot=on_slot, cancel=cancel, frame=frame) as job:
-        return run_blocking(job)
-
-
-def render_mapped(scene, settings: SamplingSettings, *, offsets=None, temp_dir=None,
-                  progress=None, cancel=None, frame=None, **_ignored) -> RenderOutput:
-    """One render of K·N samples, each on one of its pixel's K offsets: the image-plane
-    pattern at the cost of an ordinary render - box-filtered, or importance-sampled for another
-    filter without negative lobes (K and N powers of two)."""
-    with make_job(scene, settings, mode="mapped", offsets=offsets, temp_dir=temp_dir,
-                  progress=progress, cancel=cancel, frame=frame) as job:
-        return run_blocking(job)
-
-
-def render_atlas(scene, settings: SamplingSettings, *, offsets=None, group: Optional[int] = None,
-                 max_pixels: int = DEFAULT_ATLAS_PIXELS, temp_dir=None, progress=None,
-                 on_slot=None, cancel=None, frame=None, **_ignored) -> RenderOutput:
-    """All K slots in ceil(K / G) renders G·W wide; G defaults to the most slots within
-    ``max_pixels`` render pixels (memory bound)."""
-    with make_job(scene, settings, mode="atlas", group=group, max_pixels=max_pixels,
-                  offsets=offsets, temp_dir=temp_dir, progress=progress, on_slot=on_slot,
-                  cancel=cancel, frame=frame) as job:
-        return run_blocking(job)

@@ -23,11 +23,12 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from ..core import exr_io, patterns
-from ..core.adaptive import (RENDER_OVERHEAD_SECONDS, AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings,
+from ...core import exr_io, patterns
+from ...core.adaptive import (RENDER_OVERHEAD_SECONDS, AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings,
                              ReplaySampler, filter_reach, overhead_pixels, pixel_kernel, rect_area)
-from ..core.subpass_cache import SubpassCache
-from .subpass_renderer import Progress, RenderError, SubpassRender, Task
+from ...core.subpass_cache import SubpassCache
+from .interface import Progress, RenderError, Task
+from .subpass_job import SubpassRender
 
 SCHEDULE_DIR = "adaptive_schedules"
 SCHEDULE_VERSION = 1
@@ -91,7 +92,7 @@ class AdaptiveRender(SubpassRender):
     def _schedule_path(self) -> Optional[Path]:
         if self.cache_dir is None:
             return None
-        fields = {**self._cache_fields(), "subpasses": self.settings.subpasses,
+        fields = {**self.key.fields(self.settings), "subpasses": self.settings.subpasses,
                   "adaptive_settings": self.adaptive.to_metadata(), "version": SCHEDULE_VERSION}
         key = hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:32]
         return Path(self.cache_dir).expanduser() / SCHEDULE_DIR / f"{key}.json"
@@ -121,7 +122,7 @@ class AdaptiveRender(SubpassRender):
 
     def _open_cache(self) -> None:
         if self.cache_dir is not None:
-            self.cache_entry = SubpassCache(self.cache_dir).entry(self._cache_fields())
+            self.cache_entry = SubpassCache(self.cache_dir).entry(self.key.fields(self.settings))
             found = self._load_schedule()
             if found is not None:
                 self.sampler = found["sampler"]
@@ -145,7 +146,7 @@ class AdaptiveRender(SubpassRender):
     def _region_entry(self, rect):
         rect = tuple(rect)
         if rect not in self._region_entries:
-            fields = {**self._cache_fields(), "region": list(rect)}
+            fields = {**self.key.fields(self.settings), "region": list(rect)}
             self._region_entries[rect] = SubpassCache(self.cache_dir).entry(fields)
         return self._region_entries[rect]
 
@@ -196,7 +197,7 @@ class AdaptiveRender(SubpassRender):
         return list(range(self.sampler.round, self.settings.subpasses))
 
     def next_task(self) -> Optional[Task]:
-        if self._probe_todo:
+        if self.probe.todo:
             return super().next_task()
         if not self._queue:
             if self.sampler.done:
@@ -328,7 +329,7 @@ class AdaptiveRender(SubpassRender):
 def missing_renders(scene, settings, adaptive: AdaptiveSettings, cache_dir) -> Optional[int]:
     """How many renders a re-filter of this adaptive render lacks: None when none is cached at all."""
     job = AdaptiveRender(scene, settings, adaptive, cache_dir=cache_dir)
-    job.cache_entry = SubpassCache(cache_dir).entry(job._cache_fields())
+    job.cache_entry = SubpassCache(cache_dir).entry(job.key.fields(job.settings))
     found = job._load_schedule()
     if found is None:
         return None

@@ -1,0 +1,69 @@
+"""The render jobs: one ``Job`` per way of rendering a frame, and the one place that picks it.
+
+In the order a frame travels: ``cycles_setup`` (checks and point-sampling settings) ->
+``cache_key`` (the subpass cache entry; ``cache_queries``: what it holds) -> ``noise_probe`` -> the task loop
+of ``subpass_job.SubpassRender`` (mode ``shift``), ``adaptive_job.AdaptiveRender`` (shift with
+adaptive tiles) or ``per_pixel_job.PerPixelRender`` (modes ``camera``, ``atlas``, ``mapped``) ->
+``interface.RenderOutput``.  ``interface`` holds the contract every job keeps.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+from ...core.modes import DEFAULT_MODE, MODE_NAMES, PER_PIXEL_MODES, check_mode, mapped_problem  # noqa: F401
+from .cache_queries import CacheReport, cache_report, effective_settings, missing_subpasses  # noqa: F401
+from .cycles_setup import border_rect, check_scene, fast_temp_dir  # noqa: F401
+from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput, Task, run_blocking  # noqa: F401
+from .noise_probe import NOISE_FREE_NOTE  # noqa: F401
+from .subpass_job import SubpassRender  # noqa: F401
+
+# Keywords that only the camera-shift jobs understand; per-pixel modes refuse them when set.
+_SHIFT_ONLY = ("cache_dir", "refilter_only", "noise_probe", "only")
+# Keywords that only the camera-shift jobs use, harmless to drop for the per-pixel ones.
+_SHIFT_EXTRAS = ("pattern_cache_dir", "on_subpass")
+
+
+def make_job(mode: str, scene, settings, *, adaptive=None, **kw) -> Job:
+    """The job that renders ``scene`` in ``mode``; enter it, then drive it (``run_blocking`` or the
+    panel's modal render).  ``adaptive`` (``AdaptiveSettings``) exists only in mode 'shift'."""
+    check_mode(mode)
+    if mode == "shift":
+        if adaptive is None:
+            return SubpassRender(scene, settings, **kw)
+        from .adaptive_job import AdaptiveRender
+
+        return AdaptiveRender(scene, settings, adaptive, **kw)
+    if adaptive is not None:
+        raise ValueError(f"adaptive={adaptive!r}: adaptive subpasses exist only in mode 'shift'")
+    for key in _SHIFT_ONLY:
+        if kw.get(key):
+            raise ValueError(f"{key}={kw[key]!r} is not supported in mode {mode!r}")
+        kw.pop(key, None)
+    for key in _SHIFT_EXTRAS:
+        kw.pop(key, None)
+    from .per_pixel_job import make_per_pixel_job
+
+    return make_per_pixel_job(scene, settings, mode=mode, **kw)
+
+
+def render_frame(mode: str, scene, settings, *, adaptive=None, **kw) -> RenderOutput:
+    """Render (or load from the cache) one frame in ``mode`` with blocking Cycles renders."""
+    with make_job(mode, scene, settings, adaptive=adaptive, **kw) as job:
+        return run_blocking(job)
+
+
+def mode_unavailable_reason(scene, mode: str = "camera") -> Optional[str]:
+    """Why ``mode`` cannot run for ``scene`` in this Blender (for greying out the panel), or None."""
+    check_mode(mode)
+    if mode == "shift":
+        return None
+    from ..osl_camera import custom_camera_unavailable, unsupported_camera_features
+
+    reason = custom_camera_unavailable()
+    if reason:
+        return reason
+    if scene is not None and scene.camera is not None and scene.camera.type == "CAMERA":
+        bad = unsupported_camera_features(scene)
+        if bad:
+            return "the OSL camera cannot reproduce " + "; ".join(bad)
+    return None

@@ -1,0 +1,48 @@
+"""What identifies a frame's subpasses in the subpass cache.
+
+``CacheKey`` reads the scene (its fingerprint, frame, size and rendered rectangle) without setting
+anything up, so asking the cache something (``cache_queries``) costs a fingerprint and a few file
+reads, never a job or a full-frame accumulator.  The subpass job keys its cache entry with it.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+from ...core.settings import SamplingSettings
+from ...core.subpass_cache import SubpassCache
+from ..scene_fingerprint import scene_fingerprint
+from .cycles_setup import FrameGeometry
+
+
+class CacheKey:
+    """The cache fields of (scene, frame, rendered rectangle, pattern, seed, N)."""
+
+    def __init__(self, scene, settings: SamplingSettings, frame: Optional[int] = None,
+                 geometry: Optional[FrameGeometry] = None):
+        self.scene = scene
+        self.settings = settings
+        self.frame = scene.frame_current if frame is None else int(frame)
+        self.geometry = geometry or FrameGeometry(scene, settings.make_filter().radius)
+        self._fingerprint: Optional[str] = None
+
+    def fingerprint(self) -> str:
+        """The scene's hash, taken once (before any setting is overridden)."""
+        if self._fingerprint is None:
+            self._fingerprint = scene_fingerprint(self.scene)
+        return self._fingerprint
+
+    def fields(self, settings: Optional[SamplingSettings] = None) -> dict:
+        """The entry's fields; ``settings`` replaces the key's own (N = 1 after the noise probe)."""
+        s = settings or self.settings
+        g = self.geometry
+        return {
+            "scene": self.fingerprint(),
+            "frame": self.frame,
+            "size": [g.width, g.height],
+            "rect": list(g.rect),
+            "pattern": s.pattern, "pattern_params": dict(sorted(s.pattern_params.items())),
+            "seed": s.seed, "samples": s.samples, "adaptive": s.adaptive_sampling,
+        }
+
+    def entry(self, cache_dir, settings: Optional[SamplingSettings] = None, **extra):
+        return SubpassCache(cache_dir).entry({**self.fields(settings), **extra})

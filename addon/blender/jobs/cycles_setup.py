@@ -1,0 +1,198 @@
+"""Cycles set-up shared by every point-sampled render: the checks a scene must pass, the render
+border in pixels, the settings that make a render a point-sampled subpass, and the per-subpass
+changes (sample subset, border, camera shift).  Everything changed here is restored by
+``scene_state.SceneStateGuard``, which the jobs hold.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from typing import Optional, Tuple
+
+import numpy as np
+
+from ...core.camera_shift import effective_resolution, offset_to_shift
+from ..scene_state import view_layer_cycles_pass_attrs, view_layer_pass_attrs
+from .interface import RenderError
+
+# Point sampling: Cycles' Gaussian of width 0.01 has sigma 0.0025 px (docs/design.md).
+POINT_FILTER_WIDTH = 0.01
+# Subpasses render this many extra pixels around a border so the filter has its full support.
+MIN_BORDER_MARGIN = 4
+
+
+def fast_temp_dir() -> str:
+    """tmpfs when present: subpass EXRs are written and read back once, never kept."""
+    shm = "/dev/shm"
+    if os.path.isdir(shm) and os.access(shm, os.W_OK):
+        return shm
+    return tempfile.gettempdir()
+
+
+def border_rect(scene) -> Tuple[int, int, int, int]:
+    """The scene's render border as (x0, y0, x1, y1) pixels, rows top-down; the whole frame if off.
+
+    Blender truncates ``border * size`` in float32 (RE_InitState), and counts rows bottom-up.
+    """
+    r = scene.render
+    w, h = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
+    if not r.use_border:
+        return 0, 0, w, h
+    f32 = np.float32
+    x0, x1 = (int(f32(v) * f32(w)) for v in (r.border_min_x, r.border_max_x))
+    yb0, yb1 = (int(f32(v) * f32(h)) for v in (r.border_min_y, r.border_max_y))
+    x0, x1 = max(0, min(x0, w)), max(0, min(x1, w))
+    yb0, yb1 = max(0, min(yb0, h)), max(0, min(yb1, h))
+    if x1 <= x0 or yb1 <= yb0:
+        raise RenderError(
+            f"render border ({r.border_min_x:.4g}..{r.border_max_x:.4g}, "
+            f"{r.border_min_y:.4g}..{r.border_max_y:.4g}) covers no pixel at {w}x{h}"
+        )
+    return x0, h - yb1, x1, h - yb0
+
+
+def check_engine(scene) -> None:
+    """Refuse a scene set to another render engine, saying how to switch.
+
+    Refused rather than switched to Cycles in memory: the add-on's panel shows only under
+    Cycles (``panels._CyclesOnly``) and never changes the engine, and a scene set up for EEVEE
+    or Workbench (their own light, material and world settings) would silently render as
+    something its author never looked at."""
+    if scene.render.engine != "CYCLES":
+        raise RenderError(f"scene {scene.name!r} renders with {scene.render.engine!r}; Custom Sampling "
+                          f"renders with Cycles: set Render Properties > Render Engine to Cycles "
+                          f"(scene.render.engine = 'CYCLES')")
+
+
+def check_render_size(scene) -> None:
+    r = scene.render
+    w, h = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
+    if w < 1 or h < 1:
+        raise RenderError(f"render size {w}x{h} ({r.resolution_x}x{r.resolution_y} at "
+                          f"{r.resolution_percentage}%) has no pixels")
+
+
+def check_scene(scene) -> None:
+    check_engine(scene)
+    cam = scene.camera
+    if cam is None:
+        raise RenderError(f"scene {scene.name!r} has no active camera")
+    if cam.type != "CAMERA":
+        raise RenderError(f"active camera {cam.name!r} is a {cam.type!r} object, not a camera")
+    if cam.data.type not in ("PERSP", "ORTHO"):
+        raise RenderError(
+            f"camera {cam.name!r} is {cam.data.type!r}; subpixel shifts need a perspective or "
+            "orthographic camera (panoramic and custom cameras have no planar pixel grid)"
+        )
+    check_render_size(scene)
+
+
+def apply_point_sampling(scene, adaptive_sampling: bool = False) -> None:
+    """Settings every point-sampled render shares (camera-shift subpasses and OSL slots): a point
+    filter, no work the single-layer EXR does not keep, and persistent data across renders."""
+    r, c = scene.render, scene.cycles
+    c.pixel_filter_type = "GAUSSIAN"
+    c.filter_width = POINT_FILTER_WIDTH
+    c.use_adaptive_sampling = adaptive_sampling
+    c.use_denoising = False
+    c.time_limit = 0.0  # a time limit would cut subpasses short by different sample counts
+    for layer in scene.view_layers:
+        layer.cycles.use_denoising = False
+        # Cycles computes every enabled pass for every sample; the EXR keeps Combined only.
+        for owner, attrs in ((layer, view_layer_pass_attrs(layer)),
+                             (layer.cycles, view_layer_cycles_pass_attrs(layer))):
+            for attr in attrs:
+                if getattr(owner, attr):
+                    setattr(owner, attr, False)
+    r.use_persistent_data = True
+    r.use_compositing = False
+    r.use_sequencer = False
+    r.use_single_layer = True  # only the active view layer, as the EXR holds one layer
+    r.use_multiview = False
+    r.use_stamp = False  # stamp burns text into the pixels
+    r.use_file_extension = False
+    im = r.image_settings
+    if hasattr(im, "media_type"):  # Blender 5.0+
+        im.media_type = "IMAGE"
+    im.file_format = "OPEN_EXR"
+    im.color_depth = "32"
+    im.exr_codec = "NONE"
+    im.color_mode = "RGBA"
+    im.color_management = "FOLLOW_SCENE"
+
+
+class FrameGeometry:
+    """Where a frame's subpasses render: the effective size, the user's border, and the rectangle
+    rendered (the border grown by the filter's reach, so pixels at its edge see all their
+    neighbours).  Read from the scene once, before any setting is overridden."""
+
+    def __init__(self, scene, filter_radius: float):
+        r = scene.render
+        self.user_border = r.use_border
+        self.user_crop = r.use_crop_to_border
+        self.width, self.height = effective_resolution(r.resolution_x, r.resolution_y,
+                                                       r.resolution_percentage)
+        self.border = border_rect(scene)
+        m = self.margin = max(MIN_BORDER_MARGIN, math.ceil(filter_radius))
+        bx0, by0, bx1, by1 = self.border
+        self.rect = (max(0, bx0 - m), max(0, by0 - m), min(self.width, bx1 + m), min(self.height, by1 + m))
+
+
+class SubpassSetup:
+    """The per-render changes of camera-shift subpasses: samples (subsets), border and shift."""
+
+    def __init__(self, scene, settings, geometry: FrameGeometry):
+        self.scene = scene
+        self.settings = settings
+        self.geometry = geometry
+        self._border_set = None
+        self.base_shift = (0.0, 0.0)
+        self.user_seed = 0
+
+    def apply_fixed(self, adaptive_sampling: bool) -> None:
+        """Point sampling and this job's samples and border, once, inside the scene guard."""
+        c = self.scene.cycles
+        self.base_shift = (self.scene.camera.data.shift_x, self.scene.camera.data.shift_y)
+        self.user_seed = c.seed
+        apply_point_sampling(self.scene, adaptive_sampling=adaptive_sampling)
+        self.apply_samples()
+        self.set_border(self.geometry.rect)
+
+    def apply_samples(self, subset: Optional[int] = None) -> None:
+        s, c = self.settings, self.scene.cycles
+        n = s.samples if subset is None else subset
+        if "use_sample_subset" in c.bl_rna.properties:
+            c.samples = s.subpasses * n
+            c.use_sample_subset = True
+            c.sample_subset_length = n
+        else:
+            # Blender < 3.5 has no subsets: there, samples counts from sample_offset.
+            c.samples = n
+
+    def set_border(self, rect) -> None:
+        """Render ``rect`` (frame pixels) and crop to it; the whole frame without a border."""
+        if rect == self._border_set:
+            return
+        r = self.scene.render
+        g = self.geometry
+        x0, y0, x1, y1 = rect
+        if (x0, y0, x1, y1) == (0, 0, g.width, g.height):
+            r.use_border = False
+        else:
+            # +0.25 px so Blender's float32 truncation lands exactly on the intended pixel.
+            r.use_border = True
+            r.use_crop_to_border = True
+            r.border_min_x = (x0 + 0.25) / g.width
+            r.border_max_x = (x1 + 0.25) / g.width
+            r.border_min_y = (g.height - y1 + 0.25) / g.height
+            r.border_max_y = (g.height - y0 + 0.25) / g.height
+        self._border_set = tuple(rect)
+
+    def set_camera(self, offset) -> None:
+        r = self.scene.render
+        cam = self.scene.camera.data
+        g = self.geometry
+        dx, dy = offset_to_shift(offset, g.width, g.height, r.pixel_aspect_x, r.pixel_aspect_y, cam.sensor_fit)
+        cam.shift_x = self.base_shift[0] + dx
+        cam.shift_y = self.base_shift[1] + dy

@@ -1,0 +1,147 @@
+"""The job interface every render engine implements, and the loop that drives one with blocking
+renders.  The panel's modal operator (``ui.modal_render``) drives the same interface one Cycles
+render per timer tick, so a new engine works in both once it implements ``Job``.
+
+A job renders one frame as a sequence of ``Task``s, each one Cycles render (a subpass over a
+rectangle, a noise-probe render, or a group of per-pixel slots)::
+
+    with job:                            # sets the scene up; __exit__ restores every setting
+        while (task := job.next_task()) is not None:
+            job.check_cancel()           # RenderCancelled when the job's cancel callback says so
+            if job.task_cached(task):    # nothing to render: the image is on disk already
+                job.load_task(task)
+            else:
+                job.prepare_task(task)   # camera, samples, border and output path for the render
+                <one Cycles render that writes its image>
+                job.collect_task(task)   # read what Cycles wrote and reconstruct it
+        out = job.finish()               # -> RenderOutput
+
+Contract for implementations:
+
+* ``next_task`` may depend on what was collected so far (the noise probe, adaptive tiles), and
+  returns None only when ``finish`` can run.
+* ``task_cached`` is called once before each task is loaded or rendered; it may read and check
+  the cached image (a damaged one answers False and is rendered again).  Engines without a
+  cache answer False.
+* ``prepare_task``/``collect_task`` come in pairs around exactly one render; the job never starts
+  a render itself, so the driver decides how (blocking, or Blender's render job).
+* Every scene setting a job changes is restored by ``__exit__``, on success, error and cancel.
+* ``refilter_only``: a job that must not render raises ``RenderError`` rather than hand out a task
+  that is not cached.
+"""
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import List, Optional, Tuple
+
+import numpy as np
+
+
+class RenderError(ValueError):
+    """A scene or request the renderer cannot handle; the message says which value and why."""
+
+
+class RenderCancelled(Exception):
+    """Raised between renders when the cancel callback says so; the scene is restored."""
+
+
+@dataclass(frozen=True)
+class Progress:
+    subpass: int  # 1-based count of subpasses (or renders) done, cached ones included
+    total: int
+    elapsed: float
+    eta: float  # seconds, from the mean time of the renders so far
+    frame: int
+    from_cache: bool
+
+
+@dataclass
+class RenderOutput:
+    pixels: np.ndarray  # float32 (H, W, 4), rows top-down, linear scene colour + alpha
+    metadata: dict
+    rendered: int = 0
+    cached: int = 0
+    timings: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+    notes: List[str] = field(default_factory=list)  # for the user: "noise-free scene: ..."
+    subpass_counts: Optional[np.ndarray] = None  # int32 (H, W) like pixels; adaptive renders only
+
+
+@dataclass(frozen=True)
+class Task:
+    """One Cycles render: subpass ``subpass`` over ``rect`` (frame pixels, half-open, rows top-down).
+
+    ``probe`` is 0 or 1 for the two noise-probe renders (one sample, two seeds), -1 otherwise.
+    """
+
+    subpass: int
+    rect: Tuple[int, int, int, int]
+    probe: int = -1
+
+    def __str__(self):
+        if self.probe >= 0:
+            return f"noise probe {self.probe + 1}/2"
+        return f"subpass {self.subpass} over {self.rect}"
+
+
+class Job(abc.ABC):
+    """One frame rendered as a sequence of tasks (see the module docstring for the contract)."""
+
+    scene = None
+    settings = None
+    refilter_only = False
+    done: List[int]
+
+    @abc.abstractmethod
+    def __enter__(self) -> "Job":
+        ...
+
+    @abc.abstractmethod
+    def __exit__(self, exc_type, exc, tb):
+        ...
+
+    @abc.abstractmethod
+    def next_task(self) -> Optional[Task]:
+        ...
+
+    def task_cached(self, task: Task) -> bool:
+        return False
+
+    def load_task(self, task: Task) -> None:
+        raise RenderError(f"{task} is not cached")
+
+    @abc.abstractmethod
+    def prepare_task(self, task: Task):
+        ...
+
+    @abc.abstractmethod
+    def collect_task(self, task: Task) -> None:
+        ...
+
+    @abc.abstractmethod
+    def check_cancel(self) -> None:
+        ...
+
+    @abc.abstractmethod
+    def finish(self) -> RenderOutput:
+        ...
+
+
+def run_blocking(job: Job) -> RenderOutput:
+    """Drive an entered job to the end with blocking Cycles renders."""
+    import bpy
+
+    while True:
+        task = job.next_task()
+        if task is None:
+            return job.finish()
+        job.check_cancel()
+        if job.task_cached(task):
+            job.load_task(task)
+            continue
+        if job.refilter_only:
+            raise RenderError(f"{task} is not cached")
+        job.prepare_task(task)
+        bpy.ops.render.render(write_still=True)
+        job.collect_task(task)

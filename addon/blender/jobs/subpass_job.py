@@ -1,0 +1,460 @@
+"""Renders one Cycles subpass per pattern offset and streams each into the accumulator.
+
+Each subpass is a normal Cycles render with the camera shifted by the offset and the pixel filter
+narrowed to a point (Gaussian, width 0.01: BOX is forced to 1 px and cannot point-sample).  With
+``samples = K·N``, ``use_sample_subset`` and ``sample_offset = k·N`` the K subpasses together are
+one continuous Cycles sample sequence, so their noise is decorrelated (same seed without subsets
+would repeat the same noise K times).  ``use_persistent_data`` keeps the synced scene and BVH
+between subpasses, since only the camera shift changes.
+
+``SubpassRender`` is the task loop of the job interface (``interface.Job``); its parts are
+``cycles_setup`` (the point-sampling settings, border, samples and shift), ``cache_key`` (the
+cache entry) and ``noise_probe``.  ``AdaptiveRender`` (adaptive_job.py) hands out partial
+subpasses through the same interface.  Everything the job changes is restored by
+``SceneStateGuard``.
+
+Work Cycles would do for nothing is switched off for the subpasses: denoising, compositing, the
+sequencer, stamps, and every view-layer pass except Combined (Combined is all the EXR keeps).
+Motion blur and depth of field are scene content and are left exactly as the user set them.
+
+The noise probe (``noise_probe=True``, ``noise_probe.py``) may set N = 1 for a deterministic scene.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from pathlib import Path
+from typing import Callable, List, Optional, Sequence
+
+import numpy as np
+
+import bpy
+
+from ... import __version__
+from ...core import exr_io
+from ...core.reconstruct import Accumulator
+from ...core.settings import SamplingSettings
+from ...core.subpass_cache import CorruptCacheFile
+from ..scene_state import SceneStateGuard
+from .cache_key import CacheKey
+from .cycles_setup import FrameGeometry, SubpassSetup, check_scene, fast_temp_dir
+from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput, Task
+from .noise_probe import NOISE_FREE_NOTE, NoiseProbe, ProbeMemo
+
+
+class SubpassRender(Job):
+    """One frame: apply point-sampling settings, render or load each subpass, reconstruct.
+
+    Use inside ``with``; then loop ``task = next_task()`` until None, and per task either
+    ``load_task(task)`` when ``task_cached(task)``, or ``prepare_task(task)``, a Cycles render and
+    ``collect_task(task)``; then ``finish()``.  ``task_cached`` reads and checks the cached image
+    (a damaged one is noted in ``notes`` and rendered again), ``load_task`` adds it.
+
+    ``only`` (subpass indices) renders just those subpasses, e.g. one farm task's share of a
+    frame; ``finish`` then needs them all, and the accumulator holds the partial sums.
+    """
+
+    def __init__(self, scene, settings: SamplingSettings, *, cache_dir=None, pattern_cache_dir=None,
+                 temp_dir=None, progress: Optional[Callable[[Progress], None]] = None,
+                 cancel: Optional[Callable[[], bool]] = None, refilter_only: bool = False,
+                 frame: Optional[int] = None, offsets=None,
+                 on_subpass: Optional[Callable[[int, np.ndarray], None]] = None,
+                 noise_probe: bool = False, only: Optional[Sequence[int]] = None):
+        check_scene(scene)
+        self.scene = scene
+        self.settings = settings
+        self.requested_samples = settings.samples
+        self.filter = settings.make_filter()
+        # Explicit offsets (tests, per-pixel patterns) bypass the pattern registry.
+        self.offsets = np.asarray(settings.offsets(pattern_cache_dir) if offsets is None else offsets,
+                                  dtype=np.float64).reshape(-1, 2)
+        if len(self.offsets) != settings.subpasses:
+            raise RenderError(f"{len(self.offsets)} offsets given for {settings.subpasses} subpasses")
+        self.only = None if only is None else sorted(set(int(k) for k in only))
+        if self.only is not None and not all(0 <= k < settings.subpasses for k in self.only):
+            raise RenderError(f"only={list(only)!r}: subpass indices must be in 0..{settings.subpasses - 1}")
+        self.progress = progress
+        self.on_subpass = on_subpass  # sees every subpass image (comparisons, adaptive passes)
+        self.cancel = cancel or (lambda: False)
+        self.temp_dir = Path(temp_dir or fast_temp_dir())
+        self.frame = scene.frame_current if frame is None else int(frame)
+        g = self.geometry = FrameGeometry(scene, self.filter.radius)
+        # The user's own border choices; the renderer overrides both while subpasses render.
+        self.user_border, self.user_crop = g.user_border, g.user_crop
+        self.width, self.height, self.border, self.margin, self.rect = g.width, g.height, g.border, g.margin, g.rect
+        self.key = CacheKey(scene, settings, self.frame, g)
+        self.setup = SubpassSetup(scene, settings, g)
+        x0, y0, x1, y1 = self.rect
+        self.accumulator = Accumulator(y1 - y0, x1 - x0, 4, self.filter, negative=settings.negative,
+                                       alpha_channel=3)
+        self.cache_dir = cache_dir
+        self.cache_entry = None
+        self.refilter_only = refilter_only
+        self.noise_probe = bool(noise_probe)
+        self.probe = NoiseProbe(ProbeMemo(self.key, cache_dir))
+        self.noise_free: Optional[bool] = None  # the probe's verdict; None when it did not run
+        self.notes: List[str] = []
+        self.done: List[int] = []
+        self.rendered = 0
+        self.cached = 0
+        self.timings = {"cycles": 0.0, "exr_read": 0.0, "reconstruct": 0.0, "cache": 0.0, "probe": 0.0}
+        self._render_seconds: List[float] = []
+        self._guard = SceneStateGuard(scene)
+        self._t0 = None
+        self._tag = f"cs_{os.getpid()}_{id(self):x}"
+        self._probe_gift = None  # (path, image): probe render 1, which is subpass 0 at N = 1
+        self._probe_first = None
+        self._fetched = None  # (task, image): what task_cached read, for load_task to add
+
+    def __repr__(self):
+        return (f"{type(self).__name__}({self.scene.name!r}, frame={self.frame}, "
+                f"{self.width}x{self.height}, K={self.settings.subpasses}, N={self.settings.samples}, "
+                f"done={len(self.done)})")
+
+    # -- set-up and tear-down -------------------------------------------------------------
+    def fingerprint(self) -> str:
+        """The scene's hash, taken once (before any setting is overridden)."""
+        return self.key.fingerprint()
+
+    def __enter__(self):
+        self._guard.__enter__()
+        try:
+            if self.scene.frame_current != self.frame:
+                self.scene.frame_set(self.frame)
+            if self.cache_dir is not None:
+                # Of the user's scene, before the overrides below; only the cache and the noise
+                # probe's memo (kept in the cache folder) need it, and it is not free: 0.42 s on
+                # the interior scene, more than a 320x240 subpass there.
+                self.fingerprint()
+            self._apply_fixed_settings()
+            self._start_probe()
+            if not self.probe.todo:
+                self._open_cache()
+        except BaseException:
+            self._remove_temp()
+            self._guard.__exit__(None, None, None)
+            raise
+        self._t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        self._remove_temp()
+        return self._guard.__exit__(exc_type, exc, tb)
+
+    def _open_cache(self) -> None:
+        if self.cache_dir is not None:
+            self.cache_entry = self.key.entry(self.cache_dir, self.settings)
+        if self.refilter_only:
+            self._check_refilter()
+
+    def _check_refilter(self) -> None:
+        missing = [k for k in self._wanted() if not self.is_cached(k)]
+        if missing:
+            raise RenderError(f"cannot re-filter without rendering: {self._missing_text(missing)}")
+
+    def _missing_text(self, missing) -> str:
+        if self.cache_entry is None:
+            return "no cache folder was given"
+        damaged = [f"cached subpass {k}: {d}" for k in missing[:3]
+                   if (d := self.cache_entry.damage(k)) is not None]
+        return (f"cache {str(self.cache_entry.path)!r} lacks subpasses "
+                f"{missing[:8]}{'...' if len(missing) > 8 else ''} for this scene and settings"
+                + "".join(f"; {d}" for d in damaged))
+
+    def _apply_fixed_settings(self) -> None:
+        self.setup.apply_fixed(self.settings.adaptive_sampling)
+
+    def _temp_path(self, k: int) -> Path:
+        return self.temp_dir / f"{self._tag}_{k:05d}.exr"
+
+    def _probe_path(self, i: int) -> Path:
+        return self.temp_dir / f"{self._tag}_probe{i}.exr"
+
+    def _remove_temp(self) -> None:
+        paths = [self._temp_path(k) for k in range(self.settings.subpasses)]
+        for p in paths + [self._probe_path(0), self._probe_path(1)]:
+            if p.exists():
+                p.unlink()
+
+    # -- noise probe --------------------------------------------------------------------
+    def _start_probe(self) -> None:
+        if not self.noise_probe or self.settings.samples == 1:
+            return
+        if "use_sample_subset" not in self.scene.cycles.bl_rna.properties:
+            return  # the probe needs sample subsets to reproduce subpass 0
+        known = self.probe.start(self.refilter_only)
+        if known is not None:
+            self._set_noise_free(known)
+
+    def _set_noise_free(self, noise_free: bool) -> None:
+        self.noise_free = noise_free
+        if noise_free:
+            self.settings = dataclasses.replace(self.settings, samples=1)
+            self.setup.settings = self.settings
+            self.setup.apply_samples()
+            if NOISE_FREE_NOTE not in self.notes:
+                self.notes.append(NOISE_FREE_NOTE)
+
+    def _prepare_probe(self, task: Task) -> Path:
+        c = self.scene.cycles
+        self.setup.apply_samples(subset=1)
+        self.setup.set_camera(self.offsets[0])
+        self.setup.set_border(task.rect)
+        c.sample_offset = 0
+        c.seed = self.probe.seed(task.probe, self.setup.user_seed)
+        path = self._probe_path(task.probe)
+        self.scene.render.filepath = str(path)
+        self._render_started = time.perf_counter()
+        return path
+
+    def _collect_probe(self, task: Task) -> None:
+        path = self._probe_path(task.probe)
+        image = self._read(path, task)
+        self.timings["probe"] += time.perf_counter() - self._render_started
+        if task.probe == 0:
+            self._probe_first = image  # subpass 0 itself, should the scene be noise-free
+        noise_free = self.probe.collect(task.probe, image)
+        if noise_free is None:
+            return
+        self.scene.cycles.seed = self.setup.user_seed
+        self._probe_path(1).unlink()
+        self._set_noise_free(noise_free)
+        if not noise_free:
+            self.setup.apply_samples()
+            self._probe_path(0).unlink()
+        else:
+            self._probe_gift = (self._probe_path(0), self._probe_first)
+        self._probe_first = None
+        self._open_cache()
+
+    # -- tasks ----------------------------------------------------------------------------
+    def next_task(self) -> Optional[Task]:
+        """The next render to do or load, or None when every subpass is in."""
+        if self.probe.todo:
+            return Task(0, self.rect, probe=self.probe.todo[0])
+        pending = self.pending()
+        return Task(pending[0], self.rect) if pending else None
+
+    def _is_gift(self, task: Task) -> bool:
+        return self._probe_gift is not None and task.probe < 0 and task.subpass == 0 \
+            and tuple(task.rect) == tuple(self.rect)
+
+    def task_cached(self, task: Task) -> bool:
+        """True when ``task`` needs no Cycles render (whole on disk, or the probe rendered it).
+
+        The cached image is read and checked here rather than in ``load_task``: a damaged one
+        (truncated, changed, record lost) must be rendered instead, and the callers choose
+        between the two from this answer."""
+        self._fetched = None
+        if task.probe >= 0:
+            return False
+        if self._is_gift(task):
+            return True
+        image = self._fetch(task)
+        if image is not None:
+            self._fetched = (task, image)
+        return image is not None
+
+    def _task_in_cache(self, task: Task) -> bool:
+        """Whether ``task`` looks cached (record and file size; the hash is checked on loading)."""
+        return self.is_cached(task.subpass)
+
+    def _cached_image(self, task: Task) -> Optional[np.ndarray]:
+        """``task``'s image from the cache, None when not cached; CorruptCacheFile when damaged."""
+        k = task.subpass
+        if not self.is_cached(k):
+            return None
+        return self.cache_entry.load(k, self.offsets[k])[:, :, :4]
+
+    def _task_damage(self, task: Task) -> Optional[str]:
+        return self.cache_entry.damage(task.subpass)
+
+    def _fetch(self, task: Task) -> Optional[np.ndarray]:
+        """The cached image of ``task``, or None: then it renders, after a note if its cached
+        files are damaged.  Re-filtering cannot render, so there damage is the error."""
+        if self.cache_entry is None:
+            return None
+        t = time.perf_counter()
+        try:
+            image = self._cached_image(task)
+            damage = None if image is not None else self._task_damage(task)
+        except CorruptCacheFile as exc:
+            image, damage = None, str(exc)
+        self.timings["cache"] += time.perf_counter() - t
+        if damage is not None:
+            text = damage if damage.startswith("cached subpass") else f"cached subpass {task.subpass}: {damage}"
+            if self.refilter_only:
+                raise CorruptCacheFile(f"cannot re-filter without rendering: {text}")
+            self.notes.append(f"{text}; rendered again")
+        return image
+
+    def load_task(self, task: Task) -> None:
+        if self._is_gift(task):
+            path, image = self._probe_gift
+            self._probe_gift = None
+            self._store(task, path)
+            path.unlink()
+            self.rendered += 1
+            self._deliver(task, image)
+            self._report(from_cache=False)
+            return
+        fetched, self._fetched = self._fetched, None
+        if fetched is not None and fetched[0] == task:
+            image = fetched[1]
+        else:  # a caller that did not ask task_cached first
+            image = self._fetch(task)
+            if image is None:
+                raise RenderError(f"{task} is not cached")
+        self._add_cached(task, image)
+
+    def _add_cached(self, task: Task, image: np.ndarray) -> None:
+        self._add(task.subpass, image)
+        self.cached += 1
+        self._report(from_cache=True)
+
+    def prepare_task(self, task: Task) -> Path:
+        if task.probe >= 0:
+            return self._prepare_probe(task)
+        return self._prepare_subpass(task.subpass, task.rect)
+
+    def collect_task(self, task: Task) -> None:
+        if task.probe >= 0:
+            self._collect_probe(task)
+            return
+        self._collect_subpass(task.subpass, task.rect)
+
+    # -- per subpass ----------------------------------------------------------------------
+    def _wanted(self) -> List[int]:
+        return list(range(self.settings.subpasses)) if self.only is None else list(self.only)
+
+    def pending(self) -> List[int]:
+        return [k for k in self._wanted() if k not in self.done]
+
+    def is_cached(self, k: int) -> bool:
+        return self.cache_entry is not None and self.cache_entry.has(k, self.offsets[k])
+
+    def check_cancel(self) -> None:
+        if self.cancel():
+            raise RenderCancelled(f"cancelled after {len(self.done)} of {self.settings.subpasses} subpasses")
+
+    def _prepare_subpass(self, k: int, rect) -> Path:
+        """Set camera shift, sample subset, border and output path for subpass k; return the EXR path."""
+        self.setup.set_camera(self.offsets[k])
+        self.setup.set_border(tuple(rect))
+        self.scene.cycles.sample_offset = k * self.settings.samples
+        path = self._temp_path(k)
+        self.scene.render.filepath = str(path)
+        self._render_started = time.perf_counter()
+        return path
+
+    def _read(self, path: Path, task: Task) -> np.ndarray:
+        if not path.exists():
+            raise RenderError(f"Cycles wrote no image for {task} (expected {str(path)!r})")
+        t = time.perf_counter()
+        image, _, _ = exr_io.read_exr(path)
+        self.timings["exr_read"] += time.perf_counter() - t
+        x0, y0, x1, y1 = task.rect
+        if image.shape[:2] != (y1 - y0, x1 - x0) or image.shape[2] < 4:
+            raise RenderError(
+                f"{task} came back {image.shape[1]}x{image.shape[0]}x{image.shape[2]}, "
+                f"expected {x1 - x0}x{y1 - y0} RGBA"
+            )
+        return image[:, :, :4]
+
+    def _collect_subpass(self, k: int, rect) -> None:
+        """Read the EXR Cycles just wrote for subpass k, cache it, and add it."""
+        now = time.perf_counter()
+        self._render_seconds.append(now - self._render_started)
+        self.timings["cycles"] += now - self._render_started
+        task = Task(k, tuple(rect))
+        path = self._temp_path(k)
+        image = self._read(path, task)
+        self._store(task, path)
+        path.unlink()
+        self.rendered += 1
+        self._deliver(task, image)
+        self._report(from_cache=False)
+
+    def _store(self, task: Task, path: Path) -> None:
+        if self.cache_entry is not None:
+            t = time.perf_counter()
+            self.cache_entry.store_file(task.subpass, self.offsets[task.subpass], path)
+            self.timings["cache"] += time.perf_counter() - t
+
+    def _deliver(self, task: Task, image: np.ndarray) -> None:
+        self._add(task.subpass, image)
+
+    def _add(self, k: int, image: np.ndarray) -> None:
+        if self.on_subpass is not None:
+            self.on_subpass(k, image)
+        t = time.perf_counter()
+        self.accumulator.add(image, tuple(self.offsets[k]))
+        self.timings["reconstruct"] += time.perf_counter() - t
+        self.done.append(k)
+
+    def _report(self, from_cache: bool) -> None:
+        if self.progress is None:
+            return
+        elapsed = time.perf_counter() - self._t0
+        left = [k for k in self.pending() if not self.is_cached(k)]
+        mean = (sum(self._render_seconds) / len(self._render_seconds)) if self._render_seconds else 0.0
+        self.progress(Progress(len(self.done), len(self._wanted()), elapsed, mean * len(left),
+                               self.frame, from_cache))
+
+    # -- result ---------------------------------------------------------------------------
+    def _final_image(self) -> np.ndarray:
+        if self.pending():
+            raise RenderError(f"subpasses {self.pending()[:8]} were not rendered")
+        return self.accumulator.result()
+
+    def _subpass_counts(self) -> Optional[np.ndarray]:
+        return None
+
+    def _extra_metadata(self) -> dict:
+        return {}
+
+    def _crop(self, full: np.ndarray, fill=0) -> np.ndarray:
+        x0, y0, x1, y1 = self.rect
+        bx0, by0, bx1, by1 = self.border
+        pixels = full[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0]
+        if self.user_border and not self.user_crop:
+            canvas = np.full((self.height, self.width) + full.shape[2:], fill, full.dtype)
+            canvas[by0:by1, bx0:bx1] = pixels
+            pixels = canvas
+        return np.ascontiguousarray(pixels)
+
+    def finish(self) -> RenderOutput:
+        t = time.perf_counter()
+        full = self._final_image()
+        self.timings["reconstruct"] += time.perf_counter() - t
+        pixels = self._crop(full)
+        counts = self._subpass_counts()
+        if counts is not None:
+            counts = self._crop(counts)
+        acc = self.accumulator
+        stats = {
+            "nonfinite_samples": int(acc.nonfinite_count),
+            "guard_pixels": int(acc.guard_count),
+            "clamped": int(acc.clamp_count),
+            "uncovered_pixels": int(acc.uncovered_count),  # no sample reached them: they are 0
+        }
+        metadata = {
+            **self.settings.to_metadata(),
+            "addon_version": __version__,
+            "blender_version": bpy.app.version_string,
+            "frame": self.frame,
+            "render_seconds": round(time.perf_counter() - self._t0, 4),
+            "subpasses_rendered": self.rendered,
+            "subpasses_cached": self.cached,
+            "border": list(self.border) if self.user_border else None,
+            **stats,
+        }
+        if self.noise_probe:
+            metadata["noise_free"] = self.noise_free
+            metadata["requested_samples_per_subpass"] = self.requested_samples
+        metadata.update(self._extra_metadata())
+        if self.notes:
+            metadata["notes"] = list(self.notes)
+        return RenderOutput(pixels, metadata, self.rendered, self.cached,
+                            dict(self.timings), stats, list(self.notes), counts)
