@@ -8,6 +8,9 @@ Seen in Blender 3.4 on a loaded machine: after a cancelled render every write fr
 modal operator was refused ("Writing to ID classes in this context is not allowed") for over
 60 s, and disabling the add-on failed half-way ("can't set in readonly state").
 
+The same flag refuses operator calls from Python ("can't modify blend data in this state
+(drawing/rendering)"), the modal render's ``render.render`` among them.
+
 A property update callback is where Blender lifts the flag for Python (``bpy_props``: writes are
 switched on for the callback when they were off, and the flag is put back after it), and
 window-manager properties are exempt from the check, so setting one always reaches its callback.
@@ -24,26 +27,27 @@ def _run(_self, _context):
     _INSIDE[0] = True
     try:
         while _PENDING:
-            fn, args, box = _PENDING.pop(0)
+            fn, args, kwargs, box = _PENDING.pop(0)
             try:
-                box.append((True, fn(*args)))
+                box.append((True, fn(*args, **kwargs)))
             except BaseException as exc:  # noqa: BLE001 - re-raised by call() in the caller
                 box.append((False, exc))
     finally:
         _INSIDE[0] = False
 
 
-def call(fn, *args):
-    """``fn(*args)`` with Blender's Python writes allowed; its result, or its exception."""
+def call(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` with Blender's Python writes allowed; its result, or its exception."""
     wm = bpy.context.window_manager
     if _INSIDE[0] or wm is None or not hasattr(bpy.types.WindowManager, GATE):
-        return fn(*args)
+        return fn(*args, **kwargs)
     box = []
-    _PENDING.append((fn, args, box))
+    item = (fn, args, kwargs, box)
+    _PENDING.append(item)
     setattr(wm, GATE, (getattr(wm, GATE) + 1) % 1024)
     if not box:  # the update did not run (should not happen): run it here rather than lose it
-        _PENDING.remove((fn, args, box))
-        return fn(*args)
+        _PENDING.remove(item)
+        return fn(*args, **kwargs)
     ok, value = box[0]
     if not ok:
         raise value

@@ -167,7 +167,7 @@ def step_render_tab():
 def step_full_area():
     # Maximise the Properties editor (Ctrl+Space) so the whole Custom Sampling panel fits.
     with bpy.context.temp_override(**ui_context()):
-        bpy.ops.screen.screen_full_area()
+        op(bpy.ops.screen.screen_full_area)
     return 1.0
 
 
@@ -176,7 +176,7 @@ def step_scroll_to_panel():
     ctx = ui_context()
     with bpy.context.temp_override(**ctx):
         for _ in range(100):
-            bpy.ops.view2d.scroll_down(deltax=0, deltay=40)
+            op(bpy.ops.view2d.scroll_down, deltax=0, deltay=40)
     ctx["area"].tag_redraw()
     return 1.0
 
@@ -228,7 +228,7 @@ def step_panel_screenshot():
 
 def step_start_cancel_run():
     with bpy.context.temp_override(**ui_context()):
-        ret = bpy.ops.custom_sampling.render("INVOKE_DEFAULT")
+        ret = op(bpy.ops.custom_sampling.render, "INVOKE_DEFAULT")
     log("invoked render", ret=sorted(ret), state=cs_state())
     RESULTS["cancel_run_invoke"] = sorted(ret)
     STATE["deadline"] = time.monotonic() + 60
@@ -287,6 +287,14 @@ def step_cancel_screenshot():
     return 0.2
 
 
+def op(operator, *args, **kwargs):
+    """Call an operator through the add-on's write gate: in Blender's stuck read-only state (see
+    the add-on's writes.py) Python operator calls are refused as scene writes are."""
+    from custom_sampling.blender import writes
+
+    return writes.call(operator, *args, **kwargs)
+
+
 def set_settings(**values):
     """Set Custom Sampling settings through the add-on's write gate: after a render Blender can
     stay in its read-only state, refusing the driver's writes as it refuses the add-on's."""
@@ -300,7 +308,7 @@ def step_start_full_run():
     # Other offsets than the cancelled run (seed 1), so nothing comes from its cache.
     set_settings(subpasses=4, samples=2, seed=1, output_path=os.path.join(ART, "result.exr"))
     with bpy.context.temp_override(**ui_context()):
-        ret = bpy.ops.custom_sampling.render("INVOKE_DEFAULT")
+        ret = op(bpy.ops.custom_sampling.render, "INVOKE_DEFAULT")
     RESULTS["full_run_invoke"] = sorted(ret)
     log("invoked full render", ret=sorted(ret))
     STATE["deadline"] = time.monotonic() + 90
@@ -339,7 +347,7 @@ def _start_cancellable(name, seed):
     set_settings(subpasses=24, samples=32, seed=seed, output_path=os.path.join(ART, f"{name}.exr"))
     RESULTS[name] = {"before": snapshot()}
     with bpy.context.temp_override(**ui_context()):
-        RESULTS[name]["invoke"] = sorted(bpy.ops.custom_sampling.render("INVOKE_DEFAULT"))
+        RESULTS[name]["invoke"] = sorted(op(bpy.ops.custom_sampling.render, "INVOKE_DEFAULT"))
     STATE["deadline"] = time.monotonic() + 60
     return 0.2
 
@@ -398,7 +406,7 @@ def step_start_operator_run():
 def step_cancel_operator():
     def cancel():
         RESULTS["operator"]["poll_running"] = bpy.ops.custom_sampling.cancel.poll()
-        return sorted(bpy.ops.custom_sampling.cancel())
+        return sorted(op(bpy.ops.custom_sampling.cancel))
     return _cancel_when_running("operator", cancel)
 
 
@@ -413,7 +421,7 @@ def step_start_disable_run():
     set_settings(subpasses=24, samples=32, seed=2, output_path=os.path.join(ART, "disabled.exr"))
     RESULTS["before_disable"] = snapshot()
     with bpy.context.temp_override(**ui_context()):
-        ret = bpy.ops.custom_sampling.render("INVOKE_DEFAULT")
+        ret = op(bpy.ops.custom_sampling.render, "INVOKE_DEFAULT")
     RESULTS["disable_run_invoke"] = sorted(ret)
     STATE["deadline"] = time.monotonic() + 60
     return 0.2
@@ -503,7 +511,13 @@ def tick():
 def finish():
     RESULTS["done"] = True
     save_results()
-    bpy.app.timers.register(lambda: bpy.ops.wm.quit_blender() and None, first_interval=0.5)
+    def quit_blender():
+        try:
+            bpy.ops.wm.quit_blender()
+        except RuntimeError:  # the read-only state, after the add-on (and its gate) is gone
+            os._exit(0)
+
+    bpy.app.timers.register(quit_blender, first_interval=0.5)
     return None
 
 

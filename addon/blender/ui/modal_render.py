@@ -94,7 +94,7 @@ def _restore_after_render_job(job, restore) -> None:
 def _listen(context, win) -> None:
     """Start ``custom_sampling.cancel_listener`` in ``win``, in front of its other handlers."""
     with context.temp_override(window=win, screen=win.screen):
-        bpy.ops.custom_sampling.cancel_listener("INVOKE_DEFAULT")
+        writes.call(bpy.ops.custom_sampling.cancel_listener, "INVOKE_DEFAULT")
 
 
 def active():
@@ -259,7 +259,7 @@ class ModalRender:
         writes.call(job.prepare_task, task)
         FLAGS.reset()
         self._stopped_at = None
-        started = bpy.ops.render.render("INVOKE_DEFAULT", write_still=True, scene=job.scene.name)
+        started = writes.call(bpy.ops.render.render, "INVOKE_DEFAULT", write_still=True, scene=job.scene.name)
         if "RUNNING_MODAL" not in started:
             raise RenderError(f"Blender did not start the render of {task} ({sorted(started)}); "
                               "is another render running?")
