@@ -173,6 +173,21 @@ def test_adaptive_cache_refilters_without_rendering_and_shares_full_subpasses(tm
     assert uniform.cached == FIRST_STOP and uniform.rendered == K - FIRST_STOP
 
 
+def test_missing_renders_reads_the_cache_only(tmp_path):
+    # The panel asks this on redraws: from the schedule and cache records, with no job built.
+    scene = flat_scene(48, 36)
+    ad = adaptive(merge="regions")
+    assert ar.missing_renders(scene, settings(), ad, tmp_path) is None  # nothing cached yet
+    first = jobs.render_frame("shift", scene, settings(), adaptive=ad, cache_dir=tmp_path)
+    assert ar.missing_renders(scene, settings(), ad, tmp_path) == 0
+    partial = sorted(tmp_path.rglob("subpass_*.json"))
+    records = [p for p in partial if p.parent.name != jobs.CacheKey(scene, settings()).entry(tmp_path).path.name]
+    assert records, "the adaptive render stored no partial subpasses"
+    records[0].unlink()
+    assert ar.missing_renders(scene, settings(), ad, tmp_path) == 1
+    assert first.rendered > 0
+
+
 def test_refilter_of_an_adaptive_render_that_was_never_made_is_an_error(tmp_path):
     scene = flat_scene(32, 24)
     with pytest.raises(jobs.RenderError, match="cannot re-filter"):

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Optional
 
 from ...core.modes import DEFAULT_MODE, MODE_NAMES, PER_PIXEL_MODES, check_mode, mapped_problem  # noqa: F401
+from .cache_key import CacheKey  # noqa: F401
 from .cache_queries import CacheReport, cache_report, effective_settings, missing_subpasses  # noqa: F401
 from .cycles_setup import border_rect, check_scene, fast_temp_dir  # noqa: F401
 from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput, Task, run_blocking  # noqa: F401

@@ -27,6 +27,7 @@ from ...core import exr_io, patterns
 from ...core.adaptive import (RENDER_OVERHEAD_SECONDS, AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings,
                              ReplaySampler, filter_reach, overhead_pixels, pixel_kernel, rect_area)
 from ...core.subpass_cache import SubpassCache
+from .cache_key import CacheKey
 from .interface import Progress, RenderError, Task
 from .subpass_job import SubpassRender
 
@@ -90,12 +91,7 @@ class AdaptiveRender(SubpassRender):
 
     # -- cache and schedule ---------------------------------------------------------------
     def _schedule_path(self) -> Optional[Path]:
-        if self.cache_dir is None:
-            return None
-        fields = {**self.key.fields(self.settings), "subpasses": self.settings.subpasses,
-                  "adaptive_settings": self.adaptive.to_metadata(), "version": SCHEDULE_VERSION}
-        key = hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:32]
-        return Path(self.cache_dir).expanduser() / SCHEDULE_DIR / f"{key}.json"
+        return schedule_path(self.key, self.settings, self.adaptive, self.cache_dir)
 
     def _load_schedule(self) -> Optional[dict]:
         path = self._schedule_path()
@@ -326,16 +322,40 @@ class AdaptiveRender(SubpassRender):
         return rect_area(self.rect)
 
 
-def missing_renders(scene, settings, adaptive: AdaptiveSettings, cache_dir) -> Optional[int]:
-    """How many renders a re-filter of this adaptive render lacks: None when none is cached at all."""
-    job = AdaptiveRender(scene, settings, adaptive, cache_dir=cache_dir)
-    job.cache_entry = SubpassCache(cache_dir).entry(job.key.fields(job.settings))
-    found = job._load_schedule()
-    if found is None:
+def schedule_path(key: CacheKey, settings, adaptive: AdaptiveSettings, cache_dir) -> Optional[Path]:
+    """Where the rounds an adaptive render decided are kept, so that a re-filter replays them."""
+    if cache_dir is None:
         return None
-    x0, y0 = job.rect[:2]
-    return sum(1 for k, plan in enumerate(found["sampler"].rounds) for r in plan
-               if not job._task_in_cache(Task(k, (r[0] + x0, r[1] + y0, r[2] + x0, r[3] + y0))))
+    fields = {**key.fields(settings), "subpasses": settings.subpasses,
+              "adaptive_settings": adaptive.to_metadata(), "version": SCHEDULE_VERSION}
+    digest = hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:32]
+    return Path(cache_dir).expanduser() / SCHEDULE_DIR / f"{digest}.json"
+
+
+def missing_renders(scene, settings, adaptive: AdaptiveSettings, cache_dir) -> Optional[int]:
+    """How many renders a re-filter of this adaptive render lacks: None when none is cached at all.
+    Reads the schedule and the cache records only (no job, no accumulator)."""
+    key = CacheKey(scene, settings)
+    path = schedule_path(key, settings, adaptive, cache_dir)
+    try:
+        schedule = json.loads(path.read_text())
+        rounds = [[tuple(int(v) for v in r) for r in plan] for plan in schedule["rounds"]]
+        usable = schedule.get("margin", -1) >= filter_reach(settings.make_filter().radius)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # none, or a damaged or foreign schedule: the render decides afresh
+    if not usable:
+        return None
+    offsets = settings.offsets()
+    full = key.entry(cache_dir)
+    x0, y0, x1, y1 = key.geometry.rect
+    missing = 0
+    for k, plan in enumerate(rounds):
+        for r in plan:
+            rect = (r[0] + x0, r[1] + y0, r[2] + x0, r[3] + y0)
+            found = full.has(k, offsets[k]) or (
+                rect != (x0, y0, x1, y1) and key.entry(cache_dir, region=list(rect)).has(k, offsets[k]))
+            missing += not found
+    return missing
 
 
 # -- the debug image: subpasses per pixel ------------------------------------------------------------
