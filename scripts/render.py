@@ -73,6 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"how tiles become render borders, one of {sorted(MERGE_STRATEGIES)} (default auto)")
     a.add_argument("--subpass-map", metavar="PATH",
                    help="write the subpasses each pixel got: .png as colours, else EXR (channel Y)")
+    f = p.add_argument_group("partial renders (farms: scripts/merge.py adds the partials)")
+    f.add_argument("--only-subpasses", metavar="A:B",
+                   help="render only subpasses A..B-1 of the K; needs --partial")
+    f.add_argument("--partial", metavar="PATH",
+                   help="write those subpasses' float64 sums here (.npz, addon/core/partial.py) "
+                        "instead of an EXR ('#' runs become the frame number); needs --only-subpasses")
     return p
 
 
@@ -99,6 +105,26 @@ def adaptive_from_args(args):
         raise ValueError(text) from None
 
 
+def partial_range_from_args(args, settings, adaptive):
+    """range(A, B) of --only-subpasses A:B (None without it); ValueError naming a bad combination."""
+    if (args.only_subpasses is None) != (args.partial is None):
+        given, needed = (("--only-subpasses", "--partial PATH") if args.partial is None
+                         else ("--partial", "--only-subpasses A:B"))
+        raise ValueError(f"{given} needs {needed}")
+    if args.partial is None:
+        return None
+    from addon.core.partial import parse_subpass_range
+
+    only = parse_subpass_range(args.only_subpasses, settings.subpasses)
+    # Adaptive tiles and the per-pixel modes do not split into independent subpass sums.
+    if adaptive is not None or args.mode != "shift":
+        raise ValueError("--partial renders uniform camera-shift subpasses only (--mode shift, no --adaptive)")
+    for flag in ("png", "subpass_map"):
+        if getattr(args, flag) is not None:
+            raise ValueError(f"--{flag.replace('_', '-')} does not apply to --partial (a partial has no image; "
+                             "scripts/merge.py writes the EXR and --png)")
+    return only
+
 
 def main(argv=None) -> int:
     parser = build_parser()
@@ -109,6 +135,7 @@ def main(argv=None) -> int:
         frames = cli.parse_frames(args.frames) if args.frames else None
         if args.refilter and not args.cache:
             raise ValueError("--refilter needs --cache DIR (the subpasses to re-filter)")
+        only = partial_range_from_args(args, settings, adaptive)
         from addon.blender.output import check_writable, frame_path, write_exr, write_png_preview
         from addon.blender import jobs
 
@@ -124,6 +151,9 @@ def main(argv=None) -> int:
         frames = frames or [scene.frame_current]
         many = len(frames) > 1
         for frame in frames:
+            if only is not None:  # a partial writes no EXR, PNG or map (refused above)
+                check_writable(frame_path(args.partial, frame, many))
+                continue
             check_writable(frame_path(args.out, frame, many))
             if args.png:
                 check_writable(frame_path(args.png, frame, many))
@@ -141,6 +171,19 @@ def main(argv=None) -> int:
 
         for frame in frames:
             t = time.perf_counter()
+            if only is not None:
+                from addon.blender.partial_render import render_partial
+
+                path = frame_path(args.partial, frame, many)
+                out = render_partial(path, scene, settings, only, frame=frame, cache_dir=args.cache,
+                                     refilter_only=args.refilter, progress=progress,
+                                     noise_probe=args.noise_probe)
+                for note in out.notes:
+                    print(note, flush=True)
+                print(f"wrote partial {path} (subpasses {only.start}:{only.stop} of {settings.subpasses}; "
+                      f"{out.rendered} rendered, {out.cached} from cache, {time.perf_counter() - t:.2f} s)",
+                      flush=True)
+                continue
             if args.cache and adaptive is None and not args.quiet and frame == scene.frame_current:
                 print(f"cache: {jobs.cache_report(scene, settings, args.cache, args.noise_probe).message()}", flush=True)
             out = jobs.render_frame(args.mode, scene, settings, adaptive=adaptive, cache_dir=args.cache,
