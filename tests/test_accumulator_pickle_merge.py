@@ -215,6 +215,13 @@ def partials(make_acc, items, add, cuts):
     bounds = [0, *cuts, len(items)]
     return [accumulate(make_acc, items[a:b], add) for a, b in zip(bounds[:-1], bounds[1:])]
 
+def merged_partials(new, items, add, cuts):
+    """The partials of ``items`` split at ``cuts``, merged in order into the first."""
+    parts = partials(new, items, add, cuts)
+    for p in parts[1:]:
+        parts[0].merge(p)
+    return parts[0]
+
 
 @pytest.mark.parametrize("name, negative, alpha", SETUPS)
 def test_merged_partials_equal_the_serial_accumulation_within_the_bound(name, negative, alpha):
@@ -222,10 +229,7 @@ def test_merged_partials_equal_the_serial_accumulation_within_the_bound(name, ne
     new = lambda: Accumulator(H, W, C, make(name), negative, alpha)  # noqa: E731
     serial = accumulate(new, subs, add_subpass)
     for cuts in GROUPINGS:
-        parts = partials(new, subs, add_subpass, cuts)
-        merged = parts[0]
-        for p in parts[1:]:
-            merged.merge(p)
+        merged = merged_partials(new, subs, add_subpass, cuts)
         assert merged.subpasses == serial.subpasses == 12
         check_merge_bound(merged, serial, subs)
     # A tree of merges, and a merged accumulator that goes on adding.
@@ -257,10 +261,7 @@ def test_merged_partials_take_the_same_guard_fallback(negative):
     serial.result()
     assert serial.guard_count >= 2 * H - 1  # columns 2 and 5, less the rejected sample's pixel
     for cuts in [(1,), (4,), (1, 5), (2, 3, 9)]:
-        parts = partials(new, subs, add_subpass, cuts)
-        merged = parts[0]
-        for p in parts[1:]:
-            merged.merge(p)
+        merged = merged_partials(new, subs, add_subpass, cuts)
         check_merge_bound(merged, serial, subs)
 
 
@@ -271,10 +272,7 @@ def test_per_pixel_merged_partials_equal_the_serial_accumulation_within_the_boun
     new = lambda: PerPixelAccumulator(H, W, C, make(name), negative, alpha)  # noqa: E731
     serial = accumulate(new, slots, add_slot)
     for cuts in [(4,), (1, 6), (2, 3, 5)]:
-        parts = partials(new, slots, add_slot, cuts)
-        merged = parts[0]
-        for p in parts[1:]:
-            merged.merge(p)
+        merged = merged_partials(new, slots, add_slot, cuts)
         assert merged.slots == serial.slots == 8
         check_merge_bound(merged, serial, slots)
 

@@ -192,7 +192,7 @@ def test_escape_cancels_and_restores_the_scene(gui_run):
 
 def test_full_render_shows_the_result_image(gui_run):
     full = gui_run["full"]
-    assert gui_run["full_run_invoke"] == ["RUNNING_MODAL"]
+    assert gui_run["result"]["invoke"] == ["RUNNING_MODAL"]
     assert full["state"]["text"].startswith("Done"), full["state"]
     assert full["image"] == {"size": [96, 72], "is_float": True}
     assert full["shown_in_image_editor"], full["image_editors"]
@@ -218,7 +218,7 @@ def test_escape_in_another_window_and_the_cancel_operator_cancel(gui_run, name):
 
 
 def test_disabling_the_addon_mid_render_stops_it_and_leaves_nothing(gui_run):
-    assert gui_run["disable_run_invoke"] == ["RUNNING_MODAL"]
+    assert gui_run["disabled"]["invoke"] == ["RUNNING_MODAL"]
     d = gui_run["disable"]
     assert d["state_at_disable"]["running"]
     assert not d["scene_property"] and not d["panel_registered"]

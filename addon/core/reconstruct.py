@@ -163,6 +163,16 @@ def check_mergeable(acc, other) -> None:
                              "other accumulator")
 
 
+def setup_frame(acc, height, width, channels, filter, negative, alpha_channel):
+    """Validate and set an accumulator's height, width, channels, filter, negative and
+    alpha_channel, and its margin (the filter's reach + 1); returns the padded frame's
+    (rows, columns).  Shared by this Accumulator and ``PerPixelAccumulator``."""
+    (acc.height, acc.width, acc.channels, acc.filter, acc.negative,
+     acc.alpha_channel) = check_setup(height, width, channels, filter, negative, alpha_channel)
+    m = acc._margin = int(math.ceil(acc.filter.radius)) + 1
+    return acc.height + 2 * m, acc.width + 2 * m
+
+
 def finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int],
                   sample_range: Optional[Tuple[np.ndarray, np.ndarray]] = None):
     """The per-pixel tail of a result, in place: the negative policy (alpha left alone) and
@@ -224,14 +234,10 @@ class Accumulator:
         negative: str = "keep",
         alpha_channel: Optional[int] = None,
     ) -> None:
-        (self.height, self.width, self.channels, self.filter, self.negative,
-         self.alpha_channel) = check_setup(height, width, channels, filter, negative, alpha_channel)
-        filter = self.filter
-
         # Outputs up to `margin` pixels outside the frame are accumulated and dropped: every
         # shifted slice then stays in bounds and the row pass runs on contiguous memory.
-        m = self._margin = int(math.ceil(filter.radius)) + 1
-        shape = (self.height + 2 * m, self.width + 2 * m)
+        shape = setup_frame(self, height, width, channels, filter, negative, alpha_channel)
+        filter, m = self.filter, self._margin
         self._num = np.zeros(shape + (self.channels,))
         self._wsum = _WeightSum(shape, 2 * m + 1)
         self._fallback = bool(filter.negative_lobes)

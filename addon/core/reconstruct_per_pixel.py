@@ -26,7 +26,7 @@ from typing import Optional
 import numpy as np
 
 from .reconstruct import (FLOAT32_MAX, GUARD_RATIO, TINY_WEIGHT, check_mergeable, check_setup,
-                          compress_colour, finish_values)
+                          compress_colour, finish_values, setup_frame)
 
 
 def check_offsets(offsets, height: int, width: int) -> np.ndarray:
@@ -91,13 +91,10 @@ class PerPixelAccumulator:
 
     def __init__(self, height, width, channels, filter, negative: str = "keep",
                  alpha_channel: Optional[int] = None) -> None:
-        (self.height, self.width, self.channels, self.filter, self.negative,
-         self.alpha_channel) = check_setup(height, width, channels, filter, negative, alpha_channel)
-        filter = self.filter
         # Outputs within `margin` pixels outside the frame are accumulated and dropped, so that
         # every shifted slice stays in bounds.
-        m = self._margin = int(math.ceil(filter.radius)) + 1
-        shape = (self.height + 2 * m, self.width + 2 * m)
+        shape = setup_frame(self, height, width, channels, filter, negative, alpha_channel)
+        filter, m = self.filter, self._margin
         self._num = np.zeros(shape + (self.channels,))
         self._wsum = np.zeros(shape)
         self._fallback = bool(filter.negative_lobes)

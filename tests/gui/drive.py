@@ -265,14 +265,24 @@ def step_press_escape():
     return 0.2
 
 
-def step_wait_cancelled():
+def wait_for_stop(what):
+    """While the render runs: a retry, or past the step's deadline an error (``what`` did not
+    happen) and 0.0; None once it has stopped."""
     s = cs_state()
     RESULTS["progress"].append(s)
-    if s["running"] or s["render_job"]:
-        if time.monotonic() > STATE["deadline"]:
-            RESULTS["errors"].append("Esc did not stop the render within 60 s")
-            return 0.0
-        return RETRY(0.1)
+    if not (s["running"] or s["render_job"]):
+        return None
+    if time.monotonic() > STATE["deadline"]:
+        RESULTS["errors"].append(f"{what} before the deadline: {s}")
+        return 0.0
+    return RETRY(0.1)
+
+
+def step_wait_cancelled():
+    waiting = wait_for_stop("Esc did not stop the render")
+    if waiting is not None:
+        return waiting
+    s = cs_state()
     RESULTS["after_cancel"] = s
     RESULTS["after"] = snapshot()
     RESULTS["display_after_cancel"] = bpy.context.preferences.view.render_display_type
@@ -304,25 +314,28 @@ def set_settings(**values):
     writes.call(lambda: [setattr(cs, k, v) for k, v in values.items()])
 
 
-def step_start_full_run():
-    # Other offsets than the cancelled run (seed 1), so nothing comes from its cache.
-    set_settings(subpasses=4, samples=2, seed=1, output_path=os.path.join(ART, "result.exr"))
+def start_render(name, seconds=60, **settings):
+    """Set ``settings`` and start the modal render as the Render button does; RESULTS[name]
+    holds the scene before it and what invoke returned."""
+    set_settings(output_path=os.path.join(ART, f"{name}.exr"), **settings)
+    RESULTS[name] = {"before": snapshot()}
     with bpy.context.temp_override(**ui_context()):
-        ret = op(bpy.ops.custom_sampling.render, "INVOKE_DEFAULT")
-    RESULTS["full_run_invoke"] = sorted(ret)
-    log("invoked full render", ret=sorted(ret))
-    STATE["deadline"] = time.monotonic() + 90
+        RESULTS[name]["invoke"] = sorted(op(bpy.ops.custom_sampling.render, "INVOKE_DEFAULT"))
+    log(f"invoked {name} render", ret=RESULTS[name]["invoke"])
+    STATE["deadline"] = time.monotonic() + seconds
     return 0.3
 
 
+def step_start_full_run():
+    # Other offsets than the cancelled run (seed 1), so nothing comes from its cache.
+    return start_render("result", seconds=90, subpasses=4, samples=2, seed=1)
+
+
 def step_wait_full():
+    waiting = wait_for_stop("the full render did not finish")
+    if waiting is not None:
+        return waiting
     s = cs_state()
-    RESULTS["progress"].append(s)
-    if s["running"] or s["render_job"]:
-        if time.monotonic() > STATE["deadline"]:
-            RESULTS["errors"].append("the full render did not finish within 90 s")
-            return 0.0
-        return RETRY(0.2)
     img = bpy.data.images.get("Custom Sampling Result")
     shown, editors = image_editors_showing("Custom Sampling Result")
     RESULTS["full"] = {
@@ -344,23 +357,27 @@ def step_result_screenshot():
 
 
 def _start_cancellable(name, seed):
-    set_settings(subpasses=24, samples=32, seed=seed, output_path=os.path.join(ART, f"{name}.exr"))
-    RESULTS[name] = {"before": snapshot()}
-    with bpy.context.temp_override(**ui_context()):
-        RESULTS[name]["invoke"] = sorted(op(bpy.ops.custom_sampling.render, "INVOKE_DEFAULT"))
-    STATE["deadline"] = time.monotonic() + 60
-    return 0.2
+    return start_render(name, subpasses=24, samples=32, seed=seed)
+
+
+def wait_until_running(name):
+    """Until the render runs (a subpass done, a Cycles job going): a retry, or past the step's
+    deadline an error and 0.0; None once it runs."""
+    s = cs_state()
+    if s["running"] and s["render_job"] and s["fraction"] > 0:
+        return None
+    if time.monotonic() > STATE["deadline"]:
+        RESULTS["errors"].append(f"the {name} render never got going: {s}")
+        return 0.0
+    return RETRY(0.05)
 
 
 def _cancel_when_running(name, cancel):
     """Once the render runs (a subpass done, a Cycles job going), cancel it with ``cancel()``."""
-    s = cs_state()
-    if not (s["running"] and s["render_job"] and s["fraction"] > 0):
-        if time.monotonic() > STATE["deadline"]:
-            RESULTS["errors"].append(f"the {name} render never got going: {s}")
-            return 0.0
-        return RETRY(0.05)
-    RESULTS[name]["at_cancel"] = s
+    waiting = wait_until_running(name)
+    if waiting is not None:
+        return waiting
+    RESULTS[name]["at_cancel"] = cs_state()
     RESULTS[name]["how"] = cancel()
     log(f"cancelled {name}", how=RESULTS[name]["how"])
     STATE["deadline"] = time.monotonic() + 60
@@ -368,12 +385,10 @@ def _cancel_when_running(name, cancel):
 
 
 def _wait_cancelled(name):
+    waiting = wait_for_stop(f"the {name} render did not stop")
+    if waiting is not None:
+        return waiting
     s = cs_state()
-    if s["running"] or s["render_job"]:
-        if time.monotonic() > STATE["deadline"]:
-            RESULTS["errors"].append(f"the {name} render did not stop within 60 s: {s}")
-            return 0.0
-        return RETRY(0.1)
     RESULTS[name].update(after=s, restored=snapshot() == RESULTS[name]["before"],
                          exr_exists=os.path.exists(os.path.join(ART, f"{name}.exr")))
     log(f"{name} stopped", **RESULTS[name])
@@ -418,22 +433,14 @@ def step_wait_operator():
 
 
 def step_start_disable_run():
-    set_settings(subpasses=24, samples=32, seed=2, output_path=os.path.join(ART, "disabled.exr"))
-    RESULTS["before_disable"] = snapshot()
-    with bpy.context.temp_override(**ui_context()):
-        ret = op(bpy.ops.custom_sampling.render, "INVOKE_DEFAULT")
-    RESULTS["disable_run_invoke"] = sorted(ret)
-    STATE["deadline"] = time.monotonic() + 60
-    return 0.2
+    return _start_cancellable("disabled", 2)
 
 
 def step_disable_mid_render():
+    waiting = wait_until_running("disable")
+    if waiting is not None:
+        return waiting
     s = cs_state()
-    if not (s["running"] and s["render_job"] and s["fraction"] > 0):
-        if time.monotonic() > STATE["deadline"]:
-            RESULTS["errors"].append(f"the third render never got going: {s}")
-            return 0.0
-        return RETRY(0.05)
     # Disable inside Blender's read-only state (Cycles' render callback running on the render
     # thread), the moment that left the add-on half unregistered, when this Blender shows it.
     scene = bpy.context.scene
@@ -464,14 +471,14 @@ def step_disable_mid_render():
 def step_wait_job_gone():
     # The add-on restores the scene only once Cycles' job has ended (restoring view-layer passes
     # under a running render crashed Blender): wait for both.
-    if bpy.app.is_job_running("RENDER") or snapshot() != RESULTS["before_disable"]:
+    if bpy.app.is_job_running("RENDER") or snapshot() != RESULTS["disabled"]["before"]:
         if time.monotonic() > STATE["deadline"]:
             RESULTS["errors"].append("the render job never ended, or the scene was not restored, "
                                      "after disabling")
             return 0.0
         return RETRY(0.1)
     RESULTS["disable"]["temp_files_left"] = temp_subpasses()
-    RESULTS["disable"]["scene_restored_after_job"] = snapshot() == RESULTS["before_disable"]
+    RESULTS["disable"]["scene_restored_after_job"] = snapshot() == RESULTS["disabled"]["before"]
     RESULTS["disable"]["exr_exists"] = os.path.exists(os.path.join(ART, "disabled.exr"))
     return 0.0
 
