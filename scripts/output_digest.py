@@ -22,8 +22,9 @@ sys.path.insert(0, str(ROOT))
 
 from addon.core.exr_io import read_exr  # noqa: E402
 
-# Metadata that is a measured duration, not a property of the image.
-TIME_FIELDS = ("seconds", "time", "elapsed")
+# Metadata that is measured from the run's own timings, not a property of the image: durations,
+# and the adaptive planner's measured render overhead and partial-subpass worth.
+TIME_FIELDS = ("seconds", "time", "elapsed", "overhead_pixels_used", "partial_worth_used")
 
 RENDERS = {
     "shift": ["blend/interior.blend", "--subpasses", 8, "--samples", 2, "--filter", "mitchell",
