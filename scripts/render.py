@@ -16,6 +16,7 @@ scene in memory only.  User errors exit with status 2 and one message, no traceb
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from addon.core import cli  # noqa: E402
+from farm import dask_cli  # noqa: E402  flags only; imports no dask
 from addon.core.adaptive import (DEFAULT_MIN_SUBPASSES, DEFAULT_PATIENCE, DEFAULT_PATIENCE_NEAR,  # noqa: E402
                                  DEFAULT_TARGET_ERROR, DEFAULT_TILE_SIZE, MERGE_STRATEGIES, AdaptiveSettings)
 
@@ -31,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="render.py", description=__doc__.split("\n\n")[0])
     p.add_argument("blend", nargs="?", help="scene to open (omit when Blender already opened one)")
     cli.add_sampling_arguments(p)
+    dask_cli.add_arguments(p)
     from addon.core.modes import DEFAULT_MODE, MODE_NAMES  # imports no bpy
 
     p.add_argument("--mode", choices=MODE_NAMES, default=DEFAULT_MODE,
@@ -129,9 +132,13 @@ def partial_range_from_args(args, settings, adaptive):
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(cli.script_argv(argv))
+    closing = contextlib.ExitStack()  # the Dask client and cluster, if any
     try:
         settings = cli.settings_from_args(args)
         adaptive = adaptive_from_args(args)
+        farm_options = dask_cli.options_from_args(args)
+        if farm_options is not None:
+            dask_cli.check_combination(args)
         frames = cli.parse_frames(args.frames) if args.frames else None
         if args.refilter and not args.cache:
             raise ValueError("--refilter needs --cache DIR (the subpasses to re-filter)")
@@ -169,6 +176,12 @@ def main(argv=None) -> int:
                 print(f"frame {p.frame} {unit} {p.subpass}/{p.total} {src}  "
                       f"elapsed {p.elapsed:.2f} s  ETA {p.eta:.2f} s", flush=True)
 
+        render_frame = jobs.render_frame
+        if farm_options is not None:  # imported only here: plain renders and the add-on never need dask
+            from farm.dask_render import Backend
+
+            render_frame = closing.enter_context(Backend(farm_options, args.blend, args.resolution,
+                                                         args.percentage, frames, quiet=args.quiet))
         for frame in frames:
             t = time.perf_counter()
             if only is not None:
@@ -186,10 +199,10 @@ def main(argv=None) -> int:
                 continue
             if args.cache and adaptive is None and not args.quiet and frame == scene.frame_current:
                 print(f"cache: {jobs.cache_report(scene, settings, args.cache, args.noise_probe).message()}", flush=True)
-            out = jobs.render_frame(args.mode, scene, settings, adaptive=adaptive, cache_dir=args.cache,
-                                  refilter_only=args.refilter, progress=progress, frame=frame,
-                                  # The probe picks N for camera-shift subpasses only.
-                                  noise_probe=args.noise_probe and args.mode == "shift")
+            out = render_frame(args.mode, scene, settings, adaptive=adaptive, cache_dir=args.cache,
+                               refilter_only=args.refilter, progress=progress, frame=frame,
+                               # The probe picks N for camera-shift subpasses only.
+                               noise_probe=args.noise_probe and args.mode == "shift")
             for note in out.notes:
                 print(note, flush=True)
             exr = write_exr(frame_path(args.out, frame, many), out.pixels, out.metadata)
@@ -220,6 +233,8 @@ def main(argv=None) -> int:
             print(f"render.py: error: {exc}", file=sys.stderr)
             return 2
         raise
+    finally:
+        closing.close()  # cancels unfinished Dask tasks (Ctrl-C, errors), stops a local cluster
     return 0
 
 
