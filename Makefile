@@ -27,6 +27,7 @@ bench: $(STAMP)
 	$(PY) scripts/bench_reconstruct.py
 	$(PY) scripts/bench_subpasses.py
 	$(PY) scripts/benchmark.py
+	$(PY) scripts/bench_farm.py
 
 stress: $(STAMP)
 	$(PY) scripts/stress.py
