@@ -247,8 +247,8 @@ def per_pixel_run(tmp_path_factory):
     real = jobs.render_frame
 
     def wrapper(mode, scene, settings, *, on_slot=None, **kw):
-        if mode not in ("atlas", "camera"):
-            return real(mode, scene, settings, on_slot=on_slot, **kw)
+        if mode not in ("atlas", "camera"):  # the shift renders, and mapped (which has no slots)
+            return real(mode, scene, settings, **kw)
         call = {"fn": mode, "slots": [], "filter": settings.filter}
 
         def count(k, image):

@@ -54,13 +54,37 @@ def call(fn, *args, **kwargs):
     return value
 
 
+_HOLDS = [0, False]  # [restores still to run through the gate, unregister waiting for them]
+
+
+def hold() -> None:
+    """Keep the gate registered past ``unregister`` until ``release``: the scene restore that
+    waits for Cycles' job to end runs after the add-on is disabled, and needs the gate then."""
+    _HOLDS[0] += 1
+
+
+def release() -> None:
+    _HOLDS[0] -= 1
+    if _HOLDS[0] <= 0 and _HOLDS[1]:
+        _HOLDS[:] = [0, False]
+        _remove_gate()
+
+
 def register() -> None:
+    _HOLDS[1] = False
     bpy.types.WindowManager.custom_sampling_write_gate = bpy.props.IntProperty(
         options={"HIDDEN", "SKIP_SAVE"}, update=_run,
         description="Internal: setting it runs Custom Sampling's queued scene writes")
 
 
 def unregister() -> None:
+    if _HOLDS[0] > 0:
+        _HOLDS[1] = True  # release() removes the gate once the last held restore has run
+        return
+    _remove_gate()
+
+
+def _remove_gate() -> None:
     if not hasattr(bpy.types.WindowManager, GATE):
         return
     try:

@@ -321,6 +321,17 @@ def start_render(name, seconds=60, **settings):
     RESULTS[name] = {"before": snapshot()}
     with bpy.context.temp_override(**ui_context()):
         RESULTS[name]["invoke"] = sorted(op(bpy.ops.custom_sampling.render, "INVOKE_DEFAULT"))
+    if RESULTS[name]["invoke"] != ["RUNNING_MODAL"]:  # what the cache held, to see why
+        cache = os.path.join(ART, "cache")
+        RESULTS[name]["cache"] = {d: sorted(os.listdir(os.path.join(cache, d)))
+                                  for d in (os.listdir(cache) if os.path.isdir(cache) else [])}
+        RESULTS[name]["settings"] = {k: getattr(bpy.context.scene.custom_sampling, k)
+                                     for k in ("seed", "subpasses", "samples", "pattern", "noise_probe")}
+        try:
+            RESULTS[name]["entries"] = [open(os.path.join(cache, d, "entry.json")).read() for d in RESULTS[name]["cache"]
+                                        if os.path.isfile(os.path.join(cache, d, "entry.json"))]
+        except OSError as exc:
+            RESULTS[name]["entries"] = str(exc)
     log(f"invoked {name} render", ret=RESULTS[name]["invoke"])
     STATE["deadline"] = time.monotonic() + seconds
     return 0.3

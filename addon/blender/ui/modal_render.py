@@ -79,15 +79,17 @@ def _restore_after_render_job(job, restore) -> None:
             return 0.1
         try:
             job.scene.name
-        except ReferenceError:  # the scene is gone (file loaded): nothing to restore
-            return None
-        try:
             writes.call(restore)
+        except ReferenceError:  # the scene is gone (file loaded): nothing to restore
+            pass
         except Exception as exc:  # noqa: BLE001 - a timer must not raise into Blender
             print(f"Custom Sampling could not restore the scene: {exc}")
+        finally:
+            writes.release()
         redraw(None)
         return None
 
+    writes.hold()  # the add-on may be unregistered by the time this runs; the gate must stay
     bpy.app.timers.register(tick, first_interval=0.0, persistent=True)
 
 
