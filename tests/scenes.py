@@ -91,3 +91,15 @@ def lit_scene(width=32, height=24):
     scene.collection.objects.link(cam)
     scene.camera = cam
     return scene
+
+
+def saved_scene(path, make, width=32, height=24, frame_end=None):
+    """``make(width, height)`` (one of the builders above) saved as ``path``; frames up to
+    ``frame_end`` when given.  Returns the path, for the command-line tests' fixtures."""
+    import bpy
+
+    scene = make(width, height)
+    if frame_end is not None:
+        scene.frame_end = frame_end
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path

@@ -41,10 +41,7 @@ def compile_flamenco(**settings):
 
 @pytest.fixture(scope="module")
 def blend(tmp_path_factory):
-    path = tmp_path_factory.mktemp("scene") / "lit.blend"
-    scenes.lit_scene(32, 24)
-    bpy.ops.wm.save_as_mainfile(filepath=str(path))
-    return path
+    return scenes.saved_scene(tmp_path_factory.mktemp("scene") / "lit.blend", scenes.lit_scene)
 
 
 @pytest.fixture(scope="module")

@@ -133,11 +133,7 @@ def test_merge_cli_writes_the_serial_exr_and_refuses_bad_sets(rendered, tmp_path
 
 @pytest.fixture(scope="module")
 def blend(tmp_path_factory):
-    path = tmp_path_factory.mktemp("scene") / "lit.blend"
-    scenes.lit_scene(32, 24)
-    bpy.context.scene.frame_end = 2
-    bpy.ops.wm.save_as_mainfile(filepath=str(path))
-    return path
+    return scenes.saved_scene(tmp_path_factory.mktemp("scene") / "lit.blend", scenes.lit_scene, frame_end=2)
 
 
 def test_cli_partials_per_frame_fill_the_cache_for_refilter(blend, tmp_path):

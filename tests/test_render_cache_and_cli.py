@@ -108,11 +108,8 @@ def test_damaged_cached_subpasses_are_noted_by_file_and_rendered_again(tmp_path)
 # -- the command line ----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def blend(tmp_path_factory):
-    path = tmp_path_factory.mktemp("scene") / "checker.blend"
-    scenes.checker_scene(32, 24)
-    bpy.context.scene.frame_end = 2
-    bpy.ops.wm.save_as_mainfile(filepath=str(path))
-    return path
+    return scenes.saved_scene(tmp_path_factory.mktemp("scene") / "checker.blend", scenes.checker_scene,
+                              frame_end=2)
 
 
 def test_cli_renders_exr_with_metadata_png_and_progress(blend, tmp_path):
