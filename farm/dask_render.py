@@ -141,6 +141,26 @@ def probe_verdict(result) -> Optional[bool]:
 
 
 # -- client side -------------------------------------------------------------------------
+CLOSE_TIMEOUT_S = 10  # for closing the client and a local cluster; past it they are left to die
+
+
+def _kill_workers(cluster) -> None:
+    """Kill a local cluster's worker processes (the nannies in this process start them)."""
+    import psutil
+
+    procs = []
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(nanny, "pid", None)
+        if pid:
+            try:
+                proc = psutil.Process(pid)
+                proc.kill()
+                procs.append(proc)
+            except psutil.Error:
+                pass
+    psutil.wait_procs(procs, timeout=CLOSE_TIMEOUT_S)
+
+
 def start_local_cluster(n: int):
     """N spawned worker processes, one thread and one ``blender`` each, all on 127.0.0.1."""
     from distributed import LocalCluster
@@ -249,12 +269,26 @@ class Backend:
         return self
 
     def __exit__(self, *exc):
+        # render.py closes this from an ExitStack in `finally`, so no exception reaches here: what
+        # tells an interrupted render is a task still pending or running.
+        unfinished = any(not f.done() for f in self.futures + self.helpers)
         if self.client is not None:
             if self.futures:
                 self.client.cancel(self.futures + self.helpers, force=True)  # Ctrl-C or an error: nothing keeps rendering
-            self.client.close()
+            try:
+                self.client.close(timeout=CLOSE_TIMEOUT_S)
+            except Exception:  # noqa: BLE001 - closing must not hide why we are leaving
+                pass
         if self.cluster is not None:
-            self.cluster.close()
+            if unfinished:
+                # A running task cannot be cancelled inside its worker, and a closing worker waits
+                # for it (a whole chunk of Cycles renders): the local cluster's workers are this
+                # process's own, so end them now (seen: Ctrl-C waited past 120 s under load).
+                _kill_workers(self.cluster)
+            try:
+                self.cluster.close(timeout=CLOSE_TIMEOUT_S)
+            except Exception:  # noqa: BLE001
+                pass
         self.client = self.cluster = None
         return False
 
