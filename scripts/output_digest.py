@@ -29,7 +29,9 @@ TIME_FIELDS = ("seconds", "time", "elapsed", "overhead_pixels_used", "partial_wo
 RENDERS = {
     "shift": ["blend/interior.blend", "--subpasses", 8, "--samples", 2, "--filter", "mitchell",
               "--resolution", "64x48"],
-    "adaptive": ["blend/flat_and_detail.blend", "--subpasses", 16, "--samples", 1, "--adaptive",
+    # Target 0 (exact): the default target lets the measured render overhead pick the rounds, so
+    # the same command gives other pixels from run to run (seen at 00050cf: two schedules).
+    "adaptive": ["blend/flat_and_detail.blend", "--subpasses", 16, "--samples", 1, "--adaptive", "--target-error", 0,
                  "--filter", "gaussian", "--resolution", "96x72"],
     "atlas": ["blend/checker_horizon.blend", "--mode", "atlas", "--subpasses", 8, "--samples", 1,
               "--filter", "lanczos", "--resolution", "64x48"],
