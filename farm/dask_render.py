@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import signal
 import sys
 import threading
 import time
@@ -257,6 +258,11 @@ class Backend:
             if not bpy.data.filepath:
                 raise ValueError("--dask/--workers need a saved .blend file (workers open it themselves)")
             self.blend = str(Path(bpy.data.filepath).resolve())
+        # Ctrl-C must reach this process as KeyboardInterrupt whatever it inherited (a command
+        # started in the background by a script inherits SIGINT ignored); restored on exit.
+        self._sigint = None
+        if threading.current_thread() is threading.main_thread():
+            self._sigint = signal.signal(signal.SIGINT, signal.default_int_handler)
         self.client, self.cluster = connect(self.options)
         try:
             where = self.options.address or self.cluster.scheduler_address
@@ -290,6 +296,9 @@ class Backend:
             except Exception:  # noqa: BLE001
                 pass
         self.client = self.cluster = None
+        if getattr(self, "_sigint", None) is not None:
+            signal.signal(signal.SIGINT, self._sigint)
+            self._sigint = None
         return False
 
     def _say(self, text):

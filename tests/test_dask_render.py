@@ -242,9 +242,13 @@ def test_ctrl_c_cancels_and_writes_nothing(tmp_path):
     gate = tmp_path / "gate"
     gate.mkdir()
     out = tmp_path / "d.exr"
+    # Ctrl-C as a terminal sends it.  A test run started in the background (`cmd &` in a script,
+    # as CI may be) inherits SIGINT ignored, and Python then never raises KeyboardInterrupt: the
+    # child gets the default disposition back, as in a terminal.
     render = subprocess.Popen([sys.executable, str(RENDER), *SCENE, "--workers", "1", "--out", str(out)],
                               env={**os.environ, "CUSTOM_SAMPLING_DASK_GATE": str(gate)},
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         wait_for(lambda: _markers(gate) or render.poll() is not None, "a task to start")
         assert render.poll() is None, render.communicate()
