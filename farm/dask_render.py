@@ -338,24 +338,17 @@ class Backend:
 
     def __call__(self, mode, scene, settings, *, frame, noise_probe=True, **_):
         from addon.blender import jobs
-        from addon.blender.jobs import Task
 
         with jobs.SubpassRender(scene, settings, frame=frame, noise_probe=noise_probe) as job:
             if not self.futures:
                 self._submit(settings, noise_probe)
-            order = [c[0] for c in self.chunks[frame]]
-            verdict_set = False
-            for first in order:
+            for first in [c[0] for c in self.chunks[frame]]:
                 while first not in self.results[frame]:
                     self._collect_one()
                 result = self.results[frame].pop(first)
-                if result["noise_free"] is not None and not verdict_set:
-                    job._set_noise_free(result["noise_free"])  # as the serial render's probe does
-                    verdict_set = True
                 for k, image in result["images"]:
                     # The serial render's own adding step: same images, same order, same sums.
-                    job._deliver(Task(k, job.rect), image)
-                    job.rendered += 1
+                    job.add_rendered_elsewhere(k, image, result["noise_free"])
             return job.finish()
 
     def _collect_one(self):

@@ -26,7 +26,6 @@ import numpy as np
 from ...core import exr_io, patterns
 from ...core.adaptive import (RENDER_OVERHEAD_SECONDS, AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings,
                              ReplaySampler, filter_reach, overhead_pixels, pixel_kernel, rect_area)
-from ...core.subpass_cache import SubpassCache
 from .cache_key import CacheKey
 from .interface import Progress, RenderError, Task
 from .subpass_job import SubpassRender
@@ -118,7 +117,7 @@ class AdaptiveRender(SubpassRender):
 
     def _open_cache(self) -> None:
         if self.cache_dir is not None:
-            self.cache_entry = SubpassCache(self.cache_dir).entry(self.key.fields(self.settings))
+            self.cache_entry = self.key.entry(self.cache_dir, self.settings)
             found = self._load_schedule()
             if found is not None:
                 self.sampler = found["sampler"]
@@ -142,8 +141,7 @@ class AdaptiveRender(SubpassRender):
     def _region_entry(self, rect):
         rect = tuple(rect)
         if rect not in self._region_entries:
-            fields = {**self.key.fields(self.settings), "region": list(rect)}
-            self._region_entries[rect] = SubpassCache(self.cache_dir).entry(fields)
+            self._region_entries[rect] = self.key.entry(self.cache_dir, self.settings, region=list(rect))
         return self._region_entries[rect]
 
     def _is_full(self, task: Task) -> bool:

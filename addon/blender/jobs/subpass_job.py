@@ -385,6 +385,15 @@ class SubpassRender(Job):
     def _deliver(self, task: Task, image: np.ndarray) -> None:
         self._add(task.subpass, image)
 
+    def add_rendered_elsewhere(self, k: int, image: np.ndarray, noise_free: Optional[bool] = None) -> None:
+        """Add subpass k's image rendered by another process (a farm worker) through this job's
+        own adding step, so the sums equal a serial render's when added in subpass order;
+        ``noise_free`` is the noise probe's verdict that came with it, applied as the probe does."""
+        if noise_free is not None and self.noise_free is None:
+            self._set_noise_free(noise_free)
+        self._deliver(Task(k, self.rect), image)
+        self.rendered += 1
+
     def _add(self, k: int, image: np.ndarray) -> None:
         if self.on_subpass is not None:
             self.on_subpass(k, image)
