@@ -143,7 +143,7 @@ def main(argv=None) -> int:
         if args.refilter and not args.cache:
             raise ValueError("--refilter needs --cache DIR (the subpasses to re-filter)")
         only = partial_range_from_args(args, settings, adaptive)
-        from addon.blender.output import check_writable, frame_path, write_exr, write_png_preview
+        from addon.blender.output import check_writable, frame_path, write_png_preview, write_render
         from addon.blender import jobs
 
         if adaptive is not None:
@@ -205,7 +205,7 @@ def main(argv=None) -> int:
                                noise_probe=args.noise_probe and args.mode == "shift")
             for note in out.notes:
                 print(note, flush=True)
-            exr = write_exr(frame_path(args.out, frame, many), out.pixels, out.metadata)
+            exr = write_render(frame_path(args.out, frame, many), out)
             msg = f"wrote {exr}"
             if args.png:
                 msg += f" and {write_png_preview(scene, out.pixels, frame_path(args.png, frame, many))}"

@@ -1,4 +1,8 @@
-"""Writing the reconstructed image: EXR (atomic, with metadata) and a colour-managed PNG preview."""
+"""Writing the reconstructed image: EXR (atomic, with metadata) and a colour-managed PNG preview.
+
+A render with passes (``RenderOutput.passes``) is one multilayer EXR per frame with Blender's
+``<view layer>.<pass>.<channel>`` names, Combined as ``<view layer>.Combined.R/G/B/A``; without
+passes it is the single-layer RGBA EXR it always was (``write_exr``, byte for byte)."""
 from __future__ import annotations
 
 import os
@@ -46,6 +50,22 @@ def frame_path(path, frame: int, many_frames: bool) -> Path:
 
 def write_exr(path, pixels: np.ndarray, metadata: dict) -> Path:
     return exr_io.write_exr(check_writable(path), pixels, ("R", "G", "B", "A"), metadata, what="the output EXR")
+
+
+def multilayer_planes(out) -> dict:
+    """Every plane of a ``RenderOutput`` with passes, by full name, Combined first."""
+    layer = out.view_layer or "ViewLayer"
+    planes = {f"{layer}.Combined.{c}": np.ascontiguousarray(out.pixels[:, :, i]) for i, c in enumerate("RGBA")}
+    planes.update(out.passes)
+    return planes
+
+
+def write_render(path, out) -> Path:
+    """The EXR of a ``RenderOutput``: multilayer when it has passes, else ``write_exr``'s."""
+    if not out.passes:
+        return write_exr(path, out.pixels, out.metadata)
+    return exr_io.write_multilayer_exr(check_writable(path), multilayer_planes(out), out.metadata,
+                                       header=out.header, what="the output EXR")
 
 
 def write_png_preview(scene, pixels: np.ndarray, path) -> Path:

@@ -189,3 +189,90 @@ def write_exr(
     with published(path, suffix=".tmp.exr", what=what) as tmp, OpenEXR.File(header, data) as f:
         f.write(tmp)
     return path
+
+
+# -- multilayer EXR (render passes) ----------------------------------------------------------
+# Blender writes this attribute into its multilayer files and looks for it when it opens one.
+MULTILAYER_MARKER = ("BlenderMultiChannel", "Blender V2.55.1 and newer")
+
+
+def read_planes(path) -> Tuple[Dict[str, np.ndarray], Dict[str, object]]:
+    """Every channel of a (multilayer, possibly multi-part) EXR -> ({full channel name: (H, W)
+    float32, rows top-down}, header).
+
+    Blender 5 writes one part per pass ("ViewLayer.Depth" holding "ViewLayer.Depth.Z"), older
+    Blender one part with every channel; both come back as one flat dict.  The header is the
+    first part's with the other parts' attributes added where the first has none (Cryptomatte
+    metadata is in the first); custom-sampling metadata is decoded as in ``read_exr`` under the
+    key ``"metadata"``."""
+    OpenEXR = _import_openexr()
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise ExrError(f"EXR file {path!r} does not exist")
+    if not OpenEXR.isOpenExrFile(path):
+        raise ExrError(f"{path!r} is not an OpenEXR file")
+    planes: Dict[str, np.ndarray] = {}
+    header: Dict[str, object] = {}
+    try:
+        with OpenEXR.File(path, separate_channels=True) as f:
+            for part in f.parts:
+                for key, value in dict(part.header).items():
+                    header.setdefault(key, value)
+                for name, channel in part.channels.items():
+                    if name in planes:
+                        raise ExrError(f"EXR file {path!r} has channel {name!r} twice")
+                    planes[name] = np.asarray(channel.pixels, dtype=np.float32)
+    except ExrError:
+        raise
+    except Exception as exc:  # truncated or corrupt files raise a bare RuntimeError in OpenEXR
+        raise ExrError(f"cannot read EXR file {path!r}: {exc}") from exc
+    metadata = {}
+    for key, value in header.items():
+        if isinstance(key, str) and key.startswith(METADATA_PREFIX):
+            try:
+                metadata[key[len(METADATA_PREFIX):]] = json.loads(value)
+            except (TypeError, ValueError):
+                metadata[key[len(METADATA_PREFIX):]] = value
+    header["metadata"] = metadata
+    return planes, header
+
+
+def write_multilayer_exr(path, planes: Mapping[str, np.ndarray], metadata: Mapping[str, object] | None = None,
+                         *, header: Mapping[str, str] | None = None, half=(), what: str | None = None) -> Path:
+    """Write ``planes`` (full Blender names "ViewLayer.Combined.R" -> (H, W)) as one single-part
+    multilayer EXR at ``path``, atomically, ZIP-compressed, with JSON-encoded ``metadata`` (as
+    ``write_exr``) and raw string ``header`` attributes (Cryptomatte's).  Channels named in
+    ``half`` are stored as HALF, the others as FLOAT.
+
+    Single part, with Blender's marker attribute: Blender (2.8 to 5.x), Nuke and OpenImageIO read
+    layer.pass.channel names from it as they read a Cycles multilayer render."""
+    OpenEXR = _import_openexr()
+    if not planes:
+        raise ExrError("a multilayer EXR needs at least one plane")
+    shapes = {np.shape(p) for p in planes.values()}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 2:
+        raise ExrError(f"planes must all be (H, W) of one size, got {sorted(shapes)}")
+    bad = [n for n in planes if n.count(".") < 2]
+    if bad:
+        raise ExrError(f"plane names {bad[:4]} are not <layer>.<pass>.<channel>")
+    unknown_half = sorted(set(half) - set(planes))
+    if unknown_half:
+        raise ExrError(f"half={unknown_half[:4]} names no plane")
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise ExrError(f"output folder {str(folder)!r} does not exist")
+    attrs: Dict[str, object] = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+                                MULTILAYER_MARKER[0]: MULTILAYER_MARKER[1]}
+    for key, value in (header or {}).items():
+        if key in attrs:
+            raise ExrError(f"header attribute {key!r} is set by the writer")
+        attrs[key] = str(value)
+    for key, value in (metadata or {}).items():
+        attrs[METADATA_PREFIX + key] = json.dumps(value, sort_keys=True)
+    half = set(half)
+    data = {name: np.ascontiguousarray(p, dtype=np.float16 if name in half else np.float32)
+            for name, p in planes.items()}
+    with published(path, suffix=".tmp.exr", what=what) as tmp, OpenEXR.File(attrs, data) as f:
+        f.write(tmp)
+    return path

@@ -39,7 +39,7 @@ from typing import Any, Dict, List, Mapping, Optional
 
 import numpy as np
 
-from .exr_io import ExrError, make_dirs, published, read_exr, write_atomic
+from .exr_io import ExrError, make_dirs, published, read_exr, read_planes, write_atomic
 
 IDENTITY = "entry.json"
 MANIFEST = "manifest.json"  # version 1: read only
@@ -247,6 +247,15 @@ class CacheEntry:
     def load(self, index: int, offset) -> np.ndarray:
         """Subpass ``index``'s pixels, checked against the record read now; ``CorruptCacheFile``
         naming the file when it is damaged, ``CacheError`` when absent or for another offset."""
+        return self._load(index, offset, lambda file: read_exr(file)[0])
+
+    def load_planes(self, index: int, offset):
+        """Subpass ``index``'s every plane (a multilayer subpass with render passes) as
+        ``exr_io.read_planes`` gives them: ({full channel name: (H, W)}, header); checked as in
+        ``load``."""
+        return self._load(index, offset, read_planes)
+
+    def _load(self, index: int, offset, reader):
         self._valid.pop(index, None)
         rec, problem = self._record(index)
         if problem is not None:
@@ -264,10 +273,9 @@ class CacheEntry:
         if problem is not None:
             raise CorruptCacheFile(f"cached subpass {index}: {problem}")
         try:
-            pixels, _, _ = read_exr(file)
+            return reader(file)
         except ExrError as exc:  # hashed whole a moment ago: replaced meanwhile by another writer
             raise CorruptCacheFile(f"cached subpass {index}: {exc}") from exc
-        return pixels
 
     # -- storing --------------------------------------------------------------------------
     def store_file(self, index: int, offset, exr_path) -> None:

@@ -11,7 +11,7 @@ from typing import Optional
 from ...core.settings import SamplingSettings
 from ...core.subpass_cache import SubpassCache
 from ..scene_fingerprint import scene_fingerprint
-from .cycles_setup import FrameGeometry
+from .cycles_setup import FrameGeometry, PassInfo
 
 
 class CacheKey:
@@ -23,6 +23,10 @@ class CacheKey:
         self.settings = settings
         self.frame = scene.frame_current if frame is None else int(frame)
         self.geometry = geometry or FrameGeometry(scene, settings.make_filter().radius)
+        # Read now, before a job overrides settings: the passes are in each cached file, so a
+        # change of them is a different entry.  No field without passes, so that entries cached
+        # before passes existed are found again.
+        self.passes = PassInfo(scene)
         self._fingerprint: Optional[str] = None
 
     def fingerprint(self) -> str:
@@ -42,6 +46,7 @@ class CacheKey:
             "rect": list(g.rect),
             "pattern": s.pattern, "pattern_params": dict(sorted(s.pattern_params.items())),
             "seed": s.seed, "samples": s.samples, "adaptive": s.adaptive_sampling,
+            **({"passes": self.passes.key()} if self.passes else {}),
         }
 
     def entry(self, cache_dir, settings: Optional[SamplingSettings] = None, **extra):

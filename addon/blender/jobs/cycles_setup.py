@@ -88,9 +88,113 @@ def check_scene(scene) -> None:
     check_render_size(scene)
 
 
-def apply_point_sampling(scene, adaptive_sampling: bool = False) -> None:
+# -- render passes (issue 17) ------------------------------------------------------------------
+# Blender's pass names (as in a multilayer EXR) of the view-layer switches; the reconstruction
+# rule per name is in core/passes.py.  A switch missing here is named by its identifier.
+PASS_NAMES = {
+    "use_pass_z": "Depth", "use_pass_vector": "Vector", "use_pass_position": "Position",
+    "use_pass_normal": "Normal", "use_pass_uv": "UV", "use_pass_mist": "Mist",
+    "use_pass_object_index": "Object Index", "use_pass_material_index": "Material Index",
+    "use_pass_ambient_occlusion": "Ambient Occlusion", "use_pass_emit": "Emission",
+    "use_pass_environment": "Environment",
+    **{f"use_pass_{a}_{b}": f"{a.title()} {b.title()}" for a in ("diffuse", "glossy", "transmission")
+       for b in ("direct", "indirect", "color")},
+    "use_pass_cryptomatte_object": "CryptoObject", "use_pass_cryptomatte_material": "CryptoMaterial",
+    "use_pass_cryptomatte_asset": "CryptoAsset", "use_pass_grease_pencil": "Grease Pencil",
+    "use_pass_volume_direct": "Volume Direct", "use_pass_volume_indirect": "Volume Indirect",
+    "use_pass_shadow_catcher": "Shadow Catcher", "denoising_store_passes": "Denoising Data",
+    "pass_debug_sample_count": "Debug Sample Count", "pass_render_time": "Render Time",
+}
+# Switches that are no pass (a Cryptomatte option) or that Cycles never renders (EEVEE's):
+# they are left out of "enabled passes" and switched off as before.
+NOT_CYCLES_PASSES = {"use_pass_cryptomatte_accurate", "use_pass_shadow", "use_pass_subsurface_direct",
+                     "use_pass_subsurface_indirect", "use_pass_subsurface_color"}
+# "Denoising Data" stands for these passes of the EXR (Noisy Shadow Catcher with the catcher).
+DENOISING_DATA = ("Noisy Image", "Denoising Normal", "Denoising Albedo", "Denoising Depth")
+
+
+def render_layer(scene):
+    """The view layer a subpass renders (``use_single_layer``: the context's, else the first)."""
+    import bpy
+
+    layer = getattr(bpy.context, "view_layer", None)
+    if layer is not None and scene.view_layers.get(layer.name) == layer:
+        return layer
+    return scene.view_layers[0]
+
+
+class PassInfo:
+    """The passes the user enabled on the rendered view layer besides Combined, read from the
+    scene before any setting is overridden: switches, shader AOVs, light groups."""
+
+    def __init__(self, scene, layer=None):
+        layer = self.layer = layer or render_layer(scene)
+        self.layer_name = layer.name
+        self.switches = []
+        for owner, attrs in ((layer, view_layer_pass_attrs(layer)),
+                             (layer.cycles, view_layer_cycles_pass_attrs(layer))):
+            for attr in attrs:
+                if attr not in NOT_CYCLES_PASSES and getattr(owner, attr):
+                    self.switches.append(attr)
+        for attr in ("use_pass_shadow_catcher", "use_pass_grease_pencil"):  # kept on by KEEP_PASSES
+            owner = layer.cycles if attr == "use_pass_shadow_catcher" else layer
+            if getattr(owner, attr, False) and attr not in self.switches:
+                self.switches.append(attr)
+        self.switches.sort()
+        self.aovs = [(a.name, a.type) for a in getattr(layer, "aovs", ())]
+        self.lightgroups = [g.name for g in getattr(layer, "lightgroups", ())]
+        crypto = any(a.startswith("use_pass_cryptomatte_") for a in self.switches)
+        self.crypto_levels = int(layer.pass_cryptomatte_depth) if crypto else 0
+
+    def __bool__(self):
+        return bool(self.switches or self.aovs or self.lightgroups)
+
+    def __repr__(self):
+        return f"PassInfo({self.layer_name!r}, {self.names()})"
+
+    def names(self):
+        """The enabled passes by Blender's names (for messages)."""
+        return ([PASS_NAMES.get(a, a) for a in self.switches] + [n for n, _ in self.aovs]
+                + [f"Combined_{g}" for g in self.lightgroups])
+
+    def key(self) -> dict:
+        """What the cache key needs: a change of any of these changes the subpass files."""
+        return {"layer": self.layer_name, "switches": list(self.switches),
+                "aovs": [list(a) for a in self.aovs], "lightgroups": list(self.lightgroups),
+                "crypto_levels": self.crypto_levels}
+
+    def unsupported(self):
+        """[(pass name, why)] of the enabled passes the camera-shift mode cannot reconstruct."""
+        from ...core import passes
+
+        out = []
+        for attr in self.switches:
+            name = PASS_NAMES.get(attr, attr)
+            if name == "Denoising Data":
+                continue
+            kind = passes.kind_of(name)
+            if kind is None:
+                out.append((name, "no reconstruction rule for it"))
+            elif passes.missing_reason(kind):
+                out.append((name, passes.missing_reason(kind)))
+        return out
+
+    def refuse(self, where: str) -> None:
+        """RenderError naming every enabled pass: ``where`` ("mode 'camera'") renders Combined
+        only, and a pass is never dropped silently."""
+        if self:
+            raise RenderError(
+                f"{where} reconstructs the Combined pass only, but view layer {self.layer_name!r} "
+                f"has passes {self.names()} enabled: switch them off (View Layer Properties > "
+                f"Passes; shader AOVs and light groups: remove them) or render in mode 'shift'")
+
+
+def apply_point_sampling(scene, adaptive_sampling: bool = False, keep_passes: bool = False) -> None:
     """Settings every point-sampled render shares (camera-shift subpasses and OSL slots): a point
-    filter, no work the single-layer EXR does not keep, and persistent data across renders."""
+    filter, no work the EXR does not keep, and persistent data across renders.
+
+    ``keep_passes``: the user's view-layer passes stay on and the subpass is written as a
+    multilayer EXR (``PassInfo``); otherwise every pass but Combined is switched off."""
     r, c = scene.render, scene.cycles
     c.pixel_filter_type = "GAUSSIAN"
     c.filter_width = POINT_FILTER_WIDTH
@@ -99,11 +203,12 @@ def apply_point_sampling(scene, adaptive_sampling: bool = False) -> None:
     c.time_limit = 0.0  # a time limit would cut subpasses short by different sample counts
     for layer in scene.view_layers:
         layer.cycles.use_denoising = False
-        # Cycles computes every enabled pass for every sample; the EXR keeps Combined only.
+        # Cycles computes every enabled pass for every sample; without keep_passes the EXR
+        # keeps Combined only.
         for owner, attrs in ((layer, view_layer_pass_attrs(layer)),
                              (layer.cycles, view_layer_cycles_pass_attrs(layer))):
             for attr in attrs:
-                if getattr(owner, attr):
+                if getattr(owner, attr) and (not keep_passes or attr in NOT_CYCLES_PASSES):
                     setattr(owner, attr, False)
     r.use_persistent_data = True
     r.use_compositing = False
@@ -113,9 +218,9 @@ def apply_point_sampling(scene, adaptive_sampling: bool = False) -> None:
     r.use_stamp = False  # stamp burns text into the pixels
     r.use_file_extension = False
     im = r.image_settings
-    if hasattr(im, "media_type"):  # Blender 5.0+
-        im.media_type = "IMAGE"
-    im.file_format = "OPEN_EXR"
+    if hasattr(im, "media_type"):  # Blender 5.0+: the multilayer format lives under its own media type
+        im.media_type = "MULTI_LAYER_IMAGE" if keep_passes else "IMAGE"
+    im.file_format = "OPEN_EXR_MULTILAYER" if keep_passes else "OPEN_EXR"
     im.color_depth = "32"
     im.exr_codec = "NONE"
     im.color_mode = "RGBA"
@@ -150,12 +255,12 @@ class SubpassSetup:
         self.base_shift = (0.0, 0.0)
         self.user_seed = 0
 
-    def apply_fixed(self, adaptive_sampling: bool) -> None:
+    def apply_fixed(self, adaptive_sampling: bool, keep_passes: bool = False) -> None:
         """Point sampling and this job's samples and border, once, inside the scene guard."""
         c = self.scene.cycles
         self.base_shift = (self.scene.camera.data.shift_x, self.scene.camera.data.shift_y)
         self.user_seed = c.seed
-        apply_point_sampling(self.scene, adaptive_sampling=adaptive_sampling)
+        apply_point_sampling(self.scene, adaptive_sampling=adaptive_sampling, keep_passes=keep_passes)
         self.apply_samples()
         self.set_border(self.geometry.rect)
 

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -66,6 +66,11 @@ class RenderOutput:
     stats: dict = field(default_factory=dict)
     notes: List[str] = field(default_factory=list)  # for the user: "noise-free scene: ..."
     subpass_counts: Optional[np.ndarray] = None  # int32 (H, W) like pixels; adaptive renders only
+    # Render passes besides Combined: full "ViewLayer.Pass.Channel" -> (H, W) float32, cropped like
+    # pixels; {} when only Combined is enabled (the output is then the single-layer RGBA EXR).
+    passes: Dict[str, np.ndarray] = field(default_factory=dict)
+    header: Dict[str, str] = field(default_factory=dict)  # extra EXR header attributes (Cryptomatte)
+    view_layer: Optional[str] = None  # the layer of ``passes`` (names may contain dots)
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ from ..osl_camera import (MAX_SHADER_CONSTANTS, SHADER_SOURCE, OffsetCamera,
                          custom_camera_unavailable, tiled_shader_constants, tiled_shader_source,
                          write_offsets_exr)
 from ..scene_state import SceneStateGuard
-from .cycles_setup import apply_point_sampling, check_engine, check_render_size, fast_temp_dir
+from .cycles_setup import PassInfo, apply_point_sampling, check_engine, check_render_size, fast_temp_dir
 from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput, Task
 
 # Bounds the atlas render: G·W·H·4 floats for Cycles' film plus our copy, ~64 MB at this size.
@@ -121,6 +121,8 @@ class PerPixelRender(Job):
                  temp_dir=None, progress=None, on_slot=None, cancel=None, frame=None,
                  mode: str = "camera"):
         _check(scene)
+        # One render holds many slots' samples per pixel; the passes are not carried there.
+        PassInfo(scene).refuse(f"mode {mode!r}")
         r = scene.render
         W, H = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
         K = settings.subpasses

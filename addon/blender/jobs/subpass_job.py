@@ -14,7 +14,12 @@ subpasses through the same interface.  Everything the job changes is restored by
 ``SceneStateGuard``.
 
 Work Cycles would do for nothing is switched off for the subpasses: denoising, compositing, the
-sequencer, stamps, and every view-layer pass except Combined (Combined is all the EXR keeps).
+sequencer and stamps.  Render passes: without any pass besides Combined each subpass is a
+single-layer RGBA EXR (exactly as before passes existed); with passes enabled on the rendered view
+layer (``cycles_setup.PassInfo``) they stay on, the subpass is a multilayer EXR, and every pass
+is reconstructed by a ``core.passes.PassSet`` beside the Combined accumulator (rules per pass in
+core/passes.py); ``RenderOutput.passes`` holds them.  Farm partials (``only``,
+``add_rendered_elsewhere``) refuse passes with a message naming them.
 Motion blur and depth of field are scene content and are left exactly as the user set them.
 
 The noise probe (``noise_probe=True``, ``noise_probe.py``) may set N = 1 for a deterministic scene.
@@ -33,6 +38,7 @@ import bpy
 
 from ... import __version__
 from ...core import exr_io
+from ...core import passes as core_passes
 from ...core.reconstruct import Accumulator
 from ...core.settings import SamplingSettings
 from ...core.subpass_cache import CorruptCacheFile
@@ -84,6 +90,12 @@ class SubpassRender(Job):
         self.user_border, self.user_crop = g.user_border, g.user_crop
         self.width, self.height, self.border, self.margin, self.rect = g.width, g.height, g.border, g.margin, g.rect
         self.key = CacheKey(scene, settings, self.frame, g)
+        self.pass_info = self.key.passes  # read before any override, like the key
+        self._check_passes()
+        self.passes: Optional[core_passes.PassSet] = None  # built from the first subpass's planes
+        self._pass_planes: dict = {}  # subpass index -> its pass planes, until _add takes them
+        self._last_planes = None
+        self._probe_first_planes = None
         self.setup = SubpassSetup(scene, settings, g)
         x0, y0, x1, y1 = self.rect
         self.accumulator = Accumulator(y1 - y0, x1 - x0, 4, self.filter, negative=settings.negative,
@@ -162,8 +174,19 @@ class SubpassRender(Job):
                 f"{missing[:8]}{'...' if len(missing) > 8 else ''} for this scene and settings"
                 + "".join(f"; {d}" for d in damaged))
 
+    def _check_passes(self) -> None:
+        """RenderError naming the enabled passes this job cannot reconstruct."""
+        if not self.pass_info:
+            return
+        if self.only is not None:
+            self.pass_info.refuse("a farm task's partial render (only=...)")
+        bad = self.pass_info.unsupported()
+        if bad:
+            raise RenderError("; ".join(f"pass {name!r} of view layer {self.pass_info.layer_name!r} "
+                                        f"cannot be reconstructed: {why}" for name, why in bad))
+
     def _apply_fixed_settings(self) -> None:
-        self.setup.apply_fixed(self.settings.adaptive_sampling)
+        self.setup.apply_fixed(self.settings.adaptive_sampling, keep_passes=bool(self.pass_info))
 
     def _temp_path(self, k: int) -> Path:
         return self.temp_dir / f"{self._tag}_{k:05d}.exr"
@@ -214,6 +237,7 @@ class SubpassRender(Job):
         self.timings["probe"] += time.perf_counter() - self._render_started
         if task.probe == 0:
             self._probe_first = image  # subpass 0 itself, should the scene be noise-free
+            self._probe_first_planes = self._last_planes
         noise_free = self.probe.collect(task.probe, image)
         if noise_free is None:
             return
@@ -225,7 +249,9 @@ class SubpassRender(Job):
             self._probe_path(0).unlink()
         else:
             self._probe_gift = (self._probe_path(0), self._probe_first)
-        self._probe_first = None
+            if self._probe_first_planes is not None:
+                self._pass_planes[0] = self._probe_first_planes
+        self._probe_first = self._probe_first_planes = None
         self._open_cache()
 
     # -- tasks ----------------------------------------------------------------------------
@@ -265,6 +291,11 @@ class SubpassRender(Job):
         k = task.subpass
         if not self.is_cached(k):
             return None
+        if self.pass_info:
+            planes, header = self.cache_entry.load_planes(k, self.offsets[k])
+            image = self._split_planes(planes, header, task, f"cached subpass {k}")
+            self._pass_planes[k] = self._last_planes
+            return image
         return self.cache_entry.load(k, self.offsets[k])[:, :, :4]
 
     def _task_damage(self, task: Task) -> Optional[str]:
@@ -352,6 +383,10 @@ class SubpassRender(Job):
         if not path.exists():
             raise RenderError(f"Cycles wrote no image for {task} (expected {str(path)!r})")
         t = time.perf_counter()
+        if self.pass_info:
+            planes, header = exr_io.read_planes(path)
+            self.timings["exr_read"] += time.perf_counter() - t
+            return self._split_planes(planes, header, task, f"the image Cycles wrote for {task}")
         image, _, _ = exr_io.read_exr(path)
         self.timings["exr_read"] += time.perf_counter() - t
         x0, y0, x1, y1 = task.rect
@@ -362,6 +397,38 @@ class SubpassRender(Job):
             )
         return image[:, :, :4]
 
+    def _split_planes(self, planes: dict, header: dict, task: Task, what: str) -> np.ndarray:
+        """A multilayer subpass -> its Combined RGBA image; the other planes of the rendered layer
+        (layer prefix stripped) wait in ``_last_planes``.  The first one builds ``passes``."""
+        prefix = self.pass_info.layer_name + "."
+        combined = [f"{prefix}Combined.{c}" for c in "RGBA"]
+        missing = [c for c in combined if c not in planes]
+        if missing:
+            raise RenderError(f"{what} has no {missing} (channels: {sorted(planes)[:8]}...)")
+        image = np.stack([planes[c] for c in combined], axis=-1)
+        x0, y0, x1, y1 = task.rect
+        if image.shape[:2] != (y1 - y0, x1 - x0):
+            raise RenderError(f"{what} is {image.shape[1]}x{image.shape[0]}, expected "
+                              f"{x1 - x0}x{y1 - y0}")
+        rest = {n[len(prefix):]: p for n, p in planes.items()
+                if n.startswith(prefix) and not n.startswith(prefix + "Combined.")}
+        if self.passes is None:
+            self._make_passes(rest, header, what)
+        self._last_planes = rest
+        return image
+
+    def _make_passes(self, planes: dict, header: dict, what: str) -> None:
+        info = self.pass_info
+        try:
+            specs = core_passes.specs_from_planes(
+                sorted(planes), aovs=[n for n, _ in info.aovs], lightgroups=info.lightgroups,
+                header=header, layer=info.layer_name)
+            x0, y0, x1, y1 = self.rect
+            setup = core_passes.PassSetup(y1 - y0, x1 - x0, self.filter, self.settings.negative)
+            self.passes = core_passes.PassSet(specs, setup)
+        except core_passes.PassError as exc:
+            raise RenderError(f"{what}: {exc}") from exc
+
     def _collect_subpass(self, k: int, rect) -> None:
         """Read the EXR Cycles just wrote for subpass k, cache it, and add it."""
         now = time.perf_counter()
@@ -370,6 +437,8 @@ class SubpassRender(Job):
         task = Task(k, tuple(rect))
         path = self._temp_path(k)
         image = self._read(path, task)
+        if self.pass_info:
+            self._pass_planes[k] = self._last_planes
         self._store(task, path)
         path.unlink()
         self.rendered += 1
@@ -389,6 +458,8 @@ class SubpassRender(Job):
         """Add subpass k's image rendered by another process (a farm worker) through this job's
         own adding step, so the sums equal a serial render's when added in subpass order;
         ``noise_free`` is the noise probe's verdict that came with it, applied as the probe does."""
+        if self.pass_info:
+            self.pass_info.refuse("a render farm (subpass images sent from other processes)")
         if noise_free is not None and self.noise_free is None:
             self._set_noise_free(noise_free)
         self._deliver(Task(k, self.rect), image)
@@ -399,6 +470,15 @@ class SubpassRender(Job):
             self.on_subpass(k, image)
         t = time.perf_counter()
         self.accumulator.add(image, tuple(self.offsets[k]))
+        if self.pass_info:
+            planes = self._pass_planes.pop(k, None)
+            if planes is None or self.passes is None:
+                raise RenderError(f"subpass {k} came without its render passes "
+                                  f"({self.pass_info.names()})")
+            try:
+                self.passes.add(planes, tuple(self.offsets[k]))
+            except core_passes.PassError as exc:
+                raise RenderError(f"subpass {k}: {exc}") from exc
         self.timings["reconstruct"] += time.perf_counter() - t
         self.done.append(k)
 
@@ -436,6 +516,11 @@ class SubpassRender(Job):
     def finish(self) -> RenderOutput:
         t = time.perf_counter()
         full = self._final_image()
+        pass_planes = {}
+        if self.passes is not None:
+            layer = self.pass_info.layer_name
+            pass_planes = {f"{layer}.{name}": self._crop(plane)
+                           for name, plane in sorted(self.passes.result().items())}
         self.timings["reconstruct"] += time.perf_counter() - t
         pixels = self._crop(full)
         counts = self._subpass_counts()
@@ -462,8 +547,12 @@ class SubpassRender(Job):
         if self.noise_probe:
             metadata["noise_free"] = self.noise_free
             metadata["requested_samples_per_subpass"] = self.requested_samples
+        if self.passes is not None:
+            metadata["passes"] = [s.name for s in self.passes.specs]
         metadata.update(self._extra_metadata())
         if self.notes:
             metadata["notes"] = list(self.notes)
         return RenderOutput(pixels, metadata, self.rendered, self.cached,
-                            dict(self.timings), stats, list(self.notes), counts)
+                            dict(self.timings), stats, list(self.notes), counts,
+                            passes=pass_planes, header=self.passes.header() if self.passes else {},
+                            view_layer=self.pass_info.layer_name if self.pass_info else None)

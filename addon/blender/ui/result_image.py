@@ -8,7 +8,7 @@ import numpy as np
 
 import bpy
 
-from ..output import write_exr
+from ..output import write_render
 
 RESULT_IMAGE = "Custom Sampling Result"
 COUNTS_IMAGE = "Custom Sampling Subpasses"  # adaptive renders: subpasses per pixel, as colours
@@ -76,7 +76,7 @@ def store_counts(counts: np.ndarray, k_max: int):
 
 def deliver(context, result, out_path: str):
     """Save ``result`` (a ``RenderOutput``) as the EXR, into the images, and show it."""
-    write_exr(out_path, result.pixels, result.metadata)
+    write_render(out_path, result)
     img = store_result(result.pixels)
     if result.subpass_counts is not None:
         store_counts(result.subpass_counts, int(result.metadata.get("subpasses", 1)))
