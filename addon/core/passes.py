@@ -24,8 +24,10 @@ AOVs are colour; ``kind_of`` decides)::
               renormalised to unit length
     positive  the chosen filter's positive  keep             Mist, Position
               part (max(f, 0))
-    nearest   the sample nearest the pixel  none             Depth, Object Index, Material
-              centre                                         Index, UV, Vector, Denoising Depth
+    sample0   Cycles' sample 0, i.e. the    none             Depth, Position, Object Index,
+              subpass that renders it                        Material Index
+    nearest   the sample nearest the pixel  none             UV, Vector, Denoising Depth
+              centre
     cryptomatte  the reconstructor registered for it (``register_kind``), else refused
 
 Why (and how that differs from Cycles' own film, Blender 5.0 ``kernel/film``; "filtered" there
@@ -34,23 +36,35 @@ pixel filter, then divided by the sample count):
 
 * colour: linear radiance, reconstructed exactly like Combined (one weight computation and one
   accumulation over all colour channels of all colour passes together).  Cycles filters them
-  with its pixel filter like Combined.
+  with its pixel filter like Combined.  Diffuse, Glossy and Transmission Direct/Indirect are
+  stored by Cycles as light *divided by* their Color pass, both filtered first (Blender's
+  convention: Color x (Direct + Indirect) is the contribution; ``film_get_pass_pixel_divide_even_
+  color``), i.e. a ratio of filtered sums.  We do the same: each subpass's Direct x Color is
+  filtered, and divided by the filtered Color at the end (0 where that is 0, as Cycles).  Filtering
+  the ratio instead measured 2.8 % low against Cycles' Blackman-Harris render in the Diffuse
+  Direct mean of the test scene (32x24, 256 spp).  The job renders the Color pass for this even
+  when the user did not enable it, and leaves it out of the output then.
 * Normal: Cycles filters it and does not renormalise (edge pixels come out shorter than 1); we
   filter and renormalise, so every covered pixel is a unit normal (what relighting tools expect);
   a pixel whose filtered normal is zero (no surface, or exactly opposite normals) stays 0.
   Denoising Normal is left as Cycles has it (filtered, not renormalised): OIDN wants it so.
-* Mist, Position: Cycles filters them (non-negative weights: its filters are).  A negative lobe
-  would put a pixel's mist outside [0, 1] or its position off every surface, so these take the
-  positive part of the chosen filter; with a non-negative filter that is the chosen filter.
-* Depth, Object/Material Index: Cycles writes them from sample 0 only, which sits at the exact
-  pixel centre (``film_write_data_passes``: ``sample == 0``).  We take the sample nearest the pixel
-  centre over all subpasses (in camera-shift mode, the subpass whose offset is nearest (0.5, 0.5)),
-  within 0.5/sqrt(K) px of the centre for a well-spread pattern; identical to Cycles where the
-  pattern has the centre.  Averaging an index is meaningless, and averaging depth across an edge
-  gives a depth of no surface.
-* UV, Vector, Denoising Depth: Cycles filters UV and Vector; we take the nearest sample too (a
-  filtered UV across a seam or a filtered motion vector across an edge belongs to neither side).
-  That is the one place where ours differs in kind from Cycles: at edges ours is one side's value.
+* Mist: Cycles filters it (non-negative weights: its filters are).  A negative lobe would put a
+  pixel's mist outside [0, 1], so it takes the positive part of the chosen filter; with a
+  non-negative filter that is the chosen filter.
+* Depth, Position, Object/Material Index: Cycles writes them at sample 0 only (the absolute sample
+  index, ``film_write_data_passes``: ``sample == 0``), and does not divide them by the sample
+  count; sample 0 sits at the exact pixel centre.  Subpass k renders Cycles' samples k*N to
+  k*N + N - 1 (sample subsets), so only subpass 0 has these passes at all (measured, Blender
+  5.0.1: the others hold 0, Depth 1e10, everywhere).  We therefore take subpass 0's values: one
+  point sample per pixel, at subpass 0's offset instead of the pixel centre, which is where ours
+  differs from Cycles (a different side of an edge in the pixels an edge crosses between the two
+  positions).  Both never mix two surfaces: averaging an index is meaningless, averaging depth
+  or position across an edge gives a point on no surface.
+* UV, Vector, Denoising Depth: Cycles writes them every sample and filters them; we take the
+  sample nearest the pixel centre over all subpasses (in camera-shift mode the subpass whose
+  offset is nearest (0.5, 0.5), within 0.5/sqrt(K) px of the centre for a well-spread pattern): a
+  filtered UV across a seam or a filtered motion vector across an edge belongs to neither side.
+  At edges ours is therefore one side's value where Cycles' is a mix.
 
 Ties in "nearest" (a 2x2 grid has four offsets equally far from the centre) go to the smallest
 (distance, oy, ox), so the result does not depend on the order subpasses arrive in, and
@@ -76,8 +90,8 @@ from .filters import Filter
 from .reconstruct import Accumulator
 
 # -- pass kinds ------------------------------------------------------------------------------
-COLOUR, LINEAR, NORMAL, POSITIVE, NEAREST, CRYPTOMATTE = (
-    "colour", "linear", "normal", "positive", "nearest", "cryptomatte")
+COLOUR, LINEAR, NORMAL, POSITIVE, NEAREST, SAMPLE0, CRYPTOMATTE = (
+    "colour", "linear", "normal", "positive", "nearest", "sample0", "cryptomatte")
 
 _COLOUR_NAMES = tuple(f"{a} {b}" for a in ("Diffuse", "Glossy", "Transmission")
                       for b in ("Direct", "Indirect", "Color")) + (
@@ -88,9 +102,9 @@ RULES: Dict[str, str] = {
     **{n: COLOUR for n in _COLOUR_NAMES},
     "Denoising Normal": LINEAR,
     "Normal": NORMAL,
-    "Mist": POSITIVE, "Position": POSITIVE,
-    "Depth": NEAREST, "Object Index": NEAREST, "Material Index": NEAREST, "UV": NEAREST,
-    "Vector": NEAREST, "Denoising Depth": NEAREST,
+    "Mist": POSITIVE,
+    "Depth": SAMPLE0, "Position": SAMPLE0, "Object Index": SAMPLE0, "Material Index": SAMPLE0,
+    "UV": NEAREST, "Vector": NEAREST, "Denoising Depth": NEAREST,
 }
 # The channels a colour pass filters as colour; any other channel of it (A) is "linear".
 COLOUR_CHANNELS = ("R", "G", "B", "X")
@@ -239,7 +253,8 @@ class FilteredPasses(PassReconstructor):
     """Planes filtered together by one ``Accumulator`` (one weight computation for all)."""
 
     def __init__(self, name: str, planes: Sequence[str], setup: PassSetup, filter: Filter,
-                 negative: str, renormalise: Sequence[Sequence[str]] = ()):
+                 negative: str, renormalise: Sequence[Sequence[str]] = (),
+                 ratios: Sequence[Tuple[str, str]] = ()):
         self.name = name
         self._planes = tuple(planes)
         self.setup = setup
@@ -248,15 +263,24 @@ class FilteredPasses(PassReconstructor):
         # Groups of planes (a Normal's X, Y, Z) scaled to unit length after filtering.
         index = {p: i for i, p in enumerate(self._planes)}
         self._unit = [tuple(index[p] for p in group) for group in renormalise]
+        # (numerator, denominator) planes: numerator x denominator is filtered, then divided by
+        # the filtered denominator (Cycles' Direct/Indirect light over Color).
+        self._ratios = [(index[a], index[b]) for a, b in ratios]
 
     def inputs(self) -> Sequence[str]:
         return self._planes
 
     def add(self, planes, offset) -> None:
-        self.accumulator.add(_stack(planes, self._planes), tuple(offset))
+        image = _stack(planes, self._planes)
+        for a, b in self._ratios:
+            image[..., a] *= image[..., b]
+        self.accumulator.add(image, tuple(offset))
 
     def result(self) -> Dict[str, np.ndarray]:
         out = self.accumulator.result(np.float64)
+        for a, b in self._ratios:
+            den = out[..., b]
+            out[..., a] = np.where(den != 0, out[..., a] / np.where(den != 0, den, 1.0), 0.0)
         for group in self._unit:
             v = out[..., list(group)]
             norm = np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
@@ -318,6 +342,40 @@ class NearestSample(PassReconstructor):
         self.subpasses += other.subpasses
 
 
+class FirstSample(PassReconstructor):
+    """The planes of the subpass that renders Cycles' sample 0 (``add(..., first_sample=True)``),
+    for the passes Cycles writes at sample 0 only (see the module docstring)."""
+
+    wants_first_sample = True
+
+    def __init__(self, name: str, planes: Sequence[str], setup: PassSetup):
+        self.name = name
+        self._planes = tuple(planes)
+        self.setup = setup
+        self._value: Optional[np.ndarray] = None
+
+    def inputs(self) -> Sequence[str]:
+        return self._planes
+
+    def add(self, planes, offset, first_sample: bool = False) -> None:
+        if first_sample:
+            self._value = _stack(planes, self._planes)
+
+    def result(self) -> Dict[str, np.ndarray]:
+        if self._value is None:
+            raise PassError(f"passes {sorted({split_plane(p)[0] for p in self._planes})} come from "
+                            f"Cycles' sample 0, i.e. subpass 0, which was not added")
+        return {p: np.ascontiguousarray(self._value[..., i]) for i, p in enumerate(self._planes)}
+
+    def merge(self, other) -> None:
+        if type(other) is not type(self) or other._planes != self._planes:
+            raise ValueError(f"cannot merge {other!r} into {self!r}")
+        if other._value is not None:
+            if self._value is not None:
+                raise ValueError("cannot merge: both partials hold Cycles' sample 0")
+            self._value = other._value.copy()
+
+
 def _lex_less(a, b: np.ndarray) -> np.ndarray:
     """Where (a0, a1, a2) < (b0, b1, b2) lexicographically; ``a`` scalars or arrays like ``b[i]``."""
     less = a[0] < b[0]
@@ -376,9 +434,24 @@ class PassKind:
     missing: str = ""
 
 
+# Light passes that Cycles divides by a Color pass (see the module docstring).
+DIVIDED_BY = {f"{a} {b}": f"{a} Color" for a in ("Diffuse", "Glossy", "Transmission")
+              for b in ("Direct", "Indirect")}
+
+
 def _colour(specs, setup):
     planes = [p for s in specs for p in s.planes if split_plane(p)[1] in COLOUR_CHANNELS]
-    return FilteredPasses(COLOUR, planes, setup, setup.filter, setup.negative)
+    present = set(planes)
+    ratios = []
+    for p in planes:
+        pass_name, channel = split_plane(p)
+        colour = DIVIDED_BY.get(pass_name)
+        if colour is not None:
+            if f"{colour}.{channel}" not in present:
+                raise PassError(f"pass {pass_name!r} needs its {colour!r} pass in the subpass "
+                                f"(Cycles divides it by that): plane {colour}.{channel} is missing")
+            ratios.append((p, f"{colour}.{channel}"))
+    return FilteredPasses(COLOUR, planes, setup, setup.filter, setup.negative, ratios=ratios)
 
 
 def _linear(specs, setup):
@@ -399,12 +472,17 @@ def _nearest(specs, setup):
     return NearestSample(NEAREST, [p for s in specs for p in s.planes], setup)
 
 
+def _sample0(specs, setup):
+    return FirstSample(SAMPLE0, [p for s in specs for p in s.planes], setup)
+
+
 KINDS: Dict[str, PassKind] = {
     COLOUR: PassKind(COLOUR, _colour),
     LINEAR: PassKind(LINEAR, _linear),
     NORMAL: PassKind(NORMAL, _normal),
     POSITIVE: PassKind(POSITIVE, _positive),
     NEAREST: PassKind(NEAREST, _nearest),
+    SAMPLE0: PassKind(SAMPLE0, _sample0),
     CRYPTOMATTE: PassKind(CRYPTOMATTE, None, grouped=False,
                           missing="Cryptomatte is not reconstructed in this version; switch the "
                                   "Cryptomatte passes off (View Layer Properties > Passes > Cryptomatte)"),
@@ -477,9 +555,13 @@ class PassSet:
     def inputs(self) -> List[str]:
         return [p for r in self.reconstructors for p in r.inputs()]
 
-    def add(self, planes: Mapping[str, np.ndarray], offset) -> None:
+    def add(self, planes: Mapping[str, np.ndarray], offset, first_sample: bool = False) -> None:
+        """One subpass; ``first_sample``: it renders Cycles' sample 0 (subpass 0)."""
         for r in self.reconstructors:
-            r.add(planes, offset)
+            if getattr(r, "wants_first_sample", False):
+                r.add(planes, offset, first_sample=first_sample)
+            else:
+                r.add(planes, offset)
         self.subpasses += 1
 
     def result(self) -> Dict[str, np.ndarray]:

@@ -146,6 +146,21 @@ class PassInfo:
         crypto = any(a.startswith("use_pass_cryptomatte_") for a in self.switches)
         self.crypto_levels = int(layer.pass_cryptomatte_depth) if crypto else 0
 
+    def helper_switches(self):
+        """Switches the subpasses need on besides the user's: the Color pass of every enabled
+        Direct/Indirect light pass (Cycles divides them by it; core/passes.py does the same)."""
+        out = []
+        for family in ("diffuse", "glossy", "transmission"):
+            light = any(f"use_pass_{family}_{b}" in self.switches for b in ("direct", "indirect"))
+            colour = f"use_pass_{family}_color"
+            if light and colour not in self.switches:
+                out.append(colour)
+        return out
+
+    def hidden_passes(self):
+        """The passes of ``helper_switches``: rendered, used, not written."""
+        return [PASS_NAMES[a] for a in self.helper_switches()]
+
     def __bool__(self):
         return bool(self.switches or self.aovs or self.lightgroups)
 
@@ -189,12 +204,13 @@ class PassInfo:
                 f"Passes; shader AOVs and light groups: remove them) or render in mode 'shift'")
 
 
-def apply_point_sampling(scene, adaptive_sampling: bool = False, keep_passes: bool = False) -> None:
+def apply_point_sampling(scene, adaptive_sampling: bool = False, keep_passes=False) -> None:
     """Settings every point-sampled render shares (camera-shift subpasses and OSL slots): a point
     filter, no work the EXR does not keep, and persistent data across renders.
 
-    ``keep_passes``: the user's view-layer passes stay on and the subpass is written as a
-    multilayer EXR (``PassInfo``); otherwise every pass but Combined is switched off."""
+    ``keep_passes`` (False, or the job's ``PassInfo``): the user's view-layer passes stay on, its
+    ``helper_switches`` go on, and the subpass is written as a multilayer EXR; otherwise every
+    pass but Combined is switched off."""
     r, c = scene.render, scene.cycles
     c.pixel_filter_type = "GAUSSIAN"
     c.filter_width = POINT_FILTER_WIDTH
@@ -210,6 +226,9 @@ def apply_point_sampling(scene, adaptive_sampling: bool = False, keep_passes: bo
             for attr in attrs:
                 if getattr(owner, attr) and (not keep_passes or attr in NOT_CYCLES_PASSES):
                     setattr(owner, attr, False)
+    if keep_passes:
+        for attr in keep_passes.helper_switches():
+            setattr(keep_passes.layer, attr, True)
     r.use_persistent_data = True
     r.use_compositing = False
     r.use_sequencer = False
@@ -255,7 +274,7 @@ class SubpassSetup:
         self.base_shift = (0.0, 0.0)
         self.user_seed = 0
 
-    def apply_fixed(self, adaptive_sampling: bool, keep_passes: bool = False) -> None:
+    def apply_fixed(self, adaptive_sampling: bool, keep_passes=False) -> None:
         """Point sampling and this job's samples and border, once, inside the scene guard."""
         c = self.scene.cycles
         self.base_shift = (self.scene.camera.data.shift_x, self.scene.camera.data.shift_y)

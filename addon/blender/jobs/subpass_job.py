@@ -186,7 +186,7 @@ class SubpassRender(Job):
                                         f"cannot be reconstructed: {why}" for name, why in bad))
 
     def _apply_fixed_settings(self) -> None:
-        self.setup.apply_fixed(self.settings.adaptive_sampling, keep_passes=bool(self.pass_info))
+        self.setup.apply_fixed(self.settings.adaptive_sampling, keep_passes=self.pass_info or False)
 
     def _temp_path(self, k: int) -> Path:
         return self.temp_dir / f"{self._tag}_{k:05d}.exr"
@@ -476,7 +476,8 @@ class SubpassRender(Job):
                 raise RenderError(f"subpass {k} came without its render passes "
                                   f"({self.pass_info.names()})")
             try:
-                self.passes.add(planes, tuple(self.offsets[k]))
+                # Subpass 0 renders Cycles' sample 0 (sample_offset 0), the only one with Depth etc.
+                self.passes.add(planes, tuple(self.offsets[k]), first_sample=k == 0)
             except core_passes.PassError as exc:
                 raise RenderError(f"subpass {k}: {exc}") from exc
         self.timings["reconstruct"] += time.perf_counter() - t
@@ -519,8 +520,10 @@ class SubpassRender(Job):
         pass_planes = {}
         if self.passes is not None:
             layer = self.pass_info.layer_name
+            hidden = set(self.pass_info.hidden_passes())  # rendered for a division only
             pass_planes = {f"{layer}.{name}": self._crop(plane)
-                           for name, plane in sorted(self.passes.result().items())}
+                           for name, plane in sorted(self.passes.result().items())
+                           if core_passes.split_plane(name)[0] not in hidden}
         self.timings["reconstruct"] += time.perf_counter() - t
         pixels = self._crop(full)
         counts = self._subpass_counts()
@@ -548,7 +551,8 @@ class SubpassRender(Job):
             metadata["noise_free"] = self.noise_free
             metadata["requested_samples_per_subpass"] = self.requested_samples
         if self.passes is not None:
-            metadata["passes"] = [s.name for s in self.passes.specs]
+            hidden = set(self.pass_info.hidden_passes())
+            metadata["passes"] = [s.name for s in self.passes.specs if s.name not in hidden]
         metadata.update(self._extra_metadata())
         if self.notes:
             metadata["notes"] = list(self.notes)
