@@ -1,19 +1,42 @@
-"""Command-line flags generated from the pattern and filter registries (shared by all scripts).
+"""Command-line flags generated from the pattern and filter registries (shared by all scripts), and
+the one definition of the render command's flags.
 
 A filter parameter ``p`` of filter ``f`` becomes ``--f-p`` (``--mitchell-b``, ``--lanczos-tau``,
 ``--gaussian-sigma``); the Cycles-compatible filters share one ``--cycles-width``.  Adding a
 parameter to a registry class adds its flag here with no other edit.
+
+The render command (``build_render_parser``) is the same for ``scripts/render.py`` and the installed
+extension's ``blender -c custom_sampling render``; its run logic, which needs bpy, is
+``addon/blender/command_line.py``.  A caller adds flags and a render backend of its own through a
+``CommandExtension`` (``scripts/render.py`` adds the repository's Dask farm, which the extension
+does not ship).  This module imports no bpy, so a bad flag is refused before Blender loads.
 """
 from __future__ import annotations
 
 import argparse
 import re
 import sys
-from typing import Dict, List, Optional, Tuple
+from dataclasses import dataclass
+from typing import Callable, ContextManager, Dict, List, Optional, Sequence, Tuple
 
 from . import filters, patterns
+from .adaptive import (DEFAULT_MIN_SUBPASSES, DEFAULT_PATIENCE, DEFAULT_PATIENCE_NEAR, DEFAULT_TARGET_ERROR,
+                       DEFAULT_TILE_SIZE, MERGE_STRATEGIES, AdaptiveSettings)
 from .reconstruct import NEGATIVE_POLICIES
 from .settings import SamplingSettings
+
+RENDER_DESCRIPTION = ("Render a scene with Custom Sampling: one Cycles subpass per pattern offset, "
+                      "then reconstruct.")
+RENDER_EPILOG = """\
+--adaptive renders the first subpasses everywhere, then later ones only over the tiles whose error
+estimate is still above --target-error (or, with --time-budget, the tiles with the largest errors
+until the time is spent); --subpass-map writes how many subpasses each pixel got.  With --cache,
+changing only the filter re-filters without rendering (add --refilter to make sure nothing renders),
+and a scene found to be noise-free renders one sample per subpass (--no-noise-probe turns that off).
+
+The .blend on disk is never modified; --resolution, --percentage and --frames change the loaded
+scene in memory only.  User errors exit with status 2 and one message, no traceback.
+"""
 
 
 def script_argv(argv=None) -> List[str]:
@@ -123,3 +146,129 @@ def parse_names(text: str, registry, what: str, flag: str) -> List[str]:
     if len(set(names)) != len(names):
         raise ValueError(f"{flag} {text!r} names a {what} twice")
     return names
+
+
+# -- the render command ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CommandExtension:
+    """Flags and a render backend a caller adds to the render command.
+
+    ``add_arguments(parser)`` adds the flags.  ``options(args)`` checks them (ValueError naming the
+    value) and returns the backend's options, or None when none of its flags is given: then the
+    frames render in this process as always.  ``backend(options, args, frames)`` is a context
+    manager that yields the ``render_frame`` replacement (the signature of
+    ``addon.blender.jobs.render_frame``) and releases what it started on exit (error and Ctrl-C
+    included).  ``scripts/render.py`` adds the Dask farm this way; the extension adds none.
+    """
+
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    options: Callable[[argparse.Namespace], Optional[object]] = lambda args: None
+    backend: Optional[Callable[[object, argparse.Namespace, List[int]], ContextManager]] = None
+
+
+def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[CommandExtension] = ()) -> None:
+    """The render command's flags on ``p`` (an own parser or a ``render`` subcommand's)."""
+    p.add_argument("blend", nargs="?", help="scene to open (omit when Blender already opened one)")
+    add_sampling_arguments(p)
+    for ext in extensions:
+        ext.add_arguments(p)
+    from .modes import DEFAULT_MODE, MODE_NAMES
+
+    p.add_argument("--mode", choices=MODE_NAMES, default=DEFAULT_MODE,
+                   help="shift: camera-shift subpasses, the same offsets in every pixel (default, "
+                        "works everywhere); camera: OSL camera with offsets varying per pixel, one "
+                        "render per slot; atlas: the same with many slots side by side per render; "
+                        "mapped: one ordinary render whose samples land on the slots, averaged by "
+                        "Cycles (filters without negative lobes; subpasses and samples powers of two)")
+    g = p.add_argument_group("scene and output")
+    g.add_argument("--resolution", metavar="WxH", help="override the render resolution, e.g. 640x480")
+    g.add_argument("--percentage", type=int, help="override the resolution percentage (1-10000)")
+    g.add_argument("--frames", metavar="A-B", help="frame or inclusive frame range (default: current frame)")
+    g.add_argument("--out", default="custom_sampling.exr",
+                   help="output EXR; '#' runs become the frame number (default custom_sampling.exr)")
+    g.add_argument("--png", help="also write a PNG preview through the scene's view transform")
+    g.add_argument("--cache", metavar="DIR", help="subpass cache folder: reuse subpasses already rendered")
+    g.add_argument("--refilter", action="store_true", help="reconstruct from the cache only; never render")
+    g.add_argument("--quiet", action="store_true", help="no progress lines")
+    g.add_argument("--noise-probe", action=argparse.BooleanOptionalAction, default=True,
+                   help="probe subpass 0 under two seeds; identical means noise-free: 1 sample per subpass "
+                        "(default on)")
+    a = p.add_argument_group("adaptive (render later subpasses only where tiles still need them)")
+    a.add_argument("--adaptive", action="store_true", help="turn adaptive subpasses on")
+    stop = a.add_mutually_exclusive_group()
+    stop.add_argument("--target-error", type=float, metavar="E",
+                      help=f"stop a tile when its estimated RMS error is below E (linear colour; "
+                           f"default {DEFAULT_TARGET_ERROR})")
+    stop.add_argument("--time-budget", type=float, metavar="SECONDS",
+                      help="instead of a target: spend this long on the frame, worst tiles first")
+    a.add_argument("--tile-size", type=int, default=DEFAULT_TILE_SIZE, metavar="PX",
+                   help=f"tile side in pixels (default {DEFAULT_TILE_SIZE})")
+    a.add_argument("--min-subpasses", type=int, default=DEFAULT_MIN_SUBPASSES, metavar="K0",
+                   help=f"subpasses every pixel gets first (default {DEFAULT_MIN_SUBPASSES})")
+    a.add_argument("--patience", type=int, default=DEFAULT_PATIENCE, metavar="R",
+                   help=f"rounds in a row a tile must look done before it stops (default "
+                        f"{DEFAULT_PATIENCE}; 2 is faster, and risks missing sub-pixel detail)")
+    a.add_argument("--patience-near", type=int, default=DEFAULT_PATIENCE_NEAR, metavar="R",
+                   help=f"the same for a tile next to one still sampling (default {DEFAULT_PATIENCE_NEAR})")
+    a.add_argument("--merge", default="auto", metavar="HOW",
+                   help=f"how tiles become render borders, one of {sorted(MERGE_STRATEGIES)} (default auto)")
+    a.add_argument("--subpass-map", metavar="PATH",
+                   help="write the subpasses each pixel got: .png as colours, else EXR (channel Y)")
+    f = p.add_argument_group("partial renders (farms: scripts/merge.py adds the partials)")
+    f.add_argument("--only-subpasses", metavar="A:B",
+                   help="render only subpasses A..B-1 of the K; needs --partial")
+    f.add_argument("--partial", metavar="PATH",
+                   help="write those subpasses' float64 sums here (.npz, addon/core/partial.py) "
+                        "instead of an EXR ('#' runs become the frame number); needs --only-subpasses")
+
+
+def build_render_parser(prog: str = "render.py",
+                        extensions: Sequence[CommandExtension] = ()) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=RENDER_DESCRIPTION, epilog=RENDER_EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_render_arguments(p, extensions)
+    return p
+
+
+def adaptive_from_args(args):
+    """``AdaptiveSettings`` from the flags, None without --adaptive; ValueError naming a bad value."""
+    given = [f for f in ("target_error", "time_budget", "subpass_map") if getattr(args, f) is not None]
+    if not args.adaptive:
+        if given:
+            flag = "--" + given[0].replace("_", "-")
+            raise ValueError(f"{flag} needs --adaptive")
+        return None
+    if args.tile_size < 4:
+        raise ValueError(f"--tile-size {args.tile_size!r} must be at least 4 pixels")
+    try:
+        return AdaptiveSettings(target_error=args.target_error, time_budget=args.time_budget,
+                                tile_size=args.tile_size, min_subpasses=args.min_subpasses,
+                                patience=args.patience, patience_near=args.patience_near,
+                                merge=args.merge)
+    except ValueError as exc:
+        text = str(exc)
+        for field in ("target_error", "time_budget", "tile_size", "min_subpasses", "patience_near", "patience",
+                      "merge"):
+            text = text.replace(f"{field}=", f"--{field.replace('_', '-')} ")
+        raise ValueError(text) from None
+
+
+def partial_range_from_args(args, settings, adaptive):
+    """range(A, B) of --only-subpasses A:B (None without it); ValueError naming a bad combination."""
+    if (args.only_subpasses is None) != (args.partial is None):
+        given, needed = (("--only-subpasses", "--partial PATH") if args.partial is None
+                         else ("--partial", "--only-subpasses A:B"))
+        raise ValueError(f"{given} needs {needed}")
+    if args.partial is None:
+        return None
+    from .partial import parse_subpass_range
+
+    only = parse_subpass_range(args.only_subpasses, settings.subpasses)
+    # Adaptive tiles and the per-pixel modes do not split into independent subpass sums.
+    if adaptive is not None or args.mode != "shift":
+        raise ValueError("--partial renders uniform camera-shift subpasses only (--mode shift, no --adaptive)")
+    for flag in ("png", "subpass_map"):
+        if getattr(args, flag) is not None:
+            raise ValueError(f"--{flag.replace('_', '-')} does not apply to --partial (a partial has no image; "
+                             "scripts/merge.py writes the EXR and --png)")
+    return only
