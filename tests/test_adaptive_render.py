@@ -237,10 +237,10 @@ def test_noise_probe_with_adaptive_on_the_flat_and_detail_scene():
 def test_unused_passes_denoising_and_compositing_are_off_while_motion_blur_and_dof_stay():
     scene = scenes.lit_scene(32, 24)
     layer = scene.view_layers[0]
-    for attr in ("use_pass_z", "use_pass_normal", "use_pass_mist", "use_pass_diffuse_direct",
-                 "use_pass_cryptomatte_object"):
+    # EEVEE's passes, which Cycles never renders; the user's Cycles passes are rendered and
+    # reconstructed (tests/test_render_passes.py).
+    for attr in ("use_pass_shadow", "use_pass_subsurface_direct", "use_pass_subsurface_color"):
         setattr(layer, attr, True)
-    layer.cycles.denoising_store_passes = True
     scene.render.use_motion_blur = True
     scene.camera.data.dof.use_dof = True
     scene.camera.data.dof.focus_distance = 6.0
@@ -248,7 +248,7 @@ def test_unused_passes_denoising_and_compositing_are_off_while_motion_blur_and_d
     scene.render.use_compositing = True
     scene.render.use_persistent_data = False
     before = snapshot(scene)
-    assert before["view_layers['ViewLayer'].use_pass_z"] is True  # the guard knows the passes
+    assert before["view_layers['ViewLayer'].use_pass_shadow"] is True  # the guard knows the passes
     with RenderLog(scene) as log:
         out = jobs.render_frame("shift", scene, settings(samples=1, subpasses=2))
     for r in log.renders:
@@ -257,7 +257,7 @@ def test_unused_passes_denoising_and_compositing_are_off_while_motion_blur_and_d
         assert not r["denoise"] and not r["compositing"] and not r["sequencer"] and r["persistent"]
     assert snapshot(scene) == before
     # Combined does not depend on the other passes.
-    for attr in ("use_pass_z", "use_pass_normal", "use_pass_mist", "use_pass_diffuse_direct"):
+    for attr in ("use_pass_shadow", "use_pass_subsurface_direct", "use_pass_subsurface_color"):
         setattr(layer, attr, False)
     np.testing.assert_array_equal(jobs.render_frame("shift", scene, settings(samples=1, subpasses=2)).pixels, out.pixels)
 
