@@ -340,6 +340,8 @@ class Backend:
         from addon.blender import jobs
 
         with jobs.SubpassRender(scene, settings, frame=frame, noise_probe=noise_probe) as job:
+            # Workers send Combined images only: refuse passes before any worker renders.
+            job.pass_info.refuse("the Dask farm backend")
             if not self.futures:
                 self._submit(settings, noise_probe)
             for first in [c[0] for c in self.chunks[frame]]:
