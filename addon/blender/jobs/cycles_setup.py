@@ -92,6 +92,7 @@ def apply_point_sampling(scene, adaptive_sampling: bool = False) -> None:
     """Settings every point-sampled render shares (camera-shift subpasses and OSL slots): a point
     filter, no work the single-layer EXR does not keep, and persistent data across renders."""
     r, c = scene.render, scene.cycles
+    disable_native_pixel_jitter(scene)
     c.pixel_filter_type = "GAUSSIAN"
     c.filter_width = POINT_FILTER_WIDTH
     c.use_adaptive_sampling = adaptive_sampling
@@ -120,6 +121,18 @@ def apply_point_sampling(scene, adaptive_sampling: bool = False) -> None:
     im.exr_codec = "NONE"
     im.color_mode = "RGBA"
     im.color_management = "FOLLOW_SCENE"
+
+
+def disable_native_pixel_jitter(scene) -> None:
+    """Blender 5.2's ``use_pixel_jitter`` puts every sample of a render at one raster offset (a
+    Halton point per scene update, or ``scene["override_pixel_jitter_sample"]``) instead of the
+    pixel filter: left on, subpasses landed 0.4-0.6 px from their offsets.  It cannot replace
+    the camera shift either, as it re-hashes the seed with a counter of the session's updates,
+    so under persistent data a subpass's noise depends on what rendered before it
+    (docs/pixel_jitter.md).  Off, samples follow the filter as in every other version."""
+    c = scene.cycles
+    if getattr(c, "use_pixel_jitter", False):
+        c.use_pixel_jitter = False
 
 
 class FrameGeometry:
