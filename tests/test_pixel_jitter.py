@@ -44,7 +44,7 @@ def plain_render(scene, path):
     c.use_denoising = c.use_adaptive_sampling = False
     r.image_settings.file_format, r.image_settings.color_depth = "OPEN_EXR", "32"
     r.use_file_extension = False
-    r.filepath = str(path)  # a new path per render: see docs/pixel_jitter.md
+    r.filepath = str(path)  # an RNA write: an ID property change alone does not re-sync
     bpy.ops.render.render(write_still=True)
     return exr_io.read_exr(r.filepath)[0]
 
