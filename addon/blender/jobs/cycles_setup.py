@@ -212,6 +212,7 @@ def apply_point_sampling(scene, adaptive_sampling: bool = False, keep_passes=Fal
     ``helper_switches`` go on, and the subpass is written as a multilayer EXR; otherwise every
     pass but Combined is switched off."""
     r, c = scene.render, scene.cycles
+    disable_native_pixel_jitter(scene)
     c.pixel_filter_type = "GAUSSIAN"
     c.filter_width = POINT_FILTER_WIDTH
     c.use_adaptive_sampling = adaptive_sampling
@@ -244,6 +245,18 @@ def apply_point_sampling(scene, adaptive_sampling: bool = False, keep_passes=Fal
     im.exr_codec = "NONE"
     im.color_mode = "RGBA"
     im.color_management = "FOLLOW_SCENE"
+
+
+def disable_native_pixel_jitter(scene) -> None:
+    """Blender 5.2's ``use_pixel_jitter`` puts every sample of a render at one raster offset (a
+    Halton point per scene update, or ``scene["override_pixel_jitter_sample"]``) instead of the
+    pixel filter: left on, subpasses landed 0.4-0.6 px from their offsets.  It cannot replace
+    the camera shift either, as it re-hashes the seed with a counter of the session's updates,
+    so under persistent data a subpass's noise depends on what rendered before it
+    (docs/pixel_jitter.md).  Off, samples follow the filter as in every other version."""
+    c = scene.cycles
+    if getattr(c, "use_pixel_jitter", False):
+        c.use_pixel_jitter = False
 
 
 class FrameGeometry:
