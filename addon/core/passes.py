@@ -105,7 +105,25 @@ RULES: Dict[str, str] = {
     "Mist": POSITIVE,
     "Depth": SAMPLE0, "Position": SAMPLE0, "Object Index": SAMPLE0, "Material Index": SAMPLE0,
     "UV": NEAREST, "Vector": NEAREST, "Denoising Depth": NEAREST,
+    # Blender 5.2's Denoising Data adds these two.
+    "Denoising Specular Albedo": COLOUR, "Denoising Roughness": LINEAR,
 }
+# Blender 4.2 and 4.5 name passes in EXRs by their short RE_PASSNAME_* codes; Blender 5.0+
+# by the names above.  Both map to one rule, and the output keeps the name Cycles wrote.
+ALIASES = {
+    "AO": "Ambient Occlusion", "Emit": "Emission", "Env": "Environment",
+    "IndexOB": "Object Index", "IndexMA": "Material Index",
+    "VolumeDir": "Volume Direct", "VolumeInd": "Volume Indirect",
+    **{f"{short}{b[:3]}": f"{long} {b}" for short, long in (("Diff", "Diffuse"), ("Gloss", "Glossy"),
+                                                          ("Trans", "Transmission"))
+       for b in ("Direct", "Indirect", "Color")},
+}
+RULES.update({short: RULES[long] for short, long in ALIASES.items()})
+
+
+def canonical(pass_name: str) -> str:
+    """Blender 5's name of a pass ("DiffDir" -> "Diffuse Direct"); others unchanged."""
+    return ALIASES.get(pass_name, pass_name)
 # The channels a colour pass filters as colour; any other channel of it (A) is "linear".
 COLOUR_CHANNELS = ("R", "G", "B", "X")
 CRYPTO_PREFIXES = ("CryptoObject", "CryptoMaterial", "CryptoAsset")
@@ -443,10 +461,12 @@ def _colour(specs, setup):
     planes = [p for s in specs for p in s.planes if split_plane(p)[1] in COLOUR_CHANNELS]
     present = set(planes)
     ratios = []
+    names = {canonical(split_plane(p)[0]): split_plane(p)[0] for p in planes}  # as Cycles wrote them
     for p in planes:
         pass_name, channel = split_plane(p)
-        colour = DIVIDED_BY.get(pass_name)
+        colour = DIVIDED_BY.get(canonical(pass_name))
         if colour is not None:
+            colour = names.get(colour, colour)
             if f"{colour}.{channel}" not in present:
                 raise PassError(f"pass {pass_name!r} needs its {colour!r} pass in the subpass "
                                 f"(Cycles divides it by that): plane {colour}.{channel} is missing")

@@ -523,7 +523,7 @@ class SubpassRender(Job):
             hidden = set(self.pass_info.hidden_passes())  # rendered for a division only
             pass_planes = {f"{layer}.{name}": self._crop(plane)
                            for name, plane in sorted(self.passes.result().items())
-                           if core_passes.split_plane(name)[0] not in hidden}
+                           if core_passes.canonical(core_passes.split_plane(name)[0]) not in hidden}
         self.timings["reconstruct"] += time.perf_counter() - t
         pixels = self._crop(full)
         counts = self._subpass_counts()
@@ -552,7 +552,8 @@ class SubpassRender(Job):
             metadata["requested_samples_per_subpass"] = self.requested_samples
         if self.passes is not None:
             hidden = set(self.pass_info.hidden_passes())
-            metadata["passes"] = [s.name for s in self.passes.specs if s.name not in hidden]
+            metadata["passes"] = [s.name for s in self.passes.specs
+                                  if core_passes.canonical(s.name) not in hidden]
         metadata.update(self._extra_metadata())
         if self.notes:
             metadata["notes"] = list(self.notes)
