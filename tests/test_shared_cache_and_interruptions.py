@@ -32,7 +32,7 @@ from addon.core.subpass_cache import SubpassCache  # noqa: E402
 
 K = 16
 ARGS = ("--subpasses", K, "--samples", 1)  # 1 sample: no noise probe, so one kind of render
-PROGRESS = re.compile(r"^frame (\d+) subpass (\d+)/(\d+) (rendered|cached)")
+PROGRESS = re.compile(r"^Custom Sampling: Frame (\d+) \| Subpass (\d+)/(\d+) \| (rendered|cached)")
 SUMMARY = re.compile(r"\((\d+) rendered, (\d+) from cache")
 
 

@@ -11,7 +11,7 @@ import bpy
 
 from .ui import cache_probe, live_refilter, modal_render, operators, panels, previews, properties, status
 from .ui.operators import cancel
-from . import writes
+from . import command_line, writes
 
 classes = (properties.CustomSamplingSettings, *operators.classes, *panels.classes)
 
@@ -28,6 +28,7 @@ def register():
     cache_probe.register()
     cancel.register()
     live_refilter.register()
+    command_line.register()  # blender -c custom_sampling (Blender 4.2+), removed by unregister
 
 
 def unregister():
@@ -38,6 +39,7 @@ def unregister():
 
 
 def _unregister():
+    command_line.unregister()
     live_refilter.unregister()
     modal_render.stop_active()  # stops a running render first, which restores the scene
     cancel.unregister()

@@ -6,15 +6,28 @@ scene, checks every output before anything renders, renders each frame (``jobs.r
 a ``CommandExtension``'s backend) and writes the EXR, the PNG and the subpass map.  User errors
 (every one is a ValueError) end with exit status 2 and one message, Ctrl-C and a cancelled render
 with 130; the scene on disk is never modified.
+
+What it prints goes through ``render_log``: one progress line per subpass in the shape farm tools
+parse (``Custom Sampling: Frame 1 | Subpass 3/16 | rendered | elapsed 0.52 s | ETA 1.20 s``), notes
+and warnings, and one ``Saved: '<output>' (...)`` line per frame; Blender's own lines (``Read
+blend``, the ``Saved:`` of every subpass's temporary image) are captured (``--verbose`` shows them,
+``--log FILE`` keeps them) and its errors passed on.
+
+``blender_command`` is what ``bpy.utils.register_cli_command`` gives Blender (``register`` does it
+in Blender 4.2+): ``blender -c custom_sampling render scene.blend [flags]`` and ``... info``.
 """
 from __future__ import annotations
 
+import argparse
 import contextlib
+import os
 import sys
 import time
 from typing import List, Optional, Sequence
 
 from ..core import cli
+from . import render_log
+from .render_log import say
 
 # ``blender -c custom_sampling <command>``: the id Blender's ``-c`` looks up.
 CLI_COMMAND_ID = "custom_sampling"
@@ -32,23 +45,38 @@ def run(args, *, prog: str = "render.py", extensions: Sequence[cli.CommandExtens
     """Render what the parsed ``args`` ask for; the exit status (0, 2 for a user error, 130 cancelled)."""
     closing = contextlib.ExitStack()  # an extension's backend (the Dask client and cluster), if any
     try:
-        _run(args, extensions, closing)
-    except KeyboardInterrupt:
-        print(f"{prog}: cancelled; scene settings restored", file=sys.stderr)
-        return 130
-    except Exception as exc:
-        from .jobs import RenderCancelled
-
-        if isinstance(exc, RenderCancelled):
-            print(f"{prog}: {exc}", file=sys.stderr)
+        log = render_log.configured(quiet=args.quiet, verbose=args.verbose, log=args.log)
+    except (ValueError, OSError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    with log:
+        try:
+            _run(args, extensions, closing)
+        except KeyboardInterrupt:
+            say(f"{prog}: cancelled; scene settings restored", "error")
             return 130
-        if isinstance(exc, ValueError):  # every user error in the project is a ValueError
-            print(f"{prog}: error: {exc}", file=sys.stderr)
-            return 2
-        raise
-    finally:
-        closing.close()  # cancels a backend's unfinished work (Ctrl-C, errors) and stops what it started
+        except Exception as exc:
+            from .jobs import RenderCancelled
+
+            if isinstance(exc, RenderCancelled):
+                say(f"{prog}: {exc}", "error")
+                return 130
+            if isinstance(exc, ValueError):  # every user error in the project is a ValueError
+                say(f"{prog}: error: {exc}", "error")
+                return 2
+            raise
+        finally:
+            closing.close()  # cancels a backend's unfinished work (Ctrl-C, errors) and stops what it started
     return 0
+
+
+def progress_line(p, unit: str = "Subpass") -> str:
+    """One render's progress line: ``Custom Sampling: Frame 1 | Subpass 3/16 | rendered | ...``.
+    ``Subpass i/n`` is the token a farm manager's progress parser looks for (Deadline reads
+    Blender's ``Sample i/n`` the same way); ``unit`` is ``Render`` in the per-pixel modes."""
+    src = "cached" if p.from_cache else "rendered"
+    return (f"Custom Sampling: Frame {p.frame} | {unit} {p.subpass}/{p.total} | {src} | "
+            f"elapsed {p.elapsed:.2f} s | ETA {p.eta:.2f} s")
 
 
 def _run(args, extensions, closing: contextlib.ExitStack) -> None:
@@ -73,7 +101,8 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
 
     from .scene_loading import apply_size_overrides, open_scene
 
-    scene = open_scene(args.blend)
+    with render_log.captured():  # Blender's "Read blend: ..." line
+        scene = open_scene(args.blend)
     apply_size_overrides(scene, args.resolution, args.percentage)
     frames = frames or [scene.frame_current]
     many = len(frames) > 1
@@ -88,13 +117,10 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
             check_writable(frame_path(args.subpass_map, frame, many))
 
     # In the per-pixel modes a step is one Cycles render of one (camera) or G (atlas) slots.
-    unit = "subpass" if args.mode == "shift" else "render"
+    unit = "Subpass" if args.mode == "shift" else "Render"
 
     def progress(p):
-        if not args.quiet:
-            src = "cached" if p.from_cache else "rendered"
-            print(f"frame {p.frame} {unit} {p.subpass}/{p.total} {src}  "
-                  f"elapsed {p.elapsed:.2f} s  ETA {p.eta:.2f} s", flush=True)
+        say(progress_line(p, unit), "progress")
 
     render_frame = jobs.render_frame
     if backend is not None:  # imported only here: plain renders and the add-on never need it
@@ -110,31 +136,103 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
                                  refilter_only=args.refilter, progress=progress,
                                  noise_probe=args.noise_probe)
             for note in out.notes:
-                print(note, flush=True)
-            print(f"wrote partial {path} (subpasses {only.start}:{only.stop} of {settings.subpasses}; "
-                  f"{out.rendered} rendered, {out.cached} from cache, {time.perf_counter() - t:.2f} s)",
-                  flush=True)
+                say(note, "note")
+            say(f"Saved: '{os.path.abspath(path)}' (partial: subpasses {only.start}:{only.stop} of {settings.subpasses}; "
+                f"{out.rendered} rendered, {out.cached} from cache, {time.perf_counter() - t:.2f} s)", "final")
             continue
         if args.cache and adaptive is None and not args.quiet and frame == scene.frame_current:
-            print(f"cache: {jobs.cache_report(scene, settings, args.cache, args.noise_probe).message()}", flush=True)
+            say(f"cache: {jobs.cache_report(scene, settings, args.cache, args.noise_probe).message()}", "info")
         out = render_frame(args.mode, scene, settings, adaptive=adaptive, cache_dir=args.cache,
                            refilter_only=args.refilter, progress=progress, frame=frame,
                            # The probe picks N for camera-shift subpasses only.
                            noise_probe=args.noise_probe and args.mode == "shift")
         for note in out.notes:
-            print(note, flush=True)
+            say(note, "note")
         exr = write_exr(frame_path(args.out, frame, many), out.pixels, out.metadata)
-        msg = f"wrote {exr}"
+        # One Saved: line per frame, naming the output (the first quoted path: what farm tools read).
+        msg = f"Saved: '{os.path.abspath(exr)}'"
         if args.png:
-            msg += f" and {write_png_preview(scene, out.pixels, frame_path(args.png, frame, many))}"
+            with render_log.captured():  # the preview goes through Blender's image writer
+                png = write_png_preview(scene, out.pixels, frame_path(args.png, frame, many))
+            msg += f", PNG '{os.path.abspath(png)}'"
         if out.subpass_counts is not None:
             ad = out.metadata["adaptive"]
-            print(f"adaptive: {ad['mean_subpasses']:.2f} subpasses per pixel on average "
-                  f"(min {ad['min_subpasses_got']}, max {ad['max_subpasses_got']}), "
-                  f"{ad['work_fraction']:.0%} of the uniform work"
-                  f"{', replayed from the cache' if ad['replayed'] else ''}", flush=True)
+            say(f"adaptive: {ad['mean_subpasses']:.2f} subpasses per pixel on average "
+                f"(min {ad['min_subpasses_got']}, max {ad['max_subpasses_got']}), "
+                f"{ad['work_fraction']:.0%} of the uniform work"
+                f"{', replayed from the cache' if ad['replayed'] else ''}", "note")
             if args.subpass_map:
-                msg += " and " + str(write_count_map(frame_path(args.subpass_map, frame, many),
-                                                     out.subpass_counts, settings.subpasses))
-        print(f"{msg} ({out.rendered} rendered, {out.cached} from cache, "
-              f"{time.perf_counter() - t:.2f} s)", flush=True)
+                msg += ", subpass map '" + str(write_count_map(frame_path(args.subpass_map, frame, many),
+                                                                out.subpass_counts, settings.subpasses)) + "'"
+        say(f"{msg} ({out.rendered} rendered, {out.cached} from cache, {time.perf_counter() - t:.2f} s)", "final")
+
+
+# -- blender -c custom_sampling ... (the installed extension's command line) -------------------
+COMMAND_PROG = f"blender -c {CLI_COMMAND_ID}"
+
+
+def build_command_parser() -> argparse.ArgumentParser:
+    """``blender -c custom_sampling {render,info}``: ``render`` takes scripts/render.py's flags (the
+    same ``cli.add_render_arguments``), less the repository's farm flags."""
+    p = argparse.ArgumentParser(prog=COMMAND_PROG, description="Custom Sampling from Blender's command line.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{render,info}")
+    r = sub.add_parser("render", help=cli.RENDER_DESCRIPTION, description=cli.RENDER_DESCRIPTION,
+                       epilog=cli.RENDER_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    cli.add_render_arguments(r)
+    sub.add_parser("info", help="the add-on's version, Blender's, and the patterns, filters and modes")
+    return p
+
+
+def blender_command(argv: List[str]) -> int:
+    """The handler Blender calls for ``blender -c custom_sampling ...`` with the arguments after the
+    command id; returns the exit status (Blender's ``-c`` exits with it)."""
+    parser = build_command_parser()
+    try:
+        args = parser.parse_args(list(argv))
+    except SystemExit as exc:  # --help (0) and argparse's usage errors (2): Blender's exit status
+        return exc.code if isinstance(exc.code, int) else 2
+    if args.command == "info":
+        return _info()
+    prog = f"{COMMAND_PROG} render"
+    if args.blend is None:  # -c starts Blender without a file: there is no scene of the user's yet
+        print(f"{prog}: error: render needs a .blend file: {prog} scene.blend [flags]", file=sys.stderr)
+        return 2
+    return run(args, prog=prog)
+
+
+def _info() -> int:
+    import bpy
+
+    from .. import __version__
+    from ..core import filters, patterns
+    from ..core.modes import MODE_NAMES
+    from .jobs import mode_unavailable_reason
+
+    say(f"Custom Sampling {__version__} in Blender {bpy.app.version_string}", "final")
+    say(f"patterns: {', '.join(sorted(patterns.PATTERNS))}", "final")
+    say(f"filters: {', '.join(sorted(filters.FILTERS))}", "final")
+    for mode in MODE_NAMES:
+        why = mode_unavailable_reason(None, mode)
+        say(f"mode {mode}: {'available' if why is None else 'unavailable: ' + why}", "final")
+    return 0
+
+
+_HANDLE = None  # what register_cli_command returned; unregister passes it back
+
+
+def register() -> None:
+    """Register ``blender -c custom_sampling`` (Blender 4.2+; older ones have no ``-c``)."""
+    global _HANDLE
+    import bpy
+
+    if _HANDLE is None and hasattr(bpy.utils, "register_cli_command"):
+        _HANDLE = bpy.utils.register_cli_command(CLI_COMMAND_ID, blender_command)
+
+
+def unregister() -> None:
+    global _HANDLE
+    if _HANDLE is not None:
+        import bpy
+
+        handle, _HANDLE = _HANDLE, None
+        bpy.utils.unregister_cli_command(handle)

@@ -189,10 +189,17 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
     g.add_argument("--png", help="also write a PNG preview through the scene's view transform")
     g.add_argument("--cache", metavar="DIR", help="subpass cache folder: reuse subpasses already rendered")
     g.add_argument("--refilter", action="store_true", help="reconstruct from the cache only; never render")
-    g.add_argument("--quiet", action="store_true", help="no progress lines")
     g.add_argument("--noise-probe", action=argparse.BooleanOptionalAction, default=True,
                    help="probe subpass 0 under two seeds; identical means noise-free: 1 sample per subpass "
                         "(default on)")
+    lg = p.add_argument_group("log (Blender's own per-render lines are kept out of the terminal; its errors are not)")
+    loud = lg.add_mutually_exclusive_group()
+    loud.add_argument("--quiet", action="store_true",
+                      help="print only warnings, errors and each frame's final 'Saved:' line")
+    loud.add_argument("--verbose", action="store_true",
+                      help="also print Blender's and Cycles' own lines (Read blend, each subpass's Saved:, ...)")
+    lg.add_argument("--log", metavar="FILE",
+                    help="write everything to FILE: our lines and Blender's, whatever --quiet says")
     a = p.add_argument_group("adaptive (render later subpasses only where tiles still need them)")
     a.add_argument("--adaptive", action="store_true", help="turn adaptive subpasses on")
     stop = a.add_mutually_exclusive_group()

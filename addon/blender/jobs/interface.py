@@ -129,8 +129,12 @@ class Job(abc.ABC):
 
 
 def run_blocking(job: Job) -> RenderOutput:
-    """Drive an entered job to the end with blocking Cycles renders."""
+    """Drive an entered job to the end with blocking Cycles renders.  Blender's own lines of each
+    render (its ``Saved:`` of the temporary image, Cycles' log) are captured by ``render_log``,
+    which passes its errors on (and everything with --verbose or into --log)."""
     import bpy
+
+    from ..render_log import captured
 
     while True:
         task = job.next_task()
@@ -143,5 +147,6 @@ def run_blocking(job: Job) -> RenderOutput:
         if job.refilter_only:
             raise RenderError(f"{task} is not cached")
         job.prepare_task(task)
-        bpy.ops.render.render(write_still=True)
+        with captured():
+            bpy.ops.render.render(write_still=True)
         job.collect_task(task)

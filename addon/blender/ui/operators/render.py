@@ -6,6 +6,14 @@ renders one task per step so the UI stays live and Esc can cancel.  When everyth
 settings need is cached (only the filter changed), ``invoke`` takes the blocking path as well:
 it renders nothing, only loads the subpasses and re-filters, at once.
 
+Background use: ``blender -b scene.blend --python-expr "import bpy; bpy.ops.custom_sampling.render()"``
+calls ``execute`` (Python's operator calls are EXEC_DEFAULT; ``invoke`` also goes there when
+``bpy.app.background``).  It renders with the panel settings saved in the scene, blocking
+(``jobs.run_blocking``, where ``render_log`` keeps Blender's per-subpass lines out of the log), and
+writes the EXR to the panel's Output path (``Scene.custom_sampling.output_path``; ``//`` is the
+.blend's folder, a run of ``#`` the current frame).  It returns FINISHED, or CANCELLED with an
+ERROR report, which bpy raises as RuntimeError naming the problem, so the script stops there.
+
 No ``from __future__ import annotations``: Blender needs the operator properties evaluated.
 """
 import time

@@ -1,0 +1,255 @@
+"""What a command-line render prints: our progress lines, and Blender's own output kept out of the way.
+
+Blender writes its own lines from C, straight to file descriptors 1 and 2: ``Read blend: '...'``
+when a file opens, ``Saved: '<temp folder>/cs_..._00003.exr'`` after every subpass render (256
+lines for K = 256) and whatever Cycles logs.  ``captured()`` runs a Blender call with those two
+descriptors pointed at one reused temporary file (``os.dup2``; stdout and stderr share its offset,
+so their lines stay in order), then restores them and reads what was written:
+
+* every line goes to the ``--log FILE``, when one is open (ours go there too, through ``say``);
+* Blender's error lines (``Error: ...``, ``ERROR ...``, ``FATAL``) are passed on to stderr, so an
+  error Blender printed still reaches the user;
+* with ``--verbose`` everything is passed on, as if nothing had been captured.
+
+Python code keeps printing to the terminal while Blender's descriptors are captured:
+``sys.stdout``/``sys.stderr`` are swapped for streams on saved copies of the terminal's
+descriptors, so our own warnings, and Python tracebacks that Blender prints through
+``sys.stderr`` (a failing render handler), are not hidden.
+
+``say(text, kind)`` is how the command line prints: ``progress`` and ``info`` lines are dropped by
+``--quiet``; ``note`` (what the user should know about the result: a noise-free scene, a damaged
+cache entry rendered again, the adaptive summary), ``warning``, ``error`` and ``final`` (the
+``Saved: '<output>'`` line) always show; warnings and errors on stderr, the rest on stdout.
+``configured(...)`` sets the level for one command run.  Without it (the background operator,
+tests, ``jobs.render_frame`` from a script) the level is ``normal``: Blender's per-render lines
+hidden, errors passed on.  The panel's modal render does not come here: it prints nothing per
+render.
+
+A temporary file rather than a pipe: a pipe needs a thread to drain it (a render printing more
+than the pipe's 64 KiB would block on a full pipe otherwise), and ``scripts/bench_render_log.py``
+measured both per capture; the numbers are in docs/command_line.md.
+"""
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import io
+import os
+import re
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from typing import IO, Iterator, List, Optional
+
+LEVELS = ("quiet", "normal", "verbose")
+KINDS = ("progress", "info", "note", "warning", "error", "final")
+
+# A Blender 4.2+ log line starts with "00:02.138  render           | "; older ones have no prefix.
+_PREFIX = re.compile(r"^\s*(?:\d+:\d+\.\d+\s+\S+\s+\|\s*)?")
+# Cycles: "ERROR Image file '/x.png' does not exist."; the render pipeline: "Render error (...)
+# cannot save: '...'"; Blender's reports: "Error: ..."; a traceback's last line: "ValueError: ...".
+_ERROR = re.compile(r"\b(?:error|fatal|critical)\b|^[A-Za-z_][\w.]*(?:Error|Exception):\s", re.IGNORECASE)
+_NEVER_ERRORS = ("Saved:", "Read blend:", "Info:")  # they name files, whose names may say "error"
+
+
+def is_error_line(line: str) -> bool:
+    """True for the lines of Blender's output a user must see: errors, fatal messages and the
+    exception line of a traceback.  ``Saved:``, ``Read blend:``, Cycles' statistics and warnings
+    are not."""
+    body = line[_PREFIX.match(line).end():]
+    return not body.startswith(_NEVER_ERRORS) and bool(_ERROR.search(body))
+
+
+def _message(line: str) -> str:
+    """A line without its log timestamp: the same error from every render is passed on once."""
+    return line[_PREFIX.match(line).end():]
+
+
+@dataclass
+class _State:
+    level: str = "normal"
+    log: Optional[IO[str]] = None
+    depth: int = 0  # captured() nesting: only the outermost one redirects
+    shown: set = field(default_factory=set)  # Blender's error messages passed on (once each)
+
+
+STATE = _State()
+
+
+@contextlib.contextmanager
+def configured(*, quiet: bool = False, verbose: bool = False, log: Optional[str] = None) -> Iterator[None]:
+    """One command run's logging: ``--quiet``, ``--verbose`` (not both) and ``--log FILE`` (written
+    fresh; a folder that does not exist is a ValueError naming it).  The previous state comes back
+    afterwards."""
+    if quiet and verbose:
+        raise ValueError("--quiet and --verbose contradict each other; give one")
+    handle = None
+    if log is not None:
+        folder = os.path.dirname(os.path.abspath(log))
+        if os.path.isdir(log):
+            raise ValueError(f"--log {log!r} is a folder; name a file")
+        if not os.path.isdir(folder):
+            raise ValueError(f"--log {log!r}: folder {folder!r} does not exist")
+        handle = open(log, "w", encoding="utf-8", errors="replace", buffering=1)
+    saved = (STATE.level, STATE.log, STATE.shown)
+    STATE.level = "quiet" if quiet else "verbose" if verbose else "normal"
+    STATE.log, STATE.shown = handle, set()
+    try:
+        yield
+    finally:
+        STATE.level, STATE.log, STATE.shown = saved
+        if handle is not None:
+            handle.close()
+
+
+def say(text: str, kind: str = "info") -> None:
+    """Print one of our lines: stdout, or stderr for warnings and errors; the log gets it always."""
+    if kind not in KINDS:
+        raise ValueError(f"kind {kind!r} is not one of {KINDS}")
+    if STATE.log is not None:
+        STATE.log.write(text + "\n")
+    if STATE.level == "quiet" and kind in ("progress", "info"):
+        return
+    stream = sys.stderr if kind in ("warning", "error") else sys.stdout
+    print(text, file=stream, flush=True)
+
+
+# -- the C-level capture ------------------------------------------------------------------------
+def _libc_fflush():
+    """``fflush(NULL)``: pushes what C stdio buffered (printf to a pipe is block-buffered) to the
+    descriptor it was written for, before that descriptor is switched.  None where no C library
+    can be loaded (then nothing is buffered there to lose: Blender's CLOG writes unbuffered)."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None)
+        fflush = libc.fflush
+    except (OSError, AttributeError):
+        return None
+    fflush.argtypes = [ctypes.c_void_p]
+    return lambda: fflush(None)
+
+
+class _Capture:
+    """The process's reused capture file (one ``ftruncate`` per render instead of a new file)."""
+
+    def __init__(self):
+        self.fflush = _libc_fflush()
+        fd, path = tempfile.mkstemp(prefix="custom_sampling_log_", suffix=".txt")
+        os.unlink(path)  # nothing is left behind, whatever ends the process
+        self.fd = fd
+
+
+_CAPTURE: Optional[_Capture] = None
+
+
+def _capture() -> _Capture:
+    global _CAPTURE
+    if _CAPTURE is None:
+        _CAPTURE = _Capture()
+    return _CAPTURE
+
+
+def _flush(*streams) -> None:
+    for stream in streams:
+        try:
+            stream.flush()
+        except (AttributeError, ValueError, OSError):
+            pass
+
+
+class _Tee(io.TextIOBase):
+    """Python's prints during a capture: to where they went before (the terminal, through a saved
+    copy of its descriptor), and to the log."""
+
+    def __init__(self, stream, log):
+        self.stream, self.log = stream, log
+
+    def write(self, text):
+        self.stream.write(text)
+        if self.log is not None:
+            self.log.write(text)
+        return len(text)
+
+    def flush(self):
+        self.stream.flush()
+
+    def fileno(self):
+        return self.stream.fileno()
+
+    @property
+    def encoding(self):
+        return getattr(self.stream, "encoding", "utf-8")
+
+    def isatty(self):
+        return self.stream.isatty()
+
+
+def _writes_to(stream, fd: int) -> bool:
+    try:
+        return stream.fileno() == fd
+    except (AttributeError, ValueError, OSError, io.UnsupportedOperation):
+        return False
+
+
+@contextlib.contextmanager
+def captured() -> Iterator[List[str]]:
+    """Run the body with Blender's C-level stdout and stderr captured (see the module docstring);
+    yields the list that receives the captured lines once the body ends (for tests and callers
+    that want to look at them)."""
+    lines: List[str] = []
+    if STATE.depth or (STATE.level == "verbose" and STATE.log is None):
+        yield lines  # nested, or --verbose with nothing to log: Blender prints as it would
+        return
+    cap = _capture()
+    streams = sys.stdout, sys.stderr
+    _flush(*streams)
+    if cap.fflush is not None:
+        cap.fflush()
+    os.ftruncate(cap.fd, 0)
+    os.lseek(cap.fd, 0, os.SEEK_SET)  # the offset 1 and 2 will share: truncating does not move it
+    saved = os.dup(1), os.dup(2)
+    terminal = []
+    for stream, fd, copy in zip(streams, (1, 2), saved):
+        if _writes_to(stream, fd):  # the stream writes to the descriptor captured: to its copy instead
+            stream = io.TextIOWrapper(io.FileIO(copy, "w", closefd=False), encoding="utf-8",
+                                      errors="replace", line_buffering=True)
+        terminal.append(stream)
+    os.dup2(cap.fd, 1)
+    os.dup2(cap.fd, 2)
+    sys.stdout, sys.stderr = _Tee(terminal[0], STATE.log), _Tee(terminal[1], STATE.log)
+    STATE.depth += 1
+    try:
+        yield lines
+    finally:
+        STATE.depth -= 1
+        _flush(*terminal)
+        sys.stdout, sys.stderr = streams
+        if cap.fflush is not None:
+            cap.fflush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
+        size = os.lseek(cap.fd, 0, os.SEEK_END)
+        data = os.pread(cap.fd, size, 0) if size else b""
+        lines.extend(data.decode("utf-8", "replace").splitlines())
+        _deliver(lines)
+
+
+def _deliver(lines: List[str]) -> None:
+    if not lines:
+        return
+    if STATE.log is not None:
+        STATE.log.write("".join(line + "\n" for line in lines))
+    if STATE.level == "verbose":  # with a log: Blender's lines after the call instead of during it
+        sys.stdout.write("".join(line + "\n" for line in lines))
+        sys.stdout.flush()
+        return
+    shown = []
+    for line in lines:
+        if is_error_line(line) and _message(line) not in STATE.shown:
+            STATE.shown.add(_message(line))  # the log keeps every repeat
+            shown.append(line)
+    if shown:
+        sys.stderr.write("".join(line + "\n" for line in shown))
+        sys.stderr.flush()
