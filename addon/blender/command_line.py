@@ -92,7 +92,7 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
         raise ValueError("--refilter needs --cache DIR (the subpasses to re-filter)")
     only = cli.partial_range_from_args(args, settings, adaptive)
     from . import jobs
-    from .output import check_writable, frame_path, write_exr, write_png_preview
+    from .output import check_writable, frame_path, write_png_preview, write_render
 
     if adaptive is not None:
         from .jobs.adaptive_job import check_adaptive_pattern, write_count_map
@@ -148,7 +148,7 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
                            noise_probe=args.noise_probe and args.mode == "shift")
         for note in out.notes:
             say(note, "note")
-        exr = write_exr(frame_path(args.out, frame, many), out.pixels, out.metadata)
+        exr = write_render(frame_path(args.out, frame, many), out)
         # One Saved: line per frame, naming the output (the first quoted path: what farm tools read).
         msg = f"Saved: '{os.path.abspath(exr)}'"
         if args.png:
