@@ -471,3 +471,26 @@ def test_modes_that_cannot_carry_passes_refuse_them_by_name():
     if passes.missing_reason("cryptomatte") is not None:
         with pytest.raises(jobs.RenderError, match="CryptoObject.*Cryptomatte"):
             jobs.make_job("shift", scene, settings)
+
+
+def _passes_blend_scene(width, height):
+    scene = scenes.lit_scene(width, height)
+    layer = scene.view_layers[0]
+    layer.use_pass_z = layer.use_pass_normal = layer.use_pass_diffuse_direct = True
+    return scene
+
+
+def test_command_line_writes_one_multilayer_exr_and_refuses_passes_it_cannot_carry(tmp_path):
+    from render_cli import assert_refused, run_cli
+
+    blend = scenes.saved_scene(tmp_path / "passes.blend", _passes_blend_scene)
+    out = tmp_path / "out.exr"
+    p = run_cli(blend, "--subpasses", 4, "--samples", 1, "--filter", "gaussian", "--out", out, "--quiet")
+    assert p.returncode == 0, p.stderr
+    planes, header = exr_io.read_planes(out)
+    found = {passes.canonical(n.split(".")[1]) for n in planes}
+    assert found == {"Combined", "Depth", "Normal", "Diffuse Direct"}  # the helper Color not written
+    assert header["metadata"]["filter"] == "gaussian"
+    p = run_cli(blend, "--mode", "atlas", "--subpasses", 4, "--samples", 1, "--out", tmp_path / "b.exr")
+    if "OSL" not in p.stderr and "custom camera" not in p.stderr.lower():
+        assert_refused(p, "has passes", tmp_path / "b.exr")

@@ -261,10 +261,13 @@ class PassReconstructor(abc.ABC):
 
 
 def _stack(planes: Mapping[str, np.ndarray], names: Sequence[str]) -> np.ndarray:
+    """(h, w, C) of the named planes: a channels-last view of a (C, h, w) stack.  Stacking along
+    the first axis copies whole planes; interleaving them (axis=-1) took a third of the time of
+    adding 20 planes (1920x1080 halved, Mitchell), and the accumulator reads rows in chunks anyway."""
     missing = [n for n in names if n not in planes]
     if missing:
         raise PassError(f"subpass lacks plane(s) {missing[:6]}")
-    return np.stack([np.asarray(planes[n], dtype=np.float32) for n in names], axis=-1)
+    return np.stack([np.asarray(planes[n], dtype=np.float32) for n in names]).transpose(1, 2, 0)
 
 
 class FilteredPasses(PassReconstructor):
@@ -289,10 +292,12 @@ class FilteredPasses(PassReconstructor):
         return self._planes
 
     def add(self, planes, offset) -> None:
-        image = _stack(planes, self._planes)
-        for a, b in self._ratios:
-            image[..., a] *= image[..., b]
-        self.accumulator.add(image, tuple(offset))
+        if self._ratios:
+            planes = dict(planes)
+            for a, b in self._ratios:
+                pa, pb = self._planes[a], self._planes[b]
+                planes[pa] = np.asarray(planes[pa], np.float32) * np.asarray(planes[pb], np.float32)
+        self.accumulator.add(_stack(planes, self._planes), tuple(offset))
 
     def result(self) -> Dict[str, np.ndarray]:
         out = self.accumulator.result(np.float64)
