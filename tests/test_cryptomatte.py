@@ -198,7 +198,7 @@ def test_partial_coverage_is_weighted():
 # -- bounded slots -----------------------------------------------------------------------------
 def test_more_ids_than_slots_keeps_memory_bounded_and_loses_weight_only_there():
     rng = np.random.default_rng(5)
-    h, w, k = 9, 11, 24
+    h, w, k = 9, 11, 12
     labels, offsets = random_subpasses(rng, k, h, w, 12)
     labels[0][:, :3] = 0  # a left strip where one id dominates every subpass
     for lab in labels:

@@ -225,25 +225,29 @@ class CryptomatteReconstructor:
         x0, y0, x1, y1 = self._check_region(region)
         m = self._margin
         hp, wp = self._shape
-        rows, cols = slice(m + y0, m + y1), slice(m + x0, m + x1)
         h, w = y1 - y0, x1 - x0
-        wsum = self._wsum.total((m + y0, m + y1, m + x0, m + x1))
-        weights = self._w.reshape(self.slots, hp, wp)[:, rows, cols]
-        ids = self._ids.reshape(self.slots, hp, wp)[:, rows, cols]
-        # Stable: equal weights keep slot order (which is first-come), as Cycles' sort does.
-        order = np.argsort(-weights, axis=0, kind="stable")[: self.ranks]
-        top_w = np.take_along_axis(weights, order, axis=0)
-        top_id = np.take_along_axis(ids, order, axis=0)
-        cov = np.zeros((self.ranks, h, w))
-        covered = wsum >= TINY_WEIGHT
-        np.divide(top_w, wsum, out=cov, where=covered[None])
-        top_id = np.where(cov > 0, top_id, np.uint32(0))
-        out: Dict[str, np.ndarray] = {}
-        for i, layer in enumerate(layer_names(self.name, self.levels)):
-            for j, c in enumerate(CHANNELS):
-                rank = 2 * i + j // 2
-                out[f"{layer}.{c}"] = (np.ascontiguousarray(top_id[rank]).view(np.float32)
-                                       if j % 2 == 0 else cov[rank].astype(np.float32))
+        names = layer_names(self.name, self.levels)
+        out = {f"{layer}.{c}": np.zeros((h, w), np.float32) for layer in names for c in CHANNELS}
+        weights_all = self._w.reshape(self.slots, hp, wp)
+        ids_all = self._ids.reshape(self.slots, hp, wp)
+        cols = slice(m + x0, m + x1)
+        for a0 in range(0, h, self._BAND_ROWS):  # bands keep the sort's temporaries small
+            a1 = min(h, a0 + self._BAND_ROWS)
+            rows = slice(m + y0 + a0, m + y0 + a1)
+            wsum = self._wsum.total((rows.start, rows.stop, cols.start, cols.stop))
+            weights, ids = weights_all[:, rows, cols], ids_all[:, rows, cols]
+            # Stable: equal weights keep slot order (first come), as Cycles' sort does.
+            order = np.argsort(-weights, axis=0, kind="stable")[: self.ranks]
+            top_w = np.take_along_axis(weights, order, axis=0)
+            top_id = np.take_along_axis(ids, order, axis=0)
+            cov = np.zeros(top_w.shape)
+            np.divide(top_w, wsum, out=cov, where=(wsum >= TINY_WEIGHT)[None])
+            top_id[cov <= 0] = 0
+            for rank in range(self.ranks):
+                layer = names[rank // 2]
+                id_c, cov_c = ("r", "g") if rank % 2 == 0 else ("b", "a")
+                out[f"{layer}.{id_c}"][a0:a1] = top_id[rank].view(np.float32)
+                out[f"{layer}.{cov_c}"][a0:a1] = cov[rank]
         return out
 
     def header(self) -> Dict[str, str]:
@@ -316,12 +320,14 @@ class CryptomatteReconstructor:
         for layer in layer_names(self.name, self.levels):
             for id_c, cov_c in (("r", "g"), ("b", "a")):
                 idp, covp = (self._plane(planes, f"{layer}.{c}", h, w) for c in (id_c, cov_c))
-                cov = covp.astype(np.float64)
-                bad = ~np.isfinite(cov) | (cov < 0)
-                if bad.any():
-                    self.rejected_count += int(np.count_nonzero(bad & (idp != 0)))
-                    cov[bad] = 0.0
+                if not covp.any():  # most ranks past the first are empty almost everywhere
+                    continue
                 ids = idp.view(np.uint32)
+                cov = covp.astype(np.float64)
+                bad = ~(cov >= 0) | (cov == np.inf)  # NaN, negative, infinite
+                if bad.any():
+                    self.rejected_count += int(np.count_nonzero(bad & (ids != 0)))
+                    cov[bad] = 0.0
                 cov[ids == 0] = 0.0  # id 0 is Cycles' empty rank, never a name's id
                 if cov.any():
                     pairs.append((ids, cov))
@@ -365,59 +371,93 @@ class CryptomatteReconstructor:
         # The denominator counts every sample once, background ones (no pair) too.
         self._add_weights(tx, ty, x0, y0, width, height)
 
+    # Target rows per band of the dense pass: keeps its temporaries to a few MB at any size.
+    _BAND_ROWS = 128
+
     def _add_dense(self, ids, cov, some, tx, ty, x0, y0, flat) -> None:
-        """One rank, tap by tap: where the id already holds slot 0, or slot 0 is empty, in one
-        vectorised pass; the rest (edges, where ids change) through _insert."""
+        """One dense rank.  A target pixel whose every tap sees the same id (inside an object)
+        gets that id with the separably filtered coverage in one vectorised pass (against slot
+        0, or claiming it when empty; the rest through _insert); a pixel whose taps see several
+        ids (edges) takes them tap by tap through _insert."""
         (lo_x, hx), (lo_y, hy) = tx, ty
         m = self._margin
         hp, wp = self._shape
         ids0 = self._ids[0].reshape(hp, wp)
         w0 = self._w[0].reshape(hp, wp)
         h, w = ids.shape
-        nid = np.where(some, ids, np.uint32(0))
-        contrib = np.empty((h, w))
-        hit = np.empty((h, w), dtype=bool)
-        claim = np.empty((h, w), dtype=bool)
-        for i, vy in enumerate(hy):
-            r = m + y0 + lo_y + i
-            for j, vx in enumerate(hx):
-                if vy * vx <= 0.0:
-                    continue
-                c = m + x0 + lo_x + j
-                np.multiply(cov, vy * vx, out=contrib)
-                tid, tw = ids0[r : r + h, c : c + w], w0[r : r + h, c : c + w]
-                np.equal(tid, nid, out=hit)
-                hit &= some
-                np.equal(tw, 0.0, out=claim)
-                claim &= some
-                np.add(tw, contrib, out=tw, where=hit)
-                np.copyto(tid, nid, where=claim)
-                np.copyto(tw, contrib, where=claim)
-                hit |= claim
-                np.logical_not(hit, out=hit)
-                hit &= some
-                if hit.any():
-                    self._insert(flat[r : r + h, c : c + w][hit], nid[hit], contrib[hit])
+        ny, nx = len(hy), len(hx)
+        th, tw = h + ny - 1, w + nx - 1  # the block of targets the subpass reaches
+        r0, c0 = m + y0 + lo_y, m + x0 + lo_x
+        # Zero-padded sources: tap (i, j) of target (a, b) reads [a + ny-1 - i, b + nx-1 - j].
+        src = np.zeros((h + 2 * (ny - 1), w + 2 * (nx - 1)), np.uint32)
+        src[ny - 1 : ny - 1 + h, nx - 1 : nx - 1 + w] = np.where(some, ids, np.uint32(0))
+        weight = np.zeros(src.shape)
+        weight[ny - 1 : ny - 1 + h, nx - 1 : nx - 1 + w] = cov
+        for a0 in range(0, th, self._BAND_ROWS):
+            a1 = min(th, a0 + self._BAND_ROWS)
+            rows = slice(a0, a1 + ny - 1)
+            lo, hi, row_w = src[rows, 0:tw].copy(), src[rows, 0:tw].copy(), np.zeros((a1 - a0 + ny - 1, tw))
+            for j in range(nx):
+                shifted = src[rows, j : j + tw]
+                np.minimum(lo, shifted, out=lo)
+                np.maximum(hi, shifted, out=hi)
+                row_w += hx[nx - 1 - j] * weight[rows, j : j + tw]
+            lo_b, hi_b, tot = lo[: a1 - a0].copy(), hi[: a1 - a0].copy(), np.zeros((a1 - a0, tw))
+            for i in range(ny):
+                np.minimum(lo_b, lo[i : i + a1 - a0], out=lo_b)
+                np.maximum(hi_b, hi[i : i + a1 - a0], out=hi_b)
+                tot += hy[ny - 1 - i] * row_w[i : i + a1 - a0]
+            uniform = (lo_b == hi_b) & (hi_b != 0) & (tot > 0)
+            tid = ids0[r0 + a0 : r0 + a1, c0 : c0 + tw]
+            twt = w0[r0 + a0 : r0 + a1, c0 : c0 + tw]
+            hit = (tid == hi_b) & uniform
+            claim = (twt == 0.0) & uniform
+            np.add(twt, tot, out=twt, where=hit)
+            np.copyto(tid, hi_b, where=claim)
+            np.copyto(twt, tot, where=claim)
+            rest = uniform & ~hit & ~claim
+            block = flat[r0 + a0 : r0 + a1, c0 : c0 + tw]
+            if rest.any():
+                self._insert(block[rest], hi_b[rest], tot[rest])
+            # Edges: every tap on its own (zero taps and sources without an id add nothing).
+            ea, eb = np.nonzero(lo_b != hi_b)
+            if ea.size == 0:
+                continue
+            for i, vy in enumerate(hy):
+                for j, vx in enumerate(hx):
+                    if vy * vx <= 0.0:
+                        continue
+                    sa, sb = a0 + ea + ny - 1 - i, eb + nx - 1 - j
+                    sid = src[sa, sb]
+                    ok = sid != 0
+                    if ok.any():
+                        self._insert(block[ea[ok], eb[ok]], sid[ok], weight[sa[ok], sb[ok]] * (vy * vx))
 
     def _insert(self, idx: np.ndarray, nid: np.ndarray, nw: np.ndarray) -> None:
-        """Add weights ``nw`` of ids ``nid`` to the slots of the distinct flat pixels ``idx``."""
-        sid, sw = self._ids[:, idx], self._w[:, idx]
-        match = (sid == nid) & (sw > 0)
+        """Add weights ``nw`` of ids ``nid`` (never 0) to the slots of the distinct flat pixels
+        ``idx``.  An empty slot holds id 0 (and weight 0), so an id match is a taken slot."""
+        n_pix = self._ids.shape[1]
+        sid = np.take(self._ids, idx, axis=1)
+        match = sid == nid
         found = match.any(axis=0)
-        col = match.argmax(axis=0)
         if found.any():
-            self._w[col[found], idx[found]] += nw[found]
-        new = ~found
-        if not new.any():
-            return
-        idx, nid, nw, sw = idx[new], nid[new], nw[new], sw[:, new]
+            col = match.argmax(axis=0)[found]
+            flat_w = self._w.reshape(-1)
+            at = col * n_pix + idx[found]
+            flat_w[at] += nw[found]
+            if found.all():
+                return
+            new = ~found
+            idx, nid, nw = idx[new], nid[new], nw[new]
+        sw = np.take(self._w, idx, axis=1)
         empty = sw == 0
         has_empty = empty.any(axis=0)
         col = np.where(has_empty, empty.argmax(axis=0), sw.argmin(axis=0))
         lightest = np.where(has_empty, 0.0, sw[col, np.arange(col.size)])
         take = nw > lightest
-        self._ids[col[take], idx[take]] = nid[take]
-        self._w[col[take], idx[take]] = nw[take]
+        at = col[take] * n_pix + idx[take]
+        self._ids.reshape(-1)[at] = nid[take]
+        self._w.reshape(-1)[at] = nw[take]
         full = ~has_empty
         if full.any():
             self._overflow[idx[full]] = True
