@@ -198,7 +198,7 @@ def test_partial_coverage_is_weighted():
 # -- bounded slots -----------------------------------------------------------------------------
 def test_more_ids_than_slots_keeps_memory_bounded_and_loses_weight_only_there():
     rng = np.random.default_rng(5)
-    h, w, k = 9, 11, 12
+    h, w, k = 7, 9, 12
     labels, offsets = random_subpasses(rng, k, h, w, 12)
     labels[0][:, :3] = 0  # a left strip where one id dominates every subpass
     for lab in labels:
@@ -338,3 +338,185 @@ def test_a_region_reaches_the_pixels_around_it():
     cov = mattes(rec.result())[IDS[0]]
     assert np.all(cov[3:7, 3:7] == 1.0)  # every sample reaching them saw the id
     assert cov[2, 5] == 1.0 and cov[0, 5] == 0.0  # the first ring is reached, the third is not
+
+
+# -- real Cycles renders -----------------------------------------------------------------------
+# A 48x36 orthographic frame, 6 world units across (8 px per unit): an emissive backdrop square
+# that leaves the frame's right part to the world (no id), and three overlapping shapes above it.
+W, H, ORTHO = 48, 36, 6.0
+BACKDROP = dict(size=4.0, location=(-0.9, 0.0, 0.0), angle=0.3)
+K = 32  # subpasses of ours, 1 sample each, best-candidate
+NATIVE_SPP = 4096
+FILTER, CYCLES_FILTER, WIDTH = "cycles-blackman-harris", "BLACKMAN_HARRIS", 1.5
+LEVELS = 3  # odd on purpose: Cycles writes ceil(3 / 2) = 2 layers, 4 ranks
+OBJECTS = ("Backdrop", "Square", "Disc", "Tri")
+# Measured at K = 32 against 4096 spp (whose own noise is up to 0.5 / sqrt(4096) = 0.008 rms):
+# worst pixel 0.033, worst per-object mean 0.00084 (K = 16: 0.069, 0.0012; K = 64: 0.026,
+# 0.00066); see README "Cryptomatte".
+MAX_DIFF, MEAN_DIFF = 0.06, 0.002
+
+
+def crypto_scene(bpy, scene_kit):
+    scene = scene_kit.reset(W, H)
+    scene_kit.ortho_camera(scene, ORTHO)
+    scene.cycles.max_bounces = 0
+    b = BACKDROP
+    back = scene_kit.plane(b["size"], scene_kit.emission("Back", (0.2, 0.2, 0.2, 1)),
+                           location=b["location"], rotation=(0, 0, b["angle"]))
+    back.name = "Backdrop"
+    square = scene_kit.plane(2.0, scene_kit.emission("Red", (1, 0, 0, 1)), location=(0.4, 0.3, 1),
+                             rotation=(0, 0, 0.6))
+    square.name = "Square"
+    for name, verts, radius, loc, colour in (("Disc", 48, 1.1, (1.3, -0.4, 2), (0, 0, 1, 1)),
+                                             ("Tri", 3, 0.9, (-0.6, -0.5, 3), (0, 1, 0, 1))):
+        bpy.ops.mesh.primitive_circle_add(vertices=verts, radius=radius, fill_type="NGON",
+                                          location=loc, rotation=(0, 0, 0.2))
+        obj = bpy.context.active_object
+        obj.name = name
+        obj.data.materials.append(scene_kit.emission(colour and name + "Mat", colour))
+    layer = scene.view_layers[0]
+    layer.use_pass_cryptomatte_object = True
+    layer.use_pass_cryptomatte_material = True
+    layer.pass_cryptomatte_depth = LEVELS
+    return scene
+
+
+def native_crypto(bpy, scene, path):
+    """Cycles' own render of the scene (its Cryptomatte, filter as ours) as a multilayer EXR."""
+    from addon.core import exr_io
+
+    c, r = scene.cycles, scene.render
+    c.pixel_filter_type, c.filter_width, c.samples = CYCLES_FILTER, WIDTH, NATIVE_SPP
+    c.use_denoising = c.use_adaptive_sampling = False
+    im = r.image_settings
+    if hasattr(im, "media_type"):
+        im.media_type = "MULTI_LAYER_IMAGE"
+    im.file_format, im.color_depth, im.exr_codec = "OPEN_EXR_MULTILAYER", "32", "ZIP"
+    r.use_file_extension = False
+    r.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    return exr_io.read_planes(path)
+
+
+def fully_covered():
+    """Pixels whose whole filter footprint (+-1.5 px) lies on the backdrop (every sample has an id)."""
+    px = ORTHO / W
+    y, x = np.mgrid[0:H, 0:W]
+    wx, wy = (x + 0.5 - W / 2) * px, (H / 2 - y - 0.5) * px
+    a = BACKDROP["angle"]
+    dx, dy = wx - BACKDROP["location"][0], wy - BACKDROP["location"][1]
+    u, v = dx * np.cos(a) + dy * np.sin(a), -dx * np.sin(a) + dy * np.cos(a)
+    reach = WIDTH * np.sqrt(2) * px  # the footprint's corner
+    return (np.abs(u) < BACKDROP["size"] / 2 - reach) & (np.abs(v) < BACKDROP["size"] / 2 - reach)
+
+
+def file_mattes(planes, kind, prefix="ViewLayer."):
+    return mattes({k[len(prefix):]: v for k, v in planes.items() if k.startswith(prefix + kind)},
+                  kind, LEVELS)
+
+
+@pytest.fixture(scope="module")
+def renders(tmp_path_factory):
+    bpy = pytest.importorskip("bpy")
+    import scenes  # noqa: F401  (puts scripts/ on sys.path)
+    import scene_kit
+    from addon.blender import jobs, output
+    from addon.core import exr_io
+    from addon.core.settings import SamplingSettings
+
+    folder = tmp_path_factory.mktemp("crypto")
+    scene = crypto_scene(bpy, scene_kit)
+    settings = SamplingSettings(subpasses=K, samples=1, filter=FILTER, pattern="best-candidate")
+    out = jobs.render_frame("shift", scene, settings)
+    ours_path = output.write_render(folder / "ours.exr", out)
+    ours, ours_header = exr_io.read_planes(ours_path)
+    native, native_header = native_crypto(bpy, scene, folder / "native.exr")
+    return dict(out=out, path=ours_path, ours=ours, ours_header=ours_header, native=native,
+                native_header=native_header)
+
+
+def test_output_has_cycles_cryptomatte_layers(renders):
+    crypto = lambda planes: sorted(n for n in planes if ".Crypto" in n)  # noqa: E731
+    assert crypto(renders["ours"]) == crypto(renders["native"])
+    assert "ViewLayer.CryptoObject01.a" in renders["ours"] and "ViewLayer.CryptoObject02.r" not in renders["ours"]
+    for name in crypto(renders["ours"]):
+        assert renders["ours"][name].dtype == np.float32
+
+
+def test_header_and_manifest_match_cycles(renders):
+    ours, native = renders["ours_header"], renders["native_header"]
+    for kind in ("CryptoObject", "CryptoMaterial"):
+        prefix = f"cryptomatte/{cm.layer_key('ViewLayer.' + kind)}/"
+        for attr in ("name", "hash", "conversion"):
+            assert ours[prefix + attr] == native[prefix + attr]
+        assert json.loads(ours[prefix + "manifest"]) == json.loads(native[prefix + "manifest"])
+    manifest = json.loads(ours[f"cryptomatte/{cm.layer_key('ViewLayer.CryptoObject')}/manifest"])
+    assert sorted(manifest) == sorted(OBJECTS)
+    assert all(int(manifest[n], 16) == cm.name_to_id(n) for n in OBJECTS)
+
+
+@pytest.mark.parametrize("kind", ["CryptoObject", "CryptoMaterial"])
+def test_mattes_agree_with_cycles_own_cryptomatte(renders, kind):
+    ours, native = file_mattes(renders["ours"], kind), file_mattes(renders["native"], kind)
+    assert set(ours) == set(native)
+    inner = np.zeros((H, W), bool)
+    inner[2:-2, 2:-2] = True  # Cycles' footprint reaches outside the frame, ours stops at it
+    for bits in native:
+        diff = np.abs(ours[bits] - native[bits])[inner]
+        assert diff.max() <= MAX_DIFF and diff.mean() <= MEAN_DIFF, (kind, hex(bits), diff.max(), diff.mean())
+        assert 0.0 <= ours[bits].min() and ours[bits].max() <= 1.0 + 1e-6
+
+
+def test_coverages_sum_to_one_where_fully_covered(renders):
+    total = sum(file_mattes(renders["ours"], "CryptoObject").values())
+    full = fully_covered()
+    assert full.sum() > 300
+    np.testing.assert_allclose(total[full], 1.0, atol=1e-5)
+    assert total.max() <= 1.0 + 1e-5
+    world = total < 1.0 - 1e-3  # some pixels see the world: their coverages sum to less
+    assert world.sum() > 100
+
+
+def test_blender_cryptomatte_node_picks_a_matte_from_our_file(renders, tmp_path):
+    """Blender's own Cryptomatte node (source IMAGE) reads our file's layer and header, and its
+    matte for an object is that object's coverage in the file."""
+    bpy = pytest.importorskip("bpy")
+    from addon.core import exr_io
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = 1
+    scene.render.resolution_x, scene.render.resolution_y = W, H
+    scene.render.resolution_percentage = 100
+    scene.view_settings.view_transform = "Standard"
+    image = bpy.data.images.load(str(renders["path"]))
+    if hasattr(scene, "compositing_node_group"):  # Blender 5: the compositor is a node group
+        tree = bpy.data.node_groups.new("Crypto test", "CompositorNodeTree")
+        scene.compositing_node_group = tree
+        tree.interface.new_socket("Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+        sink = tree.nodes.new("NodeGroupOutput").inputs[0]
+    else:  # 4.x: the scene's own tree and a Composite node
+        scene.use_nodes = True
+        tree = scene.node_tree
+        tree.nodes.clear()
+        sink = tree.nodes.new("CompositorNodeComposite").inputs["Image"]
+    node = tree.nodes.new("CompositorNodeCryptomatteV2")
+    node.source = "IMAGE"
+    node.image = image
+    assert node.layer_name == "ViewLayer.CryptoObject"  # from our header's name attribute
+    node.matte_id = "Square,Tri"
+    tree.links.new(node.outputs["Matte"], sink)
+    scene.render.use_compositing = True
+    im = scene.render.image_settings
+    if hasattr(im, "media_type"):
+        im.media_type = "IMAGE"
+    im.file_format, im.color_depth, im.color_mode = "OPEN_EXR", "32", "RGBA"
+    scene.render.use_file_extension = False
+    scene.render.filepath = str(tmp_path / "matte.exr")
+    bpy.ops.render.render(write_still=True)
+    matte = exr_io.read_planes(tmp_path / "matte.exr")[0]["R"]
+    ours = file_mattes(renders["ours"], "CryptoObject")
+    want = ours[cm.name_to_id("Square")] + ours[cm.name_to_id("Tri")]
+    assert want.sum() > 50
+    np.testing.assert_allclose(matte, want, atol=1e-6)

@@ -49,6 +49,7 @@ from typing import Dict, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from .filters import Filter, make
+from .passes import CRYPTOMATTE, PassError, PassKind, PassReconstructor, register_kind, split_plane
 from .reconstruct import TINY_WEIGHT, _taps, _WeightSum, _tap_sums
 
 # Blender's three Cryptomatte kinds, as the pass names of a multilayer EXR (no view layer).
@@ -66,6 +67,7 @@ CHANNELS = ("r", "g", "b", "a")
 HASH_NAME = "MurmurHash3_32"
 CONVERSION = "uint32_to_float32"
 EXTRA_SLOTS = 2
+RANKS_PER_LAYER = 2  # an RGBA layer holds two (id, coverage) pairs
 
 _M32 = 0xFFFFFFFF
 
@@ -118,11 +120,11 @@ def layer_key(layer_name: str) -> str:
 
 def ranks_for(levels: int) -> int:
     """Ranks Cycles writes for ``levels`` (pass_cryptomatte_depth): two per RGBA layer."""
-    return 2 * math.ceil(levels / 2)
+    return RANKS_PER_LAYER * math.ceil(levels / 2)
 
 
 def layer_names(name: str, levels: int) -> Tuple[str, ...]:
-    return tuple(f"{name}{i:02d}" for i in range(ranks_for(levels) // 2))
+    return tuple(f"{name}{i:02d}" for i in range(ranks_for(levels) // RANKS_PER_LAYER))
 
 
 def _as_int(what: str, value, minimum: int, maximum: Optional[int] = None) -> int:
@@ -133,7 +135,7 @@ def _as_int(what: str, value, minimum: int, maximum: Optional[int] = None) -> in
     return int(value)
 
 
-class CryptomatteReconstructor:
+class CryptomatteReconstructor(PassReconstructor):
     """Reconstructs one Cryptomatte kind (``name`` in CRYPTO_TYPES) of one view layer.
 
     ``add(planes, offset, region=None)`` takes one subpass's ``<name>NN.<r|g|b|a>`` planes (see
@@ -215,7 +217,7 @@ class CryptomatteReconstructor:
         except ValueError:
             ok = False
         if not ok:
-            raise ValueError(f"{prefix}manifest {str(text)[:80]!r} is not a JSON object of "
+            raise PassError(f"{prefix}manifest {str(text)[:80]!r} is not a JSON object of "
                              "name -> 8-hex-digit id")
         self._merge_manifest(manifest)
 
@@ -340,10 +342,10 @@ class CryptomatteReconstructor:
         if a is None:
             a = planes.get(f"{layer}.{c.upper()}")
         if a is None:
-            raise ValueError(f"subpass planes lack {key!r} (have {sorted(planes)[:12]})")
+            raise PassError(f"subpass planes lack {key!r} (have {sorted(planes)[:12]})")
         a = np.asarray(a)
         if a.dtype != np.float32 or a.shape != (h, w):
-            raise ValueError(f"plane {key!r} is {a.dtype} {a.shape}; Cryptomatte ids need the "
+            raise PassError(f"plane {key!r} is {a.dtype} {a.shape}; Cryptomatte ids need the "
                              f"float32 bits Cycles wrote, shape {(h, w)}")
         return a
 
@@ -476,7 +478,7 @@ class CryptomatteReconstructor:
             value = value.lower()
             old = self._manifest.setdefault(key, value)
             if old != value:
-                raise ValueError(f"Cryptomatte manifest of {self.layer_name}: {key!r} is {old} in "
+                raise PassError(f"Cryptomatte manifest of {self.layer_name}: {key!r} is {old} in "
                                  f"one subpass and {value} in another")
 
     # -- validation --------------------------------------------------------------------------
@@ -505,8 +507,28 @@ class CryptomatteReconstructor:
         return ox, oy
 
 
-def reconstructors(view_layer: str, kinds: Sequence[str], levels: int, height: int, width: int,
-                   filter, slots: Optional[int] = None):
-    """One CryptomatteReconstructor per enabled kind of a view layer."""
-    return [CryptomatteReconstructor(k, levels, height, width, filter, view_layer, slots)
-            for k in kinds]
+def from_spec(specs, setup) -> CryptomatteReconstructor:
+    """The ``passes`` registry's factory: one reconstructor for one ``PassSpec`` (one kind of
+    one view layer).  Levels come from the planes (Cycles writes ceil(levels / 2) layers, so two
+    per layer), the view layer from the ``cryptomatte/<key>/name`` attribute Cycles wrote
+    ("ViewLayer.CryptoObject"), which also seeds the manifest."""
+    (spec,) = specs
+    layers = sorted({split_plane(p)[0] for p in spec.planes})
+    levels = RANKS_PER_LAYER * len(layers)
+    names = [v for k, v in spec.meta.items() if k.endswith("/name")]
+    suffix = "." + spec.name
+    if len(names) != 1 or not names[0].endswith(suffix) or len(names[0]) == len(suffix):
+        raise PassError(f"pass {spec.name!r}: the subpass EXR has no (or no single) Cryptomatte "
+                        f"name attribute cryptomatte/<key>/name = '<view layer>{suffix}' "
+                        f"(found {names})")
+    rec = CryptomatteReconstructor(spec.name, levels, setup.height, setup.width, setup.filter,
+                                   view_layer=names[0][: -len(suffix)])
+    if sorted(rec.inputs()) != sorted(spec.planes):
+        raise PassError(f"pass {spec.name!r} has planes {sorted(spec.planes)[:8]}, expected "
+                        f"{sorted(rec.inputs())[:8]} (Cycles' {len(layers)} layers of r g b a)")
+    rec.add_header(spec.meta)
+    return rec
+
+
+# One reconstructor per kind (object, material, asset): each has its own ids, header and manifest.
+register_kind(PassKind(CRYPTOMATTE, from_spec, grouped=False))

@@ -564,6 +564,13 @@ class PassSet:
                 r.add(planes, offset)
         self.subpasses += 1
 
+    def add_header(self, header: Mapping[str, object]) -> None:
+        """One subpass's EXR header, for the reconstructors that read it (Cryptomatte merges the
+        manifests Cycles wrote; an object may first appear in a later subpass)."""
+        for r in self.reconstructors:
+            if hasattr(r, "add_header"):
+                r.add_header(header)
+
     def result(self) -> Dict[str, np.ndarray]:
         out: Dict[str, np.ndarray] = {}
         for r in self.reconstructors:

@@ -414,6 +414,10 @@ class SubpassRender(Job):
                 if n.startswith(prefix) and not n.startswith(prefix + "Combined.")}
         if self.passes is None:
             self._make_passes(rest, header, what)
+        try:
+            self.passes.add_header(header)
+        except core_passes.PassError as exc:
+            raise RenderError(f"{what}: {exc}") from exc
         self._last_planes = rest
         return image
 
