@@ -520,3 +520,27 @@ def test_blender_cryptomatte_node_picks_a_matte_from_our_file(renders, tmp_path)
     want = ours[cm.name_to_id("Square")] + ours[cm.name_to_id("Tri")]
     assert want.sum() > 50
     np.testing.assert_allclose(matte, want, atol=1e-6)
+
+
+def test_cached_subpasses_give_the_same_cryptomatte(tmp_path):
+    """Ids are float32 bit patterns: a cache that stored them in half float or a lossy codec, or
+    dropped the subpass headers (the manifests), would change the result.  Rendered into a cache,
+    then loaded from it: the same planes bit for bit, the same header."""
+    bpy = pytest.importorskip("bpy")
+    import scenes  # noqa: F401
+    import scene_kit
+    from addon.blender import jobs
+
+    from addon.core.settings import SamplingSettings
+
+    settings = SamplingSettings(subpasses=8, samples=1, filter=FILTER, pattern="best-candidate")
+    first = jobs.render_frame("shift", crypto_scene(bpy, scene_kit), settings, cache_dir=tmp_path)
+    again = jobs.render_frame("shift", crypto_scene(bpy, scene_kit), settings, cache_dir=tmp_path)
+    assert first.rendered == 8 and again.cached == 8 and again.rendered == 0
+    crypto = sorted(n for n in first.passes if ".Crypto" in n)
+    assert len(crypto) == 16 and crypto == sorted(n for n in again.passes if ".Crypto" in n)
+    for name in crypto:
+        assert first.passes[name].tobytes() == again.passes[name].tobytes(), name
+    assert again.header == first.header
+    assert sorted(json.loads(again.header[
+        f"cryptomatte/{cm.layer_key('ViewLayer.CryptoObject')}/manifest"])) == sorted(OBJECTS)

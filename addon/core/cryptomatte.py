@@ -357,18 +357,17 @@ class CryptomatteReconstructor(PassReconstructor):
         (lo_x, hx), (lo_y, hy) = tx, ty
         m = self._margin
         hp, wp = self._shape
-        flat = np.arange(hp * wp).reshape(hp, wp)
         for ids, cov in pairs:
             some = cov > 0
             if np.count_nonzero(some) > self._DENSE_FRACTION * some.size:
-                self._add_dense(ids, cov, some, tx, ty, x0, y0, flat)
+                self._add_dense(ids, cov, some, tx, ty, x0, y0)
                 continue
             ys, xs = np.nonzero(some)
             nid, c = ids[ys, xs], cov[ys, xs]
             for i, vy in enumerate(hy):
                 for j, vx in enumerate(hx):
                     if vy * vx > 0.0:
-                        self._insert(flat[m + y0 + lo_y + i + ys, m + x0 + lo_x + j + xs],
+                        self._insert((m + y0 + lo_y + i + ys) * wp + (m + x0 + lo_x + j + xs),
                                      nid, c * (vy * vx))
         # The denominator counts every sample once, background ones (no pair) too.
         self._add_weights(tx, ty, x0, y0, width, height)
@@ -376,7 +375,7 @@ class CryptomatteReconstructor(PassReconstructor):
     # Target rows per band of the dense pass: keeps its temporaries to a few MB at any size.
     _BAND_ROWS = 128
 
-    def _add_dense(self, ids, cov, some, tx, ty, x0, y0, flat) -> None:
+    def _add_dense(self, ids, cov, some, tx, ty, x0, y0) -> None:
         """One dense rank.  A target pixel whose every tap sees the same id (inside an object)
         gets that id with the separably filtered coverage in one vectorised pass (against slot
         0, or claiming it when empty; the rest through _insert); a pixel whose taps see several
@@ -403,7 +402,7 @@ class CryptomatteReconstructor(PassReconstructor):
                 shifted = src[rows, j : j + tw]
                 np.minimum(lo, shifted, out=lo)
                 np.maximum(hi, shifted, out=hi)
-                row_w += hx[nx - 1 - j] * weight[rows, j : j + tw]
+                row_w += hx[nx - 1 - j] * weight[rows, j : j + tw]  # noqa: the small band
             lo_b, hi_b, tot = lo[: a1 - a0].copy(), hi[: a1 - a0].copy(), np.zeros((a1 - a0, tw))
             for i in range(ny):
                 np.minimum(lo_b, lo[i : i + a1 - a0], out=lo_b)
@@ -418,22 +417,40 @@ class CryptomatteReconstructor(PassReconstructor):
             np.copyto(tid, hi_b, where=claim)
             np.copyto(twt, tot, where=claim)
             rest = uniform & ~hit & ~claim
-            block = flat[r0 + a0 : r0 + a1, c0 : c0 + tw]
             if rest.any():
-                self._insert(block[rest], hi_b[rest], tot[rest])
-            # Edges: every tap on its own (zero taps and sources without an id add nothing).
+                ra, rb = np.nonzero(rest)
+                self._insert((r0 + a0 + ra) * wp + (c0 + rb), hi_b[rest], tot[rest])
+            # Edges: every tap's (id, weight), summed per distinct id of the pixel, then inserted
+            # one distinct id per pixel at a time (about two calls instead of one per tap).
             ea, eb = np.nonzero(lo_b != hi_b)
-            if ea.size == 0:
-                continue
-            for i, vy in enumerate(hy):
-                for j, vx in enumerate(hx):
-                    if vy * vx <= 0.0:
-                        continue
-                    sa, sb = a0 + ea + ny - 1 - i, eb + nx - 1 - j
-                    sid = src[sa, sb]
-                    ok = sid != 0
-                    if ok.any():
-                        self._insert(block[ea[ok], eb[ok]], sid[ok], weight[sa[ok], sb[ok]] * (vy * vx))
+            if ea.size:
+                self._insert_edges((r0 + a0 + ea) * wp + (c0 + eb), src, weight,
+                                   a0 + ea + ny - 1, eb + nx - 1, hx, hy)
+
+    def _insert_edges(self, idx, src, weight, sa, sb, hx, hy) -> None:
+        """Targets ``idx`` (flat) whose tap (i, j) reads ``src``/``weight`` at
+        [sa - i, sb - j]: their contributions grouped by id, then inserted."""
+        taps = [(i, j, vy * vx) for i, vy in enumerate(hy) for j, vx in enumerate(hx) if vy * vx > 0]
+        n, t = idx.size, len(taps)
+        sid = np.empty((n, t), np.uint32)
+        sw = np.empty((n, t))
+        for k, (i, j, v) in enumerate(taps):
+            sid[:, k] = src[sa - i, sb - j]
+            np.multiply(weight[sa - i, sb - j], v, out=sw[:, k])
+        order = np.argsort(sid, axis=1, kind="stable")
+        sid = np.take_along_axis(sid, order, axis=1)
+        sw = np.take_along_axis(sw, order, axis=1)
+        start = np.ones((n, t), bool)
+        np.not_equal(sid[:, 1:], sid[:, :-1], out=start[:, 1:])
+        key = np.cumsum(start, axis=1) - 1 + (np.arange(n) * t)[:, None]
+        gw = np.bincount(key.ravel(), weights=sw.ravel(), minlength=n * t).reshape(n, t)
+        gid = np.zeros(n * t, np.uint32)
+        gid[key.ravel()] = sid.ravel()
+        gid = gid.reshape(n, t)
+        for k in range(t):
+            sel = (gid[:, k] != 0) & (gw[:, k] > 0)
+            if sel.any():
+                self._insert(idx[sel], gid[sel, k], gw[sel, k])
 
     def _insert(self, idx: np.ndarray, nid: np.ndarray, nw: np.ndarray) -> None:
         """Add weights ``nw`` of ids ``nid`` (never 0) to the slots of the distinct flat pixels
