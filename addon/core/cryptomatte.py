@@ -49,6 +49,7 @@ from typing import Dict, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from .filters import Filter, make
+from .passes import CRYPTOMATTE, PassError, PassKind, PassReconstructor, register_kind, split_plane
 from .reconstruct import TINY_WEIGHT, _taps, _WeightSum, _tap_sums
 
 # Blender's three Cryptomatte kinds, as the pass names of a multilayer EXR (no view layer).
@@ -66,6 +67,7 @@ CHANNELS = ("r", "g", "b", "a")
 HASH_NAME = "MurmurHash3_32"
 CONVERSION = "uint32_to_float32"
 EXTRA_SLOTS = 2
+RANKS_PER_LAYER = 2  # an RGBA layer holds two (id, coverage) pairs
 
 _M32 = 0xFFFFFFFF
 
@@ -118,11 +120,11 @@ def layer_key(layer_name: str) -> str:
 
 def ranks_for(levels: int) -> int:
     """Ranks Cycles writes for ``levels`` (pass_cryptomatte_depth): two per RGBA layer."""
-    return 2 * math.ceil(levels / 2)
+    return RANKS_PER_LAYER * math.ceil(levels / 2)
 
 
 def layer_names(name: str, levels: int) -> Tuple[str, ...]:
-    return tuple(f"{name}{i:02d}" for i in range(ranks_for(levels) // 2))
+    return tuple(f"{name}{i:02d}" for i in range(ranks_for(levels) // RANKS_PER_LAYER))
 
 
 def _as_int(what: str, value, minimum: int, maximum: Optional[int] = None) -> int:
@@ -133,7 +135,7 @@ def _as_int(what: str, value, minimum: int, maximum: Optional[int] = None) -> in
     return int(value)
 
 
-class CryptomatteReconstructor:
+class CryptomatteReconstructor(PassReconstructor):
     """Reconstructs one Cryptomatte kind (``name`` in CRYPTO_TYPES) of one view layer.
 
     ``add(planes, offset, region=None)`` takes one subpass's ``<name>NN.<r|g|b|a>`` planes (see
@@ -215,7 +217,7 @@ class CryptomatteReconstructor:
         except ValueError:
             ok = False
         if not ok:
-            raise ValueError(f"{prefix}manifest {str(text)[:80]!r} is not a JSON object of "
+            raise PassError(f"{prefix}manifest {str(text)[:80]!r} is not a JSON object of "
                              "name -> 8-hex-digit id")
         self._merge_manifest(manifest)
 
@@ -340,10 +342,10 @@ class CryptomatteReconstructor:
         if a is None:
             a = planes.get(f"{layer}.{c.upper()}")
         if a is None:
-            raise ValueError(f"subpass planes lack {key!r} (have {sorted(planes)[:12]})")
+            raise PassError(f"subpass planes lack {key!r} (have {sorted(planes)[:12]})")
         a = np.asarray(a)
         if a.dtype != np.float32 or a.shape != (h, w):
-            raise ValueError(f"plane {key!r} is {a.dtype} {a.shape}; Cryptomatte ids need the "
+            raise PassError(f"plane {key!r} is {a.dtype} {a.shape}; Cryptomatte ids need the "
                              f"float32 bits Cycles wrote, shape {(h, w)}")
         return a
 
@@ -355,18 +357,17 @@ class CryptomatteReconstructor:
         (lo_x, hx), (lo_y, hy) = tx, ty
         m = self._margin
         hp, wp = self._shape
-        flat = np.arange(hp * wp).reshape(hp, wp)
         for ids, cov in pairs:
             some = cov > 0
             if np.count_nonzero(some) > self._DENSE_FRACTION * some.size:
-                self._add_dense(ids, cov, some, tx, ty, x0, y0, flat)
+                self._add_dense(ids, cov, some, tx, ty, x0, y0)
                 continue
             ys, xs = np.nonzero(some)
             nid, c = ids[ys, xs], cov[ys, xs]
             for i, vy in enumerate(hy):
                 for j, vx in enumerate(hx):
                     if vy * vx > 0.0:
-                        self._insert(flat[m + y0 + lo_y + i + ys, m + x0 + lo_x + j + xs],
+                        self._insert((m + y0 + lo_y + i + ys) * wp + (m + x0 + lo_x + j + xs),
                                      nid, c * (vy * vx))
         # The denominator counts every sample once, background ones (no pair) too.
         self._add_weights(tx, ty, x0, y0, width, height)
@@ -374,7 +375,7 @@ class CryptomatteReconstructor:
     # Target rows per band of the dense pass: keeps its temporaries to a few MB at any size.
     _BAND_ROWS = 128
 
-    def _add_dense(self, ids, cov, some, tx, ty, x0, y0, flat) -> None:
+    def _add_dense(self, ids, cov, some, tx, ty, x0, y0) -> None:
         """One dense rank.  A target pixel whose every tap sees the same id (inside an object)
         gets that id with the separably filtered coverage in one vectorised pass (against slot
         0, or claiming it when empty; the rest through _insert); a pixel whose taps see several
@@ -401,7 +402,7 @@ class CryptomatteReconstructor:
                 shifted = src[rows, j : j + tw]
                 np.minimum(lo, shifted, out=lo)
                 np.maximum(hi, shifted, out=hi)
-                row_w += hx[nx - 1 - j] * weight[rows, j : j + tw]
+                row_w += hx[nx - 1 - j] * weight[rows, j : j + tw]  # noqa: the small band
             lo_b, hi_b, tot = lo[: a1 - a0].copy(), hi[: a1 - a0].copy(), np.zeros((a1 - a0, tw))
             for i in range(ny):
                 np.minimum(lo_b, lo[i : i + a1 - a0], out=lo_b)
@@ -416,22 +417,40 @@ class CryptomatteReconstructor:
             np.copyto(tid, hi_b, where=claim)
             np.copyto(twt, tot, where=claim)
             rest = uniform & ~hit & ~claim
-            block = flat[r0 + a0 : r0 + a1, c0 : c0 + tw]
             if rest.any():
-                self._insert(block[rest], hi_b[rest], tot[rest])
-            # Edges: every tap on its own (zero taps and sources without an id add nothing).
+                ra, rb = np.nonzero(rest)
+                self._insert((r0 + a0 + ra) * wp + (c0 + rb), hi_b[rest], tot[rest])
+            # Edges: every tap's (id, weight), summed per distinct id of the pixel, then inserted
+            # one distinct id per pixel at a time (about two calls instead of one per tap).
             ea, eb = np.nonzero(lo_b != hi_b)
-            if ea.size == 0:
-                continue
-            for i, vy in enumerate(hy):
-                for j, vx in enumerate(hx):
-                    if vy * vx <= 0.0:
-                        continue
-                    sa, sb = a0 + ea + ny - 1 - i, eb + nx - 1 - j
-                    sid = src[sa, sb]
-                    ok = sid != 0
-                    if ok.any():
-                        self._insert(block[ea[ok], eb[ok]], sid[ok], weight[sa[ok], sb[ok]] * (vy * vx))
+            if ea.size:
+                self._insert_edges((r0 + a0 + ea) * wp + (c0 + eb), src, weight,
+                                   a0 + ea + ny - 1, eb + nx - 1, hx, hy)
+
+    def _insert_edges(self, idx, src, weight, sa, sb, hx, hy) -> None:
+        """Targets ``idx`` (flat) whose tap (i, j) reads ``src``/``weight`` at
+        [sa - i, sb - j]: their contributions grouped by id, then inserted."""
+        taps = [(i, j, vy * vx) for i, vy in enumerate(hy) for j, vx in enumerate(hx) if vy * vx > 0]
+        n, t = idx.size, len(taps)
+        sid = np.empty((n, t), np.uint32)
+        sw = np.empty((n, t))
+        for k, (i, j, v) in enumerate(taps):
+            sid[:, k] = src[sa - i, sb - j]
+            np.multiply(weight[sa - i, sb - j], v, out=sw[:, k])
+        order = np.argsort(sid, axis=1, kind="stable")
+        sid = np.take_along_axis(sid, order, axis=1)
+        sw = np.take_along_axis(sw, order, axis=1)
+        start = np.ones((n, t), bool)
+        np.not_equal(sid[:, 1:], sid[:, :-1], out=start[:, 1:])
+        key = np.cumsum(start, axis=1) - 1 + (np.arange(n) * t)[:, None]
+        gw = np.bincount(key.ravel(), weights=sw.ravel(), minlength=n * t).reshape(n, t)
+        gid = np.zeros(n * t, np.uint32)
+        gid[key.ravel()] = sid.ravel()
+        gid = gid.reshape(n, t)
+        for k in range(t):
+            sel = (gid[:, k] != 0) & (gw[:, k] > 0)
+            if sel.any():
+                self._insert(idx[sel], gid[sel, k], gw[sel, k])
 
     def _insert(self, idx: np.ndarray, nid: np.ndarray, nw: np.ndarray) -> None:
         """Add weights ``nw`` of ids ``nid`` (never 0) to the slots of the distinct flat pixels
@@ -476,7 +495,7 @@ class CryptomatteReconstructor:
             value = value.lower()
             old = self._manifest.setdefault(key, value)
             if old != value:
-                raise ValueError(f"Cryptomatte manifest of {self.layer_name}: {key!r} is {old} in "
+                raise PassError(f"Cryptomatte manifest of {self.layer_name}: {key!r} is {old} in "
                                  f"one subpass and {value} in another")
 
     # -- validation --------------------------------------------------------------------------
@@ -505,8 +524,28 @@ class CryptomatteReconstructor:
         return ox, oy
 
 
-def reconstructors(view_layer: str, kinds: Sequence[str], levels: int, height: int, width: int,
-                   filter, slots: Optional[int] = None):
-    """One CryptomatteReconstructor per enabled kind of a view layer."""
-    return [CryptomatteReconstructor(k, levels, height, width, filter, view_layer, slots)
-            for k in kinds]
+def from_spec(specs, setup) -> CryptomatteReconstructor:
+    """The ``passes`` registry's factory: one reconstructor for one ``PassSpec`` (one kind of
+    one view layer).  Levels come from the planes (Cycles writes ceil(levels / 2) layers, so two
+    per layer), the view layer from the ``cryptomatte/<key>/name`` attribute Cycles wrote
+    ("ViewLayer.CryptoObject"), which also seeds the manifest."""
+    (spec,) = specs
+    layers = sorted({split_plane(p)[0] for p in spec.planes})
+    levels = RANKS_PER_LAYER * len(layers)
+    names = [v for k, v in spec.meta.items() if k.endswith("/name")]
+    suffix = "." + spec.name
+    if len(names) != 1 or not names[0].endswith(suffix) or len(names[0]) == len(suffix):
+        raise PassError(f"pass {spec.name!r}: the subpass EXR has no (or no single) Cryptomatte "
+                        f"name attribute cryptomatte/<key>/name = '<view layer>{suffix}' "
+                        f"(found {names})")
+    rec = CryptomatteReconstructor(spec.name, levels, setup.height, setup.width, setup.filter,
+                                   view_layer=names[0][: -len(suffix)])
+    if sorted(rec.inputs()) != sorted(spec.planes):
+        raise PassError(f"pass {spec.name!r} has planes {sorted(spec.planes)[:8]}, expected "
+                        f"{sorted(rec.inputs())[:8]} (Cycles' {len(layers)} layers of r g b a)")
+    rec.add_header(spec.meta)
+    return rec
+
+
+# One reconstructor per kind (object, material, asset): each has its own ids, header and manifest.
+register_kind(PassKind(CRYPTOMATTE, from_spec, grouped=False))
