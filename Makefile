@@ -25,6 +25,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) scripts/bench_patterns.py
 	$(PY) scripts/bench_reconstruct.py
+	$(PY) scripts/bench_cryptomatte.py
 	$(PY) scripts/bench_subpasses.py
 	$(PY) scripts/benchmark.py
 	$(PY) scripts/bench_farm.py

@@ -10,8 +10,10 @@ peak RSS).  Each configuration runs in its own process so that peaks do not mix.
 
 The 8 passes cover every filtered kind: Diffuse Direct/Color and Glossy Direct/Color (colour,
 with the Direct / Color division), Ambient Occlusion (colour), Mist (positive part), Normal
-(filtered, renormalised), Depth (subpass 0's sample).  With ``--crypto`` (needs a Cryptomatte
-reconstructor registered by addon/core/cryptomatte.py) it adds CryptoObject at 3 levels.
+(filtered, renormalised), Depth (subpass 0's sample).  With ``--crypto`` it adds CryptoObject at
+3 levels (Blender's Levels: 2 RGBA layers), planes of scripts/bench_cryptomatte.py's disc scene
+(point-sampled subpasses: rank 0 dense, rank 1 on transparent rims, the rest empty) with the
+header Cycles writes.
 
     python scripts/bench_passes.py                   # 1920x1080, K = 4 and 16, Mitchell
     python scripts/bench_passes.py --size 320x180 --ks 2,4   # quick check
@@ -31,7 +33,7 @@ import kit.bootstrap  # noqa: F401  the repository root on sys.path
 
 import numpy as np  # noqa: E402
 
-from addon.core import passes  # noqa: E402
+from addon.core import cryptomatte, passes  # noqa: E402
 from addon.core.filters import make  # noqa: E402
 from addon.core.patterns import generate  # noqa: E402
 from addon.core.reconstruct import Accumulator  # noqa: E402
@@ -45,8 +47,15 @@ EIGHT = {
 def plane_names(config: str):
     names = [] if config == "combined" else [f"{p}.{c}" for p, cs in EIGHT.items() for c in cs]
     if config == "passes+crypto":
-        names += [f"CryptoObject{i:02d}.{c}" for i in range(3) for c in "rgba"]
+        names += [f"{layer}.{c}" for layer in cryptomatte.layer_names("CryptoObject", CRYPTO_LEVELS)
+                  for c in "rgba"]
     return names
+
+
+CRYPTO_LEVELS = 3
+CRYPTO_HEADER = {f"cryptomatte/{cryptomatte.layer_key('ViewLayer.CryptoObject')}/{k}": v for k, v in (
+    ("name", "ViewLayer.CryptoObject"), ("hash", "MurmurHash3_32"), ("conversion", "uint32_to_float32"),
+    ("manifest", "{}"))}
 
 
 def make_planes(names, h, w, rng):
@@ -55,10 +64,7 @@ def make_planes(names, h, w, rng):
     for n in names:
         p, c = passes.split_plane(n)
         if p.startswith("Crypto"):
-            if c in "rb":  # ID ranks: a few distinct float-bit IDs
-                out[n] = rng.integers(0, 5, (h, w)).astype(np.float32) * np.float32(1.7e-3)
-            else:
-                out[n] = rng.random((h, w), dtype=np.float32)
+            continue  # run_child adds the disc scene's planes
         elif p == "Depth":
             out[n] = (5 + rng.random((h, w), dtype=np.float32)).astype(np.float32)
         else:
@@ -73,13 +79,18 @@ def run_child(config, k, h, w, filter_name, negative, trace):
     names = plane_names(config)
     # Two pre-made subpasses, used in turn: generating data is no part of the timing.
     pool = [(rng.random((h, w, 4), dtype=np.float32), make_planes(names, h, w, rng)) for _ in range(2)]
+    if any(n.startswith("Crypto") for n in names):
+        from bench_cryptomatte import synthetic_subpass
+
+        for i, (_, planes) in enumerate(pool):
+            planes.update(synthetic_subpass(0, h, w, CRYPTO_LEVELS, tuple(offsets[i]))[0]["CryptoObject"])
     if trace:
         tracemalloc.start()
     t0 = time.perf_counter()
     combined = Accumulator(h, w, 4, filt, negative=negative, alpha_channel=3)
     pass_set = None
     if names:
-        specs = passes.specs_from_planes(names)
+        specs = passes.specs_from_planes(names, header=CRYPTO_HEADER, layer="ViewLayer")
         pass_set = passes.PassSet(specs, passes.PassSetup(h, w, filt, negative))
     setup_s = time.perf_counter() - t0
     wall, cpu = [], []
