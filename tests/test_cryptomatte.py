@@ -349,10 +349,10 @@ K = 32  # subpasses of ours, 1 sample each, best-candidate
 NATIVE_SPP = 4096
 FILTER, CYCLES_FILTER, WIDTH = "cycles-blackman-harris", "BLACKMAN_HARRIS", 1.5
 LEVELS = 3  # odd on purpose: Cycles writes ceil(3 / 2) = 2 layers, 4 ranks
-OBJECTS = ("Backdrop", "Square", "Disc", "Tri")
+OBJECTS = ("Backdrop", "Square", "Disc", "Tri", "Veil")
 # Measured at K = 32 against 4096 spp (whose own noise is up to 0.5 / sqrt(4096) = 0.008 rms):
-# worst pixel 0.033, worst per-object mean 0.00084 (K = 16: 0.069, 0.0012; K = 64: 0.026,
-# 0.00066); see README "Cryptomatte".
+# worst pixel 0.033, worst per-object mean 0.00084 (K = 16: 0.069, 0.0011; K = 64: 0.026,
+# 0.00064); see README "Cryptomatte".
 MAX_DIFF, MEAN_DIFF = 0.06, 0.002
 
 
@@ -374,6 +374,17 @@ def crypto_scene(bpy, scene_kit):
         obj = bpy.context.active_object
         obj.name = name
         obj.data.materials.append(scene_kit.emission(colour and name + "Mat", colour))
+    # A half-transparent veil on top: Cycles gives it 0.5 and what lies under it the rest, so
+    # the subpasses carry two ranks there.
+    veil = scene_kit.emission("VeilMat", (1, 1, 0, 1))
+    nodes, links = veil.node_tree.nodes, veil.node_tree.links
+    mix, clear = nodes.new("ShaderNodeMixShader"), nodes.new("ShaderNodeBsdfTransparent")
+    mix.inputs[0].default_value = 0.5
+    out = next(n for n in nodes if n.bl_idname == "ShaderNodeOutputMaterial")
+    links.new(clear.outputs[0], mix.inputs[1])
+    links.new(next(n for n in nodes if n.bl_idname == "ShaderNodeEmission").outputs[0], mix.inputs[2])
+    links.new(mix.outputs[0], out.inputs["Surface"])
+    scene_kit.plane(1.6, veil, location=(0.9, 0.9, 4), rotation=(0, 0, -0.4)).name = "Veil"
     layer = scene.view_layers[0]
     layer.use_pass_cryptomatte_object = True
     layer.use_pass_cryptomatte_material = True
@@ -465,6 +476,10 @@ def test_mattes_agree_with_cycles_own_cryptomatte(renders, kind):
         diff = np.abs(ours[bits] - native[bits])[inner]
         assert diff.max() <= MAX_DIFF and diff.mean() <= MEAN_DIFF, (kind, hex(bits), diff.max(), diff.mean())
         assert 0.0 <= ours[bits].min() and ours[bits].max() <= 1.0 + 1e-6
+    if kind == "CryptoObject":  # the veil: half of every sample, in rank 0 or 1
+        veil = ours[cm.name_to_id("Veil")]
+        assert abs(veil.max() - 0.5) < 1e-6
+        assert np.count_nonzero(renders["ours"]["ViewLayer.CryptoObject00.a"] > 0.3) > 50
 
 
 def test_coverages_sum_to_one_where_fully_covered(renders):
