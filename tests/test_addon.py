@@ -20,7 +20,8 @@ from addon.core import exr_io, filters, patterns  # noqa: E402
 from addon.core.reconstruct import NEGATIVE_POLICIES  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 
-OUR_CLASSES = ("CustomSamplingSettings", "CUSTOMSAMPLING_OT_render", "CUSTOMSAMPLING_OT_refilter",
+OUR_CLASSES = ("CustomSamplingSettings", "CUSTOMSAMPLING_OT_render", "CUSTOMSAMPLING_OT_render_animation",
+               "CUSTOMSAMPLING_OT_refilter",
                "CUSTOMSAMPLING_OT_preset", "CUSTOMSAMPLING_OT_cancel", "CUSTOMSAMPLING_OT_cancel_listener",
                "CUSTOMSAMPLING_PT_render", "CUSTOMSAMPLING_PT_pattern",
                "CUSTOMSAMPLING_PT_reconstruction", "CUSTOMSAMPLING_PT_output")

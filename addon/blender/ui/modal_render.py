@@ -136,15 +136,14 @@ class ModalRender:
 
     _active = None  # the running instance, so that Esc, Cancel and unregister can stop it
 
-    def __init__(self, op, context, req):
-        """Enter ``req``'s job (the scene is now set up for it); raises ValueError, OSError or
-        RuntimeError when it cannot start, before anything else is set up."""
+    def __init__(self, op, context, req, frame=None):
+        """Enter ``req``'s job for ``frame`` (default: the current frame; the scene is now set up
+        for it); raises ValueError, OSError or RuntimeError when it cannot start, before anything
+        else is set up."""
         self._op = op
         self._wm = context.window_manager
         self._mode = req.mode
-        self.job = jobs.make_job(req.mode, req.scene, req.settings, progress=self._on_progress,
-                                         **req.kwargs())
-        writes.call(self.job.__enter__)
+        self.job = self._enter_job(req, frame)
         self._out, self._t0 = req.out, time.perf_counter()
         self._task = None  # the task whose render job is running
         self._stopped_at = None  # when the render job was first seen stopped without a handler
@@ -152,6 +151,23 @@ class ModalRender:
         self._timer = None
         self.cancel_requested = False
         self.closed = False
+
+    def _enter_job(self, req, frame=None):
+        """The entered job that renders ``req`` at ``frame`` (Render Animation enters one per frame)."""
+        kw = req.kwargs()
+        if frame is not None:
+            kw["frame"] = frame
+        job = jobs.make_job(req.mode, req.scene, req.settings, progress=self._on_progress, **kw)
+        writes.call(job.__enter__)
+        return job
+
+    def _prefix(self) -> str:
+        """Put before every status text (Render Animation names the frame there)."""
+        return ""
+
+    def _cancelled_text(self) -> str:
+        job = self.job
+        return f"Cancelled after {len(job.done)} of {job.settings.subpasses} subpasses; scene restored"
 
     def start(self, context):
         """Set up timer, handlers and progress, and become the running render: RUNNING_MODAL."""
@@ -169,7 +185,8 @@ class ModalRender:
         wm.progress_begin(0, 1)
         STATUS.reset()
         STATUS.running = True
-        self._set_status(context, f"Subpass 0 of {self.job.settings.subpasses}, starting (Esc to cancel)")
+        self._set_status(context, f"{self._prefix()}Subpass 0 of {self.job.settings.subpasses}, "
+                                  "starting (Esc to cancel)")
         ModalRender._active = self
         return {"RUNNING_MODAL"}
 
@@ -245,8 +262,7 @@ class ModalRender:
                 writes.call(job.collect_task, task)
                 self._set_status(context, STATUS.text)
         if self.cancel_requested:
-            return self.close(context, f"Cancelled after {len(job.done)} of {job.settings.subpasses} "
-                                       "subpasses; scene restored", cancelled=True)
+            return self.close(context, self._cancelled_text(), cancelled=True)
         deadline = time.perf_counter() + TIMER_STEP
         while True:
             task = job.next_task()
@@ -271,8 +287,9 @@ class ModalRender:
         # does not, and under load most Esc presses land inside a render.)
         _listen(context, context.window)
         self._task = task
-        if task.probe >= 0 or not STATUS.text.startswith(("Subpass", "Render")):
-            self._set_status(context, task_text(job, task))
+        prefix = self._prefix()
+        if task.probe >= 0 or not STATUS.text.startswith((prefix + "Subpass", prefix + "Render")):
+            self._set_status(context, prefix + task_text(job, task))
         return {"PASS_THROUGH"}
 
     def _restore_display(self, context):
@@ -302,7 +319,9 @@ class ModalRender:
         self._restore_display(context)
         job = self.job
         try:
-            if _render_job_running():
+            if job is None:  # Render Animation between frames, the next one failed to start
+                pass
+            elif _render_job_running():
                 # Only when the add-on is disabled mid-render (stop_active): see
                 # _restore_after_render_job.
                 _restore_after_render_job(job, lambda: job.__exit__(None, None, None))

@@ -14,7 +14,8 @@ from bpy.types import Panel
 from ...core.patterns import PATTERNS
 from . import previews
 from .cache_probe import PROBE
-from .operators import CUSTOMSAMPLING_OT_preset, CUSTOMSAMPLING_OT_refilter, CUSTOMSAMPLING_OT_render
+from .operators import (CUSTOMSAMPLING_OT_preset, CUSTOMSAMPLING_OT_refilter, CUSTOMSAMPLING_OT_render,
+                        CUSTOMSAMPLING_OT_render_animation)
 from .properties import FILTER_PARAMS, PATTERN_PARAMS, uses_radius
 from .request import is_per_pixel, mode_pattern_problem, mode_problem
 from .result_image import COUNTS_IMAGE
@@ -106,6 +107,7 @@ class CUSTOMSAMPLING_PT_render(_CyclesOnly, Panel):
         sub = row.row(align=True)
         sub.enabled = problem is None
         sub.operator(CUSTOMSAMPLING_OT_render.bl_idname, icon="RENDER_STILL")
+        sub.operator(CUSTOMSAMPLING_OT_render_animation.bl_idname, icon="RENDER_ANIMATION")
         row.operator(CUSTOMSAMPLING_OT_refilter.bl_idname, icon="FILE_REFRESH")
         if problem:
             layout.label(text=problem[0].upper() + problem[1:], icon="ERROR")

@@ -163,14 +163,19 @@ def to_adaptive(cs):
 
 def resolve_output(scene) -> str:
     """The absolute EXR path for the current frame, or ValueError when '//' has no .blend folder."""
+    return str(frame_path(resolve_output_template(scene), scene.frame_current, many_frames=False))
+
+
+def resolve_output_template(scene) -> str:
+    """The absolute EXR path, '#' runs still standing for the frame (Render Animation fills them
+    per frame); ValueError when it is empty or '//' has no .blend folder."""
     raw = scene.custom_sampling.output_path.strip()
     if not raw:
         raise ValueError("output path is empty; choose an EXR file in Custom Sampling > Output")
     if raw.startswith("//") and not bpy.data.filepath:
         raise ValueError(f"output path {raw!r} is relative to the .blend file, which is not saved yet; "
                          "save the file or choose an absolute path")
-    path = bpy.path.abspath(raw)
-    return str(frame_path(path, scene.frame_current, many_frames=False))
+    return bpy.path.abspath(raw)
 
 
 def resolve_cache_dir(cs):

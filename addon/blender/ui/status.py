@@ -51,11 +51,19 @@ def format_eta(seconds: float) -> str:
     return f"{seconds // 60}:{seconds % 60:02d}"
 
 
-def progress_text(p, mode: str = "shift") -> str:
+def progress_text(p, mode: str = "shift", eta=None) -> str:
+    """``eta``: seconds left, when not the frame's own ``p.eta`` (Render Animation: the whole
+    animation's)."""
+    eta = p.eta if eta is None else eta
     if mode != "shift":  # Progress counts Cycles renders here (a render holds G slots in atlas)
-        return f"Render {p.subpass} of {p.total} ({mode}), ETA {format_eta(p.eta)}"
+        return f"Render {p.subpass} of {p.total} ({mode}), ETA {format_eta(eta)}"
     src = " (cached)" if p.from_cache else ""
-    return f"Subpass {p.subpass} of {p.total}{src}, ETA {format_eta(p.eta)}"
+    return f"Subpass {p.subpass} of {p.total}{src}, ETA {format_eta(eta)}"
+
+
+def frame_prefix(frame: int, position: int, count: int) -> str:
+    """What Render Animation puts before the frame's own progress text."""
+    return f"Frame {frame} ({position} of {count}): "
 
 
 def task_text(job, task) -> str:
