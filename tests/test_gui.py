@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "tests" / "artifacts" / "gui"
 DRIVER = ROOT / "tests" / "gui" / "drive.py"
 PYDEPS_CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "custom_sampling"
-TIMEOUT = 150
+TIMEOUT = 420  # a hang guard only: the driver waits on the add-on and quits when done (a run took 190 s at load 16)
 
 
 def _need(tool: str) -> str:
@@ -215,6 +215,31 @@ def test_escape_in_another_window_and_the_cancel_operator_cancel(gui_run, name):
     assert run["after"]["text"].startswith("Cancelled"), run["after"]
     assert run["restored"], "scene settings differ after the cancel"
     assert not run["exr_exists"]
+
+
+def test_escape_mid_animation_keeps_the_finished_frames(gui_run):
+    anim = gui_run["animation"]
+    assert anim["invoke"] == ["RUNNING_MODAL"]
+    esc = anim["at_escape"]
+    # Pressed in frame 2, frame 1 finished: its EXR written, frame 2's placeholder waiting.
+    assert esc["finished"] == [1] and esc["current"] == 2, esc
+    assert esc["frame_1"] is not None and esc["frame_1"][0] > 0, esc
+    assert esc["frame_2"] is not None and esc["frame_2"][0] == 0, esc
+    assert re.match(r"Frame 2 \(2 of 3\): Subpass \d of 4", esc["state"]["text"]), esc["state"]
+    assert 0.333 <= esc["state"]["fraction"] < 0.667, esc["state"]  # frame 1 of 3 done
+    assert any(re.match(r"Frame [12] \([12] of 3\): Subpass \d of 4, ETA \d+:\d\d$", t) for t in anim["texts"]), \
+        anim["texts"]
+    after = anim["after"]
+    assert not after["running"] and not after["render_job"]
+    assert after["text"].startswith("Cancelled during frame 2"), after["text"]
+    assert "1 of 3 frames rendered (1)" in after["text"], after["text"]
+    # Frame 1 untouched since Esc, frame 2 neither written nor left as a placeholder, no frame 3.
+    assert anim["files"]["1"] == esc["frame_1"]
+    assert anim["files"]["2"] is None and anim["files"]["3"] is None, anim["files"]
+    assert anim["temp_files"] == []
+    assert anim["restored"], "scene settings differ after the cancel"
+    assert anim["display"] == gui_run["display_before"]
+    assert anim["result_vs_frame_1"] == 0.0, "the result image is not the last finished frame"
 
 
 def test_disabling_the_addon_mid_render_stops_it_and_leaves_nothing(gui_run):

@@ -5,7 +5,8 @@ modal render the way the Render button does (INVOKE_DEFAULT in the window's cont
 in the middle of the render, checks that the scene came back unchanged, then lets a second render
 run to the end and checks the result image.  Two more renders are cancelled by Esc in the render
 window (another window than the one that started the render) and by ``custom_sampling.cancel``,
-and a last one by disabling the add-on mid-render.
+a Render Animation by Esc in its second frame, and a last render by disabling the add-on
+mid-render.
 
 Blender runs with ``--enable-event-simulate``: it ignores the X server's input, and Esc is a real
 event put into the chosen window's queue with ``Window.event_simulate``, handled by the same
@@ -443,6 +444,94 @@ def step_wait_operator():
     return r
 
 
+ANIM_K = 4  # subpasses per frame of the animation run
+
+
+def anim_file(frame):
+    return os.path.join(ART, f"anim_{frame:04d}.exr")
+
+
+def file_state(path):
+    """(size, mtime in ns, a hash of the bytes) of ``path``, or None when there is no file."""
+    import hashlib
+
+    if not os.path.isfile(path):
+        return None
+    st = os.stat(path)
+    with open(path, "rb") as f:
+        return [st.st_size, st.st_mtime_ns, hashlib.sha256(f.read()).hexdigest()]
+
+
+def step_start_animation():
+    # Frames 1-3 with Placeholders on: Esc in frame 2 must leave frame 1 and no frame 2 file.
+    from custom_sampling.blender import writes
+
+    scene = bpy.context.scene
+
+    def frames():
+        scene.frame_start, scene.frame_end, scene.frame_step = 1, 3, 1
+        scene.render.use_overwrite, scene.render.use_placeholder = True, True
+    writes.call(frames)
+    set_settings(output_path=os.path.join(ART, "anim_####.exr"), subpasses=ANIM_K, samples=2, seed=5)
+    RESULTS["animation"] = {"before": snapshot(), "texts": []}
+    with bpy.context.temp_override(**ui_context()):
+        RESULTS["animation"]["invoke"] = sorted(op(bpy.ops.custom_sampling.render_animation, "INVOKE_DEFAULT"))
+    log("invoked the animation", ret=RESULTS["animation"]["invoke"])
+    STATE["deadline"] = time.monotonic() + 90
+    return 0.05
+
+
+def step_escape_during_frame_2():
+    """Esc as soon as frame 1 is finished and frame 2's Cycles renders run (early in frame 2)."""
+    from custom_sampling.blender.ui import modal_render
+
+    anim = RESULTS["animation"]
+    render = modal_render.active()
+    plan = getattr(render, "plan", None)
+    s = cs_state()
+    if s["text"] not in anim["texts"][-1:]:
+        anim["texts"].append(s["text"])
+    if plan is not None and plan.finished == [1] and plan.current == 2 and s["render_job"]:
+        anim["at_escape"] = {"state": s, "finished": list(plan.finished), "current": plan.current,
+                             "done_in_frame": len(render.job.done), "frame_1": file_state(anim_file(1)),
+                             "frame_2": file_state(anim_file(2))}
+        anim["escape"] = press_escape(main_window())
+        log("pressed Esc in frame 2", **anim["at_escape"])
+        STATE["deadline"] = time.monotonic() + 60
+        return 0.2
+    if plan is not None and (plan.current or 0) > 2 or (render is None and time.monotonic() > STATE["deadline"] - 85):
+        RESULTS["errors"].append(f"the animation got past frame 2 before Esc could be pressed: {s}, {plan}")
+        return 0.0
+    if time.monotonic() > STATE["deadline"]:
+        RESULTS["errors"].append(f"the animation never reached frame 2: {s}, {plan}")
+        return 0.0
+    return RETRY(0.02)
+
+
+def step_wait_animation_cancelled():
+    waiting = wait_for_stop("Esc did not stop the animation")
+    if waiting is not None:
+        return waiting
+    import numpy as np
+    from custom_sampling.core import exr_io
+
+    anim = RESULTS["animation"]
+    img = bpy.data.images.get("Custom Sampling Result")
+    diff = None
+    if img is not None and os.path.isfile(anim_file(1)):
+        frame_1 = exr_io.read_exr(anim_file(1))[0]
+        shown = np.empty(len(img.pixels), np.float32)
+        img.pixels.foreach_get(shown)
+        if shown.size == frame_1.size:
+            diff = float(np.abs(shown.reshape(frame_1.shape)[::-1] - frame_1).max())
+    anim.update(after=cs_state(), restored=snapshot() == anim["before"],
+                files={f: file_state(anim_file(f)) for f in (1, 2, 3)},
+                temp_files=sorted(f for f in os.listdir(ART) if f.startswith(".anim_")),
+                result_vs_frame_1=diff, display=bpy.context.preferences.view.render_display_type)
+    log("animation stopped", **{k: v for k, v in anim.items() if k != "before"})
+    return 0.2
+
+
 def step_start_disable_run():
     return _start_cancellable("disabled", 2)
 
@@ -502,7 +591,8 @@ STEPS = [step_setup, step_render_tab, step_full_area, step_scroll_to_panel, step
          step_wait_mid_render, step_press_escape, step_wait_cancelled, step_cancel_screenshot,
          step_start_full_run, step_wait_full, step_result_screenshot,
          step_start_other_window_run, step_escape_in_other_window, step_wait_other_window,
-         step_start_operator_run, step_cancel_operator, step_wait_operator, step_start_disable_run,
+         step_start_operator_run, step_cancel_operator, step_wait_operator,
+         step_start_animation, step_escape_during_frame_2, step_wait_animation_cancelled, step_start_disable_run,
          step_disable_mid_render, step_wait_job_gone]
 STATE = {"i": 0, "deadline": 0.0}
 

@@ -30,10 +30,10 @@ from .common import poll_message
 class _CtrlC:
     """In background mode (``blender -b``, the bpy module) the first Ctrl+C stops the animation
     after the current subpass, as Esc does in a window: the finished frames stay, the unfinished
-    frame's placeholder goes.  A KeyboardInterrupt cannot do it: raised while Cycles' Python render
-    callback runs (where a Ctrl+C mostly lands) it is printed and swallowed there, and the render
-    goes on.  So the handler only sets a flag, which the job checks before each subpass.  A
-    second Ctrl+C raises KeyboardInterrupt as usual.  The previous handler is put back after."""
+    frame's placeholder goes.  A KeyboardInterrupt cannot do it: Blender prints and swallows one
+    raised in a Python callback it calls (an app handler, Cycles' render), and the render goes on.
+    So the handler only sets a flag, which the job checks before each subpass.  A second Ctrl+C
+    raises KeyboardInterrupt as usual.  The previous handler is put back after."""
 
     def __init__(self):
         self.pressed = False
