@@ -112,8 +112,7 @@ class ModalAnimation(ModalRender):
         view = context.preferences.view
         self._display = view.render_display_type
         view.render_display_type = "NONE"
-        self._set_status(context, f"{self._prefix()}Subpass 0 of {self.job.settings.subpasses}, starting")
-        return {"PASS_THROUGH"}
+        return {"PASS_THROUGH"}  # the next step names the new frame's first task in the status
 
     def _failed(self, context, exc):
         msg = error_text(exc)

@@ -107,8 +107,10 @@ class CUSTOMSAMPLING_PT_render(_CyclesOnly, Panel):
         sub = row.row(align=True)
         sub.enabled = problem is None
         sub.operator(CUSTOMSAMPLING_OT_render.bl_idname, icon="RENDER_STILL")
-        sub.operator(CUSTOMSAMPLING_OT_render_animation.bl_idname, icon="RENDER_ANIMATION")
         row.operator(CUSTOMSAMPLING_OT_refilter.bl_idname, icon="FILE_REFRESH")
+        row = layout.row()  # its own row: three labels in one do not fit a narrow editor
+        row.enabled = problem is None
+        row.operator(CUSTOMSAMPLING_OT_render_animation.bl_idname, icon="RENDER_ANIMATION")
         if problem:
             layout.label(text=problem[0].upper() + problem[1:], icon="ERROR")
         total = cs.subpasses * cs.samples
