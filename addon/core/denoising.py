@@ -1,0 +1,99 @@
+"""Denoising of a reconstructed frame: the names the UI, the CLI and the Blender layer share, and
+the NumPy side (which planes feed the denoiser, and how the result is laid out in the EXR).
+
+The denoiser itself runs in Blender (``addon/blender/denoise.py``: Intel Open Image Denoise
+through the compositor's Denoise node); nothing here imports bpy.
+
+Output layout, the one a Cycles render with denoising and Denoising Data writes, so that a
+compositing artist's setups read our file as they read Cycles' own: ``<layer>.Combined`` holds the
+denoised image, ``<layer>.Noisy Image`` the undenoised reconstruction, and ``<layer>.Denoising
+Albedo`` / ``<layer>.Denoising Normal`` the auxiliary images the denoiser used.
+"""
+from __future__ import annotations
+
+from typing import Dict, Mapping, Optional, Tuple
+
+import numpy as np
+
+# name -> what it is (CLI help and the panel's tooltip); one denoiser today.
+DENOISERS: Dict[str, str] = {
+    "oidn": "Intel Open Image Denoise, through the Denoise node of Blender's own compositor",
+}
+DEFAULT_DENOISER = "oidn"
+
+# OIDN's prefilter of the auxiliary images, as Blender and Cycles name it: NONE trusts them as
+# noise-free (OIDN cleanAux), FAST and ACCURATE denoise them first.  ACCURATE is Cycles' default
+# and ours: see docs/denoise.md for why our reconstructed albedo and normal are not clean.
+PREFILTERS = ("NONE", "FAST", "ACCURATE")
+DEFAULT_PREFILTER = "ACCURATE"
+
+ALBEDO_PASS = "Denoising Albedo"
+NORMAL_PASS = "Denoising Normal"
+NOISY_PASS = "Noisy Image"
+ALBEDO_CHANNELS = ("R", "G", "B")
+NORMAL_CHANNELS = ("X", "Y", "Z")
+COMBINED_CHANNELS = ("R", "G", "B", "A")
+
+
+def check_denoiser(value) -> Optional[str]:
+    """``value`` as a denoiser name (None: no denoising); ValueError naming a bad one."""
+    if value is None or value is False:
+        return None
+    if value is True:
+        return DEFAULT_DENOISER
+    if not isinstance(value, str) or value.lower() not in DENOISERS:
+        raise ValueError(f"denoiser {value!r} is not available; choose one of {sorted(DENOISERS)}")
+    return value.lower()
+
+
+def check_prefilter(value) -> str:
+    if not isinstance(value, str) or value.upper() not in PREFILTERS:
+        raise ValueError(f"prefilter {value!r} is not one of {list(PREFILTERS)}")
+    return value.upper()
+
+
+def _stack(passes: Mapping[str, np.ndarray], prefix: str, channels) -> Optional[np.ndarray]:
+    names = [f"{prefix}.{c}" for c in channels]
+    if not all(n in passes for n in names):
+        return None
+    return np.stack([np.asarray(passes[n], np.float32) for n in names], axis=-1)
+
+
+def layers_with_aux(passes: Mapping[str, np.ndarray]) -> Tuple[str, ...]:
+    """The view layers whose Denoising Albedo and Normal are all in ``passes``, in name order."""
+    layers = set()
+    for key in passes:
+        layer, sep, rest = key.partition(f".{ALBEDO_PASS}.")
+        if sep and rest in ALBEDO_CHANNELS:
+            layers.add(layer)
+    return tuple(sorted(l for l in layers if aux_images(passes, l) is not None))
+
+
+def aux_images(passes: Mapping[str, np.ndarray], layer: str) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """(albedo (H, W, 3), normal (H, W, 3)) of ``layer``, conditioned for OIDN, or None if missing.
+
+    OIDN wants albedo in [0, 1] and normals in [-1, 1].  A filter with negative lobes (Mitchell,
+    Lanczos) overshoots both at edges, so they are clamped; the normal is not renormalised, since
+    OIDN takes normals of any length (a short one marks a pixel whose samples disagree)."""
+    albedo = _stack(passes, f"{layer}.{ALBEDO_PASS}", ALBEDO_CHANNELS)
+    normal = _stack(passes, f"{layer}.{NORMAL_PASS}", NORMAL_CHANNELS)
+    if albedo is None or normal is None:
+        return None
+    albedo = np.clip(np.nan_to_num(albedo, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    normal = np.clip(np.nan_to_num(normal, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
+    return albedo, normal
+
+
+def combined_image(passes: Mapping[str, np.ndarray], layer: str) -> Optional[np.ndarray]:
+    return _stack(passes, f"{layer}.Combined", COMBINED_CHANNELS)
+
+
+def denoised_passes(passes: Mapping[str, np.ndarray], layer: str, noisy: np.ndarray,
+                    denoised: np.ndarray) -> Dict[str, np.ndarray]:
+    """``passes`` with ``layer``'s Combined replaced by ``denoised`` and the noisy image added as
+    ``Noisy Image`` (Cycles' layout); both (H, W, 4)."""
+    out = dict(passes)
+    for i, c in enumerate(COMBINED_CHANNELS):
+        out[f"{layer}.Combined.{c}"] = np.ascontiguousarray(denoised[..., i], np.float32)
+        out[f"{layer}.{NOISY_PASS}.{c}"] = np.ascontiguousarray(noisy[..., i], np.float32)
+    return out
