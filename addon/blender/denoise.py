@@ -19,8 +19,10 @@ the temporary scene, as they see any compositor-only render.
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
+import time
 from typing import Optional
 
 import numpy as np
@@ -29,6 +31,8 @@ import bpy
 
 from ..core import denoising, exr_io
 from .jobs.cycles_setup import fast_temp_dir
+from .jobs.interface import Job, RenderError, RenderOutput
+from .scene_state import SceneStateGuard
 
 TEMP_NAME = "Custom Sampling denoise"
 # The Denoise node's 'Quality' (4.5+): HIGH is Cycles' own default, and OIDN's.
@@ -215,3 +219,129 @@ def _run_compositor(image, aux, *, prefilter, hdr):
         if not had_render_result:
             for img in [i for i in bpy.data.images if i.type == "RENDER_RESULT"]:
                 bpy.data.images.remove(img)
+
+
+# Modes whose jobs reconstruct the Denoising Data passes.
+DENOISE_MODES = ("shift",)
+
+
+def check_denoise_mode(mode: str) -> None:
+    """RenderError before anything renders when ``mode`` cannot give the denoiser its albedo and normal."""
+    if mode not in DENOISE_MODES:
+        raise RenderError(f"denoising is not available in mode {mode!r}: it does not reconstruct the "
+                          f"{denoising.ALBEDO_PASS!r} and {denoising.NORMAL_PASS!r} passes the denoiser "
+                          f"needs (use mode {DENOISE_MODES[0]!r})")
+    check_available()
+
+
+# -- a frame's job, denoised ------------------------------------------------------------------
+class DenoisedRender(Job):
+    """Any job, with its reconstructed Combined denoised at the end (``jobs.make_job(...,
+    denoise='oidn')`` builds it; the modal render and ``run_blocking`` drive it like any job).
+
+    Entering turns on every rendered view layer's Denoising Data (``denoising_store_passes``) so
+    the subpasses carry albedo and normal, before the inner job saves the scene's state; leaving
+    restores the user's setting after the inner job has restored its own.  ``finish`` lays the
+    result out as Cycles does (``core/denoising.py``): Combined denoised, Noisy Image the rest.
+    """
+
+    def __init__(self, inner: Job, denoiser: str = denoising.DEFAULT_DENOISER,
+                 prefilter: str = denoising.DEFAULT_PREFILTER):
+        self.inner = inner
+        self.denoiser = denoising.check_denoiser(denoiser)
+        self.prefilter = denoising.check_prefilter(prefilter)
+        self._guard = None
+
+    def __repr__(self):
+        return f"DenoisedRender({self.inner!r}, denoiser={self.denoiser!r}, prefilter={self.prefilter!r})"
+
+    # The job contract's attributes are the inner job's (Job declares them on the class, so
+    # __getattr__ alone would answer Job's defaults).
+    scene = property(lambda self: self.inner.scene)
+    settings = property(lambda self: self.inner.settings)
+    refilter_only = property(lambda self: self.inner.refilter_only)
+    done = property(lambda self: self.inner.done)
+
+    def __getattr__(self, name):  # progress, timings, rendered, ... of the inner job
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    def __enter__(self):
+        check_available()
+        guard = SceneStateGuard(self.inner.scene)
+        guard.__enter__()
+        try:
+            for layer in self.inner.scene.view_layers:
+                if layer.use:
+                    layer.cycles.denoising_store_passes = True
+            self.inner.__enter__()
+        except BaseException:
+            guard.__exit__(None, None, None)
+            raise
+        self._guard = guard
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        guard, self._guard = self._guard, None
+        try:
+            return self.inner.__exit__(exc_type, exc, tb)
+        finally:
+            if guard is not None:
+                guard.__exit__(exc_type, exc, tb)
+
+    def next_task(self):
+        return self.inner.next_task()
+
+    def task_cached(self, task):
+        return self.inner.task_cached(task)
+
+    def load_task(self, task):
+        return self.inner.load_task(task)
+
+    def prepare_task(self, task):
+        return self.inner.prepare_task(task)
+
+    def collect_task(self, task):
+        return self.inner.collect_task(task)
+
+    def check_cancel(self):
+        return self.inner.check_cancel()
+
+    def finish(self) -> RenderOutput:
+        return denoise_output(self.inner.finish(), self.prefilter, self.denoiser)
+
+
+def denoise_output(out: RenderOutput, prefilter: str = denoising.DEFAULT_PREFILTER,
+                   denoiser: str = denoising.DEFAULT_DENOISER) -> RenderOutput:
+    """``out`` with every view layer that has reconstructed Denoising Albedo and Normal denoised:
+    its Combined replaced, the undenoised one kept as Noisy Image (``out.pixels`` follows the
+    layer whose Combined it is).  RenderError naming what is missing when no layer has them."""
+    layers = denoising.layers_with_aux(out.passes)
+    if not layers:
+        have = sorted({k.rsplit(".", 1)[0] for k in out.passes}) or ["Combined only"]
+        raise RenderError(f"denoising needs the reconstructed {denoising.ALBEDO_PASS!r} and "
+                          f"{denoising.NORMAL_PASS!r} passes (Denoising Data); mode "
+                          f"{out.metadata.get('mode', 'shift')!r} gave {have}")
+    t = time.perf_counter()
+    passes = dict(out.passes)
+    pixels = out.pixels
+    for layer in layers:
+        noisy = denoising.combined_image(passes, layer)
+        is_pixels = noisy is None or np.array_equal(noisy, pixels)
+        if noisy is None:
+            if len(layers) > 1:
+                raise RenderError(f"view layer {layer!r} has Denoising Data but no reconstructed Combined")
+            noisy = pixels
+        albedo, normal = denoising.aux_images(passes, layer)
+        den = denoise(noisy, albedo, normal, prefilter=prefilter)
+        passes = denoising.denoised_passes(passes, layer, noisy, den)
+        if is_pixels:
+            pixels = den
+    metadata = dict(out.metadata)
+    metadata["denoise"] = {"denoiser": denoiser, "prefilter": prefilter, "hdr": True, "quality": QUALITY,
+                           "via": "compositor Denoise node", "layers": list(layers),
+                           "noisy_pass": denoising.NOISY_PASS}
+    timings = dict(out.timings)
+    timings["denoise"] = time.perf_counter() - t
+    return dataclasses.replace(out, pixels=pixels, passes=passes, metadata=metadata, timings=timings)

@@ -26,8 +26,15 @@ _SHIFT_EXTRAS = ("pattern_cache_dir", "on_subpass")
 
 def make_job(mode: str, scene, settings, *, adaptive=None, **kw) -> Job:
     """The job that renders ``scene`` in ``mode``; enter it, then drive it (``run_blocking`` or the
-    panel's modal render).  ``adaptive`` (``AdaptiveSettings``) exists only in mode 'shift'."""
+    panel's modal render).  ``adaptive`` (``AdaptiveSettings``) exists only in mode 'shift';
+    ``denoise`` ('oidn', or None) denoises the result (``blender/denoise.DenoisedRender``)."""
     check_mode(mode)
+    denoiser = kw.pop("denoise", None)
+    if denoiser is not None:
+        from ..denoise import DenoisedRender, check_denoise_mode
+
+        check_denoise_mode(mode)
+        return DenoisedRender(make_job(mode, scene, settings, adaptive=adaptive, **kw), denoiser)
     if mode == "shift":
         if adaptive is None:
             return SubpassRender(scene, settings, **kw)

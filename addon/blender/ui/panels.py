@@ -182,6 +182,7 @@ class CUSTOMSAMPLING_PT_output(_SubPanel, Panel):
         layout, cs = _split_layout(self.layout, context)
         col = layout.column()
         col.prop(cs, "output_path")
+        col.prop(cs, "denoise")
         cache = col.column()
         per_pixel = _not_in_mode(cache, cs, "The subpass cache")
         cache.prop(cs, "use_cache")

@@ -265,6 +265,11 @@ class CustomSamplingSettings(PropertyGroup):
         options=_BLEND_RELATIVE,
         description="EXR file the result is saved to; '//' is the .blend file's folder, '#' the frame",
     )
+    denoise: BoolProperty(
+        name="Denoise", default=False,
+        description="Denoise the result with Open Image Denoise (albedo and normal, from the Denoising Data "
+                    "turned on for the subpasses); Combined is the denoised image, Noisy Image the other",
+    )
     use_cache: BoolProperty(
         name="Use Cache", default=True,
         description="Keep every rendered subpass on disk so changing the filter re-filters instantly",

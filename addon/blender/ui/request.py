@@ -14,6 +14,7 @@ from typing import Optional
 import bpy
 
 from ...core.adaptive import AdaptiveSettings
+from ...core.denoising import DEFAULT_DENOISER
 from ...core.image_plane_patterns import IMAGE_PLANE_PATTERNS
 from ...core.settings import SamplingSettings
 from ...core import modes
@@ -34,6 +35,7 @@ class RenderRequest:
     noise_probe: bool
     cache: Optional[str]  # the subpass cache folder; None: Use Cache off, or a per-pixel mode
     out: Optional[str]  # the checked EXR path; None when read with check=False
+    denoise: Optional[str] = None  # the denoiser (core/denoising.DENOISERS); None: Denoise off
 
     @classmethod
     def from_scene(cls, scene, *, check: bool = True) -> "RenderRequest":
@@ -56,7 +58,8 @@ class RenderRequest:
         return cls(scene=scene, mode=mode, settings=settings, adaptive=adaptive,
                    # Greyed out in the panel for the per-pixel modes: they do not apply there.
                    noise_probe=bool(cs.noise_probe) and not per_pixel,
-                   cache=None if per_pixel else resolve_cache_dir(cs), out=out)
+                   cache=None if per_pixel else resolve_cache_dir(cs), out=out,
+                   denoise=DEFAULT_DENOISER if cs.denoise else None)
 
     @property
     def per_pixel(self) -> bool:
@@ -68,9 +71,10 @@ class RenderRequest:
 
     def kwargs(self) -> dict:
         """The engine's keyword arguments (``jobs.make_job`` and the blocking render)."""
+        kw = {} if self.denoise is None else dict(denoise=self.denoise)
         if self.per_pixel:
-            return {}
-        return dict(adaptive=self.adaptive, cache_dir=self.cache, noise_probe=self.noise_probe)
+            return kw
+        return dict(adaptive=self.adaptive, cache_dir=self.cache, noise_probe=self.noise_probe, **kw)
 
     def render(self, **kw):
         """The blocking render of the chosen mode."""
