@@ -23,14 +23,14 @@ import dataclasses
 import itertools
 import os
 import time
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
 import bpy
 
 from ..core import denoising, exr_io
-from .jobs.cycles_setup import fast_temp_dir
+from .jobs.cycles_setup import fast_temp_dir, render_layer
 from .jobs.interface import Job, RenderError, RenderOutput
 from .scene_state import SceneStateGuard
 
@@ -225,8 +225,11 @@ def _run_compositor(image, aux, *, prefilter, hdr):
 DENOISE_MODES = ("shift",)
 
 
-def check_denoise_mode(mode: str) -> None:
+def check_denoise_mode(mode: str, adaptive=None) -> None:
     """RenderError before anything renders when ``mode`` cannot give the denoiser its albedo and normal."""
+    if adaptive is not None:
+        raise RenderError("denoising is not available with adaptive subpasses: they do not reconstruct the "
+                          f"{denoising.ALBEDO_PASS!r} and {denoising.NORMAL_PASS!r} passes the denoiser needs")
     if mode not in DENOISE_MODES:
         raise RenderError(f"denoising is not available in mode {mode!r}: it does not reconstruct the "
                           f"{denoising.ALBEDO_PASS!r} and {denoising.NORMAL_PASS!r} passes the denoiser "
@@ -239,53 +242,60 @@ class DenoisedRender(Job):
     """Any job, with its reconstructed Combined denoised at the end (``jobs.make_job(...,
     denoise='oidn')`` builds it; the modal render and ``run_blocking`` drive it like any job).
 
-    Entering turns on every rendered view layer's Denoising Data (``denoising_store_passes``) so
-    the subpasses carry albedo and normal, before the inner job saves the scene's state; leaving
-    restores the user's setting after the inner job has restored its own.  ``finish`` lays the
-    result out as Cycles does (``core/denoising.py``): Combined denoised, Noisy Image the rest.
+    Entering turns on the rendered view layer's Denoising Data (``denoising_store_passes``) and
+    only then builds the inner job (``make_inner()``), which reads the enabled passes when it is
+    built (its cache key and ``PassInfo``); leaving restores the user's setting after the inner
+    job has restored its own.  ``finish`` lays the result out as Cycles does
+    (``core/denoising.py``): Combined denoised, Noisy Image the reconstruction before denoising.
     """
 
-    def __init__(self, inner: Job, denoiser: str = denoising.DEFAULT_DENOISER,
-                 prefilter: str = denoising.DEFAULT_PREFILTER):
-        self.inner = inner
+    def __init__(self, make_inner: Callable[[], Job], scene, settings,
+                 denoiser: str = denoising.DEFAULT_DENOISER, prefilter: str = denoising.DEFAULT_PREFILTER):
+        self.make_inner = make_inner
+        self.scene = scene
+        self.settings = settings
         self.denoiser = denoising.check_denoiser(denoiser)
+        if self.denoiser is None:
+            raise ValueError("DenoisedRender needs a denoiser")
         self.prefilter = denoising.check_prefilter(prefilter)
+        self.inner: Optional[Job] = None
         self._guard = None
 
     def __repr__(self):
         return f"DenoisedRender({self.inner!r}, denoiser={self.denoiser!r}, prefilter={self.prefilter!r})"
 
-    # The job contract's attributes are the inner job's (Job declares them on the class, so
-    # __getattr__ alone would answer Job's defaults).
-    scene = property(lambda self: self.inner.scene)
-    settings = property(lambda self: self.inner.settings)
-    refilter_only = property(lambda self: self.inner.refilter_only)
-    done = property(lambda self: self.inner.done)
+    @property
+    def refilter_only(self):
+        return self.inner.refilter_only if self.inner is not None else False
+
+    @property
+    def done(self):
+        return self.inner.done if self.inner is not None else []
 
     def __getattr__(self, name):  # progress, timings, rendered, ... of the inner job
-        if name == "inner":
+        inner = self.__dict__.get("inner")
+        if inner is None:
             raise AttributeError(name)
-        return getattr(self.inner, name)
+        return getattr(inner, name)
 
     def __enter__(self):
         check_available()
-        guard = SceneStateGuard(self.inner.scene)
+        guard = SceneStateGuard(self.scene)
         guard.__enter__()
         try:
-            for layer in self.inner.scene.view_layers:
-                if layer.use:
-                    layer.cycles.denoising_store_passes = True
-            self.inner.__enter__()
+            render_layer(self.scene).cycles.denoising_store_passes = True
+            inner = self.make_inner()
+            inner.__enter__()
         except BaseException:
             guard.__exit__(None, None, None)
             raise
-        self._guard = guard
+        self.inner, self._guard = inner, guard
         return self
 
     def __exit__(self, exc_type, exc, tb):
         guard, self._guard = self._guard, None
         try:
-            return self.inner.__exit__(exc_type, exc, tb)
+            return self.inner.__exit__(exc_type, exc, tb) if self.inner is not None else False
         finally:
             if guard is not None:
                 guard.__exit__(exc_type, exc, tb)
@@ -314,34 +324,22 @@ class DenoisedRender(Job):
 
 def denoise_output(out: RenderOutput, prefilter: str = denoising.DEFAULT_PREFILTER,
                    denoiser: str = denoising.DEFAULT_DENOISER) -> RenderOutput:
-    """``out`` with every view layer that has reconstructed Denoising Albedo and Normal denoised:
-    its Combined replaced, the undenoised one kept as Noisy Image (``out.pixels`` follows the
-    layer whose Combined it is).  RenderError naming what is missing when no layer has them."""
-    layers = denoising.layers_with_aux(out.passes)
-    if not layers:
-        have = sorted({k.rsplit(".", 1)[0] for k in out.passes}) or ["Combined only"]
+    """``out`` denoised with its reconstructed Denoising Albedo and Normal: ``pixels`` (Combined)
+    is the denoised image and ``passes`` gains the undenoised one as Noisy Image.  RenderError
+    naming what is missing when ``out`` has no Denoising Data."""
+    layer = out.view_layer or "ViewLayer"
+    aux = denoising.aux_images(out.passes, layer)
+    if aux is None:
+        have = sorted({k[len(layer) + 1:].rsplit(".", 1)[0] for k in out.passes if k.startswith(layer + ".")})
         raise RenderError(f"denoising needs the reconstructed {denoising.ALBEDO_PASS!r} and "
-                          f"{denoising.NORMAL_PASS!r} passes (Denoising Data); mode "
-                          f"{out.metadata.get('mode', 'shift')!r} gave {have}")
+                          f"{denoising.NORMAL_PASS!r} passes of view layer {layer!r} (Denoising Data); "
+                          f"the render has {['Combined'] + have}")
     t = time.perf_counter()
-    passes = dict(out.passes)
-    pixels = out.pixels
-    for layer in layers:
-        noisy = denoising.combined_image(passes, layer)
-        is_pixels = noisy is None or np.array_equal(noisy, pixels)
-        if noisy is None:
-            if len(layers) > 1:
-                raise RenderError(f"view layer {layer!r} has Denoising Data but no reconstructed Combined")
-            noisy = pixels
-        albedo, normal = denoising.aux_images(passes, layer)
-        den = denoise(noisy, albedo, normal, prefilter=prefilter)
-        passes = denoising.denoised_passes(passes, layer, noisy, den)
-        if is_pixels:
-            pixels = den
+    den = denoise(out.pixels, *aux, prefilter=prefilter)
+    passes = denoising.with_noisy(out.passes, layer, out.pixels)
     metadata = dict(out.metadata)
     metadata["denoise"] = {"denoiser": denoiser, "prefilter": prefilter, "hdr": True, "quality": QUALITY,
-                           "via": "compositor Denoise node", "layers": list(layers),
-                           "noisy_pass": denoising.NOISY_PASS}
+                           "via": "Blender compositor Denoise node", "noisy_pass": denoising.NOISY_PASS}
     timings = dict(out.timings)
     timings["denoise"] = time.perf_counter() - t
-    return dataclasses.replace(out, pixels=pixels, passes=passes, metadata=metadata, timings=timings)
+    return dataclasses.replace(out, pixels=den, passes=passes, metadata=metadata, timings=timings)

@@ -59,18 +59,9 @@ def _stack(passes: Mapping[str, np.ndarray], prefix: str, channels) -> Optional[
     return np.stack([np.asarray(passes[n], np.float32) for n in names], axis=-1)
 
 
-def layers_with_aux(passes: Mapping[str, np.ndarray]) -> Tuple[str, ...]:
-    """The view layers whose Denoising Albedo and Normal are all in ``passes``, in name order."""
-    layers = set()
-    for key in passes:
-        layer, sep, rest = key.partition(f".{ALBEDO_PASS}.")
-        if sep and rest in ALBEDO_CHANNELS:
-            layers.add(layer)
-    return tuple(sorted(l for l in layers if aux_images(passes, l) is not None))
-
-
 def aux_images(passes: Mapping[str, np.ndarray], layer: str) -> Optional[Tuple[np.ndarray, np.ndarray]]:
-    """(albedo (H, W, 3), normal (H, W, 3)) of ``layer``, conditioned for OIDN, or None if missing.
+    """(albedo (H, W, 3), normal (H, W, 3)) of view layer ``layer`` from ``passes`` (full
+    "<layer>.<pass>.<channel>" names), conditioned for OIDN; None when either is missing.
 
     OIDN wants albedo in [0, 1] and normals in [-1, 1].  A filter with negative lobes (Mitchell,
     Lanczos) overshoots both at edges, so they are clamped; the normal is not renormalised, since
@@ -84,16 +75,11 @@ def aux_images(passes: Mapping[str, np.ndarray], layer: str) -> Optional[Tuple[n
     return albedo, normal
 
 
-def combined_image(passes: Mapping[str, np.ndarray], layer: str) -> Optional[np.ndarray]:
-    return _stack(passes, f"{layer}.Combined", COMBINED_CHANNELS)
-
-
-def denoised_passes(passes: Mapping[str, np.ndarray], layer: str, noisy: np.ndarray,
-                    denoised: np.ndarray) -> Dict[str, np.ndarray]:
-    """``passes`` with ``layer``'s Combined replaced by ``denoised`` and the noisy image added as
-    ``Noisy Image`` (Cycles' layout); both (H, W, 4)."""
+def with_noisy(passes: Mapping[str, np.ndarray], layer: str, noisy: np.ndarray) -> Dict[str, np.ndarray]:
+    """``passes`` plus the undenoised Combined ``noisy`` (H, W, 4) as ``<layer>.Noisy Image``
+    (Cycles' layout; it replaces a Noisy Image reconstructed from the subpasses, which is the same
+    image: the subpasses are not denoised)."""
     out = dict(passes)
     for i, c in enumerate(COMBINED_CHANNELS):
-        out[f"{layer}.Combined.{c}"] = np.ascontiguousarray(denoised[..., i], np.float32)
         out[f"{layer}.{NOISY_PASS}.{c}"] = np.ascontiguousarray(noisy[..., i], np.float32)
     return out

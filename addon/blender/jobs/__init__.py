@@ -33,8 +33,9 @@ def make_job(mode: str, scene, settings, *, adaptive=None, **kw) -> Job:
     if denoiser is not None:
         from ..denoise import DenoisedRender, check_denoise_mode
 
-        check_denoise_mode(mode)
-        return DenoisedRender(make_job(mode, scene, settings, adaptive=adaptive, **kw), denoiser)
+        check_denoise_mode(mode, adaptive)
+        return DenoisedRender(lambda: make_job(mode, scene, settings, adaptive=adaptive, **kw), scene, settings,
+                              denoiser)
     if mode == "shift":
         if adaptive is None:
             return SubpassRender(scene, settings, **kw)

@@ -1,0 +1,160 @@
+"""Denoising (issue 17 part 4): OIDN through Blender's compositor on our reconstructed Combined,
+albedo and normal.  Real Cycles renders, the real compositor, real EXR files."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import bpy
+
+from addon.blender import denoise as dn
+from addon.blender import jobs
+from addon.blender.jobs import RenderError
+from addon.blender.scene_state import SceneStateGuard, _owners
+from addon.core import denoising
+from addon.core.settings import SamplingSettings
+
+import scenes
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ("scenes", "images", "node_groups", "objects", "meshes", "materials", "worlds", "cameras", "lights", "texts")
+
+
+def data_names():
+    """What bpy.data holds, less "Render Result", which every Cycles render (ours too) leaves."""
+    return {k: sorted(x.name for x in getattr(bpy.data, k) if getattr(x, "type", None) != "RENDER_RESULT")
+            for k in DATA}
+
+
+def scene_settings(scene):
+    """Every setting the jobs save and restore (SceneStateGuard's list), plus the Denoising Data switch."""
+    values = {f"{name}.{attr}": getattr(owner, attr) for name, owner, attrs in _owners(scene)
+              for attr in attrs if hasattr(owner, attr)}
+    values["denoising_store_passes"] = scene.view_layers[0].cycles.denoising_store_passes
+    return values
+
+
+def rmse(a, b):
+    return float(np.sqrt(np.mean((a[..., :3].astype(np.float64) - b[..., :3]) ** 2)))
+
+
+def test_compositor_route_is_exact_and_leaves_nothing():
+    """The route in and out of the compositor (images, Image node, output, EXR) changes no value
+    (colour space, alpha, orientation), and removes everything it made from bpy.data."""
+    scenes.reset()
+    h, w = 24, 40
+    yy, xx = np.mgrid[0:h, 0:w]
+    img = np.stack([xx / w, yy / h, 3.0 * (xx > 2 * yy), np.where(xx < 7, 0.25, 1.0)], -1).astype(np.float32)
+    before = data_names()
+    out = dn.passthrough(img)
+    assert out.dtype == np.float32 and out.shape == img.shape
+    assert np.array_equal(out, img)
+    # Denoising a noisy copy of the same image: closer to the clean one, alpha untouched.
+    rng = np.random.default_rng(1)
+    noisy = img.copy()
+    noisy[..., :3] += rng.normal(0, 0.2, (h, w, 3)).astype(np.float32)
+    albedo = np.full((h, w, 3), 0.8, np.float32)
+    normal = np.zeros((h, w, 3), np.float32)
+    normal[..., 2] = 1
+    smooth = img.copy()
+    smooth[..., 2] = 0.5  # no edge the albedo and normal do not explain
+    noisy[..., 2] += 0.5 - img[..., 2]
+    den = dn.denoise(noisy, albedo, normal)
+    assert rmse(den, smooth) < 0.6 * rmse(noisy, smooth)
+    assert np.array_equal(den[..., 3], noisy[..., 3])
+    assert data_names() == before
+
+
+def test_bad_inputs_are_named():
+    with pytest.raises(ValueError, match="'foo'.*'oidn'"):
+        denoising.check_denoiser("foo")
+    with pytest.raises(ValueError, match="'SHARP'"):
+        denoising.check_prefilter("SHARP")
+    img = np.zeros((4, 6, 4), np.float32)
+    with pytest.raises(dn.DenoiseError, match="albedo is 5x4, the image 6x4"):
+        dn.denoise(img, np.zeros((4, 5, 3), np.float32), np.zeros((4, 5, 3), np.float32))
+    with pytest.raises(dn.DenoiseError, match="normal image needs an albedo"):
+        dn.denoise(img, None, np.zeros((4, 6, 3), np.float32))
+    bad = img.copy()
+    bad[1, 2, 0] = np.nan
+    with pytest.raises(dn.DenoiseError, match="1 non-finite"):
+        dn.denoise(bad)
+    scene = scenes.lit_scene(16, 12)
+    st = SamplingSettings(subpasses=2, samples=1)
+    with pytest.raises(ValueError, match="'foo'"):
+        jobs.make_job("shift", scene, st, denoise="foo")
+    with pytest.raises(RenderError, match="mode 'atlas'"):
+        jobs.make_job("atlas", scene, st, denoise="oidn")
+
+
+@pytest.fixture(scope="module")
+def noisy_scene_renders():
+    """A tiny path-traced scene at low K: ours (Blackman-Harris 1.5) denoised, and Cycles'
+    own converged, undenoised render with the same pixel filter as the reference."""
+    from kit import native  # scripts/kit, on the path through tests/scenes.py
+
+    scene = scenes.lit_scene(64, 48)
+    scene.cycles.device = "CPU"
+    settings = scene_settings(scene)
+    st = SamplingSettings(pattern="best-candidate", subpasses=4, samples=2, filter="cycles-blackman-harris")
+    before = data_names()
+    out = jobs.render_frame("shift", scene, st, denoise="oidn", noise_probe=False)
+    after = (data_names(), scene_settings(scene))
+    ref = native.render(scene, "BLACKMAN_HARRIS", 1.5, 512, seed=91).pixels
+    return dict(out=out, ref=ref, before=(before, settings), after=after, scene=scene)
+
+
+def test_denoising_reduces_rmse_at_low_k(noisy_scene_renders):
+    r = noisy_scene_renders
+    out, ref = r["out"], r["ref"]
+    layer = out.view_layer
+    noisy = np.stack([out.passes[f"{layer}.Noisy Image.{c}"] for c in "RGBA"], -1)
+    e_noisy, e_den = rmse(noisy, ref), rmse(out.pixels, ref)
+    print(f"RMSE vs 512 spp: noisy {e_noisy:.4f}, denoised {e_den:.4f}")
+    assert e_den < 0.7 * e_noisy
+    assert out.metadata["denoise"]["denoiser"] == "oidn"
+    assert out.metadata["denoise"]["prefilter"] == denoising.DEFAULT_PREFILTER
+    assert "denoise" in out.timings
+    for name, channels in ((denoising.ALBEDO_PASS, "RGB"), (denoising.NORMAL_PASS, "XYZ")):
+        for c in channels:
+            assert out.passes[f"{layer}.{name}.{c}"].shape == out.pixels.shape[:2]
+
+
+def test_user_scene_and_blend_data_unchanged(noisy_scene_renders):
+    r = noisy_scene_renders
+    (data_before, settings_before), (data_after, settings_after) = r["before"], r["after"]
+    assert settings_before["denoising_store_passes"] is False
+    assert settings_after == settings_before
+    assert data_after == data_before
+
+
+def test_denoised_exr_has_cycles_layout(noisy_scene_renders, tmp_path):
+    """Combined (denoised) and Noisy Image in one multilayer EXR, as a Cycles render with Denoising
+    Data writes them; Blender itself loads it as a multilayer image."""
+    from addon.blender.output import write_render
+    from addon.core import exr_io
+
+    out = r = noisy_scene_renders["out"]
+    path = write_render(tmp_path / "d.exr", out)
+    planes, _ = exr_io.read_planes(path)
+    layer = r.view_layer
+    assert np.array_equal(np.stack([planes[f"{layer}.Combined.{c}"] for c in "RGBA"], -1), out.pixels)
+    assert {f"{layer}.Noisy Image.{c}" for c in "RGBA"} <= set(planes)
+    img = bpy.data.images.load(str(path))
+    try:
+        img.size[:]  # reads the file: its type is known once it is read
+        assert img.type == "MULTILAYER"
+    finally:
+        bpy.data.images.remove(img)
+
+
+def test_refusals_before_rendering(tmp_path):
+    scene = scenes.lit_scene(16, 12)
+    st = SamplingSettings(subpasses=2, samples=1)
+    from addon.core.adaptive import AdaptiveSettings
+
+    with pytest.raises(RenderError, match="adaptive"):
+        jobs.make_job("shift", scene, st, denoise="oidn", adaptive=AdaptiveSettings())
+    assert scene.view_layers[0].cycles.denoising_store_passes is False
