@@ -97,6 +97,12 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
                   f"elapsed {p.elapsed:.2f} s  ETA {p.eta:.2f} s", flush=True)
 
     render_frame = jobs.render_frame
+    extra = {}
+    if args.denoise is not None:
+        if backend is not None:
+            raise ValueError("--denoise is not available on a render farm backend (--dask, --workers): its "
+                             "tasks do not carry the Denoising Data passes")
+        extra["denoise"] = args.denoise
     if backend is not None:  # imported only here: plain renders and the add-on never need it
         ext, options = backend
         render_frame = closing.enter_context(ext.backend(options, args, frames))
@@ -120,7 +126,7 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
         out = render_frame(args.mode, scene, settings, adaptive=adaptive, cache_dir=args.cache,
                            refilter_only=args.refilter, progress=progress, frame=frame,
                            # The probe picks N for camera-shift subpasses only.
-                           noise_probe=args.noise_probe and args.mode == "shift")
+                           noise_probe=args.noise_probe and args.mode == "shift", **extra)
         for note in out.notes:
             print(note, flush=True)
         exr = write_render(frame_path(args.out, frame, many), out)

@@ -7,7 +7,7 @@ float images in bpy.data) -> ``Denoise`` -> the output, rendered with ``bpy.ops.
 and written as a 32-bit EXR to a temporary file that is read back.  A compositor without a
 Render Layers node makes Blender skip rendering the scene, so Cycles is never called, and the
 user's scene is never touched.  The scene, its node tree and the images are removed afterwards
-(and the "Render Result" image, if this render created it): nothing is left in ``bpy.data``.
+(and the "Render Result" and "Viewer Node" images, if this render created them): nothing is left in ``bpy.data``.
 
 Blender versions: 4.2 to 4.5 keep the compositor in ``scene.node_tree`` (``use_nodes``, a
 Composite node, the Denoise node's ``prefilter``/``use_hdr``/``quality`` properties); 5.0 moved
@@ -140,7 +140,8 @@ def _run_compositor(image, aux, *, prefilter, hdr):
     tag = f"{os.getpid()}_{next(_counter)}"
     name = f"{TEMP_NAME} {tag}"
     tmp = os.path.join(fast_temp_dir(), f"cs_denoise_{tag}.exr")
-    had_render_result = any(i.type == "RENDER_RESULT" for i in bpy.data.images)
+    # The compositor may create "Render Result" and (4.x) "Viewer Node": removed if new.
+    images_before = {i.as_pointer() for i in bpy.data.images}
     scene = tree = None
     images = []
     try:
@@ -216,9 +217,9 @@ def _run_compositor(image, aux, *, prefilter, hdr):
             bpy.data.node_groups.remove(tree)
         for img in images:
             bpy.data.images.remove(img)
-        if not had_render_result:
-            for img in [i for i in bpy.data.images if i.type == "RENDER_RESULT"]:
-                bpy.data.images.remove(img)
+        for img in [i for i in bpy.data.images if i.as_pointer() not in images_before
+                    and i.type in ("RENDER_RESULT", "COMPOSITING")]:
+            bpy.data.images.remove(img)
 
 
 # Modes whose jobs reconstruct the Denoising Data passes.

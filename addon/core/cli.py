@@ -193,6 +193,14 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
     g.add_argument("--noise-probe", action=argparse.BooleanOptionalAction, default=True,
                    help="probe subpass 0 under two seeds; identical means noise-free: 1 sample per subpass "
                         "(default on)")
+    from .denoising import DEFAULT_DENOISER, DENOISERS
+
+    g.add_argument("--denoise", nargs="?", const=DEFAULT_DENOISER, default=None, type=_denoiser,
+                   metavar="DENOISER",
+                   help=f"denoise the result ({', '.join(f'{k}: {v}' for k, v in DENOISERS.items())}; "
+                        f"default {DEFAULT_DENOISER}) with the reconstructed Denoising Albedo and Normal, "
+                        "turned on for the subpasses; the EXR's Combined is the denoised image and "
+                        "Noisy Image the one before denoising (mode shift, no --adaptive)")
     a = p.add_argument_group("adaptive (render later subpasses only where tiles still need them)")
     a.add_argument("--adaptive", action="store_true", help="turn adaptive subpasses on")
     stop = a.add_mutually_exclusive_group()
@@ -253,6 +261,17 @@ def adaptive_from_args(args):
         raise ValueError(text) from None
 
 
+def _denoiser(value: str) -> str:
+    from .denoising import DENOISERS, check_denoiser
+
+    try:
+        return check_denoiser(value)
+    except ValueError:
+        hint = " (put the .blend before --denoise)" if value.endswith(".blend") else ""
+        raise argparse.ArgumentTypeError(f"{value!r} is not a denoiser; choose one of {sorted(DENOISERS)}"
+                                         f"{hint}") from None
+
+
 def partial_range_from_args(args, settings, adaptive):
     """range(A, B) of --only-subpasses A:B (None without it); ValueError naming a bad combination."""
     if (args.only_subpasses is None) != (args.partial is None):
@@ -267,8 +286,8 @@ def partial_range_from_args(args, settings, adaptive):
     # Adaptive tiles and the per-pixel modes do not split into independent subpass sums.
     if adaptive is not None or args.mode != "shift":
         raise ValueError("--partial renders uniform camera-shift subpasses only (--mode shift, no --adaptive)")
-    for flag in ("png", "subpass_map"):
-        if getattr(args, flag) is not None:
+    for flag in ("png", "subpass_map", "denoise"):
+        if getattr(args, flag, None) is not None:
             raise ValueError(f"--{flag.replace('_', '-')} does not apply to --partial (a partial has no image; "
                              "scripts/merge.py writes the EXR and --png)")
     return only
