@@ -239,19 +239,33 @@ def check_denoise_mode(mode: str, adaptive=None) -> None:
 
 
 # -- a frame's job, denoised ------------------------------------------------------------------
+# What OIDN is given: the box reconstruction of the same subpasses.  OIDN needs noise that is
+# independent from pixel to pixel ("weighted pixel sampling (splatting) introduces correlation
+# between neighboring pixels, which causes the denoising to fail", OIDN's documentation); our
+# filters splat every sample over several pixels, and denoising that removed 6 % of the error
+# where the box reconstruction lost 39 % (scripts/bench_denoise.py, docs/denoise.md).  With the
+# box of radius 0.5 every sample lands in exactly one pixel, as in Cycles' own film, which
+# importance-samples its filter instead of splatting.
+DENOISE_INPUT_FILTER = "box"
+
+
 class DenoisedRender(Job):
-    """Any job, with its reconstructed Combined denoised at the end (``jobs.make_job(...,
-    denoise='oidn')`` builds it; the modal render and ``run_blocking`` drive it like any job).
+    """A camera-shift job whose result is denoised (``jobs.make_job(..., denoise='oidn')`` builds
+    it; the modal render and ``run_blocking`` drive it like any job).
 
     Entering turns on the rendered view layer's Denoising Data (``denoising_store_passes``) and
-    only then builds the inner job (``make_inner()``), which reads the enabled passes when it is
-    built (its cache key and ``PassInfo``); leaving restores the user's setting after the inner
-    job has restored its own.  ``finish`` lays the result out as Cycles does
-    (``core/denoising.py``): Combined denoised, Noisy Image the reconstruction before denoising.
+    only then builds the inner job (``make_inner(on_subpass=...)``), which reads the enabled passes
+    when it is built (its cache key and ``PassInfo``); leaving restores the user's setting after
+    the inner job has restored its own.  Every subpass the inner job adds (rendered or cached) is
+    also added, Combined with its albedo and normal, to a box-filter accumulator
+    (``DENOISE_INPUT_FILTER``), which is what OIDN denoises.  ``finish`` lays the result out as
+    Cycles does (``core/denoising.py``): Combined denoised, Noisy Image the reconstruction with the
+    chosen filter; every other pass (Denoising Albedo and Normal too) is the chosen filter's.
     """
 
-    def __init__(self, make_inner: Callable[[], Job], scene, settings,
-                 denoiser: str = denoising.DEFAULT_DENOISER, prefilter: str = denoising.DEFAULT_PREFILTER):
+    def __init__(self, make_inner: Callable[..., Job], scene, settings,
+                 denoiser: str = denoising.DEFAULT_DENOISER, prefilter: str = denoising.DEFAULT_PREFILTER,
+                 on_subpass: Optional[Callable] = None):
         self.make_inner = make_inner
         self.scene = scene
         self.settings = settings
@@ -259,8 +273,11 @@ class DenoisedRender(Job):
         if self.denoiser is None:
             raise ValueError("DenoisedRender needs a denoiser")
         self.prefilter = denoising.check_prefilter(prefilter)
+        self.user_on_subpass = on_subpass
         self.inner: Optional[Job] = None
         self._guard = None
+        self._box = None  # Accumulator of RGBA + albedo RGB + normal XYZ, box filter
+        self._box_seconds = 0.0
 
     def __repr__(self):
         return f"DenoisedRender({self.inner!r}, denoiser={self.denoiser!r}, prefilter={self.prefilter!r})"
@@ -285,12 +302,13 @@ class DenoisedRender(Job):
         guard.__enter__()
         try:
             render_layer(self.scene).cycles.denoising_store_passes = True
-            inner = self.make_inner()
-            inner.__enter__()
+            self.inner = self.make_inner(on_subpass=self._on_subpass)
+            self.inner.__enter__()
         except BaseException:
+            self.inner = None
             guard.__exit__(None, None, None)
             raise
-        self.inner, self._guard = inner, guard
+        self._guard = guard
         return self
 
     def __exit__(self, exc_type, exc, tb):
@@ -300,6 +318,31 @@ class DenoisedRender(Job):
         finally:
             if guard is not None:
                 guard.__exit__(exc_type, exc, tb)
+
+    def _on_subpass(self, k: int, image: np.ndarray) -> None:
+        """Subpass k, as the inner job adds it: into the box accumulator with its aux planes."""
+        if self.user_on_subpass is not None:
+            self.user_on_subpass(k, image)
+        t = time.perf_counter()
+        inner = self.inner
+        # The job holds subpass k's pass planes (view layer stripped) until it adds them, right
+        # after this callback (SubpassRender._add).
+        planes = inner._pass_planes.get(k)
+        names = ([f"{denoising.ALBEDO_PASS}.{c}" for c in denoising.ALBEDO_CHANNELS]
+                 + [f"{denoising.NORMAL_PASS}.{c}" for c in denoising.NORMAL_CHANNELS])
+        missing = [n for n in names if planes is None or n not in planes]
+        if missing:
+            raise RenderError(f"subpass {k} has no {missing}: Cycles wrote no Denoising Data for view layer "
+                              f"{render_layer(self.scene).name!r}")
+        stack = np.concatenate([image[..., :4], np.stack([planes[n] for n in names], axis=-1)], axis=-1)
+        if self._box is None:
+            from ..core.reconstruct import Accumulator
+            from ..core.settings import SamplingSettings
+
+            box = SamplingSettings(filter=DENOISE_INPUT_FILTER).make_filter()
+            self._box = Accumulator(stack.shape[0], stack.shape[1], stack.shape[2], box, alpha_channel=3)
+        self._box.add(stack, tuple(inner.offsets[k]))
+        self._box_seconds += time.perf_counter() - t
 
     def next_task(self):
         return self.inner.next_task()
@@ -320,27 +363,30 @@ class DenoisedRender(Job):
         return self.inner.check_cancel()
 
     def finish(self) -> RenderOutput:
-        return denoise_output(self.inner.finish(), self.prefilter, self.denoiser)
+        out = self.inner.finish()
+        if self._box is None:
+            raise RenderError("no subpass reached the denoiser")
+        # Cropped exactly as the job crops its own image (render border, crop or not).
+        box = self.inner._crop(self._box.result())
+        return denoise_output(out, box[..., :4], box[..., 4:7], box[..., 7:10], self.prefilter, self.denoiser,
+                              accumulate_seconds=self._box_seconds)
 
 
-def denoise_output(out: RenderOutput, prefilter: str = denoising.DEFAULT_PREFILTER,
-                   denoiser: str = denoising.DEFAULT_DENOISER) -> RenderOutput:
-    """``out`` denoised with its reconstructed Denoising Albedo and Normal: ``pixels`` (Combined)
-    is the denoised image and ``passes`` gains the undenoised one as Noisy Image.  RenderError
-    naming what is missing when ``out`` has no Denoising Data."""
-    layer = out.view_layer or "ViewLayer"
-    aux = denoising.aux_images(out.passes, layer)
-    if aux is None:
-        have = sorted({k[len(layer) + 1:].rsplit(".", 1)[0] for k in out.passes if k.startswith(layer + ".")})
-        raise RenderError(f"denoising needs the reconstructed {denoising.ALBEDO_PASS!r} and "
-                          f"{denoising.NORMAL_PASS!r} passes of view layer {layer!r} (Denoising Data); "
-                          f"the render has {['Combined'] + have}")
+def denoise_output(out: RenderOutput, image: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
+                   prefilter: str = denoising.DEFAULT_PREFILTER, denoiser: str = denoising.DEFAULT_DENOISER,
+                   accumulate_seconds: float = 0.0) -> RenderOutput:
+    """``out`` with ``pixels`` (Combined) replaced by OIDN's denoising of ``image`` with ``albedo``
+    and ``normal`` (each (H, W, C) like ``out.pixels``), and the undenoised ``out.pixels`` kept
+    in ``passes`` as Noisy Image."""
+    layer = out.view_layer or render_layer(bpy.context.scene).name
     t = time.perf_counter()
-    den = denoise(out.pixels, *aux, prefilter=prefilter)
-    passes = denoising.with_noisy(out.passes, layer, out.pixels)
+    albedo, normal = denoising.condition_aux(albedo, normal)
+    den = denoise(image, albedo, normal, prefilter=prefilter)
     metadata = dict(out.metadata)
     metadata["denoise"] = {"denoiser": denoiser, "prefilter": prefilter, "hdr": True, "quality": QUALITY,
-                           "via": "Blender compositor Denoise node", "noisy_pass": denoising.NOISY_PASS}
+                           "via": "Blender compositor Denoise node", "input_filter": DENOISE_INPUT_FILTER,
+                           "noisy_pass": denoising.NOISY_PASS}
     timings = dict(out.timings)
-    timings["denoise"] = time.perf_counter() - t
-    return dataclasses.replace(out, pixels=den, passes=passes, metadata=metadata, timings=timings)
+    timings["denoise"] = time.perf_counter() - t + accumulate_seconds
+    return dataclasses.replace(out, pixels=den, passes=denoising.with_noisy(out.passes, layer, out.pixels),
+                               metadata=metadata, timings=timings)

@@ -61,17 +61,20 @@ def _stack(passes: Mapping[str, np.ndarray], prefix: str, channels) -> Optional[
 
 def aux_images(passes: Mapping[str, np.ndarray], layer: str) -> Optional[Tuple[np.ndarray, np.ndarray]]:
     """(albedo (H, W, 3), normal (H, W, 3)) of view layer ``layer`` from ``passes`` (full
-    "<layer>.<pass>.<channel>" names), conditioned for OIDN; None when either is missing.
-
-    OIDN wants albedo in [0, 1] and normals in [-1, 1].  A filter with negative lobes (Mitchell,
-    Lanczos) overshoots both at edges, so they are clamped; the normal is not renormalised, since
-    OIDN takes normals of any length (a short one marks a pixel whose samples disagree)."""
+    "<layer>.<pass>.<channel>" names), conditioned for OIDN; None when either is missing."""
     albedo = _stack(passes, f"{layer}.{ALBEDO_PASS}", ALBEDO_CHANNELS)
     normal = _stack(passes, f"{layer}.{NORMAL_PASS}", NORMAL_CHANNELS)
     if albedo is None or normal is None:
         return None
-    albedo = np.clip(np.nan_to_num(albedo, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
-    normal = np.clip(np.nan_to_num(normal, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
+    return condition_aux(albedo, normal)
+
+
+def condition_aux(albedo: np.ndarray, normal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """OIDN wants albedo in [0, 1] and normals in [-1, 1].  A filter with negative lobes (Mitchell,
+    Lanczos) overshoots both at edges, so they are clamped; the normal is not renormalised, since
+    OIDN takes normals of any length (a short one marks a pixel whose samples disagree)."""
+    albedo = np.clip(np.nan_to_num(np.asarray(albedo, np.float32), nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    normal = np.clip(np.nan_to_num(np.asarray(normal, np.float32), nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
     return albedo, normal
 
 
