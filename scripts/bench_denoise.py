@@ -187,9 +187,10 @@ def display(img):
 
 
 def measure(test, ref, ref_noise):
-    e = metrics.rmse(test, ref)
-    return {"rmse": round(e, 5), "rmse_c": round(math.sqrt(max(0.0, e * e - ref_noise ** 2)), 5),
-            "rmse_tm": round(metrics.rmse_compressed(test, ref), 5),
+    """``ref_noise``: (linear, x/(1+x)) RMSE of the reference's own noise."""
+    e, tm = metrics.rmse(test, ref), metrics.rmse_compressed(test, ref)
+    return {"rmse": round(e, 5), "rmse_c": round(math.sqrt(max(0.0, e * e - ref_noise[0] ** 2)), 5),
+            "rmse_tm": round(tm, 5), "rmse_tm_c": round(math.sqrt(max(0.0, tm * tm - ref_noise[1] ** 2)), 5),
             "flip": None if (f := metrics.flip(display(test), display(ref))) is None else round(f, 4)}
 
 
@@ -227,7 +228,7 @@ def run_scene(name, args, log):
     # Cycles at N, with its denoiser (one render: noisy and denoised), and without it (its time).
     c_noisy_only, _, t_c_plain = native(scene, n)
     c_noisy, c_den, t_c_den = native(scene, n, denoise=True)
-    ref, noise = refs[BH][:2]
+    ref, noise = refs[BH][0], (refs[BH][1], refs[BH][4])
     rows.append(dict(scene=name, method="Cycles", filter="blackman-harris 1.5", spp=n, denoised=False,
                      seconds=round(t_c_plain, 3), **measure(c_noisy_only, ref, noise)))
     rows.append(dict(scene=name, method="Cycles", filter="blackman-harris 1.5", spp=n, denoised=True,
@@ -238,7 +239,7 @@ def run_scene(name, args, log):
     for i, filt in enumerate(f for f in FILTERS if f in args.filters):
         o_noisy, o_den, t_o, t_dn, out = ours(scene, filt, k, n // k, cache, refilter=i > 0)
         times[filt] = (t_o, t_dn)
-        r_img, r_noise = refs[filt][:2]
+        r_img, r_noise = refs[filt][0], (refs[filt][1], refs[filt][4])
         label = {BH: "blackman-harris 1.5", "box": "box", "mitchell": "mitchell", "lanczos": "lanczos 3"}[filt]
         how = "re-filtered from the cache" if i > 0 else "rendered"
         rows.append(dict(scene=name, method="ours", filter=label, spp=n, K=k, denoised=False,
@@ -292,11 +293,11 @@ def write_report(out_dir: Path, result: dict) -> None:
         lines.append(f"- {scene} references: " + "; ".join(f"{f}: {v['how']}, noise RMSE {v['noise']} "
                                                               f"(x/(1+x): {v['noise_tm']}), {v['seconds']} s"
                                                               for f, v in info.items()))
-    lines += ["", "| scene | method | filter | spp | denoised | seconds | RMSE | RMSE_c | RMSE x/(1+x) | FLIP |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["", "| scene | method | filter | spp | denoised | seconds | RMSE | RMSE_c | RMSE x/(1+x) | "
+              "RMSE_c x/(1+x) | FLIP |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         lines.append(f"| {r['scene']} | {r['method']} | {r['filter']} | {r['spp']} | {'yes' if r['denoised'] else 'no'} | "
-                     f"{r['seconds']} | {r['rmse']} | {r['rmse_c']} | {r['rmse_tm']} | {r['flip']} |")
+                     f"{r['seconds']} | {r['rmse']} | {r['rmse_c']} | {r['rmse_tm']} | {r['rmse_tm_c']} | {r['flip']} |")
     lines += ["", "Prefilter of albedo and normal (the denoiser's input: ours, box reconstruction, against the box "
               "reference):", "", "| scene | prefilter | seconds | RMSE | RMSE_c | RMSE x/(1+x) | FLIP |",
               "|---|---|---|---|---|---|---|"]
@@ -319,13 +320,13 @@ def plot(out_dir: Path, result: dict) -> None:
         labels = [f"{r['method']}\n{r['filter']}\n{r['spp']} spp" for r in rows if not r["denoised"]]
         rows = [r for r in rows if "filtered image" not in r["method"]]
         labels = [f"{r['method']}\n{r['filter']}\n{r['spp']} spp" for r in rows if not r["denoised"]]
-        noisy = [r["rmse_tm"] for r in rows if not r["denoised"]]
-        den = [r["rmse_tm"] for r in rows if r["denoised"]]
+        noisy = [r["rmse_tm_c"] for r in rows if not r["denoised"]]
+        den = [r["rmse_tm_c"] for r in rows if r["denoised"]]
         x = np.arange(len(labels))
         ax.bar(x - 0.2, noisy, 0.4, label="not denoised")
         ax.bar(x + 0.2, den, 0.4, label="denoised (OIDN)")
         ax.set_xticks(x, labels, fontsize=7)
-        ax.set_ylabel("RMSE of x/(1+x) vs reference")
+        ax.set_ylabel("RMSE of x/(1+x) vs reference (its noise removed)")
         ax.set_title(f"{scene}, {result['size']}")
         ax.legend(fontsize=8)
     fig.tight_layout()

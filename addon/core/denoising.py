@@ -86,3 +86,4 @@ def with_noisy(passes: Mapping[str, np.ndarray], layer: str, noisy: np.ndarray) 
     for i, c in enumerate(COMBINED_CHANNELS):
         out[f"{layer}.{NOISY_PASS}.{c}"] = np.ascontiguousarray(noisy[..., i], np.float32)
     return out
+
