@@ -179,3 +179,27 @@ def test_command_line_denoise(tmp_path):
     assert header["metadata"]["denoise"]["prefilter"] == "ACCURATE"
     assert {f"ViewLayer.{n}.{c}" for n in ("Combined", "Noisy Image") for c in "RGBA"} <= set(planes)
     assert not np.array_equal(planes["ViewLayer.Combined.R"], planes["ViewLayer.Noisy Image.R"])
+
+
+def test_panel_denoise_checkbox(tmp_path):
+    """The panel's Denoise checkbox: the Render button writes the denoised EXR with its Noisy
+    Image, and the scene (Denoising Data switch included) is restored."""
+    import addon
+    from addon.blender.scene_state import snapshot
+    from addon.core import exr_io
+
+    addon.register()
+    try:
+        scene = scenes.lit_scene(32, 24)
+        cs = scene.custom_sampling
+        cs.subpasses, cs.samples, cs.noise_probe, cs.use_cache = 2, 1, False, False
+        cs.output_path = str(tmp_path / "result.exr")
+        cs.denoise = True
+        before = snapshot(scene), scene.view_layers[0].cycles.denoising_store_passes
+        assert bpy.ops.custom_sampling.render() == {"FINISHED"}
+        assert (snapshot(scene), scene.view_layers[0].cycles.denoising_store_passes) == before
+        planes, header = exr_io.read_planes(tmp_path / "result.exr")
+        assert header["metadata"]["denoise"]["denoiser"] == "oidn"
+        assert "ViewLayer.Noisy Image.R" in planes and "ViewLayer.Denoising Albedo.R" in planes
+    finally:
+        addon.unregister()
