@@ -97,12 +97,14 @@ _COLOUR_NAMES = tuple(f"{a} {b}" for a in ("Diffuse", "Glossy", "Transmission")
                       for b in ("Direct", "Indirect", "Color")) + (
     "Volume Direct", "Volume Indirect", "Emission", "Environment", "Ambient Occlusion",
     "Shadow Catcher", "Noisy Image", "Noisy Shadow Catcher", "Denoising Albedo",
+    "Denoising Specular Albedo",  # Blender 5.2's Denoising Data
 )
 RULES: Dict[str, str] = {
     **{n: COLOUR for n in _COLOUR_NAMES},
     "Denoising Normal": LINEAR,
     "Normal": NORMAL,
     "Mist": POSITIVE,
+    "Denoising Roughness": POSITIVE,  # Blender 5.2's Denoising Data: a roughness in [0, 1]
     "Depth": SAMPLE0, "Position": SAMPLE0, "Object Index": SAMPLE0, "Material Index": SAMPLE0,
     "UV": NEAREST, "Vector": NEAREST, "Denoising Depth": NEAREST,
 }
