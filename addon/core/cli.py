@@ -198,9 +198,9 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
     g.add_argument("--denoise", nargs="?", const=DEFAULT_DENOISER, default=None, type=_denoiser,
                    metavar="DENOISER",
                    help=f"denoise the result ({', '.join(f'{k}: {v}' for k, v in DENOISERS.items())}; "
-                        f"default {DEFAULT_DENOISER}) with the reconstructed Denoising Albedo and Normal, "
+                        f"default {DEFAULT_DENOISER}) with albedo and normal from the Denoising Data passes, "
                         "turned on for the subpasses; the EXR's Combined is the denoised image and "
-                        "Noisy Image the one before denoising (mode shift, no --adaptive)")
+                        "Noisy Image the one before denoising (mode shift, no --adaptive; docs/denoise.md)")
     a = p.add_argument_group("adaptive (render later subpasses only where tiles still need them)")
     a.add_argument("--adaptive", action="store_true", help="turn adaptive subpasses on")
     stop = a.add_mutually_exclusive_group()
