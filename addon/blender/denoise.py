@@ -1,0 +1,392 @@
+"""Denoising a reconstructed image with Intel Open Image Denoise, through the Denoise node of
+Blender's own compositor, so the add-on ships no denoiser of its own and uses the OIDN build
+(and version) that Cycles' own denoiser uses.
+
+How: a temporary scene whose compositor is ``Image`` nodes (our combined, albedo and normal,
+float images in bpy.data) -> ``Denoise`` -> the output, rendered with ``bpy.ops.render.render``
+and written as a 32-bit EXR to a temporary file that is read back.  A compositor without a
+Render Layers node makes Blender skip rendering the scene, so Cycles is never called, and the
+user's scene is never touched.  The scene, its node tree and the images are removed afterwards
+(and the "Render Result" and "Viewer Node" images, if this render created them): nothing is left in ``bpy.data``.
+
+Blender versions: 4.2 to 4.5 keep the compositor in ``scene.node_tree`` (``use_nodes``, a
+Composite node, the Denoise node's ``prefilter``/``use_hdr``/``quality`` properties); 5.0 moved
+it to a node group in ``scene.compositing_node_group`` with a Group Output, and the Denoise
+node's options became input sockets.  Both are handled; anything else is refused by name.
+
+Render handlers (``render_pre``, ``render_complete``, ...) of other add-ons see this render of
+the temporary scene, as they see any compositor-only render.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import os
+import time
+from typing import Callable, Optional
+
+import numpy as np
+
+import bpy
+
+from ..core import denoising, exr_io
+from .jobs.cycles_setup import fast_temp_dir, render_layer
+from .jobs.interface import Job, RenderError, RenderOutput
+from .scene_state import SceneStateGuard
+
+TEMP_NAME = "Custom Sampling denoise"
+# The Denoise node's 'Quality' (4.5+): HIGH is Cycles' own default, and OIDN's.
+QUALITY = "HIGH"
+_counter = itertools.count()
+
+
+class DenoiseError(ValueError):
+    """The denoiser cannot run here (Blender version, missing OIDN) or got a bad image."""
+
+
+def unavailable_reason() -> Optional[str]:
+    """Why this Blender cannot denoise through its compositor, or None when it can."""
+    version = bpy.app.version
+    if version < (4, 2, 0):
+        return f"denoising needs Blender 4.2 or newer (this is {bpy.app.version_string})"
+    if not hasattr(bpy.types, "CompositorNodeDenoise"):
+        return f"Blender {bpy.app.version_string} has no compositor Denoise node"
+    scene_type = bpy.types.Scene.bl_rna.properties
+    if "compositing_node_group" not in scene_type and "node_tree" not in scene_type:
+        return f"Blender {bpy.app.version_string}: no compositor node tree found on the scene"
+    return None
+
+
+def check_available() -> None:
+    reason = unavailable_reason()
+    if reason:
+        raise DenoiseError(reason)
+
+
+def denoise(image: np.ndarray, albedo: Optional[np.ndarray] = None, normal: Optional[np.ndarray] = None, *,
+            prefilter: str = denoising.DEFAULT_PREFILTER, hdr: bool = True) -> np.ndarray:
+    """The denoised ``image`` (H, W, 4) float32, rows top-down, linear; alpha is passed through.
+
+    ``albedo`` and ``normal`` (H, W, 3) are OIDN's auxiliary images (a normal needs an albedo);
+    ``prefilter`` is how OIDN treats them (``denoising.PREFILTERS``).  ``hdr``: the colour is
+    scene-linear radiance, not display values in [0, 1]."""
+    check_available()
+    prefilter = denoising.check_prefilter(prefilter)
+    image = _checked("image", image, 4, None)
+    h, w = image.shape[:2]
+    if normal is not None and albedo is None:
+        raise DenoiseError("a normal image needs an albedo image too (OIDN takes albedo, or albedo and normal)")
+    aux = {}
+    if albedo is not None:
+        aux["Albedo"] = _rgba(_checked("albedo", albedo, 3, (h, w)))
+    if normal is not None:
+        aux["Normal"] = _rgba(_checked("normal", normal, 3, (h, w)))
+    out = _run_compositor(image, aux, prefilter=prefilter, hdr=bool(hdr))
+    if np.array_equal(out[..., :3], image[..., :3]) and np.ptp(image[..., :3]) > 0:
+        # The node passes its input through unchanged when Blender was built without OIDN (or
+        # the CPU lacks what OIDN needs): say so rather than hand back an undenoised image.
+        raise DenoiseError(f"Blender {bpy.app.version_string}'s compositor Denoise node returned the image "
+                           "unchanged: this build has no working Open Image Denoise")
+    out[..., 3] = image[..., 3]
+    return out
+
+
+def passthrough(image: np.ndarray) -> np.ndarray:
+    """``image`` through the same compositor route with no Denoise node: the tests check that it
+    comes back bit for bit (no colour-space, alpha or orientation change on the way)."""
+    check_available()
+    return _run_compositor(_checked("image", image, 4, None), {}, prefilter=None, hdr=True)
+
+
+def _checked(what, a, channels, shape):
+    a = np.asarray(a)
+    if a.ndim != 3 or a.shape[2] != channels or a.shape[0] < 1 or a.shape[1] < 1:
+        raise DenoiseError(f"{what} of shape {a.shape} is not (H, W, {channels})")
+    if shape is not None and a.shape[:2] != shape:
+        raise DenoiseError(f"{what} is {a.shape[1]}x{a.shape[0]}, the image {shape[1]}x{shape[0]}")
+    a = np.ascontiguousarray(a, np.float32)
+    if not np.isfinite(a).all():
+        raise DenoiseError(f"{what} has {int((~np.isfinite(a)).sum())} non-finite values")
+    return a
+
+
+def _rgba(rgb):
+    return np.concatenate([rgb, np.ones(rgb.shape[:2] + (1,), np.float32)], axis=-1)
+
+
+def _new_image(name, pixels):
+    h, w = pixels.shape[:2]
+    img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True)
+    # Non-Color: the compositor reads the floats as they are (no colour-space conversion), and
+    # CHANNEL_PACKED keeps alpha from being (un)premultiplied on the way in; passthrough() checks.
+    img.colorspace_settings.name = "Non-Color"
+    img.alpha_mode = "CHANNEL_PACKED"
+    img.pixels.foreach_set(pixels[::-1].ravel())  # Blender images are stored bottom-up
+    return img
+
+
+def _set_option(node, socket: str, prop: str, value, socket_value=None):
+    """The Denoise node's options: input sockets in 5.0+, properties before."""
+    if socket in node.inputs and not node.inputs[socket].is_linked and hasattr(node.inputs[socket], "default_value"):
+        node.inputs[socket].default_value = value if socket_value is None else socket_value
+    elif hasattr(node, prop):
+        setattr(node, prop, value)
+    else:
+        raise DenoiseError(f"Blender {bpy.app.version_string}: the Denoise node has no {socket!r} option")
+
+
+def _run_compositor(image, aux, *, prefilter, hdr):
+    h, w = image.shape[:2]
+    tag = f"{os.getpid()}_{next(_counter)}"
+    name = f"{TEMP_NAME} {tag}"
+    tmp = os.path.join(fast_temp_dir(), f"cs_denoise_{tag}.exr")
+    # The compositor may create "Render Result" and (4.x) "Viewer Node": removed if new.
+    images_before = {i.as_pointer() for i in bpy.data.images}
+    scene = tree = None
+    images = []
+    try:
+        scene = bpy.data.scenes.new(name)
+        r = scene.render
+        r.resolution_x, r.resolution_y, r.resolution_percentage = w, h, 100
+        r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+        r.use_border = False
+        r.use_compositing = True
+        r.use_sequencer = False
+        r.use_stamp = False
+        r.use_multiview = False
+        r.use_file_extension = False
+        r.filepath = tmp
+        if hasattr(r, "compositor_device"):
+            r.compositor_device = "CPU"  # the GPU compositor needs a GPU context (none in background)
+        im = r.image_settings
+        if hasattr(im, "media_type"):
+            im.media_type = "IMAGE"
+        im.file_format, im.color_depth, im.exr_codec, im.color_mode = "OPEN_EXR", "32", "NONE", "RGBA"
+
+        if hasattr(scene, "compositing_node_group"):  # Blender 5.0+
+            tree = bpy.data.node_groups.new(name, "CompositorNodeTree")
+            tree.interface.new_socket("Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+            output = tree.nodes.new("NodeGroupOutput")
+            scene.compositing_node_group = tree
+            target = output.inputs[0]
+        else:  # 4.2 - 4.5
+            scene.use_nodes = True
+            nodes = scene.node_tree.nodes
+            for node in list(nodes):
+                nodes.remove(node)  # the default Render Layers node would render the (empty) scene
+            output = nodes.new("CompositorNodeComposite")
+            output.use_alpha = True
+            target = output.inputs["Image"]
+        nt = scene.compositing_node_group if tree is not None else scene.node_tree
+
+        def image_node(label, pixels):
+            img = _new_image(f"{name} {label}", pixels)
+            images.append(img)
+            node = nt.nodes.new("CompositorNodeImage")
+            node.image = img
+            return node.outputs["Image"]
+
+        source = image_node("image", image)
+        if prefilter is None:
+            nt.links.new(source, target)
+        else:
+            dn = nt.nodes.new("CompositorNodeDenoise")
+            nt.links.new(source, dn.inputs["Image"])
+            for socket, pixels in aux.items():
+                nt.links.new(image_node(socket.lower(), pixels), dn.inputs[socket])
+            _set_option(dn, "Prefilter", "prefilter", prefilter, prefilter.title())
+            _set_option(dn, "HDR", "use_hdr", hdr)
+            if "Quality" in dn.inputs or hasattr(dn, "quality"):  # 4.5+; 4.2 has one quality
+                _set_option(dn, "Quality", "quality", QUALITY, QUALITY.title())
+            nt.links.new(dn.outputs["Image"], target)
+
+        bpy.ops.render.render(write_still=True, scene=scene.name)
+        if not os.path.isfile(tmp):
+            raise DenoiseError(f"Blender {bpy.app.version_string}'s compositor wrote no image")
+        pixels, names, _ = exr_io.read_exr(tmp)
+        if pixels.shape[:2] != (h, w) or names[:4] != ("R", "G", "B", "A"):
+            raise DenoiseError(f"the compositor wrote {pixels.shape[1]}x{pixels.shape[0]} {list(names)}, "
+                               f"not {w}x{h} RGBA")
+        return np.ascontiguousarray(pixels[..., :4], np.float32)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        if scene is not None:
+            bpy.data.scenes.remove(scene)
+        if tree is not None:
+            bpy.data.node_groups.remove(tree)
+        for img in images:
+            bpy.data.images.remove(img)
+        for img in [i for i in bpy.data.images if i.as_pointer() not in images_before
+                    and i.type in ("RENDER_RESULT", "COMPOSITING")]:
+            bpy.data.images.remove(img)
+
+
+# Modes whose jobs reconstruct the Denoising Data passes.
+DENOISE_MODES = ("shift",)
+
+
+def check_denoise_mode(mode: str, adaptive=None) -> None:
+    """RenderError before anything renders when ``mode`` cannot give the denoiser its albedo and normal."""
+    if adaptive is not None:
+        raise RenderError("denoising is not available with adaptive subpasses: they do not reconstruct the "
+                          f"{denoising.ALBEDO_PASS!r} and {denoising.NORMAL_PASS!r} passes the denoiser needs")
+    if mode not in DENOISE_MODES:
+        raise RenderError(f"denoising is not available in mode {mode!r}: it does not reconstruct the "
+                          f"{denoising.ALBEDO_PASS!r} and {denoising.NORMAL_PASS!r} passes the denoiser "
+                          f"needs (use mode {DENOISE_MODES[0]!r})")
+    check_available()
+
+
+# -- a frame's job, denoised ------------------------------------------------------------------
+# What OIDN is given: the box reconstruction of the same subpasses.  OIDN needs noise that is
+# independent from pixel to pixel ("weighted pixel sampling (splatting) introduces correlation
+# between neighboring pixels, which causes the denoising to fail", OIDN's documentation); our
+# filters splat every sample over several pixels, and denoising that removed 6 % of the error
+# where the box reconstruction lost 39 % (scripts/bench_denoise.py, docs/denoise.md).  With the
+# box of radius 0.5 every sample lands in exactly one pixel, as in Cycles' own film, which
+# importance-samples its filter instead of splatting.
+DENOISE_INPUT_FILTER = "box"
+
+
+class DenoisedRender(Job):
+    """A camera-shift job whose result is denoised (``jobs.make_job(..., denoise='oidn')`` builds
+    it; the modal render and ``run_blocking`` drive it like any job).
+
+    Entering turns on the rendered view layer's Denoising Data (``denoising_store_passes``) and
+    only then builds the inner job (``make_inner(on_subpass=...)``), which reads the enabled passes
+    when it is built (its cache key and ``PassInfo``); leaving restores the user's setting after
+    the inner job has restored its own.  Every subpass the inner job adds (rendered or cached) is
+    also added, Combined with its albedo and normal, to a box-filter accumulator
+    (``DENOISE_INPUT_FILTER``), which is what OIDN denoises.  ``finish`` lays the result out as
+    Cycles does (``core/denoising.py``): Combined denoised, Noisy Image the reconstruction with the
+    chosen filter; every other pass (Denoising Albedo and Normal too) is the chosen filter's.
+    """
+
+    def __init__(self, make_inner: Callable[..., Job], scene, settings,
+                 denoiser: str = denoising.DEFAULT_DENOISER, prefilter: str = denoising.DEFAULT_PREFILTER,
+                 on_subpass: Optional[Callable] = None):
+        self.make_inner = make_inner
+        self.scene = scene
+        self.settings = settings
+        self.denoiser = denoising.check_denoiser(denoiser)
+        if self.denoiser is None:
+            raise ValueError("DenoisedRender needs a denoiser")
+        self.prefilter = denoising.check_prefilter(prefilter)
+        self.user_on_subpass = on_subpass
+        self.inner: Optional[Job] = None
+        self._guard = None
+        self._box = None  # Accumulator of RGBA + albedo RGB + normal XYZ, box filter
+        self._box_seconds = 0.0
+
+    def __repr__(self):
+        return f"DenoisedRender({self.inner!r}, denoiser={self.denoiser!r}, prefilter={self.prefilter!r})"
+
+    @property
+    def refilter_only(self):
+        return self.inner.refilter_only if self.inner is not None else False
+
+    @property
+    def done(self):
+        return self.inner.done if self.inner is not None else []
+
+    def __getattr__(self, name):  # progress, timings, rendered, ... of the inner job
+        inner = self.__dict__.get("inner")
+        if inner is None:
+            raise AttributeError(name)
+        return getattr(inner, name)
+
+    def __enter__(self):
+        check_available()
+        guard = SceneStateGuard(self.scene)
+        guard.__enter__()
+        try:
+            render_layer(self.scene).cycles.denoising_store_passes = True
+            self.inner = self.make_inner(on_subpass=self._on_subpass)
+            self.inner.__enter__()
+        except BaseException:
+            self.inner = None
+            guard.__exit__(None, None, None)
+            raise
+        self._guard = guard
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        guard, self._guard = self._guard, None
+        try:
+            return self.inner.__exit__(exc_type, exc, tb) if self.inner is not None else False
+        finally:
+            if guard is not None:
+                guard.__exit__(exc_type, exc, tb)
+
+    def _on_subpass(self, k: int, image: np.ndarray) -> None:
+        """Subpass k, as the inner job adds it: into the box accumulator with its aux planes."""
+        if self.user_on_subpass is not None:
+            self.user_on_subpass(k, image)
+        t = time.perf_counter()
+        inner = self.inner
+        # The job holds subpass k's pass planes (view layer stripped) until it adds them, right
+        # after this callback (SubpassRender._add).
+        planes = inner._pass_planes.get(k)
+        names = ([f"{denoising.ALBEDO_PASS}.{c}" for c in denoising.ALBEDO_CHANNELS]
+                 + [f"{denoising.NORMAL_PASS}.{c}" for c in denoising.NORMAL_CHANNELS])
+        missing = [n for n in names if planes is None or n not in planes]
+        if missing:
+            raise RenderError(f"subpass {k} has no {missing}: Cycles wrote no Denoising Data for view layer "
+                              f"{render_layer(self.scene).name!r}")
+        stack = np.concatenate([image[..., :4], np.stack([planes[n] for n in names], axis=-1)], axis=-1)
+        if self._box is None:
+            from ..core.reconstruct import Accumulator
+            from ..core.settings import SamplingSettings
+
+            box = SamplingSettings(filter=DENOISE_INPUT_FILTER).make_filter()
+            self._box = Accumulator(stack.shape[0], stack.shape[1], stack.shape[2], box, alpha_channel=3)
+        self._box.add(stack, tuple(inner.offsets[k]))
+        self._box_seconds += time.perf_counter() - t
+
+    def next_task(self):
+        return self.inner.next_task()
+
+    def task_cached(self, task):
+        return self.inner.task_cached(task)
+
+    def load_task(self, task):
+        return self.inner.load_task(task)
+
+    def prepare_task(self, task):
+        return self.inner.prepare_task(task)
+
+    def collect_task(self, task):
+        return self.inner.collect_task(task)
+
+    def check_cancel(self):
+        return self.inner.check_cancel()
+
+    def finish(self) -> RenderOutput:
+        out = self.inner.finish()
+        if self._box is None:
+            raise RenderError("no subpass reached the denoiser")
+        # Cropped exactly as the job crops its own image (render border, crop or not).
+        box = self.inner._crop(self._box.result())
+        return denoise_output(out, box[..., :4], box[..., 4:7], box[..., 7:10], self.prefilter, self.denoiser,
+                              accumulate_seconds=self._box_seconds)
+
+
+def denoise_output(out: RenderOutput, image: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
+                   prefilter: str = denoising.DEFAULT_PREFILTER, denoiser: str = denoising.DEFAULT_DENOISER,
+                   accumulate_seconds: float = 0.0) -> RenderOutput:
+    """``out`` with ``pixels`` (Combined) replaced by OIDN's denoising of ``image`` with ``albedo``
+    and ``normal`` (each (H, W, C) like ``out.pixels``), and the undenoised ``out.pixels`` kept
+    in ``passes`` as Noisy Image."""
+    layer = out.view_layer or render_layer(bpy.context.scene).name
+    t = time.perf_counter()
+    albedo, normal = denoising.condition_aux(albedo, normal)
+    den = denoise(image, albedo, normal, prefilter=prefilter)
+    metadata = dict(out.metadata)
+    metadata["denoise"] = {"denoiser": denoiser, "prefilter": prefilter, "hdr": True, "quality": QUALITY,
+                           "via": "Blender compositor Denoise node", "input_filter": DENOISE_INPUT_FILTER,
+                           "noisy_pass": denoising.NOISY_PASS}
+    timings = dict(out.timings)
+    timings["denoise"] = time.perf_counter() - t + accumulate_seconds
+    return dataclasses.replace(out, pixels=den, passes=denoising.with_noisy(out.passes, layer, out.pixels),
+                               metadata=metadata, timings=timings)
