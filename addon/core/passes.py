@@ -16,13 +16,14 @@ AOVs are colour; ``kind_of`` decides)::
                                                              Environment, Ambient Occlusion,
                                                              Shadow Catcher, Noisy Image,
                                                              Noisy Shadow Catcher, Denoising
-                                                             Albedo, light groups, AOVs
+                                                             (Specular) Albedo, light groups,
+                                                             AOVs
     linear    the chosen filter             keep             the A channel of colour passes
                                                              (AOV colour, Noisy Image), Denoising
                                                              Normal
     normal    the chosen filter, then       keep             Normal
               renormalised to unit length
-    positive  the chosen filter's positive  keep             Mist, Position
+    positive  the chosen filter's positive  keep             Mist, Denoising Roughness
               part (max(f, 0))
     sample0   Cycles' sample 0, i.e. the    none             Depth, Position, Object Index,
               subpass that renders it                        Material Index
@@ -107,8 +108,6 @@ RULES: Dict[str, str] = {
     "Denoising Roughness": POSITIVE,  # Blender 5.2's Denoising Data: a roughness in [0, 1]
     "Depth": SAMPLE0, "Position": SAMPLE0, "Object Index": SAMPLE0, "Material Index": SAMPLE0,
     "UV": NEAREST, "Vector": NEAREST, "Denoising Depth": NEAREST,
-    # Blender 5.2's Denoising Data adds these two.
-    "Denoising Specular Albedo": COLOUR, "Denoising Roughness": LINEAR,
 }
 # Blender 4.2 and 4.5 name passes in EXRs by their short RE_PASSNAME_* codes; Blender 5.0+
 # by the names above.  Both map to one rule, and the output keeps the name Cycles wrote.
