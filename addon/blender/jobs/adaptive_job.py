@@ -176,6 +176,9 @@ class AdaptiveRender(SubpassRender):
         self._deliver(task, image)
         self._report(from_cache=True)
 
+    def _cache_entries(self) -> list:
+        return super()._cache_entries() + list(self._region_entries.values())
+
     def _store(self, task: Task, path: Path) -> None:
         if self.cache_entry is None:
             return

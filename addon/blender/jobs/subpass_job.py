@@ -35,7 +35,7 @@ from ... import __version__
 from ...core import exr_io
 from ...core.reconstruct import Accumulator
 from ...core.settings import SamplingSettings
-from ...core.subpass_cache import CorruptCacheFile
+from ...core.subpass_cache import CorruptCacheFile, SubpassCache
 from ..scene_state import SceneStateGuard
 from .cache_key import CacheKey
 from .cycles_setup import FrameGeometry, SubpassSetup, check_scene, fast_temp_dir
@@ -106,6 +106,7 @@ class SubpassRender(Job):
         self._probe_gift = None  # (path, image): probe render 1, which is subpass 0 at N = 1
         self._probe_first = None
         self._fetched = None  # (task, image): what task_cached read, for load_task to add
+        self.cache_eviction = None  # the size cap's EvictionReport after finish
 
     def __repr__(self):
         return (f"{type(self).__name__}({self.scene.name!r}, frame={self.frame}, "
@@ -145,6 +146,7 @@ class SubpassRender(Job):
     def _open_cache(self) -> None:
         if self.cache_dir is not None:
             self.cache_entry = self.key.entry(self.cache_dir, self.settings)
+            self.cache_entry.touch()
         if self.refilter_only:
             self._check_refilter()
 
@@ -294,6 +296,7 @@ class SubpassRender(Job):
             path, image = self._probe_gift
             self._probe_gift = None
             self._store(task, path)
+            image = self._as_stored(image)
             path.unlink()
             self.rendered += 1
             self._deliver(task, image)
@@ -371,6 +374,7 @@ class SubpassRender(Job):
         path = self._temp_path(k)
         image = self._read(path, task)
         self._store(task, path)
+        image = self._as_stored(image)
         path.unlink()
         self.rendered += 1
         self._deliver(task, image)
@@ -381,6 +385,24 @@ class SubpassRender(Job):
             t = time.perf_counter()
             self.cache_entry.store_file(task.subpass, self.offsets[task.subpass], path)
             self.timings["cache"] += time.perf_counter() - t
+
+    def _as_stored(self, image: np.ndarray) -> np.ndarray:
+        """``image`` as the cache gives it back (colour in half float in a half-float cache), so a
+        frame is the same image whether its subpasses were rendered now or loaded."""
+        return image if self.cache_entry is None else self.cache_entry.as_stored(image)
+
+    def _cache_entries(self) -> list:
+        """The cache entries this job uses (spared by the size cap's trim)."""
+        return [self.cache_entry] if self.cache_entry is not None else []
+
+    def _trim_cache(self) -> None:
+        """After the frame: least recently used entries past the cache's size cap go, never this
+        job's; what went is noted (the command line prints notes) and in the metadata."""
+        if self.cache_dir is None or SubpassCache(self.cache_dir).max_size is None:
+            return
+        self.cache_eviction = SubpassCache(self.cache_dir).trim(keep=self._cache_entries())
+        if self.cache_eviction.evicted or self.cache_eviction.over:
+            self.notes.append(self.cache_eviction.message())
 
     def _deliver(self, task: Task, image: np.ndarray) -> None:
         self._add(task.subpass, image)
@@ -437,6 +459,7 @@ class SubpassRender(Job):
         t = time.perf_counter()
         full = self._final_image()
         self.timings["reconstruct"] += time.perf_counter() - t
+        self._trim_cache()
         pixels = self._crop(full)
         counts = self._subpass_counts()
         if counts is not None:
@@ -462,6 +485,8 @@ class SubpassRender(Job):
         if self.noise_probe:
             metadata["noise_free"] = self.noise_free
             metadata["requested_samples_per_subpass"] = self.requested_samples
+        if self.cache_eviction is not None and self.cache_eviction.evicted:
+            metadata["cache_evicted"] = self.cache_eviction.to_json()
         metadata.update(self._extra_metadata())
         if self.notes:
             metadata["notes"] = list(self.notes)
