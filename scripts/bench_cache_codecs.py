@@ -259,10 +259,14 @@ def main(argv=None) -> int:
             scene.render.resolution_x, scene.render.resolution_y = w, h
             scene.render.resolution_percentage = 100
             apply_point_sampling(scene)
-            scene.cycles.samples = args.samples
+            # As the job sets a subpass up (cycles_setup.apply_samples): subpass k of a K = 256
+            # render is Cycles' sample subset k·N..k·N+N.
             if "use_sample_subset" in scene.cycles.bl_rna.properties:
+                scene.cycles.samples = 256 * args.samples
                 scene.cycles.use_sample_subset = True
                 scene.cycles.sample_subset_length = args.samples
+            else:
+                scene.cycles.samples = args.samples
             if variant == "passes":
                 enable_passes(scene)
             results[variant] = bench_variant(variant, scene, args, tmp, OpenEXR, np, subpass_cache)

@@ -338,3 +338,24 @@ def test_cycles_size_cap_evicts_the_old_frame_and_it_renders_again_the_same(tmp_
     again = jobs.render_frame("shift", scene, s, cache_dir=cache)
     assert again.rendered == 2 and again.cached == 0
     assert np.array_equal(again.pixels, first.pixels)
+
+
+def test_render_py_cache_flags_refuse_bad_values_and_report_evictions(tmp_path):
+    pytest.importorskip("bpy")
+    import scenes
+    from render_cli import assert_refused, run_cli
+
+    blend = scenes.saved_scene(tmp_path / "s.blend", scenes.lit_scene, frame_end=2)
+    out = tmp_path / "out_#.exr"
+    p = run_cli(blend, "--cache", tmp_path / "c", "--cache-max-size", "20X", "--out", out)
+    assert_refused(p, "cache size cap '20X' is not a size", tmp_path / "out_1.exr")
+    p = run_cli(blend, "--cache-max-size", "1G", "--out", out)
+    assert_refused(p, "--cache-max-size needs --cache DIR", tmp_path / "out_1.exr")
+    p = run_cli(blend, "--cache", tmp_path / "c", "--cache-max-size", "1", "--cache-half",
+                "--subpasses", "2", "--samples", "1", "--frames", "1-2", "--quiet", "--out", out)
+    assert p.returncode == 0, p.stderr
+    assert "evicted 1 least recently used entry: frame 1" in p.stdout
+    log = [json.loads(line) for line in (tmp_path / "c" / sc.EVICTIONS).read_text().splitlines()]
+    assert [[e["frame"] for e in rec["evicted"]] for rec in log] == [[1]]
+    (entry,) = SubpassCache(tmp_path / "c").entries()
+    assert entry.fields["frame"] == 2 and entry.fields["storage"] == sc.HALF_STORAGE

@@ -77,6 +77,7 @@ def test_damaged_cached_subpasses_are_noted_by_file_and_rendered_again(tmp_path)
     data = bytearray(files[0].read_bytes())
     data[len(data) // 2] ^= 0x01  # same size: only the hash can tell
     files[0].write_bytes(bytes(data))
+    size1 = files[1].stat().st_size  # compressed: each file its own size
     files[1].write_bytes(files[1].read_bytes()[:100])
     (entry.path / "subpass_00002.json").unlink()
     (entry.path / "subpass_00003.json").write_text("{")
@@ -89,7 +90,7 @@ def test_damaged_cached_subpasses_are_noted_by_file_and_rendered_again(tmp_path)
     assert np.array_equal(again.pixels, first.pixels)
     assert again.notes == [
         f"cached subpass 0: file '{files[0]}' does not match its record's SHA-256 (changed on disk); rendered again",
-        f"cached subpass 1: file '{files[1]}' is 100 bytes, its record says {files[5].stat().st_size} "
+        f"cached subpass 1: file '{files[1]}' is 100 bytes, its record says {size1} "
         f"(truncated or rewritten); rendered again",
         f"cached subpass 2: file '{files[2]}' has no record (its write was interrupted); rendered again",
         f"cached subpass 3: record '{entry.path / 'subpass_00003.json'}' is not valid JSON (Expecting property "

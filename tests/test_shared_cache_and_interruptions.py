@@ -27,6 +27,7 @@ from render_cli import ROOT, assert_refused, run_cli, start_cli  # noqa: E402
 from addon.blender import output  # noqa: E402
 from addon.blender import jobs  # noqa: E402
 from addon.core import exr_io  # noqa: E402
+from addon.core import subpass_cache  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 from addon.core.subpass_cache import SubpassCache  # noqa: E402
 
@@ -46,8 +47,10 @@ def counts(stdout: str):
 
 
 def hidden_files(folder):
-    """Temp files (``.name.XXXXXX``) anywhere under ``folder``: what a failed write must not leave."""
-    return sorted(str(p) for p in folder.rglob(".*")) if folder.exists() else []
+    """Temp files (``.name.XXXXXX``) anywhere under ``folder``: what a failed write must not leave
+    (an entry's ``.users`` use stamps are no temp files)."""
+    return sorted(str(p) for p in folder.rglob(".*") if subpass_cache.USERS not in p.parts) \
+        if folder.exists() else []
 
 
 def the_entry(cache, frame=1):
@@ -242,7 +245,8 @@ def test_full_and_read_only_disks_are_one_error_naming_the_file_and_lose_nothing
     """Real tmpfs mounts: the cache runs out of space mid-render, then turns read-only, then the
     output folder is full; each run ends in one line naming the file, exit 2, no temp file, and
     the next run reuses every subpass stored so far."""
-    cache, folder = tmpfs("cache", "200k"), tmpfs("out", "64k")  # 200 KiB: about 9 of the 16 subpasses
+    # 120 KiB: about 9 of the 16 subpasses (ZSTD-compressed, 5 KB each: two 4 KiB pages and a record page)
+    cache, folder = tmpfs("cache", "120k"), tmpfs("out", "64k")
     out = folder / "out.exr"
     command = (blend, *ARGS, "--cache", cache, "--out", out)
 

@@ -62,6 +62,7 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
     frames = cli.parse_frames(args.frames) if args.frames else None
     if args.refilter and not args.cache:
         raise ValueError("--refilter needs --cache DIR (the subpasses to re-filter)")
+    cache = cli.cache_from_args(args)
     only = cli.partial_range_from_args(args, settings, adaptive)
     from . import jobs
     from .output import check_writable, frame_path, write_exr, write_png_preview
@@ -106,7 +107,7 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
             from .partial_render import render_partial
 
             path = frame_path(args.partial, frame, many)
-            out = render_partial(path, scene, settings, only, frame=frame, cache_dir=args.cache,
+            out = render_partial(path, scene, settings, only, frame=frame, cache_dir=cache,
                                  refilter_only=args.refilter, progress=progress,
                                  noise_probe=args.noise_probe)
             for note in out.notes:
@@ -116,8 +117,8 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
                   flush=True)
             continue
         if args.cache and adaptive is None and not args.quiet and frame == scene.frame_current:
-            print(f"cache: {jobs.cache_report(scene, settings, args.cache, args.noise_probe).message()}", flush=True)
-        out = render_frame(args.mode, scene, settings, adaptive=adaptive, cache_dir=args.cache,
+            print(f"cache: {jobs.cache_report(scene, settings, cache, args.noise_probe).message()}", flush=True)
+        out = render_frame(args.mode, scene, settings, adaptive=adaptive, cache_dir=cache,
                            refilter_only=args.refilter, progress=progress, frame=frame,
                            # The probe picks N for camera-shift subpasses only.
                            noise_probe=args.noise_probe and args.mode == "shift")

@@ -189,6 +189,12 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
     g.add_argument("--png", help="also write a PNG preview through the scene's view transform")
     g.add_argument("--cache", metavar="DIR", help="subpass cache folder: reuse subpasses already rendered")
     g.add_argument("--refilter", action="store_true", help="reconstruct from the cache only; never render")
+    g.add_argument("--cache-max-size", metavar="SIZE",
+                   help="cap the cache folder at SIZE (500M, 20G; K/M/G/T are powers of 1024): after "
+                        "each frame the least recently used frames are evicted, never one in use")
+    g.add_argument("--cache-half", action="store_true",
+                   help="store colour passes in half float in the cache (about half the size; "
+                        "error at most 2^-11 relative per subpass); IDs, depth and data stay float")
     g.add_argument("--quiet", action="store_true", help="no progress lines")
     g.add_argument("--noise-probe", action=argparse.BooleanOptionalAction, default=True,
                    help="probe subpass 0 under two seeds; identical means noise-free: 1 sample per subpass "
@@ -228,6 +234,22 @@ def build_render_parser(prog: str = "render.py",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_render_arguments(p, extensions)
     return p
+
+
+def cache_from_args(args):
+    """The ``SubpassCache`` of --cache, --cache-max-size and --cache-half, or None without
+    --cache; ValueError naming a bad size, or a cache flag given without --cache."""
+    from .subpass_cache import SubpassCache, parse_size
+
+    if not getattr(args, "cache", None):
+        for flag, value in (("--cache-max-size", getattr(args, "cache_max_size", None)),
+                            ("--cache-half", getattr(args, "cache_half", False))):
+            if value:
+                raise ValueError(f"{flag} needs --cache DIR (the cache folder it applies to)")
+        return None
+    size = getattr(args, "cache_max_size", None)
+    return SubpassCache(args.cache, half=getattr(args, "cache_half", False),
+                        max_size=None if size is None else parse_size(size))
 
 
 def adaptive_from_args(args):

@@ -71,8 +71,11 @@ FORMAT = "custom-sampling-subpass-cache"
 VERSION = 2  # 2: one record per subpass and entry.json; 1: one manifest.json per entry
 KEY_VERSION = 1  # hashed into the folder names; unchanged in version 2, so old entries are found
 
-# Lossless codec of the stored files, chosen by scripts/bench_cache_codecs.py (docs/cache.md).
-CODEC = "ZIP"
+# Lossless codec of the stored files, chosen by scripts/bench_cache_codecs.py (docs/cache.md): the
+# smallest float32 files and among the fastest to write and read; OpenEXR 3.4+ (the add-on ships
+# 3.5.3).  Blender's own writer has no ZSTD, so Cycles writes uncompressed to the fast temp folder
+# and the store re-encodes.
+CODEC = "ZSTD"
 # Blender's multilayer pass names whose values are light (colour-like): stored in half float with
 # SubpassCache(half=True).  Everything else - Depth, Mist, Position, Normal, UV, Vector, the
 # Object/Material indices, Cryptomatte, shader AOVs (which may hold IDs) - stays float32.
@@ -710,11 +713,12 @@ class CacheEntry:
         if self.half or _file_compression(exr_path) != CODEC:
             # Encoded into a hidden temp file in the entry first: its hash names the file.
             what = "the subpass cache file"
-            with _naming(what, self.path / f"subpass_{index:05d}.exr"):
+            named = self.path / f"subpass_{index:05d}_<sha256>.exr"  # for errors: not hashed yet
+            with _naming(what, named):
                 fd, tmp = tempfile.mkstemp(prefix=f".subpass_{index:05d}.", suffix=".exr", dir=self.path)
                 os.close(fd)
             try:
-                with _naming(what, self.path / f"subpass_{index:05d}.exr"):
+                with _naming(what, named):
                     encode_exr(exr_path, tmp, half=self.half)
                 sha, size = _sha256(Path(tmp)), os.stat(tmp).st_size
                 name = f"subpass_{index:05d}_{sha[:16]}.exr"

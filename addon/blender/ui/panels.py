@@ -188,6 +188,8 @@ class CUSTOMSAMPLING_PT_output(_SubPanel, Panel):
         sub = cache.column()
         sub.active = cs.use_cache and not per_pixel
         sub.prop(cs, "cache_dir")
+        sub.prop(cs, "cache_max_size")
+        sub.prop(cs, "cache_half")
 
 
 classes = (CUSTOMSAMPLING_PT_render, CUSTOMSAMPLING_PT_pattern, CUSTOMSAMPLING_PT_reconstruction,

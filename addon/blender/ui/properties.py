@@ -273,6 +273,16 @@ class CustomSamplingSettings(PropertyGroup):
         name="Cache Folder", default="", subtype="DIR_PATH", maxlen=1024, options=_BLEND_RELATIVE,
         description="Folder for cached subpasses; empty uses a folder in the system's temporary directory",
     )
+    cache_max_size: StringProperty(
+        name="Size Cap", default="", maxlen=32,
+        description="Largest size of the cache folder, e.g. 500M or 20G (K/M/G/T: powers of 1024); "
+                    "after each frame the least recently used frames are evicted. Empty: no cap",
+    )
+    cache_half: BoolProperty(
+        name="Half-Float Colour", default=False,
+        description="Store colour passes in half float (about half the size; at most 2^-11 relative "
+                    "error per subpass). IDs, depth and data passes always stay float",
+    )
     # Read-only mirrors of STATUS so the panel can draw them like any other property.
     progress: FloatProperty(
         name="Progress", subtype="FACTOR", min=0.0, max=1.0, default=0.0,

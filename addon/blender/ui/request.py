@@ -16,6 +16,7 @@ import bpy
 from ...core.adaptive import AdaptiveSettings
 from ...core.image_plane_patterns import IMAGE_PLANE_PATTERNS
 from ...core.settings import SamplingSettings
+from ...core.subpass_cache import SubpassCache, parse_size
 from ...core import modes
 from .. import jobs
 from ..output import check_writable, frame_path
@@ -32,7 +33,7 @@ class RenderRequest:
     settings: SamplingSettings
     adaptive: Optional[AdaptiveSettings]  # None: Adaptive off, or a per-pixel mode
     noise_probe: bool
-    cache: Optional[str]  # the subpass cache folder; None: Use Cache off, or a per-pixel mode
+    cache: Optional[SubpassCache]  # folder, cap, half; None: Use Cache off, or a per-pixel mode
     out: Optional[str]  # the checked EXR path; None when read with check=False
 
     @classmethod
@@ -174,10 +175,14 @@ def resolve_output(scene) -> str:
 
 
 def resolve_cache_dir(cs):
-    """The cache folder, or None when caching is off."""
+    """The cache (folder, size cap, half-float colour), or None when caching is off; ValueError
+    naming a size cap that is not a size."""
     if not cs.use_cache:
         return None
     raw = cs.cache_dir.strip()
     if not raw or (raw.startswith("//") and not bpy.data.filepath):
-        return os.path.join(tempfile.gettempdir(), "custom_sampling_cache")
-    return bpy.path.abspath(raw)
+        folder = os.path.join(tempfile.gettempdir(), "custom_sampling_cache")
+    else:
+        folder = bpy.path.abspath(raw)
+    cap = cs.cache_max_size.strip()
+    return SubpassCache(folder, half=cs.cache_half, max_size=parse_size(cap) if cap else None)
