@@ -63,7 +63,8 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Set, 
 
 import numpy as np
 
-from .exr_io import ExrError, WriteError, _naming, make_dirs, publish, published, read_exr, write_atomic
+from .exr_io import (ExrError, WriteError, _naming, make_dirs, publish, published, read_exr, read_planes,
+                     write_atomic)
 
 IDENTITY = "entry.json"
 MANIFEST = "manifest.json"  # version 1: read only
@@ -571,6 +572,15 @@ class CacheEntry:
     def load(self, index: int, offset) -> np.ndarray:
         """Subpass ``index``'s pixels, checked against the record read now; ``CorruptCacheFile``
         naming the file when it is damaged, ``CacheError`` when absent or for another offset."""
+        return self._load(index, offset, lambda file: read_exr(file)[0])
+
+    def load_planes(self, index: int, offset):
+        """Subpass ``index``'s every plane (a multilayer subpass with render passes) as
+        ``exr_io.read_planes`` gives them: ({full channel name: (H, W)}, header); checked as in
+        ``load``."""
+        return self._load(index, offset, read_planes)
+
+    def _load(self, index: int, offset, reader):
         self._valid.pop(index, None)
         rec, problem = self._record(index)
         if problem is not None:
@@ -594,12 +604,12 @@ class CacheEntry:
             self._check_not_evicted(index)
             raise CorruptCacheFile(f"cached subpass {index}: {problem}")
         try:
-            pixels, _, _ = read_exr(file)
+            result = reader(file)
         except ExrError as exc:  # hashed whole a moment ago: replaced meanwhile by another writer
             self._check_not_evicted(index)
             raise CorruptCacheFile(f"cached subpass {index}: {exc}") from exc
         self.touch()
-        return pixels
+        return result
 
     def _check_not_evicted(self, index: int) -> None:
         """``EvictedEntry`` when the entry folder went (another process's size cap) under us."""
