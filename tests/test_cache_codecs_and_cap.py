@@ -359,3 +359,31 @@ def test_render_py_cache_flags_refuse_bad_values_and_report_evictions(tmp_path):
     assert [[e["frame"] for e in rec["evicted"]] for rec in log] == [[1]]
     (entry,) = SubpassCache(tmp_path / "c").entries()
     assert entry.fields["frame"] == 2 and entry.fields["storage"] == sc.HALF_STORAGE
+
+
+def test_cycles_passes_in_a_half_cache_keep_indices_and_depth_exact_and_render_the_same_cached(tmp_path):
+    pytest.importorskip("bpy")
+    import scenes
+    from addon.blender import jobs
+
+    scene = scenes.lit_scene(32, 24)
+    layer = scene.view_layers[0]
+    layer.use_pass_z = layer.use_pass_diffuse_color = layer.use_pass_object_index = True
+    s = SamplingSettings(subpasses=4, samples=1, filter="gaussian")
+    full = jobs.render_frame("shift", scene, s, cache_dir=SubpassCache(tmp_path / "f"))
+    half_cache = SubpassCache(tmp_path / "h", half=True)
+    fresh = jobs.render_frame("shift", scene, s, cache_dir=half_cache)
+    cached = jobs.render_frame("shift", scene, s, cache_dir=half_cache, refilter_only=True)
+    assert cached.cached == 4 and fresh.passes.keys() == cached.passes.keys() == full.passes.keys()
+    for name in fresh.passes:
+        assert np.array_equal(fresh.passes[name], cached.passes[name]), name
+    (entry,) = half_cache.entries()
+    stored = planes_of(stored_file(entry, 1))
+    kinds = {n: p.dtype for n, p in stored.items()}
+    assert {d for n, d in kinds.items() if ".Depth." in n or ".Object Index." in n or ".IndexOB." in n} \
+        == {np.dtype(np.float32)}
+    assert {d for n, d in kinds.items() if ".Combined." in n or "Diffuse Color" in n or ".DiffCol." in n} \
+        == {np.dtype(np.float16)}
+    for name in full.passes:
+        if "Depth" in name or "Index" in name:  # never rounded: the same as from a float cache
+            assert np.array_equal(fresh.passes[name], full.passes[name]), name
