@@ -417,6 +417,10 @@ class SubpassRender(Job):
                 if n.startswith(prefix) and not n.startswith(prefix + "Combined.")}
         if self.passes is None:
             self._make_passes(rest, header, what)
+        try:
+            self.passes.add_header(header)
+        except core_passes.PassError as exc:
+            raise RenderError(f"{what}: {exc}") from exc
         self._last_planes = rest
         return image
 
@@ -547,7 +551,7 @@ class SubpassRender(Job):
             hidden = set(self.pass_info.hidden_passes())  # rendered for a division only
             pass_planes = {f"{layer}.{name}": self._crop(plane)
                            for name, plane in sorted(self.passes.result().items())
-                           if core_passes.split_plane(name)[0] not in hidden}
+                           if core_passes.canonical(core_passes.split_plane(name)[0]) not in hidden}
         self.timings["reconstruct"] += time.perf_counter() - t
         self._trim_cache()
         pixels = self._crop(full)
@@ -579,7 +583,8 @@ class SubpassRender(Job):
             metadata["cache_evicted"] = self.cache_eviction.to_json()
         if self.passes is not None:
             hidden = set(self.pass_info.hidden_passes())
-            metadata["passes"] = [s.name for s in self.passes.specs if s.name not in hidden]
+            metadata["passes"] = [s.name for s in self.passes.specs
+                                  if core_passes.canonical(s.name) not in hidden]
         metadata.update(self._extra_metadata())
         if self.notes:
             metadata["notes"] = list(self.notes)
