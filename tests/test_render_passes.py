@@ -492,5 +492,5 @@ def test_command_line_writes_one_multilayer_exr_and_refuses_passes_it_cannot_car
     assert found == {"Combined", "Depth", "Normal", "Diffuse Direct"}  # the helper Color not written
     assert header["metadata"]["filter"] == "gaussian"
     p = run_cli(blend, "--mode", "atlas", "--subpasses", 4, "--samples", 1, "--out", tmp_path / "b.exr")
-    if "OSL" not in p.stderr and "custom camera" not in p.stderr.lower():
-        assert_refused(p, "has passes", tmp_path / "b.exr")
+    if jobs.mode_unavailable_reason(None, "atlas") is None:  # Blender 4.5+: an OSL camera
+        assert_refused(p, "mode 'atlas' reconstructs the Combined pass only", tmp_path / "b.exr")
