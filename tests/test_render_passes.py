@@ -371,7 +371,10 @@ def test_depth_of_a_flat_plane_is_the_analytic_distance():
     scene = scenes.checker_scene(32, 24)  # ortho camera 10 above the z = 0 plane, looking down
     scene.view_layers[0].use_pass_z = True
     scene.view_layers[0].use_pass_normal = True
-    out = render(scene, subpasses=4)
+    # An emission-only scene: the noise probe finds it noise-free, sets N = 1 and hands its first
+    # render over as subpass 0, passes and all.
+    out = render(scene, subpasses=4, samples=4, noise_probe=True)
+    assert out.metadata["noise_free"] is True
     depth = out.passes["ViewLayer.Depth.Z"]
     distance = scene.camera.location.z
     np.testing.assert_allclose(depth, distance, rtol=1e-5)

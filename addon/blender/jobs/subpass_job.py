@@ -239,7 +239,9 @@ class SubpassRender(Job):
         self.timings["probe"] += time.perf_counter() - self._render_started
         if task.probe == 0:
             self._probe_first = image  # subpass 0 itself, should the scene be noise-free
-            self._probe_first_planes = self._last_planes
+            self._probe_first_planes = self._take_planes()
+        else:
+            self._take_planes()  # probe 2's passes are never used
         noise_free = self.probe.collect(task.probe, image)
         if noise_free is None:
             return
@@ -296,7 +298,7 @@ class SubpassRender(Job):
         if self.pass_info:
             planes, header = self.cache_entry.load_planes(k, self.offsets[k])
             image = self._split_planes(planes, header, task, f"cached subpass {k}")
-            self._pass_planes[k] = self._last_planes
+            self._pass_planes[k] = self._take_planes()
             return image
         return self.cache_entry.load(k, self.offsets[k])[:, :, :4]
 
@@ -424,6 +426,12 @@ class SubpassRender(Job):
         self._last_planes = rest
         return image
 
+    def _take_planes(self):
+        """The planes ``_split_planes`` left, handed over once (a 1080p subpass with 8 passes
+        holds 160 MiB of them: not to be kept a subpass longer than needed)."""
+        planes, self._last_planes = self._last_planes, None
+        return planes
+
     def _make_passes(self, planes: dict, header: dict, what: str) -> None:
         info = self.pass_info
         try:
@@ -445,7 +453,7 @@ class SubpassRender(Job):
         path = self._temp_path(k)
         image = self._read(path, task)
         if self.pass_info:
-            self._pass_planes[k] = self._last_planes
+            self._pass_planes[k] = self._take_planes()
         self._store(task, path)
         image = self._as_stored(image)
         path.unlink()
