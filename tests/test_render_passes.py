@@ -374,7 +374,9 @@ def test_depth_of_a_flat_plane_is_the_analytic_distance():
     # An emission-only scene: the noise probe finds it noise-free, sets N = 1 and hands its first
     # render over as subpass 0, passes and all.
     out = render(scene, subpasses=4, samples=4, noise_probe=True)
-    assert out.metadata["noise_free"] is True
+    # (The probe needs sample subsets, Blender 4.3+; without them it does not run.)
+    subsets = "use_sample_subset" in bpy.context.scene.cycles.bl_rna.properties
+    assert out.metadata["noise_free"] is (True if subsets else None)
     depth = out.passes["ViewLayer.Depth.Z"]
     distance = scene.camera.location.z
     np.testing.assert_allclose(depth, distance, rtol=1e-5)
