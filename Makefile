@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(PY) scripts/bench_subpasses.py
 	$(PY) scripts/benchmark.py
 	$(PY) scripts/bench_farm.py
+	$(PY) scripts/bench_denoise.py
 
 stress: $(STAMP)
 	$(PY) scripts/stress.py

@@ -242,8 +242,8 @@ def check_denoise_mode(mode: str, adaptive=None) -> None:
 # What OIDN is given: the box reconstruction of the same subpasses.  OIDN needs noise that is
 # independent from pixel to pixel ("weighted pixel sampling (splatting) introduces correlation
 # between neighboring pixels, which causes the denoising to fail", OIDN's documentation); our
-# filters splat every sample over several pixels, and denoising that removed 6 % of the error
-# where the box reconstruction lost 39 % (scripts/bench_denoise.py, docs/denoise.md).  With the
+# filters splat every sample over several pixels, and denoising that removed 6-8 % of the error
+# where the box reconstruction lost 50-51 % (scripts/bench_denoise.py, docs/denoise.md).  With the
 # box of radius 0.5 every sample lands in exactly one pixel, as in Cycles' own film, which
 # importance-samples its filter instead of splatting.
 DENOISE_INPUT_FILTER = "box"
