@@ -35,9 +35,9 @@ _INT_MAX = 2**31 - 1
 # Wide enough for any sensible filter, narrow enough that a slider stays usable.
 RADIUS_MIN, RADIUS_MAX, RADIUS_SOFT_MAX = 0.05, float(filters.MAX_RADIUS), 8.0
 SHARED_PARAMS = ("cycles_width",)  # one property serves every variant with this parameter
-# Blender 5.0 warns about '//' in path properties that do not declare support for it; older
-# versions reject the flag at registration.
-_BLEND_RELATIVE = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (5, 0, 0) else set()
+# Blender 4.5+ warns about '//' in path properties that do not declare support for it (checked:
+# 4.5.17 warns, and takes the flag); 4.2 rejects the flag at registration.
+_BLEND_RELATIVE = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0) else set()
 
 _PARAM_LABELS = {"b": "B", "c": "C", "tau": "\u03c4", "sigma": "\u03c3", "cycles_width": "Width",
                  "m": "Candidates (m)", "radius": "Disk Radius"}
@@ -277,6 +277,16 @@ class CustomSamplingSettings(PropertyGroup):
     cache_dir: StringProperty(
         name="Cache Folder", default="", subtype="DIR_PATH", maxlen=1024, options=_BLEND_RELATIVE,
         description="Folder for cached subpasses; empty uses a folder in the system's temporary directory",
+    )
+    cache_max_size: StringProperty(
+        name="Size Cap", default="", maxlen=32,
+        description="Largest size of the cache folder, e.g. 500M or 20G (K/M/G/T: powers of 1024); "
+                    "after each frame the least recently used frames are evicted. Empty: no cap",
+    )
+    cache_half: BoolProperty(
+        name="Half-Float Colour", default=False,
+        description="Store colour passes in half float (about half the size; at most 2^-11 relative "
+                    "error per subpass). IDs, depth and data passes always stay float",
     )
     # Read-only mirrors of STATUS so the panel can draw them like any other property.
     progress: FloatProperty(
