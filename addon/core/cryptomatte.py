@@ -394,35 +394,57 @@ class CryptomatteReconstructor(PassReconstructor):
         src[ny - 1 : ny - 1 + h, nx - 1 : nx - 1 + w] = np.where(some, ids, np.uint32(0))
         weight = np.zeros(src.shape)
         weight[ny - 1 : ny - 1 + h, nx - 1 : nx - 1 + w] = cov
-        for a0 in range(0, th, self._BAND_ROWS):
-            a1 = min(th, a0 + self._BAND_ROWS)
-            rows = slice(a0, a1 + ny - 1)
-            lo, hi, row_w = src[rows, 0:tw].copy(), src[rows, 0:tw].copy(), np.zeros((a1 - a0 + ny - 1, tw))
-            for j in range(nx):
+        band = min(th, self._BAND_ROWS)
+        # Scratch for one band (the row pass needs ny - 1 extra rows), reused band after band.
+        lo, hi = np.empty((band + ny - 1, tw), np.uint32), np.empty((band + ny - 1, tw), np.uint32)
+        row_w, tmp = np.empty((band + ny - 1, tw)), np.empty((band + ny - 1, tw))
+        lo_b, hi_b = np.empty((band, tw), np.uint32), np.empty((band, tw), np.uint32)
+        tot, uni, flag = np.empty((band, tw)), np.empty((band, tw), bool), np.empty((band, tw), bool)
+        for a0 in range(0, th, band):
+            a1 = min(th, a0 + band)
+            n, rows = a1 - a0, slice(a0, a1 + ny - 1)
+            lo_r, hi_r, rw, tp = lo[: n + ny - 1], hi[: n + ny - 1], row_w[: n + ny - 1], tmp[: n + ny - 1]
+            np.copyto(lo_r, src[rows, 0:tw])
+            np.copyto(hi_r, lo_r)
+            np.multiply(weight[rows, 0:tw], hx[nx - 1], out=rw)
+            for j in range(1, nx):
                 shifted = src[rows, j : j + tw]
-                np.minimum(lo, shifted, out=lo)
-                np.maximum(hi, shifted, out=hi)
-                row_w += hx[nx - 1 - j] * weight[rows, j : j + tw]  # noqa: the small band
-            lo_b, hi_b, tot = lo[: a1 - a0].copy(), hi[: a1 - a0].copy(), np.zeros((a1 - a0, tw))
-            for i in range(ny):
-                np.minimum(lo_b, lo[i : i + a1 - a0], out=lo_b)
-                np.maximum(hi_b, hi[i : i + a1 - a0], out=hi_b)
-                tot += hy[ny - 1 - i] * row_w[i : i + a1 - a0]
-            uniform = (lo_b == hi_b) & (hi_b != 0) & (tot > 0)
+                np.minimum(lo_r, shifted, out=lo_r)
+                np.maximum(hi_r, shifted, out=hi_r)
+                np.multiply(weight[rows, j : j + tw], hx[nx - 1 - j], out=tp)
+                rw += tp
+            lb, hb, tt, uniform, f = lo_b[:n], hi_b[:n], tot[:n], uni[:n], flag[:n]
+            np.copyto(lb, lo_r[:n])
+            np.copyto(hb, hi_r[:n])
+            np.multiply(rw[:n], hy[ny - 1], out=tt)
+            for i in range(1, ny):
+                np.minimum(lb, lo_r[i : i + n], out=lb)
+                np.maximum(hb, hi_r[i : i + n], out=hb)
+                np.multiply(rw[i : i + n], hy[ny - 1 - i], out=tp[:n])
+                tt += tp[:n]
+            np.equal(lb, hb, out=uniform)
+            np.not_equal(hb, 0, out=f)
+            uniform &= f
+            np.greater(tt, 0.0, out=f)
+            uniform &= f
             tid = ids0[r0 + a0 : r0 + a1, c0 : c0 + tw]
             twt = w0[r0 + a0 : r0 + a1, c0 : c0 + tw]
-            hit = (tid == hi_b) & uniform
-            claim = (twt == 0.0) & uniform
-            np.add(twt, tot, out=twt, where=hit)
-            np.copyto(tid, hi_b, where=claim)
-            np.copyto(twt, tot, where=claim)
-            rest = uniform & ~hit & ~claim
-            if rest.any():
-                ra, rb = np.nonzero(rest)
-                self._insert((r0 + a0 + ra) * wp + (c0 + rb), hi_b[rest], tot[rest])
+            hit = tid == hb
+            hit &= uniform
+            claim = twt == 0.0
+            claim &= uniform
+            np.add(twt, tt, out=twt, where=hit)
+            np.copyto(tid, hb, where=claim)
+            np.copyto(twt, tt, where=claim)
+            hit |= claim
+            np.logical_not(hit, out=hit)
+            hit &= uniform  # uniform pixels that found neither their id nor an empty slot 0
+            if hit.any():
+                ra, rb = np.nonzero(hit)
+                self._insert((r0 + a0 + ra) * wp + (c0 + rb), hb[hit], tt[hit])
             # Edges: every tap's (id, weight), summed per distinct id of the pixel, then inserted
             # one distinct id per pixel at a time (about two calls instead of one per tap).
-            ea, eb = np.nonzero(lo_b != hi_b)
+            ea, eb = np.nonzero(lb != hb)
             if ea.size:
                 self._insert_edges((r0 + a0 + ea) * wp + (c0 + eb), src, weight,
                                    a0 + ea + ny - 1, eb + nx - 1, hx, hy)
