@@ -76,7 +76,12 @@ reconstructor may stand for several passes of one kind (``name`` is then the kin
 lists all its planes), because one accumulation over all colour channels is cheaper than one per
 pass.  A kind registers a factory with ``register_kind``: ``factory(specs, setup)`` for the list
 of ``PassSpec`` of that kind (one call per spec where ``grouped`` is False) returns one
-``PassReconstructor``; ``setup`` is a ``PassSetup`` (size, filter, negative policy).
+``PassReconstructor``; ``setup`` is a ``PassSetup`` (size, filter, negative policy).  Two
+optional hooks beyond the contract: a reconstructor with ``wants_first_sample = True`` gets
+``add(planes, offset, first_sample=...)`` (True for the subpass that renders Cycles' sample 0),
+and one with ``add_header(header)`` sees every subpass's EXR header (Cryptomatte's manifests).
+The job calls ``PassSet.add``/``add_header``/``result``/``header``; partial sums merge with
+``PassSet.merge`` (pickle-exact), although the farm paths refuse passes for now.
 """
 from __future__ import annotations
 
