@@ -226,7 +226,11 @@ def test_filter_reach():
 
 # -- settings ------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(target_error=0.1, time_budget=5.0), "not both"),
+    (dict(target_error=0.1, time_budget=5.0), "not several"),
+    (dict(noise_threshold=0.01, target_error=0.0), "not several"),
+    (dict(noise_threshold=0.0), "noise_threshold=0.0"),
+    (dict(noise_threshold=2.0), "noise_threshold=2.0"),
+    (dict(noise_threshold=float("inf")), "noise_threshold=inf"),
     (dict(target_error=-1.0), "target_error=-1.0"),
     (dict(target_error=float("nan")), "target_error=nan"),
     (dict(time_budget=0.0), "time_budget=0.0"),
@@ -243,9 +247,11 @@ def test_bad_settings_name_the_value(kwargs, message):
         ad.AdaptiveSettings(**kwargs)
 
 
-def test_default_is_an_error_target():
+def test_default_is_cycles_noise_threshold():
     s = ad.AdaptiveSettings()
-    assert s.mode == "target" and s.target_error == ad.DEFAULT_TARGET_ERROR
+    assert s.mode == "noise" and s.noise_threshold == ad.DEFAULT_NOISE_THRESHOLD == 0.01
+    assert s.target_error is None and s.stop_value == 0.01
+    assert ad.AdaptiveSettings(target_error=0.0).mode == "target"
     assert ad.AdaptiveSettings(**FAST, time_budget=3).mode == "budget"
     assert ad.overhead_pixels(1e-6) == 2.0 ** round(math.log2(ad.RENDER_OVERHEAD_SECONDS / 1e-6)) and ad.overhead_pixels(0.0) == ad.DEFAULT_OVERHEAD_PIXELS
 
@@ -565,3 +571,89 @@ def test_the_estimate_over_tile_rectangles_is_the_whole_frame_one():
         checked += int(want.sum())
         split |= len(mask_to_rects(want)) > 1
     assert checked > 0 and split and not s.active.all()
+
+
+# -- the noise threshold (Cycles' semantics) -------------------------------------------------------------
+def test_noise_threshold_stops_quiet_tiles_and_keeps_noisy_ones():
+    quiet = run_adaptive(ad.AdaptiveSettings(**FAST, tile_size=8), noise=0.002)
+    loud = run_adaptive(ad.AdaptiveSettings(**FAST, tile_size=8), noise=0.5)
+    # Grey 0.3 with 0.002 of noise per subpass is far below 0.01 relative: the flat tiles stop
+    # as soon as patience allows; with 0.5 nothing flat gets there in 16 subpasses.
+    assert np.median(quiet.subpass_counts()) <= FIRST_STOP + 1
+    assert loud.subpass_counts().min() == K
+    assert_each_pixel_is_its_uniform_prefix(quiet, noise=0.002)
+
+
+def estimate_of(images, settings, support=2):
+    grid = TileGrid(H, W, 8)
+    est = ad.estimate.ErrorEstimate(grid, settings, support)
+    for k, img in enumerate(images):
+        est.stats.update(0, 0, img, np.ones((H, W), bool), k + 1)
+    n = len(images)
+    return est.tile_errors(np.ones(grid.shape, bool), np.full(grid.shape, n), np.full(grid.shape, np.inf), 0)
+
+
+def test_noise_measure_is_relative_to_brightness_like_cycles():
+    # Below intensity 1 Cycles divides by sqrt(intensity): a pixel 4x as bright with 2x the noise
+    # (Poisson-like) has the same noise value; above 1 it divides by the intensity itself.
+    rng = np.random.default_rng(5)
+    noise = rng.standard_normal((8, H, W, 1)).astype(np.float32)
+
+    def images(level, sigma):
+        out = np.repeat(level + sigma * noise, 4, axis=3)
+        out[..., 3] = 1.0
+        return list(out)
+
+    s = ad.AdaptiveSettings()
+    base = estimate_of(images(0.05, 0.01), s)
+    # (float32 means: equal to about 1 %)
+    np.testing.assert_allclose(estimate_of(images(0.2, 0.02), s), base, rtol=1e-2)
+    np.testing.assert_allclose(estimate_of(images(2.0, 0.2), s), estimate_of(images(4.0, 0.4), s), rtol=1e-2)
+    assert (base > 0).all()
+
+
+def test_noise_measure_matches_cycles_per_pixel_formula_on_a_flat_tile():
+    # A box filter (support 0, kernel [1]) makes the filtered image the pixels themselves, so the
+    # tile value is the mean of Cycles' per-pixel error over 5: sum|full - half| / sqrt(I) / 5.
+    rng = np.random.default_rng(7)
+    vals = 0.3 + 0.03 * rng.standard_normal((6, H, W, 1)).astype(np.float32)
+    imgs = np.repeat(vals, 4, axis=3)
+    imgs[..., 3] = 1.0
+    grid = TileGrid(H, W, 8)
+    est = ad.estimate.ErrorEstimate(grid, ad.AdaptiveSettings(), 0)
+    for k, img in enumerate(imgs):
+        est.stats.update(0, 0, img, np.ones((H, W), bool), k + 1)
+    got = est.tile_errors(np.ones(grid.shape, bool), np.full(grid.shape, 6), np.full(grid.shape, np.inf), 0)
+    full, half = imgs[:, ..., :3].mean(axis=0), imgs[0::2, ..., :3].mean(axis=0)
+    e = np.abs(full - half).sum(axis=-1) / (1e-4 + np.sqrt(full.sum(axis=-1))) / 5.0
+    mean = e.reshape(H // 8, 8, W // 8, 8).mean(axis=(1, 3))
+    # The tile value is the mean, or the worst 3x3 neighbourhood over 3 where that is more.
+    assert (got >= mean * (1 - 1e-3)).all() and np.median(got / mean) < 1.5  # float32 means
+    assert np.isclose(got, mean, rtol=1e-3).mean() > 0.5
+
+
+def test_a_sub_pixel_emitter_in_a_flat_tile_keeps_its_tile_sampling():
+    # A bright emitter covering a sliver of one pixel, hit by subpass 1's offset and few others:
+    # the tile's mean noise stays far below the threshold, its worst neighbourhood does not.
+    ox, oy = OFFSETS[1]
+    hits = [k for k in range(K) if abs(OFFSETS[k][0] - ox) < 0.12 and abs(OFFSETS[k][1] - oy) < 0.12]
+    assert 1 in hits and len(hits) < K // 2
+
+    def images(k, rect=(0, 0, W, H)):
+        img = render(k, noise=0.001)
+        if k in hits:
+            img[30, 12, :3] += 40.0
+        x0, y0, x1, y1 = rect
+        return img[y0:y1, x0:x1]
+
+    sampler = ad.AdaptiveSampler(H, W, K, ad.AdaptiveSettings(**FAST, tile_size=8), margin=3, support=2)
+    sampler.defer_retirement = False
+    while not sampler.done:
+        k = sampler.round
+        for rect in sampler.plan():
+            sampler.observe(rect, images(k, rect))
+        sampler.end_round(0.0)
+    assert sampler.counts[30 // 8, 12 // 8] == K
+    # Its neighbours wait longer (patience near detail); flat tiles away from it and the disc do not.
+    flat = sampler.counts[:2, :3]
+    assert np.median(flat) <= FIRST_STOP + 1

@@ -395,6 +395,8 @@ def test_the_panel_says_what_the_cache_holds_and_when_a_pattern_re_renders(scene
 def test_adaptive_render_from_the_panel_makes_the_subpass_image_and_refilters(scene, tmp_path):
     cs = scene.custom_sampling
     cs.use_adaptive, cs.target_error, cs.tile_size, cs.subpasses = True, 0.0, 8, 6
+    assert request.to_adaptive(cs).mode == "noise"  # the panel's default: Cycles' noise threshold
+    cs.adaptive_mode = "TARGET"
     cs.patience, cs.patience_near = 2, 6
     assert bpy.ops.custom_sampling.render() == {"FINISHED"}
     assert "adaptive:" in status.STATUS.text

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Callable, ContextManager, Dict, List, Optional, Sequence, Tuple
 
 from . import filters, patterns
-from .adaptive import (DEFAULT_MIN_SUBPASSES, DEFAULT_PATIENCE, DEFAULT_PATIENCE_NEAR, DEFAULT_TARGET_ERROR,
+from .adaptive import (DEFAULT_MIN_SUBPASSES, DEFAULT_NOISE_THRESHOLD, DEFAULT_PATIENCE, DEFAULT_PATIENCE_NEAR, DEFAULT_TARGET_ERROR,
                        DEFAULT_TILE_SIZE, MERGE_STRATEGIES, AdaptiveSettings)
 from .reconstruct import NEGATIVE_POLICIES
 from .settings import SamplingSettings
@@ -28,8 +28,9 @@ from .settings import SamplingSettings
 RENDER_DESCRIPTION = ("Render a scene with Custom Sampling: one Cycles subpass per pattern offset, "
                       "then reconstruct.")
 RENDER_EPILOG = """\
---adaptive renders the first subpasses everywhere, then later ones only over the tiles whose error
-estimate is still above --target-error (or, with --time-budget, the tiles with the largest errors
+--adaptive renders the first subpasses everywhere, then later ones only over the tiles whose noise
+is still above --noise-threshold (Cycles' relative threshold, default 0.01; or an absolute
+--target-error, 0 for noise-free scenes; or, with --time-budget, the tiles with the largest errors
 until the time is spent); --subpass-map writes how many subpasses each pixel got.  With --cache,
 changing only the filter re-filters without rendering (add --refilter to make sure nothing renders),
 and a scene found to be noise-free renders one sample per subpass (--no-noise-probe turns that off).
@@ -217,9 +218,14 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
     a = p.add_argument_group("adaptive (render later subpasses only where tiles still need them)")
     a.add_argument("--adaptive", action="store_true", help="turn adaptive subpasses on")
     stop = a.add_mutually_exclusive_group()
+    stop.add_argument("--noise-threshold", type=float, metavar="T",
+                      help=f"stop a tile when its noise, relative to its brightness, is below T: Cycles' "
+                           f"adaptive threshold, so 0.01 means about what it means there (the default, "
+                           f"{DEFAULT_NOISE_THRESHOLD})")
     stop.add_argument("--target-error", type=float, metavar="E",
-                      help=f"stop a tile when its estimated RMS error is below E (linear colour; "
-                           f"default {DEFAULT_TARGET_ERROR})")
+                      help=f"instead: stop a tile when its estimated RMS error is below E (absolute, linear "
+                           f"colour, e.g. {DEFAULT_TARGET_ERROR}); 0 is the exact test for noise-free scenes: "
+                           f"a tile stops only where no pixel has changed")
     stop.add_argument("--time-budget", type=float, metavar="SECONDS",
                       help="instead of a target: spend this long on the frame, worst tiles first")
     a.add_argument("--tile-size", type=int, default=DEFAULT_TILE_SIZE, metavar="PX",
@@ -269,7 +275,8 @@ def cache_from_args(args):
 
 def adaptive_from_args(args):
     """``AdaptiveSettings`` from the flags, None without --adaptive; ValueError naming a bad value."""
-    given = [f for f in ("target_error", "time_budget", "subpass_map") if getattr(args, f) is not None]
+    given = [f for f in ("noise_threshold", "target_error", "time_budget", "subpass_map")
+             if getattr(args, f, None) is not None]
     if not args.adaptive:
         if given:
             flag = "--" + given[0].replace("_", "-")
@@ -278,13 +285,14 @@ def adaptive_from_args(args):
     if args.tile_size < 4:
         raise ValueError(f"--tile-size {args.tile_size!r} must be at least 4 pixels")
     try:
-        return AdaptiveSettings(target_error=args.target_error, time_budget=args.time_budget,
+        return AdaptiveSettings(noise_threshold=getattr(args, "noise_threshold", None),
+                                target_error=args.target_error, time_budget=args.time_budget,
                                 tile_size=args.tile_size, min_subpasses=args.min_subpasses,
                                 patience=args.patience, patience_near=args.patience_near,
                                 merge=args.merge)
     except ValueError as exc:
         text = str(exc)
-        for field in ("target_error", "time_budget", "tile_size", "min_subpasses", "patience_near", "patience",
+        for field in ("noise_threshold", "target_error", "time_budget", "tile_size", "min_subpasses", "patience_near", "patience",
                       "merge"):
             text = text.replace(f"{field}=", f"--{field.replace('_', '-')} ")
         raise ValueError(text) from None

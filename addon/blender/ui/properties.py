@@ -164,7 +164,10 @@ def _on_filter_changed(self, context):
 
 
 ADAPTIVE_MODE_ITEMS = [
-    ("TARGET", "Error Target", "Stop each tile once its estimated error is below the target"),
+    ("NOISE", "Noise Threshold", "Stop each tile once its noise relative to its brightness is below the "
+                                 "threshold, as Cycles' adaptive sampling does"),
+    ("TARGET", "Error Target", "Stop each tile once its estimated absolute RMS error is below the target "
+                               "(0: only where no pixel has changed, for noise-free scenes)"),
     ("BUDGET", "Time Budget", "Spend a fixed time on the frame, on the tiles with the largest errors first"),
 ]
 MERGE_ITEMS = [(name.upper(), name.title(), text) for name, text in adaptive.MERGE_STRATEGIES.items()]
@@ -227,8 +230,14 @@ class CustomSamplingSettings(PropertyGroup):
                     "estimate still asks for them",
     )
     adaptive_mode: EnumProperty(
-        name="Stop At", items=ADAPTIVE_MODE_ITEMS, default="TARGET",
+        name="Stop At", items=ADAPTIVE_MODE_ITEMS, default="NOISE",
         description="What decides when a tile stops getting subpasses",
+    )
+    noise_threshold: FloatProperty(
+        name="Noise Threshold", default=adaptive.DEFAULT_NOISE_THRESHOLD, min=0.0001, max=1.0, soft_max=0.1,
+        precision=4, step=0.01,
+        description="Noise relative to brightness below which a tile stops: Cycles' adaptive threshold "
+                    "(0.01 is its default and means about the same here)",
     )
     target_error: FloatProperty(
         name="Target Error", default=adaptive.DEFAULT_TARGET_ERROR, min=0.0, max=10.0, soft_max=0.1,

@@ -158,9 +158,11 @@ def to_adaptive(cs):
     """The validated ``AdaptiveSettings``, or None when Adaptive is off or the mode has no adaptivity."""
     if not cs.use_adaptive or is_per_pixel(cs):
         return None
-    budget = cs.adaptive_mode == "BUDGET"
+    mode = cs.adaptive_mode
     return AdaptiveSettings(
-        target_error=None if budget else cs.target_error, time_budget=cs.time_budget if budget else None,
+        noise_threshold=cs.noise_threshold if mode == "NOISE" else None,
+        target_error=cs.target_error if mode == "TARGET" else None,
+        time_budget=cs.time_budget if mode == "BUDGET" else None,
         tile_size=cs.tile_size, min_subpasses=cs.min_subpasses, patience=cs.patience,
         patience_near=cs.patience_near, merge=cs.merge.lower(),
     )

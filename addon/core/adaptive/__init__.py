@@ -8,7 +8,7 @@ why).
 
 The parts, in the order of a tile's life:
 
-- ``settings``: what the user asks for (an error target or a time budget, tile size, patience,
+- ``settings``: what the user asks for (a noise threshold, an error target or a time budget, tile size, patience,
   merge strategy), validated once, with the defaults and the measurements behind them.
 - ``tiles``: the frame cut into tiles (``TileGrid``), and per pixel what its subpasses have shown.
 - ``planner``: each round, the rectangles that render the active tiles and every pixel they
@@ -27,12 +27,12 @@ from .accumulation import AdaptiveAccumulation
 from .estimate import filter_reach, pixel_kernel
 from .rects import rect_area
 from .sampler import AdaptiveSampler, ReplaySampler, RoundReport
-from .settings import (DEFAULT_MIN_SUBPASSES, DEFAULT_OVERHEAD_PIXELS, DEFAULT_PATIENCE, DEFAULT_PATIENCE_MIN,
+from .settings import (DEFAULT_MIN_SUBPASSES, DEFAULT_NOISE_THRESHOLD, DEFAULT_OVERHEAD_PIXELS, DEFAULT_PATIENCE, DEFAULT_PATIENCE_MIN,
                        DEFAULT_PATIENCE_NEAR, DEFAULT_TARGET_ERROR, DEFAULT_TILE_SIZE, MAX_TILE_SIZE,
                        MERGE_STRATEGIES, RENDER_OVERHEAD_SECONDS, AdaptiveSettings, overhead_pixels)
 
 __all__ = ["AdaptiveAccumulation", "AdaptiveSampler", "AdaptiveSettings", "DEFAULT_MIN_SUBPASSES",
-           "DEFAULT_OVERHEAD_PIXELS", "DEFAULT_PATIENCE", "DEFAULT_PATIENCE_MIN", "DEFAULT_PATIENCE_NEAR",
+           "DEFAULT_NOISE_THRESHOLD", "DEFAULT_OVERHEAD_PIXELS", "DEFAULT_PATIENCE", "DEFAULT_PATIENCE_MIN", "DEFAULT_PATIENCE_NEAR",
            "DEFAULT_TARGET_ERROR", "DEFAULT_TILE_SIZE", "MAX_TILE_SIZE", "MERGE_STRATEGIES",
            "RENDER_OVERHEAD_SECONDS", "ReplaySampler", "RoundReport", "filter_reach", "overhead_pixels",
            "pixel_kernel", "rect_area"]

@@ -14,6 +14,15 @@ pattern it stays put while the real error keeps falling, so tiles never stopped 
 targets.  A target of 0 replaces the estimate with an exact test (``tiles.VariationMask``): a
 tile stops only while no pixel within the filter's reach has ever taken two different values,
 and the image then equals the uniform one.
+
+The noise threshold (the default mode, ``noise_errors``) reads the same halves the way Cycles
+reads its half buffer: per pixel, |full - half| summed over RGB over sqrt(intensity) (intensity
+above 1: over the intensity), tested against 5x the threshold.  Full - half is half the halves'
+difference, filtered as above.  A tile's value is the mean of its pixels' errors (a typical pixel
+at the threshold, as Cycles stops a pixel once one check passes), or, where more, its worst 3x3
+neighbourhood over NOISE_DETAIL_FACTOR: an isolated bright feature that the mean of a tile's
+pixels dilutes (a sub-pixel emitter in a flat wall) keeps its tile sampling, while the worst of a
+tile's pixel-to-pixel noise, smoothed 3x3, stays within that factor of its mean.
 """
 from __future__ import annotations
 
@@ -23,7 +32,7 @@ from typing import Optional
 import numpy as np
 
 from .rects import coarse_rects, mask_to_rects
-from .settings import AdaptiveSettings
+from .settings import CYCLES_THRESHOLD_SCALE, NOISE_DETAIL_FACTOR, AdaptiveSettings
 from .tiles import RGB, PixelStats, TileGrid, VariationMask, dilate
 
 
@@ -142,9 +151,9 @@ class ErrorEstimate:
         re-estimated every 4th round; a budget compares all tiles, so it estimates them all.
         """
         s = self.settings
-        if s.mode != "target" or round_ % 4 == 0:
+        if s.mode == "budget" or round_ % 4 == 0:
             return active.copy()
-        return active & (~self._estimated | ~(last_errors > 4.0 * s.target_error))
+        return active & (~self._estimated | ~(last_errors > 4.0 * s.stop_value))
 
     def tile_errors(self, active: np.ndarray, counts: np.ndarray, last_errors: np.ndarray,
                     round_: int) -> np.ndarray:
@@ -204,6 +213,11 @@ class ErrorEstimate:
         # the part of the edge's error its filter reads.  Var(mean of n) = Var(A - B) na nb / n^2,
         # 1/4 for even n and just below for odd n; 1/4 is used (slightly cautious).
         d = smooth(diff, self.estimate_kernel)
+        if self.settings.mode == "noise":
+            block = errors[ty0:ty1, tx0:tx1]
+            block[sel] = self.noise_errors(d, (x0 - wx0, y0 - wy0, x1 - wx0, y1 - wy0),
+                                           (wx0, wy0, wx1, wy1), g.pixels[ty0:ty1, tx0:tx1])[sel]
+            return
         d *= d
         c = d.shape[-1]
         per_pixel = d[..., 0] if c == 1 else np.add(d[..., 0], d[..., 1])
@@ -215,3 +229,24 @@ class ErrorEstimate:
         block = errors[ty0:ty1, tx0:tx1]
         block[sel] = np.sqrt(mse)[sel]
 
+
+    def noise_errors(self, d: np.ndarray, inner, window, pixels: np.ndarray) -> np.ndarray:
+        """Cycles' noise measure of the tiles of ``inner`` (pixels of ``window``), in units of its
+        threshold: ``d`` is the filtered halves' difference over ``window``, ``pixels`` the tiles'
+        pixel counts.  See the module
+        docstring; per pixel, with F the filtered mean and I = F.r + F.g + F.b:
+
+            e = (|d.r| + |d.g| + |d.b|) / 2 / (1e-4 + (I if I > 1 else sqrt(I))) / 5
+        """
+        x0, y0, x1, y1 = inner
+        full = smooth(self.stats.mean(window), self.estimate_kernel)
+        intensity = np.maximum(full.sum(axis=-1), 0.0)
+        norm = np.where(intensity > 1.0, intensity, np.sqrt(intensity)) + np.float32(1e-4)
+        e = np.abs(d).sum(axis=-1) * np.float32(0.5 / CYCLES_THRESHOLD_SCALE) / norm
+        # Worst neighbourhood: a 3x3 mean, so one pixel's noise alone does not decide.
+        worst = smooth(e, np.full(3, 1.0 / 3.0))[y0:y1, x0:x1].astype(np.float64)
+        e = e[y0:y1, x0:x1].astype(np.float64)
+        g = self.grid
+        with np.errstate(invalid="ignore"):
+            mean = g.reduce_sum(e) / pixels
+        return np.maximum(mean, g.reduce_max(worst) / NOISE_DETAIL_FACTOR)

@@ -28,11 +28,12 @@ from .tiles import dilate
 
 
 class TargetRetirement:
-    """Patience under an error target, measured from this frame's own wake-ups."""
+    """Patience under an error target or a noise threshold (``settings.stop_value``), measured
+    from this frame's own wake-ups."""
 
     def __init__(self, settings: AdaptiveSettings, shape):
         self.settings = settings
-        self.threshold = settings.target_error
+        self.threshold = settings.stop_value
         self._streak = np.zeros(shape, dtype=np.int64)  # quiet rounds running, per tile
         self._tested = np.zeros(shape, dtype=np.int64)  # longest quiet run of each tile
         # The longest quiet run after which a tile of this frame woke up: away from detail, and
@@ -90,7 +91,7 @@ class TargetRetirement:
         ``seconds_per_pixel`` are the budget's, unused here)."""
         s = self.settings
         n = counts
-        below = errors <= s.target_error
+        below = errors <= s.stop_value
         # Wake-ups: active tiles that were below the target and are not now.  They are what
         # patience guards against, and this frame's own count of them sets it (see below).
         woke = active & (self._streak > 0) & ~below

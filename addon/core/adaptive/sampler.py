@@ -72,7 +72,7 @@ class AdaptiveSampler:
         self.planner = Planner(self.grid, self.margin, settings.merge,
                                DEFAULT_OVERHEAD_PIXELS if settings.overhead_pixels is None
                                else settings.overhead_pixels)
-        self.retirement = (TargetRetirement(settings, self.grid.shape) if settings.mode == "target"
+        self.retirement = (TargetRetirement(settings, self.grid.shape) if settings.mode != "budget"
                            else BudgetRetirement(settings, self.grid.pixels, self.subpasses))
         self.round = 0
         self.history: List[RoundReport] = []

@@ -17,7 +17,17 @@ MERGE_STRATEGIES = {
     "regions": "One render per disjoint rectangle of the pixels that need samples (no wasted pixels)",
     "bbox": "One render of the bounding box of everything that needs samples",
 }
-DEFAULT_TARGET_ERROR = 0.005
+DEFAULT_TARGET_ERROR = 0.005  # the absolute RMS target (--target-error), linear colour units
+# The default stopping rule: Cycles' noise threshold (``estimate.noise_errors`` says how it maps),
+# at Cycles' own default.  A relative measure: the absolute target above stopped nothing on a
+# path-traced interior (issue 19) while its bright and dark walls need very different errors.
+DEFAULT_NOISE_THRESHOLD = 0.01
+# Cycles tests |full - half| / sqrt(intensity) against 5x the threshold the user gives.
+CYCLES_THRESHOLD_SCALE = 5.0
+# A tile's noise value is the mean of its pixels' or its worst 3x3 neighbourhood's over this,
+# whichever is more (see ``estimate``): pixel-to-pixel noise alone keeps the worst 3x3 mean of a
+# 16x16 tile within about this factor of the tile's mean.
+NOISE_DETAIL_FACTOR = 3.0
 DEFAULT_TILE_SIZE = 16
 # Two halves need two values.  Measured on flat_and_detail (640x480, K = 16): K0 = 2 rendered 0.25
 # of the uniform work against 0.36 for K0 = 4, at the same RMSE.
@@ -63,9 +73,11 @@ def check_integer(name: str, value, lo: int, hi: int) -> int:
 
 @dataclass(frozen=True)
 class AdaptiveSettings:
-    """When a tile stops getting subpasses: an error target or a time budget, not both."""
+    """When a tile stops getting subpasses: a noise threshold (the default), an absolute error
+    target, or a time budget - one of them."""
 
     target_error: Optional[float] = None  # estimated RMS error per tile, linear colour units
+    noise_threshold: Optional[float] = None  # Cycles' relative noise threshold (the default mode)
     time_budget: Optional[float] = None  # seconds for the whole frame
     tile_size: int = DEFAULT_TILE_SIZE
     min_subpasses: int = DEFAULT_MIN_SUBPASSES  # K0: every tile gets at least these
@@ -76,13 +88,19 @@ class AdaptiveSettings:
     overhead_pixels: Optional[float] = None  # None: measured by the renderer (see ``overhead_pixels``)
 
     def __post_init__(self):
-        if self.target_error is not None and self.time_budget is not None:
-            raise ValueError(
-                f"target_error={self.target_error!r} and time_budget={self.time_budget!r}: "
-                "give an error target or a time budget, not both"
-            )
-        if self.target_error is None and self.time_budget is None:
-            object.__setattr__(self, "target_error", DEFAULT_TARGET_ERROR)
+        given = [f"{name}={getattr(self, name)!r}" for name in ("noise_threshold", "target_error", "time_budget")
+                 if getattr(self, name) is not None]
+        if len(given) > 1:
+            raise ValueError(f"{' and '.join(given)}: give a noise threshold, an error target or a time "
+                             "budget, not several (they are different stopping rules)")
+        if not given:
+            object.__setattr__(self, "noise_threshold", DEFAULT_NOISE_THRESHOLD)
+        if self.noise_threshold is not None:
+            t = check_number("noise_threshold", self.noise_threshold)
+            if not 0 < t <= 1:
+                raise ValueError(f"noise_threshold={self.noise_threshold!r} must be > 0 and <= 1 (Cycles' "
+                                 "default is 0.01; for noise-free scenes use target_error=0, the exact test)")
+            object.__setattr__(self, "noise_threshold", t)
         if self.target_error is not None:
             e = check_number("target_error", self.target_error)
             if e < 0:
@@ -112,10 +130,19 @@ class AdaptiveSettings:
 
     @property
     def mode(self) -> str:
-        return "budget" if self.time_budget is not None else "target"
+        """"noise" (relative threshold), "target" (absolute RMS) or "budget"."""
+        if self.time_budget is not None:
+            return "budget"
+        return "noise" if self.noise_threshold is not None else "target"
+
+    @property
+    def stop_value(self) -> Optional[float]:
+        """What a tile's estimate is compared with: the threshold or the target (None: budget)."""
+        return self.noise_threshold if self.noise_threshold is not None else self.target_error
 
     def to_metadata(self) -> Dict[str, object]:
-        return {"mode": self.mode, "target_error": self.target_error, "time_budget": self.time_budget,
+        return {"mode": self.mode, "noise_threshold": self.noise_threshold,
+                "target_error": self.target_error, "time_budget": self.time_budget,
                 "tile_size": self.tile_size, "min_subpasses": self.min_subpasses, "patience": self.patience,
                 "patience_near": self.patience_near, "patience_min": self.patience_min,
                 "merge": self.merge,

@@ -58,6 +58,11 @@ class TileGrid:
         s = np.add.reduceat(pixels, np.arange(0, pixels.shape[0], self.size), axis=0)
         return np.add.reduceat(s, np.arange(0, pixels.shape[1], self.size), axis=1)
 
+    def reduce_max(self, pixels: np.ndarray) -> np.ndarray:
+        """Per-tile maxima of a per-pixel array laid out like ``reduce_sum``'s input."""
+        s = np.maximum.reduceat(pixels, np.arange(0, pixels.shape[0], self.size), axis=0)
+        return np.maximum.reduceat(s, np.arange(0, pixels.shape[1], self.size), axis=1)
+
     def reduce_any(self, mask: np.ndarray) -> np.ndarray:
         """Per-tile "any" of a per-pixel mask laid out like ``reduce_sum``'s input."""
         h, w = mask.shape[:2]
@@ -151,6 +156,13 @@ class PixelStats:
             mean += step
         else:
             np.add(mean, step, out=mean, where=where[..., None])
+
+    def mean(self, window: Optional[Rect] = None) -> np.ndarray:
+        """Per pixel and estimated channel, the mean of both halves' means (the pixel's value)."""
+        x0, y0, x1, y1 = window if window is not None else (0, 0, self.means.shape[2], self.means.shape[1])
+        m = self.means[0, y0:y1, x0:x1] + self.means[1, y0:y1, x0:x1]
+        m *= np.float32(0.5)
+        return m[..., :self.channels]
 
     def difference(self, window: Optional[Rect] = None) -> np.ndarray:
         """Per pixel and channel, the even half's mean minus the odd half's."""
