@@ -300,6 +300,8 @@ def test_cli_adaptive_writes_the_subpass_map_and_refilters_from_the_cache(flat_b
     (["--adaptive", "--time-budget", "0"], "--time-budget 0.0 must be > 0"),
     (["--adaptive", "--target-error", "1", "--time-budget", "3"], "not allowed with"),
     (["--target-error", "0.1"], "--target-error needs --adaptive"),
+    (["--adaptive", "--noise-threshold", "0"], "--noise-threshold 0.0 must be > 0"),
+    (["--adaptive", "--noise-threshold", "0.01", "--target-error", "0"], "not allowed with"),
     (["--adaptive", "--merge", "union"], "--merge 'union'"),
     (["--adaptive", "--tile-size", "2"], "--tile-size 2"),
     (["--adaptive", "--min-subpasses", "1"], "--min-subpasses 1"),
@@ -331,3 +333,100 @@ def test_the_saved_scene_is_small_and_rebuilds_to_the_same_fingerprint():
     on_disk = scene_fingerprint(bpy.context.scene)
     make_adaptive_scene.build()
     assert scene_fingerprint(bpy.context.scene) == on_disk
+
+
+# -- the noise threshold on path-traced scenes ----------------------------------------------------------
+def bh(**kw):
+    return SamplingSettings(**{"subpasses": 16, "samples": 4, "filter": "blackman-harris", **kw})
+
+
+def test_tiles_retire_on_a_path_traced_scene_at_the_default_noise_threshold():
+    scene = scenes.lit_scene(64, 48)
+    ad = AdaptiveSettings(tile_size=8, merge="regions", **FAST)  # Cycles' 0.01 threshold by default
+    assert ad.mode == "noise" and ad.noise_threshold == 0.01
+    out = jobs.render_frame("shift", scene, bh(), adaptive=ad)
+    meta, counts = out.metadata["adaptive"], out.subpass_counts
+    assert meta["mode"] == "noise" and meta["noise_threshold"] == 0.01
+    assert counts.min() < 16 and counts.max() == 16 and meta["work_fraction"] < 0.9, meta
+    # Every pixel is the uniform render with its own number of subpasses (a prefix).
+    for n in np.unique(counts):
+        where = counts == n
+        ref = jobs.render_frame("shift", scene, bh(subpasses=int(n)))
+        np.testing.assert_allclose(out.pixels[where], ref.pixels[where], rtol=1e-6, atol=1e-6)
+
+
+def test_the_estimate_predicts_the_measured_error_of_a_path_traced_render():
+    # Per tile, the halves' estimate of the RMS error of a uniform K-subpass render against the
+    # RMSE measured from a reference of 16x the samples under another Cycles seed.  Their
+    # means over the tiles agree within a factor of 1.5 (measured 1.27: the estimate is a little
+    # cautious, see ``estimate``), and tile by tile they correlate (measured 0.95 in log).
+    from addon.core.adaptive import filter_reach, pixel_kernel
+    from addon.core.adaptive.estimate import ErrorEstimate
+    from addon.core.adaptive.tiles import TileGrid
+
+    scene = scenes.lit_scene(64, 48)
+    s = bh(subpasses=8, samples=2)
+    images = []
+    out = jobs.render_frame("shift", scene, s, on_subpass=lambda k, img: images.append(img.copy()))
+    scene.cycles.seed += 1000
+    ref = jobs.render_frame("shift", scene, bh(pattern="jittered", subpasses=32, samples=8, seed=3)).pixels
+    f = s.make_filter()
+    reach = filter_reach(f.radius)
+    grid = TileGrid(48, 64, 8)
+    est = ErrorEstimate(grid, AdaptiveSettings(target_error=1.0), reach, pixel_kernel(f, reach))
+    for k, img in enumerate(images):
+        est.stats.update(0, 0, img, np.ones((48, 64), bool), k + 1)
+    tiles = np.ones(grid.shape, bool)
+    estimated = est.tile_errors(tiles, np.full(grid.shape, len(images)), np.full(grid.shape, np.inf), 0)
+    sq = ((out.pixels[..., :3] - ref[..., :3]) ** 2).mean(axis=-1)
+    # The reference's own noise (1/16 of the tested variance) is taken out of the measurement.
+    measured = np.sqrt(grid.reduce_sum(sq) / grid.pixels * (1 - 1 / 16))
+    ratio = float(np.sqrt((estimated ** 2).mean() / (measured ** 2).mean()))
+    assert 1 / 1.5 < ratio < 1.5, f"estimated / measured RMS error = {ratio:.3f}"
+    # And tile by tile the two go together: the noisy tiles are the ones estimated noisy.
+    lit = (estimated > 0) & (measured > 0)  # the black sky is exact in both
+    assert lit.mean() > 0.5
+    assert np.corrcoef(np.log(estimated[lit]), np.log(measured[lit]))[0, 1] > 0.6
+
+
+def wire_scene(w=64, h=48):
+    """lit_scene with a short, thin, bright emissive wire on a flat, evenly lit part of the floor:
+    about 0.15 px thick and 7 px long, so most subpass offsets miss it."""
+    scene = scenes.lit_scene(w, h)
+    bpy.ops.mesh.primitive_cylinder_add(radius=0.004, depth=0.4, location=(0.0, -1.5, 0.05),
+                                        rotation=(0.0, math.pi / 2, 0.0), vertices=6)
+    wire = bpy.context.active_object
+    mat = bpy.data.materials.new("Wire")
+    if mat.node_tree is None:  # Blender < 5.0 creates materials without nodes
+        mat.use_nodes = True
+    nodes = mat.node_tree.nodes
+    nodes.clear()
+    emit, out = nodes.new("ShaderNodeEmission"), nodes.new("ShaderNodeOutputMaterial")
+    emit.inputs["Strength"].default_value = 200.0
+    mat.node_tree.links.new(emit.outputs[0], out.inputs[0])
+    wire.data.materials.append(mat)
+    # Seen by the camera only: it must not light the floor around it.
+    for ray in ("visible_diffuse", "visible_glossy", "visible_transmission", "visible_volume_scatter",
+                "visible_shadow"):
+        setattr(wire, ray, False)
+    return scene
+
+
+def test_a_thin_bright_sub_pixel_emitter_in_a_flat_tile_is_not_lost():
+    scene = wire_scene()
+    s = bh()
+    uniform = jobs.render_frame("shift", scene, s)
+    without = scenes.lit_scene(64, 48)
+    plain = jobs.render_frame("shift", without, s).pixels
+    scene = wire_scene()
+    out = jobs.render_frame("shift", scene, s, adaptive=AdaptiveSettings(merge="regions", **FAST))
+    # Where the wire is: pixels it brightens by more than 0.15 in the uniform render.
+    wire = (uniform.pixels[..., :3] - plain[..., :3]).sum(axis=-1) > 0.15
+    assert 3 < wire.sum() < 40, wire.sum()
+    counts = out.subpass_counts
+    assert counts.min() < 16, "the flat floor should have stopped somewhere"
+    # The wire keeps sampling, and its energy is kept: the adaptive image there matches the
+    # uniform one (measured: all 16 subpasses; the tile mean alone stopped it after 15, 6 % off).
+    assert np.median(counts[wire]) == 16, counts[wire]
+    got, want = out.pixels[wire][:, :3].sum(), uniform.pixels[wire][:, :3].sum()
+    assert abs(got / want - 1) < 0.03, (got, want)

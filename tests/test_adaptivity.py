@@ -646,14 +646,14 @@ def test_a_sub_pixel_emitter_in_a_flat_tile_keeps_its_tile_sampling():
         x0, y0, x1, y1 = rect
         return img[y0:y1, x0:x1]
 
-    sampler = ad.AdaptiveSampler(H, W, K, ad.AdaptiveSettings(**FAST, tile_size=8), margin=3, support=2)
+    # Default tiles (16 px): the emitter's pixel is 1 of 256.  Measured: its tile got all 16
+    # subpasses; the tile mean alone (no worst-neighbourhood term) stopped it after 5.
+    sampler = ad.AdaptiveSampler(H, W, K, ad.AdaptiveSettings(**FAST), margin=3, support=2)
     sampler.defer_retirement = False
     while not sampler.done:
         k = sampler.round
         for rect in sampler.plan():
             sampler.observe(rect, images(k, rect))
         sampler.end_round(0.0)
-    assert sampler.counts[30 // 8, 12 // 8] == K
-    # Its neighbours wait longer (patience near detail); flat tiles away from it and the disc do not.
-    flat = sampler.counts[:2, :3]
-    assert np.median(flat) <= FIRST_STOP + 1
+    assert sampler.counts[30 // 16, 12 // 16] == K
+    assert sampler.counts.min() < K  # the flat tiles (all beside the emitter or the disc) stop
