@@ -188,3 +188,14 @@ def test_cli_per_pixel_modes_render_and_refuse_what_they_cannot_do(blend, tmp_pa
     m, b = exr_io.read_exr(mapped), exr_io.read_exr(box)
     assert m[2]["mode"] == "mapped" and m[2]["cycles_renders"] == 1
     np.testing.assert_allclose(m[0], b[0], atol=1e-5)  # one render vs four, the same box image
+
+
+def test_a_render_leaves_the_scene_fingerprint_unchanged():
+    """The cache key's hash must survive the render it keys: Blender 5.2 expands a single-value
+    mesh attribute ("sharp_face") to an array during a render, and hashing that storage detail
+    made every cache entry unreachable there."""
+    from addon.blender.scene_fingerprint import scene_fingerprint
+    scene = scenes.lit_scene(32, 24)
+    before = scene_fingerprint(scene)
+    jobs.render_frame("shift", scene, settings(subpasses=2))
+    assert scene_fingerprint(scene) == before

@@ -426,10 +426,6 @@ def test_combined_only_output_is_unchanged(tmp_path):
     np.testing.assert_array_equal(with_passes.pixels, out.pixels)
 
 
-@pytest.mark.xfail(bpy.app.version >= (5, 2, 0), strict=False,
-                   reason="bpy 5.2.4: the scene fingerprint changes after a render (a mesh attribute's "
-                          "storage_type SINGLE -> ARRAY), so no cache entry is found again; "
-                          "test_render_cache_and_cli's refilter test fails the same way without passes")
 def test_cache_and_refilter_with_passes(tmp_path):
     scene = scenes.lit_scene(32, 24)
     layer = scene.view_layers[0]

@@ -27,6 +27,9 @@ _SKIP_PROPS = {
     "session_uid", "tag", "is_runtime_data", "preview", "custom_sampling", "select",
     "is_editmode", "frame_current_final", "view_settings", "display_settings",
     "use_nodes",  # deprecated in 5.0 (always on); reading it warns
+    # Blender 5.2: how an attribute is stored, not what it holds; a render expands a
+    # single-value attribute ("sharp_face") to an array, which would change the hash.
+    "storage_type",
     # Derived from location/rotation/scale/parent, and stale until the depsgraph evaluates;
     # the evaluated matrix_world is hashed explicitly instead.
     "matrix_world", "matrix_local", "matrix_basis", "matrix_parent_inverse", "bound_box",
