@@ -406,6 +406,37 @@ def test_blender_reads_our_file_as_it_reads_a_cycles_multilayer_render(rendered,
     assert layers_and_passes(ours) == layers_and_passes(cycles)
 
 
+
+def test_openimageio_reads_every_channel_of_our_file_as_in_a_cycles_render(rendered, tmp_path):
+    """An independent reader (OpenImageIO, which Nuke and most pipelines' tools share the EXR
+    conventions of): our single-part file holds the same layer.pass.channel names as Cycles'
+    own multilayer render (one part per pass in Blender 5, one part in 4.x), and the values."""
+    oiio = pytest.importorskip("OpenImageIO")
+    (cycles, written), _, _, _ = rendered
+    ours = write_render(tmp_path / "ours.exr", written)
+
+    def channels(path):
+        found = {}
+        inp = oiio.ImageInput.open(str(path))
+        assert inp is not None, oiio.geterror()
+        try:
+            i = 0
+            while inp.seek_subimage(i, 0):
+                pixels = inp.read_image(i, 0, 0, inp.spec().nchannels, "float")
+                for c, name in enumerate(inp.spec().channelnames):
+                    found[name] = pixels[:, :, c]
+                i += 1
+        finally:
+            inp.close()
+        return found
+
+    mine, theirs = channels(ours), channels(cycles)
+    assert sorted(mine) == sorted(theirs)
+    np.testing.assert_array_equal(mine["ViewLayer.Combined.R"], written.pixels[:, :, 0])
+    for name, plane in written.passes.items():
+        np.testing.assert_array_equal(mine[name], plane, err_msg=name)
+
+
 COMBINED_ONLY_DIGEST_501 = "7737f0e6cc68a221defe0b05e1a82c99cbbc3521db5fd6ad0896cc8570996181"
 
 
