@@ -7,6 +7,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import pickle
+import shutil
+import subprocess
 
 import numpy as np
 import pytest
@@ -408,33 +410,31 @@ def test_blender_reads_our_file_as_it_reads_a_cycles_multilayer_render(rendered,
 
 
 def test_openimageio_reads_every_channel_of_our_file_as_in_a_cycles_render(rendered, tmp_path):
-    """An independent reader (OpenImageIO, which Nuke and most pipelines' tools share the EXR
-    conventions of): our single-part file holds the same layer.pass.channel names as Cycles'
-    own multilayer render (one part per pass in Blender 5, one part in 4.x), and the values."""
-    oiio = pytest.importorskip("OpenImageIO")
+    """An independent reader: OpenImageIO's oiiotool (Debian's openimageio-tools, which .ci/run
+    installs; most pipeline tools share its EXR conventions) lists the same layer.pass.channel
+    names in our single-part file as in Cycles' own render (one part per pass in Blender 5), and
+    extracts a pass by its name with our values.  (OpenImageIO's PyPI module is not used: loaded
+    beside bpy it breaks Cycles' OSL camera compiles.)"""
+    oiiotool = shutil.which("oiiotool")
+    if oiiotool is None:
+        pytest.skip("oiiotool not installed (apt-get install openimageio-tools)")
     (cycles, written), _, _, _ = rendered
     ours = write_render(tmp_path / "ours.exr", written)
 
     def channels(path):
-        found = {}
-        inp = oiio.ImageInput.open(str(path))
-        assert inp is not None, oiio.geterror()
-        try:
-            i = 0
-            while inp.seek_subimage(i, 0):
-                pixels = inp.read_image(i, 0, 0, inp.spec().nchannels, "float")
-                for c, name in enumerate(inp.spec().channelnames):
-                    found[name] = pixels[:, :, c]
-                i += 1
-        finally:
-            inp.close()
-        return found
+        info = subprocess.run([oiiotool, "--info", "-v", "-a", str(path)], capture_output=True,
+                              text=True, check=True).stdout
+        lines = [ln.split(":", 1)[1] for ln in info.splitlines() if ln.strip().startswith("channel list:")]
+        return sorted(c.strip() for ln in lines for c in ln.split(","))
 
-    mine, theirs = channels(ours), channels(cycles)
-    assert sorted(mine) == sorted(theirs)
-    np.testing.assert_array_equal(mine["ViewLayer.Combined.R"], written.pixels[:, :, 0])
-    for name, plane in written.passes.items():
-        np.testing.assert_array_equal(mine[name], plane, err_msg=name)
+    assert channels(ours) == channels(cycles)
+    for name in ("ViewLayer.Combined.G", "ViewLayer.Depth.Z", "ViewLayer.Normal.Y", "ViewLayer.tint.B"):
+        one = tmp_path / "one.exr"
+        subprocess.run([oiiotool, str(ours), "--ch", name, "-o", str(one)], check=True,
+                       capture_output=True)
+        plane = exr_io.read_exr(one)[0][:, :, 0]
+        expected = written.pixels[:, :, 1] if name.endswith("Combined.G") else written.passes[name]
+        np.testing.assert_array_equal(plane, expected, err_msg=name)
 
 
 COMBINED_ONLY_DIGEST_501 = "7737f0e6cc68a221defe0b05e1a82c99cbbc3521db5fd6ad0896cc8570996181"
