@@ -47,6 +47,7 @@ from addon.core.reconstruct import Accumulator  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 from kit.bootstrap import ROOT  # noqa: E402
 from kit.metrics import rmse, rmse_compressed  # noqa: E402
+from kit.plots import pyplot  # noqa: E402
 from kit.seeds import REFERENCE_SEED_OFFSET, cycles_seed  # noqa: E402
 
 # name -> (resolution, samples per subpass N, reference subpasses, reference N)
@@ -59,6 +60,15 @@ SCENES = {
     "text": ((640, 480), 1, 128, 1),
     "interior": ((128, 96), 4, 128, 4),
 }
+# --path-traced (issue 19): name -> resolution.  K = 16 subpasses of N = 4 samples (64 spp), the
+# reference 64 subpasses of 4 (256 spp, jittered, another Cycles seed: its noise adds a quarter of
+# the uniform render's variance to every measured error alike).  Blackman-Harris 1.5
+# everywhere, ours and native.
+PT_SCENES = {"interior": (160, 120), "room_corner": (160, 120), "dof_subject": (160, 120)}
+PT_K, PT_N, PT_REF = 16, 4, 64
+PT_THRESHOLDS = (0.01, 0.02, 0.04, 0.08)  # ours, K_max = 2K; the default is 0.01
+PT_NATIVE_SAMPLES = (32, 64, 128)  # native, adaptive off
+PT_NATIVE_THRESHOLDS = (0.01, 0.02, 0.04)  # native adaptive, at most 2x the uniform samples
 # Adaptive targets as multiples of the uniform render's RMSE at K, each with K_max = K and 2K.
 # 0 stops only tiles whose estimate is exactly 0 (flat within the filter's reach): the image is
 # then the uniform one wherever anything varies.
@@ -77,7 +87,8 @@ FAST = {"patience": 2, "patience_near": 6}
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="bench_adaptive.py", description=__doc__.split("\n\n")[0])
-    p.add_argument("--scenes", default=",".join(SCENES), help=f"comma-separated, from {sorted(SCENES)}")
+    p.add_argument("--scenes", help=f"comma-separated, from {sorted(SCENES)} (default all; with "
+                                    f"--path-traced from {sorted(PT_SCENES)})")
     p.add_argument("--subpasses", type=int, default=16, metavar="K", help="uniform K to match (default 16)")
     p.add_argument("--max-subpasses", type=int, default=32, metavar="KMAX",
                    help="uniform curve length and adaptive K_max (default 32)")
@@ -85,11 +96,15 @@ def parse_args(argv=None):
     p.add_argument("--out", default=str(ROOT / "bench_out" / "adaptive"))
     p.add_argument("--no-refilter", action="store_true", help="skip the 1080p re-filter timing")
     p.add_argument("--no-strategies", action="store_true", help="skip the border-strategy comparison, the noise probe and the pattern-seed runs")
+    p.add_argument("--path-traced", action="store_true",
+                   help=f"instead: the noise-threshold table on path-traced scenes {sorted(PT_SCENES)} against "
+                        "uniform and native Cycles (adaptive off and on); writes into --out/path_traced")
     args = p.parse_args(argv)
-    names = [n.strip() for n in args.scenes.split(",") if n.strip()]
+    known = PT_SCENES if args.path_traced else SCENES
+    names = [n.strip() for n in (args.scenes or ",".join(known)).split(",") if n.strip()]
     for n in names:
-        if n not in SCENES:
-            p.error(f"--scenes: {n!r} is not one of {sorted(SCENES)}")
+        if n not in known:
+            p.error(f"--scenes: {n!r} is not one of {sorted(known)}")
     if not 1 <= args.subpasses <= args.max_subpasses:
         p.error(f"--subpasses {args.subpasses} must be between 1 and --max-subpasses {args.max_subpasses}")
     args.names = names
@@ -420,8 +435,160 @@ def markdown(report) -> str:
     return "\n".join(lines) + "\n"
 
 
+def time_to(target, points):
+    """Seconds to reach error ``target`` along ``points`` [(seconds, error)]: the cheapest point at
+    or below it, log-log interpolated with the next cheaper point above it; None when none gets there."""
+    pts = sorted(points)
+    ok = [p for p in pts if p[1] <= target]
+    if not ok:
+        return None
+    best = ok[0]
+    above = [p for p in pts if p[0] < best[0] and p[1] > target]
+    if not above or best[1] <= 0:
+        return best[0]
+    lo = above[-1]
+    a = (math.log(target) - math.log(lo[1])) / (math.log(best[1]) - math.log(lo[1]))
+    return math.exp(math.log(lo[0]) + a * (math.log(best[0]) - math.log(lo[0])))
+
+
+def bench_path_traced(name, args, out_dir):
+    """Issue 19's table for one scene: time to the uniform render's error, four ways."""
+    from kit import native
+
+    res = tuple(max(8, round(v * args.scale)) for v in PT_SCENES[name])
+    scene = open_scene(name, res)
+    bh = dict(filter="blackman-harris", radius=1.5)
+    print(f"[{name}] {res[0]}x{res[1]}: reference ({PT_REF} x {PT_N})", flush=True)
+    with cycles_seed(scene, REFERENCE_SEED_OFFSET):
+        ref = jobs.render_frame("shift", scene, SamplingSettings(pattern="jittered", subpasses=PT_REF,
+                                                                 samples=PT_N, seed=1, **bh)).pixels
+    err = rmse_compressed  # x / (1 + x): the interior's LEDs are thousands of times the walls
+    row = {"resolution": list(res), "K": PT_K, "N": PT_N, "reference_spp": PT_REF * PT_N}
+    uni = SamplingSettings(subpasses=PT_K, samples=PT_N, **bh)
+    jobs.render_frame("shift", scene, SamplingSettings(subpasses=1, samples=1, **bh))  # warm-up
+    t_u, u_out = time_uniform(scene, uni)
+    target = err(u_out.pixels, ref)
+    row["uniform"] = {"seconds": round(t_u, 3), "rmse_c": target, "rmse": rmse(u_out.pixels, ref)}
+    print(f"[{name}] uniform K={PT_K} N={PT_N}: {t_u:.2f} s, RMSE_c {target:.5g}", flush=True)
+    # Cycles' own adaptive sampling inside each subpass (settings.adaptive_sampling): the scene's
+    # threshold, automatic minimum (64 samples at 0.01) - more than a subpass's N.
+    t_in, in_out = time_uniform(scene, SamplingSettings(subpasses=PT_K, samples=PT_N, adaptive_sampling=True, **bh))
+    row["uniform_cycles_adaptive_inside"] = {
+        "seconds": round(t_in, 3), "rmse_c": err(in_out.pixels, ref),
+        "identical_to_uniform": bool(np.array_equal(in_out.pixels, u_out.pixels)),
+        "scene_threshold": scene.cycles.adaptive_threshold, "scene_min_samples": scene.cycles.adaptive_min_samples}
+    ours, best_out = [], None
+    for t in PT_THRESHOLDS:
+        ad = AdaptiveSettings(noise_threshold=t)
+        start = time.perf_counter()
+        out = jobs.render_frame("shift", scene, SamplingSettings(subpasses=2 * PT_K, samples=PT_N, **bh), adaptive=ad)
+        sec = time.perf_counter() - start
+        meta = out.metadata["adaptive"]
+        r = {"threshold": t, "k_max": 2 * PT_K, "seconds": round(sec, 3), "rmse_c": err(out.pixels, ref),
+             "work_vs_uniform_k": round(meta["work_fraction"] * 2, 4), "mean_subpasses": meta["mean_subpasses"],
+             "renders": meta["renders"]}
+        ours.append(r)
+        if r["rmse_c"] <= target and (best_out is None or sec < best_out[0]):
+            best_out = (sec, out, t)
+        print(f"[{name}] ours T={t}: {sec:.2f} s, RMSE_c {r['rmse_c']:.5g}, mean subpasses {r['mean_subpasses']}", flush=True)
+    if best_out is None:  # nothing reached the target: map the most accurate run
+        best_out = (None, out, PT_THRESHOLDS[0])
+    write_count_map(out_dir / f"{name}_subpasses.png", best_out[1].subpass_counts, 2 * PT_K)
+    row["ours"] = ours
+    row["ours_map_threshold"] = best_out[2]
+    # Native Cycles' own converged image (4x the uniform samples, another seed): how far the two
+    # references differ is the bias between the pipelines, not noise (filter, frame edges).
+    with cycles_seed(scene, REFERENCE_SEED_OFFSET):
+        nref = native.render(scene, "BLACKMAN_HARRIS", 1.5, PT_REF * PT_N).pixels
+    row["references_rmse_c"] = err(nref, ref)
+    print(f"[{name}] native reference vs ours: RMSE_c {row['references_rmse_c']:.5g}", flush=True)
+    off = []
+    for spp in PT_NATIVE_SAMPLES:
+        n = native.render(scene, "BLACKMAN_HARRIS", 1.5, spp)
+        off.append({"samples": spp, "seconds": round(n.seconds + n.io_seconds, 3), "rmse_c": err(n.pixels, ref),
+                    "rmse_c_native_ref": err(n.pixels, nref)})
+        print(f"[{name}] native {spp} spp: {off[-1]['seconds']:.2f} s, RMSE_c {off[-1]['rmse_c']:.5g} "
+              f"(own ref {off[-1]['rmse_c_native_ref']:.5g})", flush=True)
+    on = []
+    for t in PT_NATIVE_THRESHOLDS:
+        n = native.render(scene, "BLACKMAN_HARRIS", 1.5, 2 * PT_K * PT_N, adaptive_threshold=t)
+        on.append({"threshold": t, "max_samples": 2 * PT_K * PT_N, "seconds": round(n.seconds + n.io_seconds, 3),
+                   "rmse_c": err(n.pixels, ref), "rmse_c_native_ref": err(n.pixels, nref)})
+        print(f"[{name}] native adaptive T={t}: {on[-1]['seconds']:.2f} s, RMSE_c {on[-1]['rmse_c']:.5g} "
+              f"(own ref {on[-1]['rmse_c_native_ref']:.5g})", flush=True)
+    row["native_off"], row["native_adaptive"] = off, on
+    tt = {"uniform": t_u,
+          "ours": time_to(target, [(r["seconds"], r["rmse_c"]) for r in ours]),
+          "native_off": time_to(target, [(r["seconds"], r["rmse_c"]) for r in off]),
+          "native_adaptive": time_to(target, [(r["seconds"], r["rmse_c"]) for r in on]),
+          # The same against native's own reference (its bias towards ours taken out).
+          "native_off_own_ref": time_to(target, [(r["seconds"], r["rmse_c_native_ref"]) for r in off]),
+          "native_adaptive_own_ref": time_to(target, [(r["seconds"], r["rmse_c_native_ref"]) for r in on])}
+    row["time_to_uniform_error"] = {k: None if v is None else round(v, 3) for k, v in tt.items()}
+    row["speedup_vs_uniform"] = {k: None if v is None else round(t_u / v, 3) for k, v in tt.items()}
+    print(f"[{name}] time to the uniform error: {row['time_to_uniform_error']}", flush=True)
+    return row
+
+
+def plot_path_traced(rows, path):
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(rows), figsize=(5 * len(rows), 4), squeeze=False)
+    for ax, (name, r) in zip(axes[0], rows.items()):
+        ax.plot([r["uniform"]["seconds"]], [r["uniform"]["rmse_c"]], "ks", label=f"uniform K={r['K']}")
+        for key, label, style in (("ours", "ours (noise threshold)", "o-"), ("native_off", "native, adaptive off", "^-"),
+                                  ("native_adaptive", "native adaptive", "v-")):
+            pts = sorted((p["seconds"], p["rmse_c"]) for p in r[key])
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], style, label=label)
+        ax.axhline(r["uniform"]["rmse_c"], color="grey", lw=0.5)
+        ax.set_xscale("log"), ax.set_yscale("log")
+        ax.set_title(name), ax.set_xlabel("seconds"), ax.set_ylabel("RMSE of x/(1+x)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def markdown_path_traced(rows) -> str:
+    lines = ["Seconds to the uniform render's RMSE (x/(1+x)) against our reference, speed-up over uniform in "
+             "brackets; native also against its own reference (/).",
+             "",
+             "| scene | uniform s | ours s (x) | native off s (x) / own ref | native adaptive s (x) / own ref | "
+             "references differ | Cycles adaptive inside subpasses |",
+             "|---|---|---|---|---|---|---|"]
+    for name, r in rows.items():
+        t, sp = r["time_to_uniform_error"], r["speedup_vs_uniform"]
+
+        def cell(k):
+            return "not reached" if t[k] is None else f"{t[k]:.2f} ({sp[k]:.2f}x)"
+        inside = r["uniform_cycles_adaptive_inside"]
+        lines.append(f"| {name} {r['resolution'][0]}x{r['resolution'][1]} | {t['uniform']:.2f} | {cell('ours')} | "
+                     f"{cell('native_off')} / {cell('native_off_own_ref')} | {cell('native_adaptive')} / "
+                     f"{cell('native_adaptive_own_ref')} | {r['references_rmse_c']:.4g} | {inside['seconds']:.2f} s, "
+                     f"{'identical' if inside['identical_to_uniform'] else 'differs'} |")
+    return "\n".join(lines) + "\n"
+
+
+def main_path_traced(args) -> int:
+    out = Path(args.out) / "path_traced"
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    names = args.names
+    report = {"blender": bpy.app.version_string, "scenes": {}}
+    for name in names:
+        report["scenes"][name] = bench_path_traced(name, args, out)
+        (out / "results.json").write_text(json.dumps(report, indent=1))
+    report["total_seconds"] = round(time.perf_counter() - t0, 1)
+    (out / "results.json").write_text(json.dumps(report, indent=1))
+    (out / "results.md").write_text(markdown_path_traced(report["scenes"]))
+    plot_path_traced(report["scenes"], out / "curves.png")
+    print(markdown_path_traced(report["scenes"]))
+    print(f"wrote {out / 'results.json'}, results.md, curves.png ({report['total_seconds']:.0f} s)")
+    return 0
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.path_traced:
+        return main_path_traced(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cache = out / "cache"

@@ -376,6 +376,99 @@ def interior(scene) -> None:
     _camera(scene, (0.4, -1.3, 1.45), (math.radians(74), 0, math.radians(6)), lens=26.0)
 
 
+def room_corner(scene) -> None:
+    """A wide, evenly lit room (issue 19's "large easy regions"): bare matte walls, floor and
+    ceiling under a big soft ceiling panel, and one detailed corner (a bookshelf of thin boards
+    and small glossy objects, a wire bundle, a chrome ball) that holds almost all the noise and
+    edges.  Path-traced (AgX), 2 diffuse bounces."""
+    _world(scene, lambda nodes, links: (0.03, 0.03, 0.035, 1.0))
+    c = scene.cycles
+    c.diffuse_bounces, c.glossy_bounces, c.transmission_bounces = 2, 2, 2
+    c.caustics_reflective = c.caustics_refractive = False
+    w, d, h = 5.0, 4.0, 3.0
+    matte = _principled("Matte white", (0.75, 0.75, 0.72, 1), 0.9)
+    room = MeshBuilder()
+    for quad in ([(-w, -d, 0), (w, -d, 0), (w, d, 0), (-w, d, 0)], [(-w, -d, h), (-w, d, h), (w, d, h), (w, -d, h)],
+                 [(-w, d, 0), (w, d, 0), (w, d, h), (-w, d, h)], [(-w, -d, 0), (-w, d, 0), (-w, d, h), (-w, -d, h)],
+                 [(w, d, 0), (w, -d, 0), (w, -d, h), (w, d, h)], [(w, -d, 0), (-w, -d, 0), (-w, -d, h), (w, -d, h)]):
+        room.quad(quad)
+    _object(scene, "Room", room.mesh("Room"), material=matte)
+    panel = bpy.data.lights.new("Ceiling panel", "AREA")
+    panel.shape, panel.size, panel.size_y, panel.energy = "RECTANGLE", 6.0, 5.0, 120.0
+    _object(scene, "Ceiling panel", panel, (0.0, 0.0, h - 0.01))
+    # The detailed corner, back right: a shelf of thin boards with rows of small books.
+    shelf = MeshBuilder()
+    x0, x1, y = 3.2, 4.9, d - 0.35
+    for i in range(6):
+        z = 0.3 + 0.38 * i
+        shelf.box((x0, y, z), (x1, d, z + 0.02))
+        for j in range(14):
+            bx = x0 + 0.05 + 0.115 * j
+            shelf.box((bx, y + 0.03, z + 0.02), (bx + 0.05 + 0.03 * ((i * 7 + j * 3) % 3), d - 0.02, z + 0.2 + 0.04 * ((i + j) % 4)))
+    for x in (x0, x1 - 0.02):
+        shelf.box((x, y, 0.0), (x + 0.02, d, 2.6))
+    _object(scene, "Shelf", shelf.mesh("Shelf"), material=_principled("Lacquer", (0.5, 0.12, 0.05, 1), 0.2))
+    wires = MeshBuilder()
+    for i in range(8):
+        wires.tube(_catenary(x0 - 0.9, x0 - 0.1, d - 0.1 - 0.05 * i, 2.4 - 0.1 * i, 0.5 + 0.05 * i), 0.006)
+    _object(scene, "Wires", wires.mesh("Wires"), material=_principled("Black rubber", (0.02, 0.02, 0.02, 1), 0.4))
+    _sphere(scene, "Chrome ball", (x0 - 0.5, d - 0.6, 0.35), 0.35, _principled("Chrome", (0.95, 0.95, 0.95, 1), 0.05, 1.0))
+    _camera(scene, (-2.0, -3.6, 1.6), (math.radians(84), 0, math.radians(-18)), lens=18.0)
+
+
+def dof_subject(scene) -> None:
+    """A sharp subject in front of a far, out-of-focus background (depth of field, f/1.4): a
+    textured ball and a cube at the focus distance, behind them a brick wall with small bright
+    lamps that blur into large, smooth bokeh discs.  Path-traced (AgX)."""
+    _world(scene, lambda nodes, links: (0.05, 0.06, 0.08, 1.0))
+    c = scene.cycles
+    c.diffuse_bounces, c.glossy_bounces, c.transmission_bounces = 2, 2, 2
+    c.caustics_reflective = c.caustics_refractive = False
+
+    def checker(nodes, links):
+        tex = nodes.new("ShaderNodeTexChecker")
+        tex.inputs["Scale"].default_value = 12.0
+        tex.inputs["Color1"].default_value = (0.8, 0.75, 0.6, 1)
+        tex.inputs["Color2"].default_value = (0.1, 0.1, 0.12, 1)
+        return tex.outputs["Color"]
+
+    def bricks(nodes, links):
+        coord = nodes.new("ShaderNodeTexCoord")
+        sep, swap = nodes.new("ShaderNodeSeparateXYZ"), nodes.new("ShaderNodeCombineXYZ")
+        links.new(coord.outputs["Object"], sep.inputs[0])
+        links.new(sep.outputs["X"], swap.inputs["X"])
+        links.new(sep.outputs["Z"], swap.inputs["Y"])
+        tex = nodes.new("ShaderNodeTexBrick")
+        tex.inputs["Scale"].default_value = 1.5
+        links.new(swap.outputs[0], tex.inputs["Vector"])
+        return tex.outputs["Color"]
+
+    ground = MeshBuilder()
+    ground.quad([(-30, -5, 0), (30, -5, 0), (30, 30, 0), (-30, 30, 0)])
+    _object(scene, "Ground", ground.mesh("Ground"), material=_principled("Ground", (0.3, 0.3, 0.3, 1), 0.7))
+    wall = MeshBuilder()
+    wall.quad([(-30, 25, 0), (30, 25, 0), (30, 25, 15), (-30, 25, 15)])
+    _object(scene, "Wall", wall.mesh("Wall"), material=_principled("Bricks", roughness=0.8, build=bricks))
+    _sphere(scene, "Ball", (-0.25, 0.0, 0.35), 0.35, _principled("Checker ball", roughness=0.3, build=checker))
+    cube = MeshBuilder()
+    cube.box((-0.2, -0.2, -0.2), (0.2, 0.2, 0.2))
+    _object(scene, "Cube", cube.mesh("Cube"), (0.45, 0.15, 0.2), (0, 0, math.radians(25)),
+            _principled("Blue gloss", (0.05, 0.1, 0.5, 1), 0.1))
+    for i in range(7):
+        _sphere(scene, f"Lamp {i}", (-9.0 + 3.0 * i, 24.8, 2.5 + 1.5 * (i % 3)), 0.06,
+                _emission(f"Lamp {i}", colour=(1.0, 0.8, 0.5, 1), strength=200.0), 8, 4)
+    key = bpy.data.lights.new("Key", "AREA")
+    key.size, key.energy = 2.0, 300.0
+    _object(scene, "Key", key, (-1.5, -2.5, 3.0), (math.radians(45), 0, math.radians(-30)))
+    sun = bpy.data.lights.new("Sun", "SUN")
+    sun.energy, sun.angle = 2.0, math.radians(5)
+    _object(scene, "Sun", sun, (0, 0, 10), (math.radians(50), 0, math.radians(160)))
+    cam = _camera(scene, (0.0, -3.0, 0.6), (math.radians(85), 0, 0), lens=50.0)
+    cam.data.dof.use_dof = True
+    cam.data.dof.focus_distance = 3.0
+    cam.data.dof.aperture_fstop = 1.4
+
+
 def _sphere(scene, name: str, location: Vec, radius: float, material, segments=32, rings=16):
     verts = [(0.0, 0.0, radius)]
     for i in range(1, rings):
@@ -449,6 +542,9 @@ SCENES: Dict[str, Tuple[Callable, int, str, int]] = {
     "fence": (fence, 16, "Standard", 0),
     "interior": (interior, 128, "AgX", 8),
     "text": (text, 16, "Standard", 0),
+    # Path-traced scenes for adaptive sampling (scripts/bench_adaptive.py, issue 19).
+    "room_corner": (room_corner, 128, "AgX", 4),
+    "dof_subject": (dof_subject, 128, "AgX", 4),
 }
 
 

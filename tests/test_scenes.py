@@ -60,7 +60,7 @@ def test_scene_opens_and_renders_at_tiny_resolution(name, tmp_path):
     r, c = scene.render, scene.cycles
     assert (r.engine, c.device, c.use_denoising, r.film_transparent) == ("CYCLES", "CPU", False, False)
     assert not any(layer.cycles.use_denoising for layer in scene.view_layers)
-    assert scene.view_settings.view_transform == ("AgX" if name == "interior" else "Standard")
+    assert scene.view_settings.view_transform == make_scenes.SCENES[name][2]  # AgX for the path-traced ones
     assert (r.resolution_x, r.resolution_y, r.resolution_percentage) == (*make_scenes.DEFAULT_RESOLUTION, 100)
     assert scene.camera is not None and scene.camera.data.type in ("PERSP", "ORTHO")
     r.resolution_x, r.resolution_y = TINY

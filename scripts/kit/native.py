@@ -51,18 +51,21 @@ def cycles_equivalent(f) -> Optional[Tuple[str, float]]:
     return None
 
 
-def render(scene, filter_type: str, width: float, samples: int, *, seed: Optional[int] = None) -> NativeRender:
+def render(scene, filter_type: str, width: float, samples: int, *, seed: Optional[int] = None,
+           adaptive_threshold: Optional[float] = None) -> NativeRender:
     """A plain Cycles render of ``scene`` with Cycles' ``filter_type`` of ``width`` at ``samples``
-    per pixel; ``seed`` replaces the scene's Cycles seed for this render only."""
+    per pixel; ``seed`` replaces the scene's Cycles seed for this render only.  With
+    ``adaptive_threshold``, Cycles' own adaptive sampling is on at that noise threshold (automatic
+    minimum samples, ``samples`` the maximum)."""
     global stale_rerenders
-    key = settings_key(scene, filter_type, width, samples, seed)
-    out = _render(scene, filter_type, width, samples, seed, persistent=True)
+    key = settings_key(scene, filter_type, width, samples, seed) + (adaptive_threshold,)
+    out = _render(scene, filter_type, width, samples, seed, persistent=True, adaptive=adaptive_threshold)
     digest = _digest(out.pixels)
     if is_stale(_previous["key"], _previous["digest"], key, digest):
         stale_rerenders += 1
         print(f"native render: persistent data returned the previous image for {key}; "
               "rendered again without it", file=sys.stderr, flush=True)
-        out = _render(scene, filter_type, width, samples, seed, persistent=False)
+        out = _render(scene, filter_type, width, samples, seed, persistent=False, adaptive=adaptive_threshold)
         digest = _digest(out.pixels)
     _previous.update(key=key, digest=digest)
     return out
@@ -88,7 +91,7 @@ def _digest(pixels: np.ndarray) -> bytes:
         pixels.shape).encode()
 
 
-def _render(scene, filter_type, width, samples, seed, persistent: bool) -> NativeRender:
+def _render(scene, filter_type, width, samples, seed, persistent: bool, adaptive=None) -> NativeRender:
     import bpy
 
     from addon.blender.scene_state import SceneStateGuard
@@ -104,7 +107,9 @@ def _render(scene, filter_type, width, samples, seed, persistent: bool) -> Nativ
             c.seed = seed
         c.use_sample_subset = False
         c.sample_offset = 0
-        c.use_adaptive_sampling = False
+        c.use_adaptive_sampling = adaptive is not None
+        if adaptive is not None:
+            c.adaptive_threshold, c.adaptive_min_samples = adaptive, 0
         c.use_denoising = False
         c.time_limit = 0.0
         for layer in scene.view_layers:
