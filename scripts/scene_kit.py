@@ -19,6 +19,7 @@ def reset(width=None, height=None, percentage: int = 100):
         scene.render.resolution_x, scene.render.resolution_y = width, height
     scene.render.resolution_percentage = percentage
     scene.cycles.samples = 1
+    scene.cycles.sampling_pattern = "TABULATED_SOBOL"  # 5.0.1's default; 4.2, 4.5, 5.2: blue noise
     scene.render.film_transparent = False
     scene.view_settings.view_transform = "Standard"
     return scene
@@ -45,6 +46,9 @@ def cycles_scene(name: str, resolution, samples: int, view_transform: str = "Sta
     c.use_denoising = False
     c.use_preview_denoising = False
     c.seed = 0
+    # Pinned: a fresh scene's default is Tabulated Sobol in bpy 5.0.1 but Automatic (blue noise)
+    # in 4.2, 4.5 and 5.2, so the same script would otherwise save other noise per version.
+    c.sampling_pattern = "TABULATED_SOBOL"
     c.max_bounces = max_bounces
     for layer in scene.view_layers:
         layer.cycles.use_denoising = False

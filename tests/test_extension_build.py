@@ -99,7 +99,10 @@ INSTALL_SCRIPT = textwrap.dedent(r"""
     result["render_op"] = bool(bpy.ops.custom_sampling.render.poll())
     addon_utils.disable(module)
     result["after_disable"] = hasattr(bpy.types.Scene, "custom_sampling")
-    print("RESULT " + json.dumps(result))
+    print("RESULT " + json.dumps(result), flush=True)
+    if bpy.app.version < (4, 5, 0):  # bpy 4.2's teardown crashes after any PropertyGroup with
+        import os                   # an update callback was registered (tests/conftest.py)
+        os._exit(0)
 """)
 
 WHEEL_SCRIPT = textwrap.dedent(r"""

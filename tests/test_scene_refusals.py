@@ -29,8 +29,11 @@ def _no_camera(scene):
     scene.camera = None
 
 
+EEVEE = "BLENDER_EEVEE" if bpy.app.version >= (5, 0, 0) else "BLENDER_EEVEE_NEXT"  # 4.2-4.5's name
+
+
 def _eevee(scene):
-    scene.render.engine = "BLENDER_EEVEE"
+    scene.render.engine = EEVEE
 
 
 def _panoramic(scene):
@@ -50,18 +53,29 @@ BREAKERS = {"no_camera": _no_camera, "eevee": _eevee, "pano": _panoramic, "motio
             "tiny": _tiny}
 
 
+def _layout(data: bytes):
+    """(where the header's version digits are, their count, BHead size) of an uncompressed
+    64-bit little-endian .blend: Blender 5 writes 'BLENDER17-01v0500' and 32-byte BHeads (code,
+    sdna, old, len, nr: 4+4+8+8+8); 4.x writes 'BLENDER-v402' and 24-byte ones (4+4+8+4+4)."""
+    if data.startswith(b"BLENDER17-01v"):
+        return 13, 4, 32
+    assert data.startswith(b"BLENDER-v"), data[:17]
+    return 9, 3, 24
+
+
 def _bump_header(data: bytes) -> bytes:
     """The header's version as the next major Blender: the file opens, with Blender's warning
     'File written by newer Blender binary ..., expect loss of data!'."""
-    assert data.startswith(b"BLENDER17-01v"), data[:17]  # Blender 5's header, uncompressed
+    at, digits, _ = _layout(data)
     major = bpy.app.version[0] + 1
-    return data[:13] + f"{major:02d}00".encode() + data[17:]
+    return data[:at] + f"{major * 100:0{digits}d}".encode() + data[at + digits:]
 
 
 def _bump_min_version(data: bytes) -> bytes:
     """FileGlobal.minversion (the oldest Blender that can read the file) as the next major:
     Blender refuses the file itself."""
-    glob = data.index(b"GLOB", 17) + 32  # Blender 5's BHead: code, sdna, old, len, nr (4+4+8+8+8)
+    _, _, bhead = _layout(data)
+    glob = data.index(b"GLOB", 12) + bhead
     at = glob + 6  # after subvstr[4] and subversion
     assert int.from_bytes(data[at:at + 2], "little") <= bpy.app.version_file[0] * 100 + 99
     major = bpy.app.version[0] + 1
@@ -100,7 +114,7 @@ def files(tmp_path_factory):
 NEXT = bpy.app.version[0] + 1
 SUB = bpy.app.version_file[2]  # the patched file keeps this Blender's subversion
 FILE_VERSION = ".".join(map(str, bpy.app.version_file))
-CYCLES_MESSAGE = ("scene 'Scene' renders with 'BLENDER_EEVEE'; Custom Sampling renders with Cycles: "
+CYCLES_MESSAGE = (f"scene 'Scene' renders with '{EEVEE}'; Custom Sampling renders with Cycles: "
                   "set Render Properties > Render Engine to Cycles (scene.render.engine = 'CYCLES')")
 OSL_REFUSAL = "camera 'Camera': the OSL camera of the per-pixel modes (camera, atlas, mapped) cannot reproduce: "
 

@@ -30,7 +30,8 @@ def render(scene, path, samples=1, seed=0, point=True):
     if point:
         c.pixel_filter_type, c.filter_width = "GAUSSIAN", 0.01
     im = r.image_settings
-    im.media_type = "IMAGE"
+    if hasattr(im, "media_type"):  # Blender 5.0+
+        im.media_type = "IMAGE"
     im.file_format, im.color_depth, im.exr_codec, im.color_mode = "OPEN_EXR", "32", "NONE", "RGBA"
     r.use_file_extension = False
     r.filepath = str(path)

@@ -210,7 +210,8 @@ def custom_camera_unavailable() -> Optional[str]:
     import bpy
 
     if bpy.app.version < (4, 5, 0):
-        return f"Blender {bpy.app.version_string} has no custom cameras (needs 4.5 or newer)"
+        return ("the per-pixel modes (camera, atlas, mapped) need custom cameras, new in Blender 4.5 "
+                f"(this is Blender {bpy.app.version_string})")
     if "CUSTOM" not in bpy.types.Camera.bl_rna.properties["type"].enum_items.keys():
         return "this Blender build has no 'CUSTOM' camera type"
     return None

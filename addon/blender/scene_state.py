@@ -19,6 +19,7 @@ CYCLES_ATTRS = (
     "pixel_filter_type", "filter_width", "samples", "use_sample_subset", "sample_offset",
     "sample_subset_length", "use_adaptive_sampling", "use_denoising", "time_limit", "seed",
     "scrambling_distance", "auto_scrambling_distance",
+    "sampling_pattern", "use_layer_samples",  # set on Blender 4.2, which has no sample subsets
 )
 CAMERA_ATTRS = ("shift_x", "shift_y")
 # Kept off the list on purpose: the shadow catcher pass changes how Cycles computes Combined

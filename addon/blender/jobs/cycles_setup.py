@@ -167,8 +167,14 @@ class SubpassSetup:
             c.use_sample_subset = True
             c.sample_subset_length = n
         else:
-            # Blender < 3.5 has no subsets: there, samples counts from sample_offset.
+            # Blender 4.2 has no subsets: samples counts from sample_offset.  That continues one
+            # sample sequence only with Tabulated Sobol (measured on 4.2.23: 4 renders of 2
+            # samples at offsets 0, 2, 4, 6 average to the 8-sample render within 5e-7; with
+            # 4.2's default blue noise, whose pattern depends on the total count, they miss it
+            # by 0.75), and a view layer's own sample count would replace ``samples``.
             c.samples = n
+            c.sampling_pattern = "TABULATED_SOBOL"
+            c.use_layer_samples = "IGNORE"
 
     def set_border(self, rect) -> None:
         """Render ``rect`` (frame pixels) and crop to it; the whole frame without a border."""
