@@ -60,6 +60,7 @@ test-versions: $(COMPAT_STAMPS)
 bench: $(STAMP)
 	$(PY) scripts/bench_patterns.py
 	$(PY) scripts/bench_reconstruct.py
+	$(PY) scripts/bench_cryptomatte.py
 	$(PY) scripts/bench_subpasses.py
 	$(PY) scripts/benchmark.py
 	$(PY) scripts/bench_farm.py

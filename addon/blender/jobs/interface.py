@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -66,6 +66,11 @@ class RenderOutput:
     stats: dict = field(default_factory=dict)
     notes: List[str] = field(default_factory=list)  # for the user: "noise-free scene: ..."
     subpass_counts: Optional[np.ndarray] = None  # int32 (H, W) like pixels; adaptive renders only
+    # Render passes besides Combined: full "ViewLayer.Pass.Channel" -> (H, W) float32, cropped like
+    # pixels; {} when only Combined is enabled (the output is then the single-layer RGBA EXR).
+    passes: Dict[str, np.ndarray] = field(default_factory=dict)
+    header: Dict[str, str] = field(default_factory=dict)  # extra EXR header attributes (Cryptomatte)
+    view_layer: Optional[str] = None  # the layer of ``passes`` (names may contain dots)
 
 
 @dataclass(frozen=True)
@@ -129,8 +134,12 @@ class Job(abc.ABC):
 
 
 def run_blocking(job: Job) -> RenderOutput:
-    """Drive an entered job to the end with blocking Cycles renders."""
+    """Drive an entered job to the end with blocking Cycles renders.  Blender's own lines of each
+    render (its ``Saved:`` of the temporary image, Cycles' log) are captured by ``render_log``,
+    which passes its errors on (and everything with --verbose or into --log)."""
     import bpy
+
+    from ..render_log import captured
 
     while True:
         task = job.next_task()
@@ -143,5 +152,6 @@ def run_blocking(job: Job) -> RenderOutput:
         if job.refilter_only:
             raise RenderError(f"{task} is not cached")
         job.prepare_task(task)
-        bpy.ops.render.render(write_still=True)
+        with captured():
+            bpy.ops.render.render(write_still=True)
         job.collect_task(task)
