@@ -3,6 +3,10 @@
     python scripts/make_scenes.py --out blend/ [--only zone_plate,text]
     blender -b -P scripts/make_scenes.py -- --out blend/
 
+The committed files are saved by bpy 4.2.23 (``.venv-bpy4.2/bin/python scripts/make_scenes.py``,
+made by ``make test``): Blender 5.0 writes a file header 4.2 cannot read, while 4.5, 5.0 and 5.2
+all read 4.2's files (README, "Supported Blender versions").
+
 Every scene is procedural (no image files), deterministic (fixed names, no unseeded randomness)
 and small (saved compressed, well under 1 MB).  Tests build them in-process with
 ``build(name, resolution=(32, 24))``.

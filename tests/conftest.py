@@ -11,7 +11,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 # `make test` runs the whole suite on bpy 5.0.1, then `pytest -m compat` on 4.2, 4.5 and 5.2.
 # The subset is every test that touches a Blender API which differs between versions: rendering
 # (camera shift, sample subsets or 4.2's sample_offset, borders, persistent data), the subpass
-# cache and the CLI, the render passes the jobs turn off, the add-on's register/unregister,
+# cache, the CLI (scripts/render.py and the extension's `-c custom_sampling` command), the render passes (those reconstructed and those the jobs turn off), the add-on's
+# register/unregister,
 # panel and operators, the scene checks and refusals, the shipped .blend files, and the built
 # extension zip installed with that version's own extension tool.  Left out: the pure-NumPy core
 # (patterns, filters, reconstruction, analysis: bpy is not involved, and their numpy-2 paths run
@@ -22,6 +23,8 @@ COMPAT = (
     "tests/test_native_render.py",
     "tests/test_exr_and_cache.py",
     "tests/test_render_cache_and_cli.py",
+    "tests/test_command_line.py",
+    "tests/test_render_passes.py",
     "tests/test_addon.py",
     "tests/test_scenes.py",
     "tests/test_scene_refusals.py",
@@ -56,6 +59,16 @@ def _matches(nodeid: str, prefix: str) -> bool:
     return nodeid == prefix or nodeid.startswith(prefix + "::") or nodeid.startswith(prefix + "[")
 
 
+def pytest_ignore_collect(collection_path, config):
+    """Under ``-m compat`` the other test files are not even imported: the version venvs hold only
+    what the subset needs (requirements-bpy*.txt, no hypothesis, scipy or Dask)."""
+    if config.option.markexpr != "compat" or collection_path.suffix != ".py" \
+            or not collection_path.name.startswith("test_"):
+        return None
+    rel = collection_path.resolve().relative_to(Path(__file__).resolve().parents[1]).as_posix()
+    return None if any(p.split("::")[0] == rel for p in COMPAT) else True
+
+
 def pytest_collection_modifyitems(config, items):
     version = _blender_version()
     for item in items:
@@ -81,7 +94,7 @@ def _blender_version():
 
 # bpy 4.2.23 crashes in its interpreter teardown (exit 139) once a PropertyGroup with an update
 # callback has been registered, even after it was unregistered (measured with a one-property
-# group; 4.5, 5.0 and 5.2 exit 0).  The add-on tests register one, so on 4.2 the test process
+# group; 4.5 crashes only while one is still registered, 5.0 and 5.2 exit 0).  The add-on tests register one, so on 4.2 the test process
 # leaves after pytest has reported, with pytest's own exit status and without that teardown.
 _EXIT = []
 

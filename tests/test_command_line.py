@@ -81,6 +81,9 @@ def run_command(*calls):
 
 if __name__ == "__main__":
     _driver(json.loads(sys.argv[1]))
+    if sys.modules["bpy"].app.version < (4, 5, 0):  # 4.2's teardown crash (tests/conftest.py)
+        sys.stdout.flush()
+        __import__("os")._exit(0)
     sys.exit(0)
 
 import numpy as np  # noqa: E402
@@ -141,6 +144,11 @@ def test_blender_command_refuses_bad_input_and_lists_what_it_offers(blend, tmp_p
 PANEL = dict(pattern="poisson-disk", subpasses=4, samples=2, filter="lanczos", lanczos_tau=2.0)
 
 
+# bpy 4.x's interpreter teardown crashes (4.2, 4.5: exit -11) with the add-on's property group
+# registered (tests/conftest.py); these processes have printed and saved all they do by then.
+BPY4_EXIT = "if bpy.app.version < (5, 0, 0):\n    import os; sys.stdout.flush(); os._exit(0)\n"
+
+
 def _saved_panel_scene(tmp_path, output_path):
     """A saved .blend whose Custom Sampling panel holds PANEL and ``output_path``, made in its own
     process with the add-on registered (the properties are saved with the scene)."""
@@ -153,7 +161,7 @@ def _saved_panel_scene(tmp_path, output_path):
             f"for k, v in {PANEL!r}.items(): setattr(cs, k, v)\n"
             "cs.use_cache = False\n"
             f"cs.output_path = {output_path!r}\n"
-            f"bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r})\n")
+            f"bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r})\n" + BPY4_EXIT)
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     return blend
@@ -170,7 +178,7 @@ def _background_operator(blend):
             "try:\n"
             "    print('RESULT', bpy.ops.custom_sampling.render())\n"
             "except RuntimeError as exc:\n"
-            "    print('OPERATOR ERROR', exc)\n")
+            "    print('OPERATOR ERROR', exc)\n" + BPY4_EXIT)
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
 
 

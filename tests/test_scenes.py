@@ -46,13 +46,23 @@ def open_blend(name):
 
 # -- the committed files -------------------------------------------------------------------
 @pytest.mark.parametrize("name", NAMES)
-def test_committed_blend_is_small_and_matches_the_script(name):
+def test_committed_blend_is_small_and_matches_the_script(name, tmp_path):
     path = BLEND / f"{name}.blend"
     assert path.is_file(), f"run: python scripts/make_scenes.py --out blend/ --only {name}"
     assert path.stat().st_size < 1 << 20
-    built = scene_fingerprint(make_scenes.build(name))
-    assert scene_fingerprint(open_blend(name)) == built, (
-        f"blend/{name}.blend is stale; regenerate it with scripts/make_scenes.py")
+    scene = make_scenes.build(name)
+    built = scene_fingerprint(scene)
+    scene.render.resolution_x, scene.render.resolution_y = TINY
+    built_pixels = render(scene, tmp_path / "built.exr", samples=2, point=False)
+    opened = open_blend(name)
+    if tuple(bpy.data.version[:2]) == tuple(bpy.app.version_file[:2]):
+        assert scene_fingerprint(opened) == built, (
+            f"blend/{name}.blend is stale; regenerate it with scripts/make_scenes.py")
+    # Saved by another Blender (bpy 4.2, README "Supported Blender versions"): its versioning
+    # gives some unrelated settings other values, so the file must render what the script builds.
+    opened.render.resolution_x, opened.render.resolution_y = TINY
+    assert np.array_equal(render(opened, tmp_path / "opened.exr", samples=2, point=False), built_pixels), (
+        f"blend/{name}.blend is stale; regenerate it with scripts/make_scenes.py under bpy 4.2")
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -35,9 +35,9 @@ _INT_MAX = 2**31 - 1
 # Wide enough for any sensible filter, narrow enough that a slider stays usable.
 RADIUS_MIN, RADIUS_MAX, RADIUS_SOFT_MAX = 0.05, float(filters.MAX_RADIUS), 8.0
 SHARED_PARAMS = ("cycles_width",)  # one property serves every variant with this parameter
-# Blender 5.0 warns about '//' in path properties that do not declare support for it; older
-# versions reject the flag at registration.
-_BLEND_RELATIVE = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (5, 0, 0) else set()
+# Blender 4.5+ warns about '//' in path properties that do not declare support for it; 4.2
+# rejects the flag at registration.
+_BLEND_RELATIVE = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0) else set()
 
 _PARAM_LABELS = {"b": "B", "c": "C", "tau": "\u03c4", "sigma": "\u03c3", "cycles_width": "Width",
                  "m": "Candidates (m)", "radius": "Disk Radius"}
