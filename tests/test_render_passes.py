@@ -371,7 +371,12 @@ def test_depth_of_a_flat_plane_is_the_analytic_distance():
     scene = scenes.checker_scene(32, 24)  # ortho camera 10 above the z = 0 plane, looking down
     scene.view_layers[0].use_pass_z = True
     scene.view_layers[0].use_pass_normal = True
-    out = render(scene, subpasses=4)
+    # An emission-only scene: the noise probe finds it noise-free, sets N = 1 and hands its first
+    # render over as subpass 0, passes and all.
+    out = render(scene, subpasses=4, samples=4, noise_probe=True)
+    # (The probe needs sample subsets, Blender 4.3+; without them it does not run.)
+    subsets = "use_sample_subset" in bpy.context.scene.cycles.bl_rna.properties
+    assert out.metadata["noise_free"] is (True if subsets else None)
     depth = out.passes["ViewLayer.Depth.Z"]
     distance = scene.camera.location.z
     np.testing.assert_allclose(depth, distance, rtol=1e-5)
@@ -399,6 +404,37 @@ def test_blender_reads_our_file_as_it_reads_a_cycles_multilayer_render(rendered,
             bpy.data.images.remove(img)
 
     assert layers_and_passes(ours) == layers_and_passes(cycles)
+
+
+
+def test_openimageio_reads_every_channel_of_our_file_as_in_a_cycles_render(rendered, tmp_path):
+    """An independent reader (OpenImageIO, which Nuke and most pipelines' tools share the EXR
+    conventions of): our single-part file holds the same layer.pass.channel names as Cycles'
+    own multilayer render (one part per pass in Blender 5, one part in 4.x), and the values."""
+    oiio = pytest.importorskip("OpenImageIO")
+    (cycles, written), _, _, _ = rendered
+    ours = write_render(tmp_path / "ours.exr", written)
+
+    def channels(path):
+        found = {}
+        inp = oiio.ImageInput.open(str(path))
+        assert inp is not None, oiio.geterror()
+        try:
+            i = 0
+            while inp.seek_subimage(i, 0):
+                pixels = inp.read_image(i, 0, 0, inp.spec().nchannels, "float")
+                for c, name in enumerate(inp.spec().channelnames):
+                    found[name] = pixels[:, :, c]
+                i += 1
+        finally:
+            inp.close()
+        return found
+
+    mine, theirs = channels(ours), channels(cycles)
+    assert sorted(mine) == sorted(theirs)
+    np.testing.assert_array_equal(mine["ViewLayer.Combined.R"], written.pixels[:, :, 0])
+    for name, plane in written.passes.items():
+        np.testing.assert_array_equal(mine[name], plane, err_msg=name)
 
 
 COMBINED_ONLY_DIGEST_501 = "7737f0e6cc68a221defe0b05e1a82c99cbbc3521db5fd6ad0896cc8570996181"
@@ -471,3 +507,26 @@ def test_modes_that_cannot_carry_passes_refuse_them_by_name():
     if passes.missing_reason("cryptomatte") is not None:
         with pytest.raises(jobs.RenderError, match="CryptoObject.*Cryptomatte"):
             jobs.make_job("shift", scene, settings)
+
+
+def _passes_blend_scene(width, height):
+    scene = scenes.lit_scene(width, height)
+    layer = scene.view_layers[0]
+    layer.use_pass_z = layer.use_pass_normal = layer.use_pass_diffuse_direct = True
+    return scene
+
+
+def test_command_line_writes_one_multilayer_exr_and_refuses_passes_it_cannot_carry(tmp_path):
+    from render_cli import assert_refused, run_cli
+
+    blend = scenes.saved_scene(tmp_path / "passes.blend", _passes_blend_scene)
+    out = tmp_path / "out.exr"
+    p = run_cli(blend, "--subpasses", 4, "--samples", 1, "--filter", "gaussian", "--out", out, "--quiet")
+    assert p.returncode == 0, p.stderr
+    planes, header = exr_io.read_planes(out)
+    found = {passes.canonical(n.split(".")[1]) for n in planes}
+    assert found == {"Combined", "Depth", "Normal", "Diffuse Direct"}  # the helper Color not written
+    assert header["metadata"]["filter"] == "gaussian"
+    p = run_cli(blend, "--mode", "atlas", "--subpasses", 4, "--samples", 1, "--out", tmp_path / "b.exr")
+    if jobs.mode_unavailable_reason(None, "atlas") is None:  # Blender 4.5+: an OSL camera
+        assert_refused(p, "mode 'atlas' reconstructs the Combined pass only", tmp_path / "b.exr")

@@ -41,7 +41,7 @@ from ...core import exr_io
 from ...core import passes as core_passes
 from ...core.reconstruct import Accumulator
 from ...core.settings import SamplingSettings
-from ...core.subpass_cache import CorruptCacheFile
+from ...core.subpass_cache import CorruptCacheFile, SubpassCache
 from ..scene_state import SceneStateGuard
 from .cache_key import CacheKey
 from .cycles_setup import FrameGeometry, SubpassSetup, check_scene, fast_temp_dir
@@ -118,6 +118,7 @@ class SubpassRender(Job):
         self._probe_gift = None  # (path, image): probe render 1, which is subpass 0 at N = 1
         self._probe_first = None
         self._fetched = None  # (task, image): what task_cached read, for load_task to add
+        self.cache_eviction = None  # the size cap's EvictionReport after finish
 
     def __repr__(self):
         return (f"{type(self).__name__}({self.scene.name!r}, frame={self.frame}, "
@@ -157,6 +158,7 @@ class SubpassRender(Job):
     def _open_cache(self) -> None:
         if self.cache_dir is not None:
             self.cache_entry = self.key.entry(self.cache_dir, self.settings)
+            self.cache_entry.touch()
         if self.refilter_only:
             self._check_refilter()
 
@@ -237,7 +239,9 @@ class SubpassRender(Job):
         self.timings["probe"] += time.perf_counter() - self._render_started
         if task.probe == 0:
             self._probe_first = image  # subpass 0 itself, should the scene be noise-free
-            self._probe_first_planes = self._last_planes
+            self._probe_first_planes = self._take_planes()
+        else:
+            self._take_planes()  # probe 2's passes are never used
         noise_free = self.probe.collect(task.probe, image)
         if noise_free is None:
             return
@@ -294,7 +298,7 @@ class SubpassRender(Job):
         if self.pass_info:
             planes, header = self.cache_entry.load_planes(k, self.offsets[k])
             image = self._split_planes(planes, header, task, f"cached subpass {k}")
-            self._pass_planes[k] = self._last_planes
+            self._pass_planes[k] = self._take_planes()
             return image
         return self.cache_entry.load(k, self.offsets[k])[:, :, :4]
 
@@ -325,6 +329,7 @@ class SubpassRender(Job):
             path, image = self._probe_gift
             self._probe_gift = None
             self._store(task, path)
+            image = self._as_stored(image)
             path.unlink()
             self.rendered += 1
             self._deliver(task, image)
@@ -421,6 +426,12 @@ class SubpassRender(Job):
         self._last_planes = rest
         return image
 
+    def _take_planes(self):
+        """The planes ``_split_planes`` left, handed over once (a 1080p subpass with 8 passes
+        holds 160 MiB of them: not to be kept a subpass longer than needed)."""
+        planes, self._last_planes = self._last_planes, None
+        return planes
+
     def _make_passes(self, planes: dict, header: dict, what: str) -> None:
         info = self.pass_info
         try:
@@ -442,8 +453,9 @@ class SubpassRender(Job):
         path = self._temp_path(k)
         image = self._read(path, task)
         if self.pass_info:
-            self._pass_planes[k] = self._last_planes
+            self._pass_planes[k] = self._take_planes()
         self._store(task, path)
+        image = self._as_stored(image)
         path.unlink()
         self.rendered += 1
         self._deliver(task, image)
@@ -454,6 +466,24 @@ class SubpassRender(Job):
             t = time.perf_counter()
             self.cache_entry.store_file(task.subpass, self.offsets[task.subpass], path)
             self.timings["cache"] += time.perf_counter() - t
+
+    def _as_stored(self, image: np.ndarray) -> np.ndarray:
+        """``image`` as the cache gives it back (colour in half float in a half-float cache), so a
+        frame is the same image whether its subpasses were rendered now or loaded."""
+        return image if self.cache_entry is None else self.cache_entry.as_stored(image)
+
+    def _cache_entries(self) -> list:
+        """The cache entries this job uses (spared by the size cap's trim)."""
+        return [self.cache_entry] if self.cache_entry is not None else []
+
+    def _trim_cache(self) -> None:
+        """After the frame: least recently used entries past the cache's size cap go, never this
+        job's; what went is noted (the command line prints notes) and in the metadata."""
+        if self.cache_dir is None or SubpassCache(self.cache_dir).max_size is None:
+            return
+        self.cache_eviction = SubpassCache(self.cache_dir).trim(keep=self._cache_entries())
+        if self.cache_eviction.evicted or self.cache_eviction.over:
+            self.notes.append(self.cache_eviction.message())
 
     def _deliver(self, task: Task, image: np.ndarray) -> None:
         self._add(task.subpass, image)
@@ -481,7 +511,9 @@ class SubpassRender(Job):
                                   f"({self.pass_info.names()})")
             try:
                 # Subpass 0 renders Cycles' sample 0 (sample_offset 0), the only one with Depth etc.
-                self.passes.add(planes, tuple(self.offsets[k]), first_sample=k == 0)
+                # As the cache gives them back (colour passes in half in a half-float cache; a
+                # no-op on planes loaded from it), so rendered and cached frames agree.
+                self.passes.add(self._as_stored(planes), tuple(self.offsets[k]), first_sample=k == 0)
             except core_passes.PassError as exc:
                 raise RenderError(f"subpass {k}: {exc}") from exc
         self.timings["reconstruct"] += time.perf_counter() - t
@@ -529,6 +561,7 @@ class SubpassRender(Job):
                            for name, plane in sorted(self.passes.result().items())
                            if core_passes.canonical(core_passes.split_plane(name)[0]) not in hidden}
         self.timings["reconstruct"] += time.perf_counter() - t
+        self._trim_cache()
         pixels = self._crop(full)
         counts = self._subpass_counts()
         if counts is not None:
@@ -554,6 +587,8 @@ class SubpassRender(Job):
         if self.noise_probe:
             metadata["noise_free"] = self.noise_free
             metadata["requested_samples_per_subpass"] = self.requested_samples
+        if self.cache_eviction is not None and self.cache_eviction.evicted:
+            metadata["cache_evicted"] = self.cache_eviction.to_json()
         if self.passes is not None:
             hidden = set(self.pass_info.hidden_passes())
             metadata["passes"] = [s.name for s in self.passes.specs

@@ -14,7 +14,8 @@ from bpy.types import Panel
 from ...core.patterns import PATTERNS
 from . import previews
 from .cache_probe import PROBE
-from .operators import CUSTOMSAMPLING_OT_preset, CUSTOMSAMPLING_OT_refilter, CUSTOMSAMPLING_OT_render
+from .operators import (CUSTOMSAMPLING_OT_preset, CUSTOMSAMPLING_OT_refilter, CUSTOMSAMPLING_OT_render,
+                        CUSTOMSAMPLING_OT_render_animation)
 from .properties import FILTER_PARAMS, PATTERN_PARAMS, uses_radius
 from .request import is_per_pixel, mode_pattern_problem, mode_problem
 from .result_image import COUNTS_IMAGE
@@ -107,6 +108,9 @@ class CUSTOMSAMPLING_PT_render(_CyclesOnly, Panel):
         sub.enabled = problem is None
         sub.operator(CUSTOMSAMPLING_OT_render.bl_idname, icon="RENDER_STILL")
         row.operator(CUSTOMSAMPLING_OT_refilter.bl_idname, icon="FILE_REFRESH")
+        row = layout.row()  # its own row: three labels in one do not fit a narrow editor
+        row.enabled = problem is None
+        row.operator(CUSTOMSAMPLING_OT_render_animation.bl_idname, icon="RENDER_ANIMATION")
         if problem:
             layout.label(text=problem[0].upper() + problem[1:], icon="ERROR")
         total = cs.subpasses * cs.samples
@@ -189,6 +193,8 @@ class CUSTOMSAMPLING_PT_output(_SubPanel, Panel):
         sub = cache.column()
         sub.active = cs.use_cache and not per_pixel
         sub.prop(cs, "cache_dir")
+        sub.prop(cs, "cache_max_size")
+        sub.prop(cs, "cache_half")
 
 
 classes = (CUSTOMSAMPLING_PT_render, CUSTOMSAMPLING_PT_pattern, CUSTOMSAMPLING_PT_reconstruction,
