@@ -11,19 +11,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 # `make test` runs the whole suite on bpy 5.0.1, then `pytest -m compat` on 4.2, 4.5 and 5.2.
 # The subset is every test that touches a Blender API which differs between versions: rendering
 # (camera shift, sample subsets or 4.2's sample_offset, borders, persistent data), the subpass
-# cache, the CLI (scripts/render.py and the extension's `-c custom_sampling` command), the render passes (those reconstructed and those the jobs turn off), the add-on's
-# register/unregister,
-# panel and operators, the scene checks and refusals, the shipped .blend files, and the built
-# extension zip installed with that version's own extension tool.  Left out: the pure-NumPy core
-# (patterns, filters, reconstruction, analysis: bpy is not involved, and their numpy-2 paths run
-# through the render tests on 5.2), the slow stress, farm, Dask, GUI and benchmark tests, and the
-# per-pixel modes' quality tests (one OSL camera on 4.5+, the same code on every version).
+# cache, the CLI (scripts/render.py and the extension's `-c custom_sampling` command), animations
+# from the panel (Blender's frame range and Output options), render passes (those reconstructed
+# and those the jobs turn off), the add-on's register/unregister, panel and operators, the scene
+# checks and refusals, the shipped .blend files, and the built extension zip installed with that
+# version's own extension tool.  Left out: the pure-NumPy core (patterns, filters,
+# reconstruction, analysis: bpy is not involved; numpy 2 runs through the render tests on 5.2),
+# the slow stress, farm, Dask, GUI, denoise, Cryptomatte and benchmark tests, and the per-pixel
+# modes' quality tests (one OSL camera on 4.5+, the same code on every version).  Not yet in it:
+# tests/test_render_log.py, which on bpy 4.5.17 failed twice (an error Blender printed did not
+# reach the user; a render handler's traceback left the process hanging until its 300 s timeout).
 COMPAT = (
     "tests/test_renderer.py",
     "tests/test_native_render.py",
     "tests/test_exr_and_cache.py",
     "tests/test_render_cache_and_cli.py",
     "tests/test_command_line.py",
+    "tests/test_render_animation.py",
     "tests/test_render_passes.py",
     "tests/test_addon.py",
     "tests/test_scenes.py",
