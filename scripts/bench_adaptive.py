@@ -66,7 +66,8 @@ SCENES = {
 # everywhere, ours and native.
 PT_SCENES = {"interior": (160, 120), "room_corner": (160, 120), "dof_subject": (160, 120)}
 PT_K, PT_N, PT_REF = 16, 4, 64
-PT_THRESHOLDS = (0.01, 0.02, 0.04, 0.08)  # ours, K_max = 2K; the default is 0.01
+PT_THRESHOLDS = (0.01, 0.02, 0.04)  # ours, K_max = 2K; the default is 0.01; halved until one
+PT_HALVINGS = 3                      # reaches the uniform error, at most this many times
 PT_NATIVE_SAMPLES = (32, 64, 128)  # native, adaptive off
 PT_NATIVE_THRESHOLDS = (0.01, 0.02, 0.04)  # native adaptive, at most 2x the uniform samples
 # Adaptive targets as multiples of the uniform render's RMSE at K, each with K_max = K and 2K.
@@ -478,7 +479,9 @@ def bench_path_traced(name, args, out_dir):
         "identical_to_uniform": bool(np.array_equal(in_out.pixels, u_out.pixels)),
         "scene_threshold": scene.cycles.adaptive_threshold, "scene_min_samples": scene.cycles.adaptive_min_samples}
     ours, best_out = [], None
-    for t in PT_THRESHOLDS:
+    sweep = list(PT_THRESHOLDS)
+    while sweep:
+        t = sweep.pop(0)
         ad = AdaptiveSettings(noise_threshold=t)
         start = time.perf_counter()
         out = jobs.render_frame("shift", scene, SamplingSettings(subpasses=2 * PT_K, samples=PT_N, **bh), adaptive=ad)
@@ -491,6 +494,8 @@ def bench_path_traced(name, args, out_dir):
         if r["rmse_c"] <= target and (best_out is None or sec < best_out[0]):
             best_out = (sec, out, t)
         print(f"[{name}] ours T={t}: {sec:.2f} s, RMSE_c {r['rmse_c']:.5g}, mean subpasses {r['mean_subpasses']}", flush=True)
+        if not sweep and best_out is None and len(ours) < len(PT_THRESHOLDS) + PT_HALVINGS:
+            sweep.append(min(o["threshold"] for o in ours) / 2)  # nothing reached the uniform error yet
     if best_out is None:  # nothing reached the target: map the most accurate run
         best_out = (None, out, PT_THRESHOLDS[0])
     write_count_map(out_dir / f"{name}_subpasses.png", best_out[1].subpass_counts, 2 * PT_K)
