@@ -96,7 +96,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     import bpy
 
-    from addon.blender import render_log
+    from addon.core import render_log
 
     sink = os.open(os.devnull, os.O_WRONLY)  # the "terminal": where uncaptured writes go
     real = os.dup(1), os.dup(2)

@@ -42,12 +42,37 @@ def build_parser():
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(cli.script_argv(argv))
-    from addon.blender import command_line
+    from addon.core import render_log  # imports no bpy
 
-    return command_line.run(args, prog="render.py", extensions=[DASK])
+    try:
+        session = render_log.configured(quiet=args.quiet, verbose=args.verbose, log=args.log)
+    except (ValueError, OSError) as exc:
+        print(f"render.py: error: {exc}", file=sys.stderr)
+        return 2
+    with session:  # run() finds it open and keeps it
+        with render_log.captured(python_to_terminal=False):  # bpy prints as it loads (5.2: Using OCIO=)
+            from addon.blender import command_line
+        return command_line.run(args, prog="render.py", extensions=[DASK])
+
+
+def _exit_without_bpy_teardown(code: int) -> None:
+    """The bpy 4.2 and 4.5 modules can fail in Python's interpreter teardown after a finished
+    render: measured with a scene holding a failing Python driver, 4.2 crashes (exit 139) and 4.5
+    hangs (killed after 60 s; both also before the command line moved into the add-on), 5.0 and
+    5.2 exit cleanly.  Everything is written and closed by now, so there it leaves with
+    ``os._exit`` and the real status.  Inside a Blender binary (``blender -b -P``) Blender exits
+    itself."""
+    bpy = sys.modules.get("bpy")
+    if bpy is not None and not bpy.app.binary_path and tuple(bpy.app.version) < (5, 0, 0):
+        import os
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
 
 
 if __name__ == "__main__":
     code = main()
+    _exit_without_bpy_teardown(code)
     if code:
         sys.exit(code)

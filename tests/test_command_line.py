@@ -14,6 +14,7 @@ operator, called from Python in background mode, renders with the scene's saved 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import traceback
@@ -79,9 +80,16 @@ def run_command(*calls):
     return codes, p.stdout
 
 
+# bpy 4.2.23 crashes in its interpreter teardown once the add-on was registered (exit 139, also
+# after unregister; tests/conftest.py has the measurement): these bpy processes end with
+# os._exit after flushing, as Blender's own -c exits without that teardown.
+EXIT = "sys.stdout.flush(); sys.stderr.flush(); import os; os._exit(0)\n"
+
 if __name__ == "__main__":
     _driver(json.loads(sys.argv[1]))
-    sys.exit(0)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -153,7 +161,7 @@ def _saved_panel_scene(tmp_path, output_path):
             f"for k, v in {PANEL!r}.items(): setattr(cs, k, v)\n"
             "cs.use_cache = False\n"
             f"cs.output_path = {output_path!r}\n"
-            f"bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r})\n")
+            f"bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r})\n" + EXIT)
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     return blend
@@ -170,7 +178,7 @@ def _background_operator(blend):
             "try:\n"
             "    print('RESULT', bpy.ops.custom_sampling.render())\n"
             "except RuntimeError as exc:\n"
-            "    print('OPERATOR ERROR', exc)\n")
+            "    print('OPERATOR ERROR', exc)\n" + EXIT)
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
 
 

@@ -1,5 +1,5 @@
 """Quiet, useful logs: scripts/render.py as a real subprocess on a tiny scene (K = 4), and the capture
-of Blender's C-level output (addon/blender/render_log.py) in this process."""
+of Blender's C-level output (addon/core/render_log.py) in this process."""
 from __future__ import annotations
 
 import ctypes
@@ -15,17 +15,18 @@ bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
 from render_cli import RENDER, ROOT, run_cli  # noqa: E402
-from addon.blender import render_log  # noqa: E402
+from addon.core import render_log  # noqa: E402
 
 FAST = ("--subpasses", 4, "--samples", 1)
 PROGRESS = re.compile(r"^Custom Sampling: Frame 1 \| Subpass (\d+)/4 \| rendered \| elapsed [0-9.]+ s \| ETA [0-9.]+ s$")
 MISSING = "/nonexistent/custom_sampling_missing_texture.png"
 
 
-def _missing_texture_scene(width, height):
-    """The checker scene with an image texture whose file does not exist: Cycles prints an ERROR
-    line for it (once per process: it remembers the image between subpass renders; the same
-    message from several renders would be passed on once, and kept in the log each time)."""
+def _broken_scene(width, height):
+    """The checker scene with two faults Blender prints about: a driver whose Python expression
+    fails (every version prints "Error in PyDriver: ..." when the file opens) and an image texture
+    whose file does not exist (Cycles 4.5+ prints "ERROR Image file ... does not exist." at the
+    first render; 4.2's Cycles prints nothing for it)."""
     scene = scenes.checker_scene(width, height)
     nt = bpy.data.materials["Checker"].node_tree
     img = bpy.data.images.new("missing", 4, 4)
@@ -34,6 +35,9 @@ def _missing_texture_scene(width, height):
     node.image = img
     out = next(n for n in nt.nodes if n.type == "OUTPUT_MATERIAL")
     nt.links.new(node.outputs[0], out.inputs[0])
+    plane = next(o for o in scene.objects if o.type == "MESH")
+    driver = plane.driver_add("location", 2).driver
+    driver.type, driver.expression = "SCRIPTED", "undefined_name_of_the_test + 0"
     return scene
 
 
@@ -44,7 +48,7 @@ def blend(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def broken(tmp_path_factory):
-    return scenes.saved_scene(tmp_path_factory.mktemp("scene") / "missing.blend", _missing_texture_scene)
+    return scenes.saved_scene(tmp_path_factory.mktemp("scene") / "broken.blend", _broken_scene)
 
 
 def _saved(text):
@@ -90,28 +94,37 @@ def test_verbose_shows_blenders_own_lines(blend, tmp_path):
     assert "Read blend" in p.stdout + p.stderr and len(_saved(p.stdout + p.stderr)) == 5
 
 
-def test_an_error_blender_prints_reaches_the_user(broken, tmp_path):
+def test_errors_blender_prints_reach_the_user(broken, tmp_path):
     log = tmp_path / "e.log"
-    for flags in ([], ["--quiet", "--log", log]):
+    for flags in (["--log", log], ["--quiet"]):
         p = run_cli(broken, *FAST, "--out", tmp_path / "e.exr", *flags)
         assert p.returncode == 0, p.stderr
-        errors = [line for line in p.stderr.splitlines() if "ERROR" in line]
-        assert len(errors) == 1 and f"'{MISSING}' does not exist" in errors[0], p.stderr
-        assert f"warning: {MISSING}" in p.stderr or MISSING in p.stderr.replace(errors[0], "")
-    assert f"'{MISSING}' does not exist" in log.read_text()
+        errors = [line for line in p.stderr.splitlines() if render_log.is_error_line(line)]
+        assert "Error in PyDriver: expression failed: undefined_name_of_the_test + 0" in errors, p.stderr
+        assert len(errors) == len(set(errors)), p.stderr  # each message once
+        assert f"{MISSING}" in p.stderr  # and our own warning about the missing file
+        assert "Saved: '" not in p.stderr and "Read blend" not in p.stdout + p.stderr
+        if log in flags:  # every error line Blender printed (the log has them all) reached the terminal
+            logged = {render_log._message(x) for x in log.read_text().splitlines() if render_log.is_error_line(x)}
+            assert logged == {render_log._message(x) for x in errors}, p.stderr
 
 
 def test_a_python_traceback_during_a_render_reaches_the_user(blend, tmp_path):
     """A failing render handler: Blender prints its traceback (PyErr_Print) while the render's
     output is captured; it reaches the terminal, once per render."""
-    code = ("import sys, runpy, bpy\n"
+    code = ("import os, sys, runpy\n"
+            # This wrapper's own bpy import (5.2 prints "Using OCIO=..." then) is not render.py's.
+            "fd = os.dup(1); os.dup2(os.open(os.devnull, os.O_WRONLY), 1)\n"
+            "import bpy\n"
+            "os.dup2(fd, 1)\n"
             "from bpy.app.handlers import persistent\n"
             "@persistent\n"
             "def boom(*_):\n"
             "    raise RuntimeError('boom from a render handler')\n"
             "bpy.app.handlers.render_post.append(boom)\n"
             f"sys.argv = [{str(RENDER)!r}, *sys.argv[1:]]\n"
-            f"runpy.run_path({str(RENDER)!r}, run_name='__main__')\n")
+            f"runpy.run_path({str(RENDER)!r}, run_name='__main__')\n"
+            "bpy.app.handlers.render_post.remove(boom)\n")
     p = subprocess.run([sys.executable, "-c", code, str(blend), *map(str, FAST), "--out", str(tmp_path / "t.exr"),
                         "--quiet"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stderr

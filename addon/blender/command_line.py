@@ -26,8 +26,8 @@ import time
 from typing import List, Optional, Sequence
 
 from ..core import cli
-from . import render_log
-from .render_log import say
+from ..core import render_log
+from ..core.render_log import say
 
 # ``blender -c custom_sampling <command>``: the id Blender's ``-c`` looks up.
 CLI_COMMAND_ID = "custom_sampling"

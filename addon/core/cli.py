@@ -209,7 +209,7 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
     lg = p.add_argument_group("log (Blender's own per-render lines are kept out of the terminal; its errors are not)")
     loud = lg.add_mutually_exclusive_group()
     loud.add_argument("--quiet", action="store_true",
-                      help="print only warnings, errors and each frame's final 'Saved:' line")
+                      help="print only notes, warnings, errors and each frame's final 'Saved:' line")
     loud.add_argument("--verbose", action="store_true",
                       help="also print Blender's and Cycles' own lines (Read blend, each subpass's Saved:, ...)")
     lg.add_argument("--log", metavar="FILE",

@@ -139,7 +139,7 @@ def run_blocking(job: Job) -> RenderOutput:
     which passes its errors on (and everything with --verbose or into --log)."""
     import bpy
 
-    from ..render_log import captured
+    from ...core.render_log import captured
 
     while True:
         task = job.next_task()

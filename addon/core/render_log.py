@@ -20,7 +20,8 @@ descriptors, so our own warnings, and Python tracebacks that Blender prints thro
 ``--quiet``; ``note`` (what the user should know about the result: a noise-free scene, a damaged
 cache entry rendered again, the adaptive summary), ``warning``, ``error`` and ``final`` (the
 ``Saved: '<output>'`` line) always show; warnings and errors on stderr, the rest on stdout.
-``configured(...)`` sets the level for one command run.  Without it (the background operator,
+``configured(...)`` sets the level for one command run.  This module imports no bpy (it is
+pure Python), so the capture can also cover bpy's own import.  Without it (the background operator,
 tests, ``jobs.render_frame`` from a script) the level is ``normal``: Blender's per-render lines
 hidden, errors passed on.  The panel's modal render does not come here: it prints nothing per
 render.
@@ -71,6 +72,7 @@ class _State:
     level: str = "normal"
     log: Optional[IO[str]] = None
     depth: int = 0  # captured() nesting: only the outermost one redirects
+    sessions: int = 0  # configured() nesting: only the outermost one sets the level and the log
     shown: set = field(default_factory=set)  # Blender's error messages passed on (once each)
 
 
@@ -81,7 +83,15 @@ STATE = _State()
 def configured(*, quiet: bool = False, verbose: bool = False, log: Optional[str] = None) -> Iterator[None]:
     """One command run's logging: ``--quiet``, ``--verbose`` (not both) and ``--log FILE`` (written
     fresh; a folder that does not exist is a ValueError naming it).  The previous state comes back
-    afterwards."""
+    afterwards.  Nested, it changes nothing: ``scripts/render.py`` opens the session before it
+    imports bpy (whose import prints, 5.2: ``Using OCIO=...``), ``command_line.run`` again."""
+    if STATE.sessions:
+        STATE.sessions += 1
+        try:
+            yield
+        finally:
+            STATE.sessions -= 1
+        return
     if quiet and verbose:
         raise ValueError("--quiet and --verbose contradict each other; give one")
     handle = None
@@ -95,9 +105,11 @@ def configured(*, quiet: bool = False, verbose: bool = False, log: Optional[str]
     saved = (STATE.level, STATE.log, STATE.shown)
     STATE.level = "quiet" if quiet else "verbose" if verbose else "normal"
     STATE.log, STATE.shown = handle, set()
+    STATE.sessions += 1
     try:
         yield
     finally:
+        STATE.sessions -= 1
         STATE.level, STATE.log, STATE.shown = saved
         if handle is not None:
             handle.close()
@@ -107,7 +119,7 @@ def say(text: str, kind: str = "info") -> None:
     """Print one of our lines: stdout, or stderr for warnings and errors; the log gets it always."""
     if kind not in KINDS:
         raise ValueError(f"kind {kind!r} is not one of {KINDS}")
-    if STATE.log is not None:
+    if STATE.log is not None and not STATE.depth:  # during a capture the print below is logged
         STATE.log.write(text + "\n")
     if STATE.level == "quiet" and kind in ("progress", "info"):
         return
@@ -123,7 +135,7 @@ def _libc_fflush():
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or None)
         fflush = libc.fflush
-    except (OSError, AttributeError):
+    except Exception:  # noqa: BLE001  OSError, AttributeError; TypeError where CDLL(None) is not allowed
         return None
     fflush.argtypes = [ctypes.c_void_p]
     return lambda: fflush(None)
@@ -192,37 +204,50 @@ def _writes_to(stream, fd: int) -> bool:
 
 
 @contextlib.contextmanager
-def captured() -> Iterator[List[str]]:
+def captured(python_to_terminal: bool = True) -> Iterator[List[str]]:
     """Run the body with Blender's C-level stdout and stderr captured (see the module docstring);
     yields the list that receives the captured lines once the body ends (for tests and callers
-    that want to look at them)."""
+    that want to look at them).  ``python_to_terminal=False`` captures Python's prints as well
+    and leaves ``sys.stdout``/``sys.stderr`` alone: for an import, whose modules may keep a
+    reference to the stream they find."""
     lines: List[str] = []
     if STATE.depth or (STATE.level == "verbose" and STATE.log is None):
         yield lines  # nested, or --verbose with nothing to log: Blender prints as it would
         return
-    cap = _capture()
     streams = sys.stdout, sys.stderr
+    try:
+        cap = _capture()
+        out_copy = os.dup(1)
+    except OSError:  # no descriptor 1 (a Windows GUI Blender): nothing of Blender's shows anyway
+        yield lines
+        return
+    try:
+        saved = out_copy, os.dup(2)
+    except OSError:
+        os.close(out_copy)
+        yield lines
+        return
     _flush(*streams)
     if cap.fflush is not None:
         cap.fflush()
     os.ftruncate(cap.fd, 0)
     os.lseek(cap.fd, 0, os.SEEK_SET)  # the offset 1 and 2 will share: truncating does not move it
-    saved = os.dup(1), os.dup(2)
     terminal = []
     for stream, fd, copy in zip(streams, (1, 2), saved):
-        if _writes_to(stream, fd):  # the stream writes to the descriptor captured: to its copy instead
+        if python_to_terminal and _writes_to(stream, fd):  # it writes to the descriptor captured: its copy
             stream = io.TextIOWrapper(io.FileIO(copy, "w", closefd=False), encoding="utf-8",
                                       errors="replace", line_buffering=True)
         terminal.append(stream)
     os.dup2(cap.fd, 1)
     os.dup2(cap.fd, 2)
-    sys.stdout, sys.stderr = _Tee(terminal[0], STATE.log), _Tee(terminal[1], STATE.log)
+    if python_to_terminal:
+        sys.stdout, sys.stderr = _Tee(terminal[0], STATE.log), _Tee(terminal[1], STATE.log)
     STATE.depth += 1
     try:
         yield lines
     finally:
         STATE.depth -= 1
-        _flush(*terminal)
+        _flush(*(terminal if python_to_terminal else streams))
         sys.stdout, sys.stderr = streams
         if cap.fflush is not None:
             cap.fflush()
@@ -230,9 +255,14 @@ def captured() -> Iterator[List[str]]:
         os.dup2(saved[1], 2)
         os.close(saved[0])
         os.close(saved[1])
-        size = os.lseek(cap.fd, 0, os.SEEK_END)
-        data = os.pread(cap.fd, size, 0) if size else b""
-        lines.extend(data.decode("utf-8", "replace").splitlines())
+        os.lseek(cap.fd, 0, os.SEEK_SET)
+        chunks = []
+        while True:  # os.read, not os.pread: Windows has no pread
+            chunk = os.read(cap.fd, 1 << 16)
+            if not chunk:
+                break
+            chunks.append(chunk)
+        lines.extend(b"".join(chunks).decode("utf-8", "replace").splitlines())
         _deliver(lines)
 
 
