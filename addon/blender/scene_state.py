@@ -20,6 +20,7 @@ CYCLES_ATTRS = (
     "sample_subset_length", "use_adaptive_sampling", "use_denoising", "time_limit", "seed",
     "scrambling_distance", "auto_scrambling_distance",
     "use_pixel_jitter",  # Blender 5.2+
+    "sampling_pattern", "use_layer_samples",  # set on Blender 4.2, which has no sample subsets
 )
 CAMERA_ATTRS = ("shift_x", "shift_y")
 # Kept off the list on purpose: the shadow catcher pass changes how Cycles computes Combined
