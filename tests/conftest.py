@@ -18,15 +18,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 # version's own extension tool.  Left out: the pure-NumPy core (patterns, filters,
 # reconstruction, analysis: bpy is not involved; numpy 2 runs through the render tests on 5.2),
 # the slow stress, farm, Dask, GUI, denoise, Cryptomatte and benchmark tests, and the per-pixel
-# modes' quality tests (one OSL camera on 4.5+, the same code on every version).  Not yet in it:
-# tests/test_render_log.py, which on bpy 4.5.17 failed twice (an error Blender printed did not
-# reach the user; a render handler's traceback left the process hanging until its 300 s timeout).
+# modes' quality tests (one OSL camera on 4.5+, the same code on every version).  The render log
+# (Blender's output captured per render) is in it: each version prints its own lines (4.2's
+# "Fra:" statistics, 5.x's CLOG prefix, 5.2's OCIO line at import).
 COMPAT = (
     "tests/test_renderer.py",
     "tests/test_native_render.py",
     "tests/test_exr_and_cache.py",
     "tests/test_render_cache_and_cli.py",
     "tests/test_command_line.py",
+    "tests/test_render_log.py",
     "tests/test_render_animation.py",
     "tests/test_render_passes.py",
     "tests/test_addon.py",
