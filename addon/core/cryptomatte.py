@@ -50,7 +50,7 @@ import numpy as np
 
 from .filters import Filter, make
 from .passes import CRYPTOMATTE, PassError, PassKind, PassReconstructor, register_kind, split_plane
-from .reconstruct import TINY_WEIGHT, _taps, _WeightSum, _tap_sums
+from .reconstruct import TINY_WEIGHT, _taps, _WeightSum, _tap_sums, check_offset
 
 # Blender's three Cryptomatte kinds, as the pass names of a multilayer EXR (no view layer).
 CRYPTO_TYPES = ("CryptoObject", "CryptoMaterial", "CryptoAsset")
@@ -192,7 +192,7 @@ class CryptomatteReconstructor(PassReconstructor):
         """Add one subpass's planes (each (h, w) float32, rows top-down, over ``region`` =
         (x0, y0, x1, y1) of the frame, the whole frame by default) sampled at ``offset``."""
         x0, y0, x1, y1 = self._check_region(region)
-        ox, oy = self._check_offset(offset)
+        ox, oy = check_offset(offset)
         pairs = self._pairs(planes, y1 - y0, x1 - x0)
         tx, ty = (self._positive(t) for t in _taps(self.filter, (ox, oy), self._margin))
         with np.errstate(under="ignore"):
@@ -534,16 +534,6 @@ class CryptomatteReconstructor(PassReconstructor):
                              f"0 <= x0 < x1 <= {self.width} and 0 <= y0 < y1 <= {self.height}")
         return int(x0), int(y0), int(x1), int(y1)
 
-    @staticmethod
-    def _check_offset(offset) -> Tuple[float, float]:
-        try:
-            ox, oy = (float(v) for v in offset)
-            ok = not any(isinstance(v, bool) for v in offset)
-        except (TypeError, ValueError):
-            ok = False
-        if not ok or not (0.0 <= ox < 1.0 and 0.0 <= oy < 1.0):
-            raise ValueError(f"offset={offset!r} must be two numbers in [0, 1)")
-        return ox, oy
 
 
 def from_spec(specs, setup) -> CryptomatteReconstructor:

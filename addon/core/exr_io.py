@@ -129,6 +129,18 @@ def _channel_key(name: str):
     return (_ORDER.get(base, 99), name)
 
 
+def _decode_metadata(header) -> dict:
+    """Our ``customSampling/`` header attributes, JSON-decoded (a value that is not JSON as is)."""
+    metadata = {}
+    for key, value in header.items():
+        if isinstance(key, str) and key.startswith(METADATA_PREFIX):
+            try:
+                metadata[key[len(METADATA_PREFIX):]] = json.loads(value)
+            except (TypeError, ValueError):
+                metadata[key[len(METADATA_PREFIX):]] = value
+    return metadata
+
+
 def read_exr(path) -> Tuple[np.ndarray, Tuple[str, ...], Dict[str, object]]:
     """Read ``path`` -> (pixels float32 (H, W, C), channel names, custom-sampling metadata).
 
@@ -150,13 +162,7 @@ def read_exr(path) -> Tuple[np.ndarray, Tuple[str, ...], Dict[str, object]]:
     except Exception as exc:  # truncated or corrupt files raise a bare RuntimeError in OpenEXR
         raise ExrError(f"cannot read EXR file {path!r}: {exc}") from exc
     pixels = np.stack(planes, axis=-1) if planes else np.zeros((0, 0, 0), np.float32)
-    metadata = {}
-    for key, value in header.items():
-        if isinstance(key, str) and key.startswith(METADATA_PREFIX):
-            try:
-                metadata[key[len(METADATA_PREFIX):]] = json.loads(value)
-            except (TypeError, ValueError):
-                metadata[key[len(METADATA_PREFIX):]] = value
+    metadata = _decode_metadata(header)
     return pixels, names, metadata
 
 
@@ -226,13 +232,7 @@ def read_planes(path) -> Tuple[Dict[str, np.ndarray], Dict[str, object]]:
         raise
     except Exception as exc:  # truncated or corrupt files raise a bare RuntimeError in OpenEXR
         raise ExrError(f"cannot read EXR file {path!r}: {exc}") from exc
-    metadata = {}
-    for key, value in header.items():
-        if isinstance(key, str) and key.startswith(METADATA_PREFIX):
-            try:
-                metadata[key[len(METADATA_PREFIX):]] = json.loads(value)
-            except (TypeError, ValueError):
-                metadata[key[len(METADATA_PREFIX):]] = value
+    metadata = _decode_metadata(header)
     header["metadata"] = metadata
     return planes, header
 

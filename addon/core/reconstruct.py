@@ -205,6 +205,19 @@ def finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int],
     return out, int(np.count_nonzero(changed))
 
 
+
+def check_offset(offset) -> Tuple[float, float]:
+    """A subpass's subpixel offset as two floats in [0, 1); ValueError naming it otherwise.
+    Every reconstructor that takes an offset (colour, passes, Cryptomatte) checks it here."""
+    try:
+        ox, oy = (float(v) for v in offset)
+        ok = not any(isinstance(v, bool) for v in offset)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or not (0.0 <= ox < 1.0 and 0.0 <= oy < 1.0):
+        raise ValueError(f"offset={offset!r} must be two numbers in [0, 1)")
+    return ox, oy
+
 class Accumulator:
     """Streaming reconstruction of an (H, W, C) image from subpasses (see the module docstring).
 
@@ -294,7 +307,7 @@ class Accumulator:
         """
         x0, y0, x1, y1 = self._check_region(region)
         image = self._check_image(image, y1 - y0, x1 - x0)
-        ox, oy = self._check_offset(offset)
+        ox, oy = check_offset(offset)
         # Underflow (tiny weights times tiny values) is expected; any other floating-point
         # condition would be a bug and is left to the caller's np.errstate.
         with np.errstate(under="ignore"):
@@ -398,16 +411,6 @@ class Accumulator:
             )
         return image
 
-    @staticmethod
-    def _check_offset(offset) -> Tuple[float, float]:
-        try:
-            ox, oy = (float(v) for v in offset)
-            ok = not any(isinstance(v, bool) for v in offset)
-        except (TypeError, ValueError):
-            ok = False
-        if not ok or not (0.0 <= ox < 1.0 and 0.0 <= oy < 1.0):
-            raise ValueError(f"offset={offset!r} must be two numbers in [0, 1)")
-        return ox, oy
 
     # -- accumulation -----------------------------------------------------------------------
     def _add(self, image: np.ndarray, ox: float, oy: float, x0: int, y0: int) -> None:

@@ -27,7 +27,7 @@ from ..cache_probe import PROBE
 from ..request import RenderRequest
 from ..result_image import deliver, summary
 from ..status import STATUS, progress_text
-from .common import poll_message
+from .common import poll_idle
 
 
 class CUSTOMSAMPLING_OT_render(Operator):
@@ -39,10 +39,7 @@ class CUSTOMSAMPLING_OT_render(Operator):
 
     @classmethod
     def poll(cls, context):
-        if STATUS.running:
-            poll_message(cls, "A Custom Sampling render is already running")
-            return False
-        return context.scene is not None
+        return poll_idle(cls, context)
 
     def execute(self, context):
         t0 = time.perf_counter()

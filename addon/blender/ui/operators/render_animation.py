@@ -24,7 +24,7 @@ from ..modal_animation import ModalAnimation, NothingToRender, animation_eta
 from ..request import RenderRequest, resolve_output_template
 from ..result_image import deliver
 from ..status import STATUS, frame_prefix, progress_text
-from .common import poll_message
+from .common import poll_idle
 
 
 class _CtrlC:
@@ -73,10 +73,7 @@ class CUSTOMSAMPLING_OT_render_animation(Operator):
 
     @classmethod
     def poll(cls, context):
-        if STATUS.running:
-            poll_message(cls, "A Custom Sampling render is already running")
-            return False
-        return context.scene is not None
+        return poll_idle(cls, context)
 
     def execute(self, context):
         t0 = time.perf_counter()
