@@ -14,6 +14,7 @@ operator, called from Python in background mode, renders with the scene's saved 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import traceback
@@ -79,12 +80,16 @@ def run_command(*calls):
     return codes, p.stdout
 
 
+# bpy 4.2.23 crashes in its interpreter teardown once the add-on was registered (exit 139, also
+# after unregister; tests/conftest.py has the measurement): these bpy processes end with
+# os._exit after flushing, as Blender's own -c exits without that teardown.
+EXIT = "sys.stdout.flush(); sys.stderr.flush(); import os; os._exit(0)\n"
+
 if __name__ == "__main__":
     _driver(json.loads(sys.argv[1]))
-    if sys.modules["bpy"].app.version < (4, 5, 0):  # 4.2's teardown crash (tests/conftest.py)
-        sys.stdout.flush()
-        __import__("os")._exit(0)
-    sys.exit(0)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -144,11 +149,6 @@ def test_blender_command_refuses_bad_input_and_lists_what_it_offers(blend, tmp_p
 PANEL = dict(pattern="poisson-disk", subpasses=4, samples=2, filter="lanczos", lanczos_tau=2.0)
 
 
-# bpy 4.x's interpreter teardown crashes (4.2, 4.5: exit -11) with the add-on's property group
-# registered (tests/conftest.py); these processes have printed and saved all they do by then.
-BPY4_EXIT = "if bpy.app.version < (5, 0, 0):\n    import os; sys.stdout.flush(); os._exit(0)\n"
-
-
 def _saved_panel_scene(tmp_path, output_path):
     """A saved .blend whose Custom Sampling panel holds PANEL and ``output_path``, made in its own
     process with the add-on registered (the properties are saved with the scene)."""
@@ -161,7 +161,7 @@ def _saved_panel_scene(tmp_path, output_path):
             f"for k, v in {PANEL!r}.items(): setattr(cs, k, v)\n"
             "cs.use_cache = False\n"
             f"cs.output_path = {output_path!r}\n"
-            f"bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r})\n" + BPY4_EXIT)
+            f"bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r})\n" + EXIT)
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     return blend
@@ -178,7 +178,7 @@ def _background_operator(blend):
             "try:\n"
             "    print('RESULT', bpy.ops.custom_sampling.render())\n"
             "except RuntimeError as exc:\n"
-            "    print('OPERATOR ERROR', exc)\n" + BPY4_EXIT)
+            "    print('OPERATOR ERROR', exc)\n" + EXIT)
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
 
 
