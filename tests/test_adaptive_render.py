@@ -329,10 +329,20 @@ def test_the_saved_scene_is_small_and_rebuilds_to_the_same_fingerprint():
     assert path.is_file() and path.stat().st_size < 1 << 20
     from addon.blender.scene_fingerprint import scene_fingerprint
 
+    def tiny_render(scene):
+        scene.render.resolution_x, scene.render.resolution_y = 32, 24
+        return jobs.render_frame("shift", scene, settings(subpasses=2)).pixels
+
     bpy.ops.wm.open_mainfile(filepath=str(path))
+    same_version = tuple(bpy.data.version[:2]) == tuple(bpy.app.version_file[:2])
     on_disk = scene_fingerprint(bpy.context.scene)
-    make_adaptive_scene.build()
-    assert scene_fingerprint(bpy.context.scene) == on_disk
+    on_disk_pixels = tiny_render(bpy.context.scene)
+    built = make_adaptive_scene.build()
+    if same_version:
+        assert scene_fingerprint(built) == on_disk
+    # Saved by bpy 4.2 (as every blend/ file): another version's versioning changes unrelated
+    # settings, so the file must render what the script builds.
+    np.testing.assert_array_equal(tiny_render(built), on_disk_pixels)
 
 
 # -- the noise threshold on path-traced scenes ----------------------------------------------------------
