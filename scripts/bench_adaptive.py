@@ -97,6 +97,8 @@ def parse_args(argv=None):
     p.add_argument("--out", default=str(ROOT / "bench_out" / "adaptive"))
     p.add_argument("--no-refilter", action="store_true", help="skip the 1080p re-filter timing")
     p.add_argument("--no-strategies", action="store_true", help="skip the border-strategy comparison, the noise probe and the pattern-seed runs")
+    p.add_argument("--estimate-only", action="store_true",
+                   help="with --path-traced: only the estimated against measured per-tile error (estimates.png)")
     p.add_argument("--path-traced", action="store_true",
                    help=f"instead: the noise-threshold table on path-traced scenes {sorted(PT_SCENES)} against "
                         "uniform and native Cycles (adaptive off and on); writes into --out/path_traced")
@@ -452,6 +454,60 @@ def time_to(target, points):
     return math.exp(math.log(lo[0]) + a * (math.log(best[0]) - math.log(lo[0])))
 
 
+def tile_estimates(images, settings, ref, tile_size=16):
+    """Per tile of the uniform render made of ``images`` (its subpasses in order): the halves'
+    estimated RMS error (``ErrorEstimate``, as the absolute target reads it) and the RMSE
+    measured against ``ref``.  Returns (estimated, measured) over the tiles."""
+    from addon.core.adaptive import filter_reach, pixel_kernel
+    from addon.core.adaptive.estimate import ErrorEstimate
+    from addon.core.adaptive.tiles import TileGrid
+
+    h, w = images[0].shape[:2]
+    f = settings.make_filter()
+    reach = filter_reach(f.radius)
+    grid = TileGrid(h, w, tile_size)
+    est = ErrorEstimate(grid, AdaptiveSettings(target_error=1.0, tile_size=tile_size), reach, pixel_kernel(f, reach))
+    acc = Accumulator(h, w, 4, f, alpha_channel=3)
+    offsets = settings.offsets()
+    for k, img in enumerate(images):
+        est.stats.update(0, 0, img, np.ones((h, w), bool), k + 1)
+        acc.add(img, tuple(offsets[k]))
+    n = len(images)
+    estimated = est.tile_errors(np.ones(grid.shape, bool), np.full(grid.shape, n), np.full(grid.shape, np.inf), 0)
+    sq = ((acc.result()[..., :3].astype(np.float64) - ref[..., :3]) ** 2).mean(axis=-1)
+    measured = np.sqrt(grid.reduce_sum(sq) / grid.pixels)
+    return estimated.ravel(), measured.ravel()
+
+
+def estimate_row(name, images, settings, ref, ref_spp):
+    est, meas = tile_estimates(images, settings, ref)
+    # The reference's own noise adds ref_spp-th of the tested variance to every measurement.
+    spp = settings.subpasses * settings.samples
+    meas_clean = meas * math.sqrt(max(0.0, 1.0 - spp / ref_spp))
+    lit = (est > 0) & (meas_clean > 0)
+    ratio = float(np.sqrt((est ** 2).mean() / (meas_clean ** 2).mean()))
+    corr = float(np.corrcoef(np.log(est[lit]), np.log(meas_clean[lit]))[0, 1]) if lit.sum() > 2 else None
+    print(f"[{name}] estimate / measured RMS error over the tiles: {ratio:.3f}, log correlation {corr}", flush=True)
+    return {"ratio_rms": round(ratio, 4), "log_correlation": None if corr is None else round(corr, 4),
+            "estimated": [round(float(v), 6) for v in est], "measured": [round(float(v), 6) for v in meas_clean]}
+
+
+def plot_estimates(rows, path):
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(rows), figsize=(4 * len(rows), 4), squeeze=False)
+    for ax, (name, r) in zip(axes[0], rows.items()):
+        e = r["estimate"]
+        est, meas = np.array(e["estimated"]), np.array(e["measured"])
+        ok = (est > 0) & (meas > 0)
+        ax.loglog(meas[ok], est[ok], ".", ms=4)
+        lo, hi = min(meas[ok].min(), est[ok].min()), max(meas[ok].max(), est[ok].max())
+        ax.plot([lo, hi], [lo, hi], "k-", lw=0.5)
+        ax.set_title(f"{name}: ratio {e['ratio_rms']:.2f}, corr {e['log_correlation']:.2f}", fontsize=9)
+        ax.set_xlabel("measured tile RMSE"), ax.set_ylabel("estimated tile RMS error")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def bench_path_traced(name, args, out_dir):
     """Issue 19's table for one scene: time to the uniform render's error, four ways."""
     from kit import native
@@ -468,6 +524,12 @@ def bench_path_traced(name, args, out_dir):
     uni = SamplingSettings(subpasses=PT_K, samples=PT_N, **bh)
     jobs.render_frame("shift", scene, SamplingSettings(subpasses=1, samples=1, **bh))  # warm-up
     t_u, u_out = time_uniform(scene, uni)
+    images = []
+    jobs.render_frame("shift", scene, uni, on_subpass=lambda k, img: images.append(img.copy()))
+    row["estimate"] = estimate_row(name, images, uni, ref, PT_REF * PT_N)
+    del images
+    if args.estimate_only:
+        return row
     target = err(u_out.pixels, ref)
     row["uniform"] = {"seconds": round(t_u, 3), "rmse_c": target, "rmse": rmse(u_out.pixels, ref)}
     print(f"[{name}] uniform K={PT_K} N={PT_N}: {t_u:.2f} s, RMSE_c {target:.5g}", flush=True)
@@ -578,10 +640,16 @@ def main_path_traced(args) -> int:
     t0 = time.perf_counter()
     names = args.names
     report = {"blender": bpy.app.version_string, "scenes": {}}
+    partial = out / ("estimates.json" if args.estimate_only else "results.json")
     for name in names:
         report["scenes"][name] = bench_path_traced(name, args, out)
-        (out / "results.json").write_text(json.dumps(report, indent=1))
+        partial.write_text(json.dumps(report, indent=1))
     report["total_seconds"] = round(time.perf_counter() - t0, 1)
+    plot_estimates(report["scenes"], out / "estimates.png")
+    if args.estimate_only:
+        (out / "estimates.json").write_text(json.dumps(report, indent=1))
+        print(f"wrote {out / 'estimates.json'}, estimates.png ({report['total_seconds']:.0f} s)")
+        return 0
     (out / "results.json").write_text(json.dumps(report, indent=1))
     (out / "results.md").write_text(markdown_path_traced(report["scenes"]))
     plot_path_traced(report["scenes"], out / "curves.png")
