@@ -76,7 +76,7 @@ def test_an_image_equal_to_the_previous_one_for_other_settings_is_rendered_again
     images = iter([old, old, old, new])
     calls = []
 
-    def fake_render(scene, filter_type, width, samples, seed, persistent):
+    def fake_render(scene, filter_type, width, samples, seed, persistent, adaptive=None):
         calls.append((samples, persistent))
         return native.NativeRender(next(images), 0.5, 0.0)
 

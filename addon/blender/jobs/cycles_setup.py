@@ -310,7 +310,10 @@ class SubpassSetup:
             # 4.2's default blue noise, whose pattern depends on the total count, they miss it
             # by 0.75), and a view layer's own sample count would replace ``samples``.
             c.samples = n
-            c.sampling_pattern = "TABULATED_SOBOL"
+            try:  # a dynamic enum (no enum_items to ask): Blender 3.4 offers SOBOL and PMJ only
+                c.sampling_pattern = "TABULATED_SOBOL"
+            except TypeError:
+                pass  # 3.4 (the window tests' Blender) renders with its own pattern, as it always did
             c.use_layer_samples = "IGNORE"
 
     def set_border(self, rect) -> None:
