@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import json
 import math
-import numbers
 import re
 from typing import Dict, Mapping, Optional, Sequence, Tuple
 
@@ -50,7 +49,7 @@ import numpy as np
 
 from .filters import Filter, make
 from .passes import CRYPTOMATTE, PassError, PassKind, PassReconstructor, register_kind, split_plane
-from .reconstruct import TINY_WEIGHT, _taps, _WeightSum, _tap_sums, check_offset
+from .reconstruct import TINY_WEIGHT, _taps, _WeightSum, _as_int, _tap_sums, check_offset, check_region
 
 # Blender's three Cryptomatte kinds, as the pass names of a multilayer EXR (no view layer).
 CRYPTO_TYPES = ("CryptoObject", "CryptoMaterial", "CryptoAsset")
@@ -127,14 +126,6 @@ def layer_names(name: str, levels: int) -> Tuple[str, ...]:
     return tuple(f"{name}{i:02d}" for i in range(ranks_for(levels) // RANKS_PER_LAYER))
 
 
-def _as_int(what: str, value, minimum: int, maximum: Optional[int] = None) -> int:
-    if (isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum
-            or (maximum is not None and value > maximum)):
-        bound = f"in {minimum}..{maximum}" if maximum is not None else f">= {minimum}"
-        raise ValueError(f"{what}={value!r} must be an integer {bound}")
-    return int(value)
-
-
 class CryptomatteReconstructor(PassReconstructor):
     """Reconstructs one Cryptomatte kind (``name`` in CRYPTO_TYPES) of one view layer.
 
@@ -191,7 +182,7 @@ class CryptomatteReconstructor(PassReconstructor):
     def add(self, planes: Mapping[str, np.ndarray], offset, region=None) -> None:
         """Add one subpass's planes (each (h, w) float32, rows top-down, over ``region`` =
         (x0, y0, x1, y1) of the frame, the whole frame by default) sampled at ``offset``."""
-        x0, y0, x1, y1 = self._check_region(region)
+        x0, y0, x1, y1 = check_region(region, self.width, self.height)
         ox, oy = check_offset(offset)
         pairs = self._pairs(planes, y1 - y0, x1 - x0)
         tx, ty = (self._positive(t) for t in _taps(self.filter, (ox, oy), self._margin))
@@ -224,7 +215,7 @@ class CryptomatteReconstructor(PassReconstructor):
     def result(self, region=None) -> Dict[str, np.ndarray]:
         """``<name>NN.r/g/b/a`` -> (H, W) float32: ids (float32 bits) and coverages, R ranks
         sorted by coverage, highest first; empty ranks are id 0, coverage 0."""
-        x0, y0, x1, y1 = self._check_region(region)
+        x0, y0, x1, y1 = check_region(region, self.width, self.height)
         m = self._margin
         hp, wp = self._shape
         h, w = y1 - y0, x1 - x0
@@ -519,20 +510,6 @@ class CryptomatteReconstructor(PassReconstructor):
             if old != value:
                 raise PassError(f"Cryptomatte manifest of {self.layer_name}: {key!r} is {old} in "
                                  f"one subpass and {value} in another")
-
-    # -- validation --------------------------------------------------------------------------
-    def _check_region(self, region) -> Tuple[int, int, int, int]:
-        if region is None:
-            return 0, 0, self.width, self.height
-        try:
-            x0, y0, x1, y1 = region
-            ok = all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in region)
-        except (TypeError, ValueError):
-            ok = False
-        if not ok or not (0 <= x0 < x1 <= self.width and 0 <= y0 < y1 <= self.height):
-            raise ValueError(f"region={region!r} must be integers (x0, y0, x1, y1) with "
-                             f"0 <= x0 < x1 <= {self.width} and 0 <= y0 < y1 <= {self.height}")
-        return int(x0), int(y0), int(x1), int(y1)
 
 
 

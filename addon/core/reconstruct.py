@@ -119,10 +119,28 @@ def _taps(filt: Filter, offsets, margin: int):
     return taps
 
 
-def _as_int(name: str, value, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ValueError(f"{name}={value!r} must be an integer >= {minimum}")
+def _as_int(name: str, value, minimum: int = 1, maximum: Optional[int] = None) -> int:
+    if (isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum
+            or (maximum is not None and value > maximum)):
+        bound = f"in {minimum}..{maximum}" if maximum is not None else f">= {minimum}"
+        raise ValueError(f"{name}={value!r} must be an integer {bound}")
     return int(value)
+
+
+def check_region(region, width: int, height: int) -> Tuple[int, int, int, int]:
+    """A region (x0, y0, x1, y1) of integers inside a width x height frame, the whole frame for
+    None; ValueError naming it otherwise.  Shared by the colour and Cryptomatte reconstructors."""
+    if region is None:
+        return 0, 0, width, height
+    try:
+        x0, y0, x1, y1 = region
+        ok = all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in region)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
+        raise ValueError(f"region={region!r} must be integers (x0, y0, x1, y1) with "
+                         f"0 <= x0 < x1 <= {width} and 0 <= y0 < y1 <= {height}")
+    return int(x0), int(y0), int(x1), int(y1)
 
 
 def check_setup(height, width, channels, filter, negative, alpha_channel):
@@ -305,7 +323,7 @@ class Accumulator:
         y = rows, top-down); ``image`` then has shape (y1 - y0, x1 - x0, channels).  Its samples
         reach every output pixel within the filter radius, also outside the region.
         """
-        x0, y0, x1, y1 = self._check_region(region)
+        x0, y0, x1, y1 = check_region(region, self.width, self.height)
         image = self._check_image(image, y1 - y0, x1 - x0)
         ox, oy = check_offset(offset)
         # Underflow (tiny weights times tiny values) is expected; any other floating-point
@@ -324,7 +342,7 @@ class Accumulator:
         dtype = np.dtype(dtype)
         if dtype not in (np.float32, np.float64):
             raise ValueError(f"dtype={dtype!r} must be float32 or float64")
-        window = None if region is None else self._check_region(region)
+        window = None if region is None else check_region(region, self.width, self.height)
         with np.errstate(under="ignore"):
             return self._result(window).astype(dtype)
 
@@ -385,21 +403,6 @@ class Accumulator:
         return self._uncovered_mask.copy()
 
     # -- validation -------------------------------------------------------------------------
-    def _check_region(self, region) -> Tuple[int, int, int, int]:
-        if region is None:
-            return 0, 0, self.width, self.height
-        try:
-            x0, y0, x1, y1 = region
-            ok = all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in region)
-        except (TypeError, ValueError):
-            ok = False
-        if not ok or not (0 <= x0 < x1 <= self.width and 0 <= y0 < y1 <= self.height):
-            raise ValueError(
-                f"region={region!r} must be integers (x0, y0, x1, y1) with "
-                f"0 <= x0 < x1 <= {self.width} and 0 <= y0 < y1 <= {self.height}"
-            )
-        return int(x0), int(y0), int(x1), int(y1)
-
     def _check_image(self, image, h: int, w: int) -> np.ndarray:
         image = np.asarray(image)
         if image.dtype not in (np.float32, np.float64):
