@@ -129,6 +129,17 @@ def _channel_key(name: str):
     return (_ORDER.get(base, 99), name)
 
 
+def _exr_to_read(path):
+    """(the OpenEXR module, ``path`` as str) for a file that exists and is an EXR; ExrError else."""
+    OpenEXR = _import_openexr()
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise ExrError(f"EXR file {path!r} does not exist")
+    if not OpenEXR.isOpenExrFile(path):
+        raise ExrError(f"{path!r} is not an OpenEXR file")
+    return OpenEXR, path
+
+
 def _decode_metadata(header) -> dict:
     """Our ``customSampling/`` header attributes, JSON-decoded (a value that is not JSON as is)."""
     metadata = {}
@@ -147,12 +158,7 @@ def read_exr(path) -> Tuple[np.ndarray, Tuple[str, ...], Dict[str, object]]:
     Channels are ordered R, G, B, A (others after, by name).  Metadata written by ``write_exr``
     comes back decoded from JSON.
     """
-    OpenEXR = _import_openexr()
-    path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise ExrError(f"EXR file {path!r} does not exist")
-    if not OpenEXR.isOpenExrFile(path):
-        raise ExrError(f"{path!r} is not an OpenEXR file")
+    OpenEXR, path = _exr_to_read(path)
     try:
         with OpenEXR.File(path, separate_channels=True) as f:
             channels = f.channels()
@@ -211,12 +217,7 @@ def read_planes(path) -> Tuple[Dict[str, np.ndarray], Dict[str, object]]:
     first part's with the other parts' attributes added where the first has none (Cryptomatte
     metadata is in the first); custom-sampling metadata is decoded as in ``read_exr`` under the
     key ``"metadata"``."""
-    OpenEXR = _import_openexr()
-    path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise ExrError(f"EXR file {path!r} does not exist")
-    if not OpenEXR.isOpenExrFile(path):
-        raise ExrError(f"{path!r} is not an OpenEXR file")
+    OpenEXR, path = _exr_to_read(path)
     planes: Dict[str, np.ndarray] = {}
     header: Dict[str, object] = {}
     try:
