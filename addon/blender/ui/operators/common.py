@@ -14,3 +14,12 @@ def poll_idle(cls, context) -> bool:
         poll_message(cls, "A Custom Sampling render is already running")
         return False
     return context.scene is not None
+
+
+def fail(op, exc, detail: str = "") -> set:
+    """A render operator's failure: the panel status says it, the operator reports it as an
+    error, and the operator ends CANCELLED (its return value)."""
+    from ..status import STATUS
+    STATUS.reset(f"Failed: {exc}")
+    op.report({"ERROR"}, f"{exc}{detail}")
+    return {"CANCELLED"}

@@ -27,7 +27,7 @@ from ..cache_probe import PROBE
 from ..request import RenderRequest
 from ..result_image import deliver, summary
 from ..status import STATUS, progress_text
-from .common import poll_idle
+from .common import fail, poll_idle
 
 
 class CUSTOMSAMPLING_OT_render(Operator):
@@ -67,9 +67,7 @@ class CUSTOMSAMPLING_OT_render(Operator):
             self.report({"WARNING"}, f"Custom Sampling {exc}; scene restored")
             return {"CANCELLED"}
         except (ValueError, OSError, RuntimeError) as exc:
-            STATUS.reset(f"Failed: {exc}")
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
+            return fail(self, exc)
         finally:
             PROBE.invalidate()
         msg = summary(result, req.out, time.perf_counter() - t0)
@@ -87,9 +85,7 @@ class CUSTOMSAMPLING_OT_render(Operator):
         try:
             self._render = modal_render.ModalRender(self, context, RenderRequest.from_scene(context.scene))
         except (ValueError, OSError, RuntimeError) as exc:
-            STATUS.reset(f"Failed: {exc}")
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
+            return fail(self, exc)
         return self._render.start(context)
 
     def modal(self, context, event):

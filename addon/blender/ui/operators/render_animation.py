@@ -24,7 +24,7 @@ from ..modal_animation import ModalAnimation, NothingToRender, animation_eta
 from ..request import RenderRequest, resolve_output_template
 from ..result_image import deliver
 from ..status import STATUS, frame_prefix, progress_text
-from .common import poll_idle
+from .common import fail, poll_idle
 
 
 class _CtrlC:
@@ -82,9 +82,7 @@ class CUSTOMSAMPLING_OT_render_animation(Operator):
         try:
             req, plan = _plan(context.scene)
         except (ValueError, OSError, RuntimeError) as exc:
-            STATUS.reset(f"Failed: {exc}")
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
+            return fail(self, exc)
         STATUS.reset()
         if window:
             wm.progress_begin(0, 1)
@@ -97,9 +95,7 @@ class CUSTOMSAMPLING_OT_render_animation(Operator):
             self.report({"WARNING"}, f"Custom Sampling {exc}; {plan.outcome()}; scene restored")
             return {"CANCELLED"}
         except (ValueError, OSError, RuntimeError) as exc:
-            STATUS.reset(f"Failed: {exc}")
-            self.report({"ERROR"}, f"{exc} ({plan.outcome()})")
-            return {"CANCELLED"}
+            return fail(self, exc, f" ({plan.outcome()})")
         finally:
             if window:
                 wm.progress_end()
@@ -151,9 +147,7 @@ class CUSTOMSAMPLING_OT_render_animation(Operator):
             self.report({"INFO"}, f"Custom Sampling: {exc}")
             return {"FINISHED"}
         except (ValueError, OSError, RuntimeError) as exc:
-            STATUS.reset(f"Failed: {exc}")
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
+            return fail(self, exc)
         return self._render.start(context)
 
     def modal(self, context, event):
