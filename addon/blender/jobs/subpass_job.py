@@ -328,12 +328,7 @@ class SubpassRender(Job):
         if self._is_gift(task):
             path, image = self._probe_gift
             self._probe_gift = None
-            self._store(task, path)
-            image = self._as_stored(image)
-            path.unlink()
-            self.rendered += 1
-            self._deliver(task, image)
-            self._report(from_cache=False)
+            self._keep_rendered(task, path, image)
             return
         fetched, self._fetched = self._fetched, None
         if fetched is not None and fetched[0] == task:
@@ -454,6 +449,11 @@ class SubpassRender(Job):
         image = self._read(path, task)
         if self.pass_info:
             self._pass_planes[k] = self._take_planes()
+        self._keep_rendered(task, path, image)
+
+    def _keep_rendered(self, task: Task, path: Path, image: np.ndarray) -> None:
+        """A rendered subpass's EXR at ``path`` goes to the cache (then away), and its image, as
+        the cache stores it, into the accumulator: a fresh render and a cached one add the same."""
         self._store(task, path)
         image = self._as_stored(image)
         path.unlink()
