@@ -1,22 +1,37 @@
-"""The README's main job: render the default demo scene and a small comparison sheet.
+"""The README's main job: what the add-on is for, measured in this run, in about a minute.
 
-    python scripts/demo.py [--out out/demo] [--scene blend/checker_horizon.blend]
+    python scripts/demo.py [--out out/demo]
 
-1. renders the scene with best-candidate offsets + Mitchell reconstruction (EXR + PNG);
-2. compares a few patterns and filters against converged references (contact sheet, crops,
-   error maps, results.md) with scripts/compare.py;
-3. plots the best-candidate pattern and its spectrum with scripts/patterns.py.
-Each step runs in its own process so each gets a fresh Blender.  Prints where the files are.
+1. A path-traced scene (blend/dof_subject.blend, 128×96) at equal time against Cycles' default
+   (Blackman-Harris 1.5, its default sampling pattern), with scripts/equal_time.py: our 16
+   best-candidate subpasses of 4 samples, reconstructed with Blackman-Harris 1.5 and with the
+   sharper Mitchell and Lanczos filters Cycles lacks, against Cycles given the samples that fit
+   the same time.  Contact sheet and crops (the verdict in their titles), results.md.
+2. The honest second part: patterns and filters on the noise-free checker card (no Monte Carlo
+   noise, so only pattern and filter matter), with scripts/compare.py; Cycles' own box filter
+   is hard to beat there.
+3. The best-candidate pattern and its spectrum, with scripts/patterns.py.
+
+Each step runs in its own process, so each gets a fresh Blender.  --out/cache keeps the
+references and the checker card's subpasses, so a second run is faster; the equal-time renders
+are always rendered and timed again.  Prints the verdict line and where the files are.
 """
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+PATH_TRACED = "dof_subject.blend"
+CARD = "checker_horizon.blend"
+# The in-focus checkered sphere at 128x96, where the filters' sharpness shows (the automatic crop
+# would pick the bokeh lights, where the references differ most, in Lanczos' ringing).
+SPHERE_CROP = "26,40,58,72"
 
 
 def run(step: str, args) -> None:
@@ -26,36 +41,70 @@ def run(step: str, args) -> None:
     print(f"== {step}: {time.perf_counter() - t:.1f} s", flush=True)
 
 
+def card_line(report: dict) -> str:
+    """compare.py's result in one line: per reference filter, the methods from lowest RMSE up."""
+    groups = {}
+    for m in report["methods"]:
+        if m["kind"] != "reference" and m.get("rmse") is not None:
+            groups.setdefault(m["reference"], []).append(m)
+    parts = []
+    for ref, rows in groups.items():
+        rows.sort(key=lambda m: m["rmse"])
+        # "jittered + box" -> "jittered" under "box"; Cycles' own renders keep their name.
+        names = [m["method"].split(" + ")[0] if m["kind"] == "custom" else m["method"] for m in rows]
+        parts.append(f"{ref.replace('reference + ', '')}: "
+                     + ", ".join(f"{n} {m['rmse']:.3f}" for n, m in zip(names, rows)))
+    s = report["settings"]
+    return (f"Checker card (no noise; {s['subpasses'] * s['samples']} spp; RMSE against each filter's own "
+            "reference, lowest first): " + "; ".join(parts))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default=str(ROOT / "out" / "demo"))
-    p.add_argument("--scene", default=str(ROOT / "blend" / "checker_horizon.blend"))
-    p.add_argument("--resolution", default="640x480", help="main render size (default 640x480)")
-    p.add_argument("--compare-resolution", default="240x180", help="comparison size (default 240x180)")
+    p.add_argument("--resolution", default="128x96", help="path-traced scene's size (default 128x96)")
+    p.add_argument("--card-resolution", default="160x120", help="checker card's size (default 160x120)")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    scene = Path(args.scene)
-    if not scene.is_file():
-        run("making demo scenes", [ROOT / "scripts" / "make_scenes.py", "--out", scene.parent])
-    t0 = time.perf_counter()
-    exr, png = out / "render.exr", out / "render.png"
-    run("render: best-candidate + Mitchell, 16 subpasses", [
-        ROOT / "scripts" / "render.py", scene, "--pattern", "best-candidate", "--filter", "mitchell",
-        "--subpasses", 16, "--samples", 1, "--resolution", args.resolution, "--out", exr, "--png", png,
-        "--cache", out / "cache"])
-    run("comparison sheet", [
-        ROOT / "scripts" / "compare.py", scene, "--patterns", "jittered,best-candidate",
+    blend = ROOT / "blend"
+    missing = [n for n in (PATH_TRACED, CARD) if not (blend / n).is_file()]
+    if missing:
+        run("making demo scenes", [ROOT / "scripts" / "make_scenes.py", "--out", blend,
+                                   "--only", ",".join(Path(n).stem for n in missing)])
+    t0, cpu0 = time.perf_counter(), os.times()
+    cache = out / "cache"
+    pt = out / "path_traced"
+    run("path-traced scene at equal time against Cycles' default", [
+        ROOT / "scripts" / "equal_time.py", blend / PATH_TRACED, "--pattern", "best-candidate",
+        "--subpasses", 16, "--samples", 4, "--filters", "cycles-blackman-harris,mitchell,lanczos",
+        "--reference-samples", 256, "--resolution", args.resolution, "--crop", SPHERE_CROP,
+        "--out", pt, "--cache", cache])
+    card = out / "checker_card"
+    run("checker card: patterns and filters without noise", [
+        ROOT / "scripts" / "compare.py", blend / CARD, "--patterns", "jittered,best-candidate",
         "--filters", "box,mitchell,lanczos", "--subpasses", 16, "--samples", 1,
-        "--reference-subpasses", 256, "--resolution", args.compare_resolution,
-        "--out", out / "compare", "--cache", out / "cache"])
+        "--reference-subpasses", 128, "--resolution", args.card_resolution,
+        "--out", card, "--cache", cache])
     run("pattern and spectrum", [
         ROOT / "scripts" / "patterns.py", "--pattern", "best-candidate", "-n", 1024, "--seed", 0,
         "--plot", out / "best_candidate.png", "--json", out / "best_candidate.json"])
-    print(f"\ndone in {time.perf_counter() - t0:.0f} s; files:")
-    for f in (exr, png, out / "compare" / "contact_sheet.png", out / "compare" / "crops.png",
-              out / "compare" / "heatmaps.png", out / "compare" / "results.md", out / "best_candidate.png"):
+    cpu = os.times()
+    cpu_s = (cpu.children_user - cpu0.children_user) + (cpu.children_system - cpu0.children_system)
+    print(f"\ndone in {time.perf_counter() - t0:.0f} s ({cpu_s:.0f} s of CPU; load average "
+          f"{os.getloadavg()[0]:.2f}); files:")
+    for f in (pt / "contact_sheet.png", pt / "crops.png", pt / "results.md", pt / "images",
+              card / "contact_sheet.png", card / "crops.png", card / "heatmaps.png", card / "results.md",
+              out / "best_candidate.png"):
         print(f"  {f}{'' if f.exists() else '  (missing!)'}")
+    pt_report = json.loads((pt / "results.json").read_text())
+    lines = [card_line(json.loads((card / "results.json").read_text())), pt_report["verdict"]]
+    (out / "summary.md").write_text(
+        f"# make demo\n\n**{lines[1]}.**\n\n{pt_report['equal_samples']}.\n\n"
+        f"Path-traced scene: path_traced/results.md, contact_sheet.png, crops.png.\n\n{lines[0]}.\n\n"
+        "Checker card: checker_card/results.md, contact_sheet.png, crops.png, heatmaps.png.\n")
+    print(f"  {out / 'summary.md'}")
+    print("\n" + lines[0] + "\n\n" + lines[1], flush=True)
     return 0
 
 

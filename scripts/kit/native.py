@@ -27,6 +27,9 @@ import numpy as np
 
 # Cycles' native baselines of the comparisons: (label, Cycles filter type, Cycles width).
 BASELINES = (("blackman-harris 1.5", "BLACKMAN_HARRIS", 1.5), ("box", "BOX", 1.0))
+# Cycles' own default sampling pattern (properties.py: default=5, "Automatic", blue noise for final
+# renders).  The .blend files in blend/ pin Tabulated Sobol, so "Cycles' default" has to be asked for.
+DEFAULT_SAMPLING_PATTERN = "AUTOMATIC"
 
 
 class NativeRender(NamedTuple):
@@ -52,20 +55,23 @@ def cycles_equivalent(f) -> Optional[Tuple[str, float]]:
 
 
 def render(scene, filter_type: str, width: float, samples: int, *, seed: Optional[int] = None,
-           adaptive_threshold: Optional[float] = None) -> NativeRender:
+           adaptive_threshold: Optional[float] = None, sampling_pattern: Optional[str] = None) -> NativeRender:
     """A plain Cycles render of ``scene`` with Cycles' ``filter_type`` of ``width`` at ``samples``
     per pixel; ``seed`` replaces the scene's Cycles seed for this render only.  With
     ``adaptive_threshold``, Cycles' own adaptive sampling is on at that noise threshold (automatic
-    minimum samples, ``samples`` the maximum)."""
+    minimum samples, ``samples`` the maximum).  ``sampling_pattern`` (a Cycles identifier, e.g.
+    ``DEFAULT_SAMPLING_PATTERN``) replaces the scene's for this render only."""
     global stale_rerenders
-    key = settings_key(scene, filter_type, width, samples, seed) + (adaptive_threshold,)
-    out = _render(scene, filter_type, width, samples, seed, persistent=True, adaptive=adaptive_threshold)
+    key = settings_key(scene, filter_type, width, samples, seed) + (adaptive_threshold, sampling_pattern)
+    extra = {} if sampling_pattern is None else {"pattern": sampling_pattern}
+    out = _render(scene, filter_type, width, samples, seed, persistent=True, adaptive=adaptive_threshold, **extra)
     digest = _digest(out.pixels)
     if is_stale(_previous["key"], _previous["digest"], key, digest):
         stale_rerenders += 1
         print(f"native render: persistent data returned the previous image for {key}; "
               "rendered again without it", file=sys.stderr, flush=True)
-        out = _render(scene, filter_type, width, samples, seed, persistent=False, adaptive=adaptive_threshold)
+        out = _render(scene, filter_type, width, samples, seed, persistent=False, adaptive=adaptive_threshold,
+                      **extra)
         digest = _digest(out.pixels)
     _previous.update(key=key, digest=digest)
     return out
@@ -91,7 +97,7 @@ def _digest(pixels: np.ndarray) -> bytes:
         pixels.shape).encode()
 
 
-def _render(scene, filter_type, width, samples, seed, persistent: bool, adaptive=None) -> NativeRender:
+def _render(scene, filter_type, width, samples, seed, persistent: bool, adaptive=None, pattern=None) -> NativeRender:
     import bpy
 
     from addon.blender.scene_state import SceneStateGuard
@@ -105,6 +111,8 @@ def _render(scene, filter_type, width, samples, seed, persistent: bool, adaptive
         c.pixel_filter_type, c.filter_width, c.samples = filter_type, width, samples
         if seed is not None:
             c.seed = seed
+        if pattern is not None:
+            c.sampling_pattern = pattern  # SceneStateGuard restores the scene's
         c.use_sample_subset = False
         c.sample_offset = 0
         c.use_adaptive_sampling = adaptive is not None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -27,8 +27,10 @@ def _label(m: Method) -> str:
 
 
 def sheet(rows: List[List[Method]], images: Dict[str, np.ndarray], path: Path, title: str,
-          crop=None, heat: Optional[Tuple[Dict[str, np.ndarray], float]] = None) -> Path:
-    """One tile per method, a row per pattern (then natives, then references), each labelled."""
+          crop=None, heat: Optional[Tuple[Dict[str, np.ndarray], float]] = None,
+          label: Callable[[Method], str] = _label) -> Path:
+    """One tile per method, a row per pattern (then natives, then references), each labelled
+    by ``label`` (default: name, seconds, RMSE, ꟻLIP)."""
     plt = pyplot()
     n_rows, n_cols = len(rows), max(len(r) for r in rows)
     sample = next(iter(images.values()))
@@ -54,7 +56,7 @@ def sheet(rows: List[List[Method]], images: Dict[str, np.ndarray], path: Path, t
                     x0, y0, x1, y1 = crop
                     ax.add_patch(plt.Rectangle((x0 - 0.5, y0 - 0.5), x1 - x0, y1 - y0, fill=False,
                                                edgecolor="#ff3030", linewidth=1.0))
-            ax.set_title(_label(m), fontsize=7)
+            ax.set_title(label(m), fontsize=7)
     fig.suptitle(title, fontsize=9)
     if heat is not None and shown is not None:
         bar = fig.colorbar(shown, ax=axes.ravel().tolist(), shrink=0.8)
@@ -113,7 +115,8 @@ def radial_power(analysis, name: str, k: int, seed: int, params: Dict) -> Tuple[
 
 
 def crop_sheet(methods: Sequence[Method], rows: List[List[Method]], display: Dict[str, np.ndarray],
-               crop: Tuple[int, int, int, int], factor: int, out: Path, title: str) -> Path:
+               crop: Tuple[int, int, int, int], factor: int, out: Path, title: str,
+               label: Callable[[Method], str] = _label) -> Path:
     """Every method's crop magnified, one PNG each in ``out``/crops/, and their contact sheet."""
     plt = pyplot()
     x0, y0, x1, y1 = crop
@@ -123,4 +126,4 @@ def crop_sheet(methods: Sequence[Method], rows: List[List[Method]], display: Dic
         m = next(m for m in methods if m.name == name)
         plt.imsave(str(out / "crops" / f"{m.slug}.png"), np.clip(crops[name], 0, 1))
     return sheet(rows, crops, out / "crops.png",
-                 f"{title}\ncrop x {x0}–{x1}, y {y0}–{y1}, nearest-neighbour ×{factor}")
+                 f"{title}\ncrop x {x0}–{x1}, y {y0}–{y1}, nearest-neighbour ×{factor}", label=label)
