@@ -34,11 +34,17 @@ CARD = "checker_horizon.blend"
 SPHERE_CROP = "26,40,58,72"
 
 
+def _cpu() -> float:
+    t = os.times()
+    return t.children_user + t.children_system
+
+
 def run(step: str, args) -> None:
     print(f"== {step}", flush=True)
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), _cpu()
     subprocess.run([sys.executable, *map(str, args)], check=True, cwd=ROOT)
-    print(f"== {step}: {time.perf_counter() - t:.1f} s", flush=True)
+    # CPU time too: on a machine shared with other jobs, wall time says little about the step.
+    print(f"== {step}: {time.perf_counter() - t:.1f} s ({_cpu() - cpu:.1f} s of CPU)", flush=True)
 
 
 def card_line(report: dict) -> str:
@@ -72,7 +78,7 @@ def main(argv=None) -> int:
     if missing:
         run("making demo scenes", [ROOT / "scripts" / "make_scenes.py", "--out", blend,
                                    "--only", ",".join(Path(n).stem for n in missing)])
-    t0, cpu0 = time.perf_counter(), os.times()
+    t0, cpu0 = time.perf_counter(), _cpu()
     cache = out / "cache"
     pt = out / "path_traced"
     run("path-traced scene at equal time against Cycles' default", [
@@ -89,9 +95,7 @@ def main(argv=None) -> int:
     run("pattern and spectrum", [
         ROOT / "scripts" / "patterns.py", "--pattern", "best-candidate", "-n", 1024, "--seed", 0,
         "--plot", out / "best_candidate.png", "--json", out / "best_candidate.json"])
-    cpu = os.times()
-    cpu_s = (cpu.children_user - cpu0.children_user) + (cpu.children_system - cpu0.children_system)
-    print(f"\ndone in {time.perf_counter() - t0:.0f} s ({cpu_s:.0f} s of CPU; load average "
+    print(f"\ndone in {time.perf_counter() - t0:.0f} s ({_cpu() - cpu0:.0f} s of CPU; load average "
           f"{os.getloadavg()[0]:.2f}); files:")
     for f in (pt / "contact_sheet.png", pt / "crops.png", pt / "results.md", pt / "images",
               card / "contact_sheet.png", card / "crops.png", card / "heatmaps.png", card / "results.md",

@@ -32,13 +32,18 @@ def test_fits_lets_cycles_run_a_little_longer_but_hardly_shorter():
     assert not et.fits(NativeRun(64, 1.09), 1.0)
 
 
-def test_closest_run_prefers_a_fitting_run_then_gives_cycles_the_benefit_of_the_doubt():
-    runs = [NativeRun(64, 0.90), NativeRun(70, 1.02), NativeRun(72, 1.05)]
-    assert et.closest_run(runs, 1.0).samples == 70
-    # None fits: the shortest run that took longer than ours, not the nearer shorter one.
-    runs = [NativeRun(64, 0.95), NativeRun(80, 1.20), NativeRun(90, 1.40)]
-    assert et.closest_run(runs, 1.0).samples == 80
-    assert et.closest_run([NativeRun(10, 0.5), NativeRun(20, 0.9)], 1.0).samples == 20  # all shorter
+def test_the_equal_time_run_is_cycles_best_run_within_our_time():
+    runs = [NativeRun(64, 0.90, error=0.019), NativeRun(70, 1.02, error=0.021), NativeRun(90, 1.30, error=0.015)]
+    # 64 spp (a power of two, where Cycles' blue noise is at its best) beats 70 spp in less time;
+    # 90 spp would beat both but took 30 % more than ours.
+    assert et.equal_time_run(runs, 1.0).samples == 64
+    assert et.equal_time_run(runs, 1.0, longer=0.35).samples == 90
+    assert et.equal_time_run(runs[:2] + [NativeRun(72, 1.079, error=0.018)], 1.0).samples == 72  # within 8 %
+    # Every run took longer: the quickest, Cycles' benefit of the doubt.
+    slow = [NativeRun(64, 1.5, error=0.01), NativeRun(32, 1.2, error=0.02)]
+    assert et.equal_time_run(slow, 1.0).samples == 32
+    with pytest.raises(ValueError, match="no error"):
+        et.equal_time_run([NativeRun(64, 1.0)], 1.0)
 
 
 def test_next_samples_stops_once_a_run_fits_and_otherwise_aims_at_the_pooled_rate():
@@ -88,7 +93,7 @@ def test_noise_of_two_halves_is_taken_out_of_an_error():
 def test_verdict_says_who_won_and_by_how_much():
     line = et.verdict("best-candidate + Blackman-Harris 1.5", 2.31, 0.0120, "Blackman-Harris 1.5", 71, 2.35,
                       0.0200, "RMSE of x/(1+x)")
-    assert line.startswith("At equal time (2.31 s ours, 2.35 s for Cycles' 71 spp)")
+    assert line.startswith("At equal time (2.31 s; Cycles' best run in that time: 71 spp, 2.35 s)")
     assert "best-candidate + Blackman-Harris 1.5 wins: 0.60× the error of Cycles' default" in line
     assert "0.012 against 0.02" in line
     lost = et.verdict("ours", 1.0, 0.03, "BH", 64, 1.0, 0.02, "RMSE")
@@ -156,8 +161,13 @@ def test_the_verdict_compares_ours_with_the_equal_time_native_run(tiny_run):
     assert len(chosen) == 1
     cycles = next(m for m in report["methods"] if m["kind"] == "native" and "equal time" in m["role"])
     assert cycles["samples_per_pixel"] == chosen[0]["samples"] and cycles["seconds"] == chosen[0]["seconds"]
-    assert f"{ours['seconds']:.2f} s ours, {cycles['seconds']:.2f} s for Cycles' {cycles['samples_per_pixel']} spp" \
-        in report["verdict"]
+    assert (f"At equal time ({ours['seconds']:.2f} s; Cycles' best run in that time: "
+            f"{cycles['samples_per_pixel']} spp, {cycles['seconds']:.2f} s)") in report["verdict"]
+    # Its best within our time (+8 %): no run in the budget had a lower error.
+    budget = [r for r in runs if r["seconds"] <= ours["seconds"] * (1 + et.LONGER)]
+    if budget:
+        assert chosen[0]["rmse_c"] == min(r["rmse_c"] for r in budget)
+    assert cycles["rmse_c"] == pytest.approx(chosen[0]["rmse_c"], abs=2e-6)
     ratio = ours["rmse_c"] / cycles["rmse_c"] if cycles["rmse_c"] else math.inf
     assert (f"{ratio:.2f}×" in report["verdict"]) or ("tie" in report["verdict"])
     # Both are scored against the same reference, Cycles' filter reconstructed from jittered subpasses.

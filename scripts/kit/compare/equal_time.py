@@ -1,6 +1,11 @@
 """Equal time against Cycles, the arithmetic of scripts/equal_time.py (no bpy, so it is tested on
 its own): how many native samples fit a measured time, which native run is the equal-time one,
-errors with the reference's own noise removed, and the one-line verdict."""
+errors with the reference's own noise removed, and the one-line verdict.
+
+Cycles' equal-time result is its best run within our time, not simply the run nearest it:
+Cycles' default sampling pattern (Automatic, blue noise) is at its best at powers of two.  On
+dof_subject at 128x96 it measured an error of 0.0192 at 64 spp against 0.0202-0.0210 at 62, 63,
+65, 66 and 68 spp, so a user with that time would render 64 spp, and so does the verdict."""
 from __future__ import annotations
 
 import math
@@ -9,9 +14,10 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-# A native run is the equal-time run when it took from SHORTER less to LONGER more than our time:
-# lopsided on purpose, Cycles may get a little more time than ours but hardly less.  Otherwise one
-# more sample count is tried, at most MAX_NATIVE_TRIES runs in all (the equal-sample run included).
+# Native runs are tried until one took from SHORTER less to LONGER more than our time (lopsided on
+# purpose: Cycles may get a little more time than ours but hardly less), at most MAX_NATIVE_TRIES
+# runs in all, the equal-sample run included.  Every run that took at most LONGER more than our
+# time is within the budget.
 SHORTER, LONGER = 0.03, 0.08
 MAX_NATIVE_TRIES = 4
 
@@ -21,6 +27,7 @@ class NativeRun:
     samples: int
     seconds: float  # wall time of the whole native render call (Cycles, its EXR written and read)
     cpu_seconds: float = math.nan  # the process's CPU time over the same call (every thread), reported only
+    error: float = math.nan  # its error against the reference (the verdict's measure)
 
 
 def check_runs(runs: Sequence[NativeRun]) -> None:
@@ -53,16 +60,18 @@ def fits(run: NativeRun, seconds: float, shorter: float = SHORTER, longer: float
     return -shorter <= run.seconds / seconds - 1.0 <= longer
 
 
-def closest_run(runs: Sequence[NativeRun], seconds: float) -> NativeRun:
-    """The equal-time run: of the runs that fit ``seconds``, the one nearest it.  When none fits,
-    Cycles gets the benefit of the doubt: the shortest run that took longer than ``seconds``, or
-    the longest run when none did."""
+def equal_time_run(runs: Sequence[NativeRun], seconds: float, longer: float = LONGER) -> NativeRun:
+    """Cycles' result at our time ``seconds``: the run with the lowest error among those within
+    the budget (at most ``longer`` more than ``seconds``), fewer seconds on a tie.  When every run
+    took longer, Cycles gets the benefit of the doubt: the quickest of them."""
     check_runs(runs)
-    fitting = [r for r in runs if fits(r, seconds)]
-    if fitting:
-        return min(fitting, key=lambda r: (abs(math.log(r.seconds / seconds)), r.samples))
-    longer = [r for r in runs if r.seconds > seconds]
-    return min(longer, key=lambda r: r.seconds) if longer else max(runs, key=lambda r: r.seconds)
+    for r in runs:
+        if not math.isfinite(r.error):
+            raise ValueError(f"native run {r!r} has no error to compare")
+    within = [r for r in runs if r.seconds <= seconds * (1.0 + longer)]
+    if within:
+        return min(within, key=lambda r: (r.error, r.seconds))
+    return min(runs, key=lambda r: r.seconds)
 
 
 def next_samples(runs: Sequence[NativeRun], seconds: float, max_tries: int = MAX_NATIVE_TRIES) -> Optional[int]:
@@ -101,12 +110,13 @@ def verdict(ours: str, ours_seconds: float, ours_error: float, cycles: str, cycl
     for name, v in (("ours_error", ours_error), ("cycles_error", cycles_error)):
         if not (math.isfinite(v) and v >= 0):
             raise ValueError(f"{name} {v!r} must be finite and >= 0")
-    head = f"At equal time ({ours_seconds:.2f} s ours, {cycles_seconds:.2f} s for Cycles' {cycles_samples} spp)"
+    head = (f"At equal time ({ours_seconds:.2f} s; Cycles' best run in that time: {cycles_samples} spp, "
+            f"{cycles_seconds:.2f} s)")
     errors = f"{measure} {ours_error:.4g} against {cycles_error:.4g}"
     if cycles_error == 0 and ours_error == 0:
         return f"{head}, {ours} and Cycles' default ({cycles}) tie: {errors}"
     if ours_error <= cycles_error:
         ratio = ours_error / cycles_error
         return f"{head}, {ours} wins: {ratio:.2f}× the error of Cycles' default ({cycles}), {errors}"
-    ratio = math.inf if ours_error and not cycles_error else ours_error / cycles_error
+    ratio = math.inf if not cycles_error else ours_error / cycles_error
     return f"{head}, Cycles' default ({cycles}) wins: {ours} has {ratio:.2f}× its error, {errors}"

@@ -159,7 +159,12 @@ class EqualTime:
         t, cpu = time.perf_counter(), time.process_time()
         pixels = native.render(self.scene, *CYCLES_FILTER, samples,
                                sampling_pattern=native.DEFAULT_SAMPLING_PATTERN).pixels
-        return pixels, et.NativeRun(samples, time.perf_counter() - t, time.process_time() - cpu)
+        seconds, cpu = time.perf_counter() - t, time.process_time() - cpu
+        return pixels, et.NativeRun(samples, seconds, cpu, self._error(pixels, self.ref_of[self.base]))
+
+    def _error(self, pixels: np.ndarray, ref_name: str, key: str = VERDICT_MEASURE) -> float:
+        ref = self.references[ref_name]
+        return et.without_noise(MEASURES[key][1](pixels, ref.pixels), ref.noise[key])
 
     def run_timed(self) -> None:
         """Cycles at K·N samples, ours, then Cycles at the samples that fit our time.
@@ -172,7 +177,7 @@ class EqualTime:
         pixels, run = self._native(self.spp)
         natives[run.samples] = pixels
         self.runs.append(run)
-        self.log(f"{CYCLES_NAME} at {run.samples} spp: {run.seconds:.2f} s")
+        self.log(f"{CYCLES_NAME} at {run.samples} spp: {run.seconds:.2f} s, error {run.error:.4g}")
         ours = self._ours()
         t_ours = ours[0].seconds
         self._native(1)
@@ -180,8 +185,8 @@ class EqualTime:
             pixels, run = self._native(n)
             natives[n] = pixels
             self.runs.append(run)
-            self.log(f"{CYCLES_NAME} at {n} spp: {run.seconds:.2f} s (ours {t_ours:.2f} s)")
-        self.equal_time_run = et.closest_run(self.runs, t_ours)
+            self.log(f"{CYCLES_NAME} at {n} spp: {run.seconds:.2f} s, error {run.error:.4g} (ours {t_ours:.2f} s)")
+        self.equal_time_run = et.equal_time_run(self.runs, t_ours)
         for run in sorted(self.runs, key=lambda r: r is not self.equal_time_run):  # the verdict's first
             tags = [t for t, hit in (("equal time", run is self.equal_time_run),
                                      ("equal samples", run.samples == self.spp)) if hit]
@@ -343,7 +348,7 @@ def build_report(c: EqualTime, verdict: str, same: str, files: dict, crop, sourc
                      "flip": _num(m.extra.get("flip")), "png": f"images/{m.slug}.png",
                      "crop_png": f"crops/{m.slug}.png"} for m in c.methods],
         "native_runs": [{"samples": r.samples, "seconds": _num(r.seconds), "cpu_seconds": _num(r.cpu_seconds),
-                         "equal_time": r is c.equal_time_run} for r in c.runs],
+                         "rmse_c": _num(r.error), "equal_time": r is c.equal_time_run} for r in c.runs],
         "cycles_seconds_per_sample": _num(et.seconds_per_sample(c.runs)),
         "references": [{"name": r.name, "kind": r.kind, "samples": r.samples, "cached": r.cached,
                         "seconds": _num(r.seconds), **{f"noise_{k}": _num(v) for k, v in r.noise.items()}}
@@ -365,9 +370,13 @@ def markdown(report: dict) -> str:
              f"{CYCLES_NAME}: {CYCLES_DETAIL} ({s['cycles_sampling_pattern']}). Adaptive sampling and "
              "denoising off on both sides.", "",
              f"Timed: {report['timing']}. Cycles' runs: "
-             + ", ".join(f"{r['samples']} spp in {r['seconds']:.2f} s" + (" (the equal-time run)" if r["equal_time"] else "")
-                         for r in report["native_runs"])
-             + f" ({report['cycles_seconds_per_sample'] * 1000:.1f} ms per sample pooled). Load average "
+             + ", ".join(f"{r['samples']} spp in {r['seconds']:.2f} s, error {_f(r['rmse_c'])}"
+                         + (" (the equal-time run)" if r["equal_time"] else "") for r in report["native_runs"])
+             + f" ({report['cycles_seconds_per_sample'] * 1000:.1f} ms per sample pooled), in that order; "
+             "each run is tried at the samples that fit our time at the pooled rate until one takes 3 % "
+             "less to 8 % more, and Cycles' equal-time result is its lowest error among the runs that "
+             "took at most 8 % more than ours (its Automatic pattern is at its best at powers of two). "
+             "Load average "
              f"(1 min) {report['load_average']['start']:.2f} at the start, {report['load_average']['end']:.2f} "
              "at the end; CPU seconds (the process, every thread) are less sensitive to other jobs on the "
              "machine and are reported only.", "",
