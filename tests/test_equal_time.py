@@ -231,3 +231,20 @@ def test_bad_input_exits_2_with_one_message(extra, message, tmp_path, capsys):
     assert equal_time.main(["equal_time.py", str(SCENE), "--out", str(tmp_path / "o"), *TINY, *extra]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_reset_session_gives_the_fresh_blue_noise_image_after_a_longer_render():
+    """Cycles' default (blue noise) under persistent data keeps the longest render's sequence
+    length; after ``reset_session`` a persistent render is the fresh one, bit for bit."""
+    bpy = pytest.importorskip("bpy")
+    from kit import native
+
+    bpy.ops.wm.open_mainfile(filepath=str(SCENE))
+    scene = bpy.context.scene
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 16, 12, 100
+    pattern = native.DEFAULT_SAMPLING_PATTERN
+    fresh = native._render(scene, "BLACKMAN_HARRIS", 1.5, 16, None, persistent=False, pattern=pattern).pixels
+    native.render(scene, "BLACKMAN_HARRIS", 1.5, 32, sampling_pattern=pattern)  # a longer one first
+    native.reset_session(scene, "BLACKMAN_HARRIS", 1.5, sampling_pattern=pattern)
+    after = native.render(scene, "BLACKMAN_HARRIS", 1.5, 16, sampling_pattern=pattern).pixels
+    np.testing.assert_array_equal(after, fresh)

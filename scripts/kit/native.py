@@ -77,6 +77,22 @@ def render(scene, filter_type: str, width: float, samples: int, *, seed: Optiona
     return out
 
 
+def reset_session(scene, filter_type: str, width: float, *, sampling_pattern: Optional[str] = None) -> None:
+    """Start Cycles' persistent state over before a timed native render: a 1-sample render
+    without persistent data, then one with (neither is meant to be timed).
+
+    Under Cycles' blue-noise sampling (``AUTOMATIC``, its default) persistent data keeps the
+    sequence length of the longest render so far.  Measured on bpy 5.0.1 (dof_subject, 32x24):
+    a persistent 64-sample render after a 128-sample one, or after a subpass job whose sample
+    subsets reach past 64 (17 x 4 and more; 16 x 4 did not), differed from a fresh 64-sample
+    render by up to 9.8 in a pixel, and 62 after 67 by 6.5; Tabulated Sobol was unaffected.
+    After this pair, the next persistent render is the fresh image bit for bit and costs what a
+    repeated render costs (tests/test_equal_time.py checks the image)."""
+    _render(scene, filter_type, width, 1, None, persistent=False,
+            **({} if sampling_pattern is None else {"pattern": sampling_pattern}))
+    render(scene, filter_type, width, 1, sampling_pattern=sampling_pattern)
+
+
 def is_stale(previous_key, previous_digest, key, digest) -> bool:
     """Whether an image looks like the previous one handed back: the same pixels (``digest``)
     for different settings (``key``).  A flat image would match too; it costs one more render."""

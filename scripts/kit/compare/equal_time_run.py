@@ -166,13 +166,19 @@ class EqualTime:
         ref = self.references[ref_name]
         return et.without_noise(MEASURES[key][1](pixels, ref.pixels), ref.noise[key])
 
+    def _reset(self) -> None:
+        native.reset_session(self.scene, *CYCLES_FILTER, sampling_pattern=native.DEFAULT_SAMPLING_PATTERN)
+
     def run_timed(self) -> None:
         """Cycles at K·N samples, ours, then Cycles at the samples that fit our time.
 
         Each timed render follows an untimed 1-sample render of its own kind, so neither pays
         the one-off re-sync after the other changed the film; the scene itself was synced by the
-        references (or by the first warm-up).  Never from the cache: the times are this run's."""
-        self._native(1)
+        references (or by the first warm-up).  Before each native one, Cycles' persistent state
+        starts over (``native.reset_session``): under blue noise a render after a longer one is
+        not the image a fresh render of that many samples gives.  Never from the cache: the
+        times are this run's."""
+        self._reset()
         natives: Dict[int, np.ndarray] = {}
         pixels, run = self._native(self.spp)
         natives[run.samples] = pixels
@@ -180,8 +186,8 @@ class EqualTime:
         self.log(f"{CYCLES_NAME} at {run.samples} spp: {run.seconds:.2f} s, error {run.error:.4g}")
         ours = self._ours()
         t_ours = ours[0].seconds
-        self._native(1)
         while (n := et.next_samples(self.runs, t_ours)) is not None:
+            self._reset()
             pixels, run = self._native(n)
             natives[n] = pixels
             self.runs.append(run)
