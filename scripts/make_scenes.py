@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import bpy
+from mathutils import Vector
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/, for blender -P
 import kit.bootstrap  # noqa: E402,F401  the repository root on sys.path
@@ -69,13 +70,18 @@ def _emission(name: str, build: Optional[Callable] = None, colour=(1, 1, 1, 1), 
 
 
 def _principled(name: str, colour=(0.8, 0.8, 0.8, 1), roughness=0.5, metallic=0.0,
-                build: Optional[Callable] = None):
-    """Principled BSDF; ``build(nodes, links)`` may return a socket for the base colour."""
+                build: Optional[Callable] = None, inputs: Optional[Dict[str, float]] = None):
+    """Principled BSDF; ``build(nodes, links)`` may return a socket for the base colour;
+    ``inputs`` sets other inputs by name ("Transmission Weight", "IOR", "Coat Weight", ...)."""
     mat = bpy.data.materials.new(name)
     bsdf = scene_kit.node_tree(mat).nodes["Principled BSDF"]
     bsdf.inputs["Base Color"].default_value = colour
     bsdf.inputs["Roughness"].default_value = roughness
     bsdf.inputs["Metallic"].default_value = metallic
+    for key, value in (inputs or {}).items():
+        if key not in bsdf.inputs:
+            raise ValueError(f"{key!r} is not an input of the Principled BSDF in Blender {bpy.app.version_string}")
+        bsdf.inputs[key].default_value = value
     if build is not None:
         mat.node_tree.links.new(build(mat.node_tree.nodes, mat.node_tree.links), bsdf.inputs["Base Color"])
     return mat
@@ -473,6 +479,216 @@ def dof_subject(scene) -> None:
     cam.data.dof.aperture_fstop = 1.4
 
 
+def showroom(scene) -> None:
+    """The performance profile's heavier path-traced scene (issue 20): 43 objects and twenty
+    materials in a dark room with a glossy checker floor and a textured back wall.  Polished,
+    rough and coloured metals, clear, frosted and tinted glass at four IORs, a clear-coated cube,
+    diffuse paint, and noise, wave and Voronoi textures; three area lights, two point lights, a
+    dim sky and a row of faint lamps on the wall.  An 85 mm lens at f/1.4 focused on the middle
+    row (4.8 m) blurs the foreground and the wall.  Path-traced (AgX), 8 bounces as the interior.
+
+    Every light is large (area lights of 1-2.5 m, point lights of 0.15-0.2 m radius) and the
+    wall lamps are faint (strength 20): no tiny, strong emitter to throw fireflies at 64 spp.
+    Caustics are off, as in the interior."""
+    _world(scene, _dim_sky)
+    # A textured world gets an importance map; Automatic sized it so that building it took 1.2 s of
+    # every 32x24 render (0.04 s with this map), and a smooth gradient needs no finer one.
+    scene.world.cycles.sampling_method = "MANUAL"
+    scene.world.cycles.sample_map_resolution = 256
+    c = scene.cycles
+    # Glass needs two transmission bounces per sphere it crosses; rays through a glass ball and
+    # the tinted glass behind it need more.
+    c.diffuse_bounces, c.glossy_bounces, c.transmission_bounces = 3, 4, 8
+    c.transparent_max_bounces = 4
+    c.caustics_reflective = c.caustics_refractive = False
+
+    def aim(location: Vec, target: Vec) -> Vec:
+        """The Euler rotation that points a light's (or camera's) -Z axis from location at target."""
+        return tuple((Vector(target) - Vector(location)).to_track_quat("-Z", "Y").to_euler())
+
+    # -- materials -----------------------------------------------------------------------------
+    def checker(nodes, links):
+        coord = nodes.new("ShaderNodeTexCoord")
+        tex = nodes.new("ShaderNodeTexChecker")
+        tex.inputs["Scale"].default_value = 4.0
+        tex.inputs["Color1"].default_value = (0.75, 0.72, 0.66, 1)
+        tex.inputs["Color2"].default_value = (0.1, 0.1, 0.11, 1)
+        links.new(coord.outputs["Object"], tex.inputs["Vector"])
+        return tex.outputs["Color"]
+
+    def ramped(tex_type: str, colours, **values):
+        """A procedural texture in object space through a two-colour ramp."""
+        def build(nodes, links):
+            coord = nodes.new("ShaderNodeTexCoord")
+            tex = nodes.new(tex_type)
+            for key, value in values.items():
+                tex.inputs[key].default_value = value
+            links.new(coord.outputs["Object"], tex.inputs["Vector"])
+            ramp = nodes.new("ShaderNodeValToRGB")
+            ramp.color_ramp.elements[0].color, ramp.color_ramp.elements[1].color = colours
+            links.new(tex.outputs[0], ramp.inputs["Fac"])
+            return ramp.outputs["Color"]
+        return build
+
+    glass = {"Transmission Weight": 1.0}
+    m = {
+        "tiles": _principled("Polished tiles", roughness=0.2, build=checker),
+        "wall": _principled("Wave plaster", roughness=0.8, build=ramped(
+            "ShaderNodeTexWave", ((0.35, 0.3, 0.28, 1), (0.6, 0.55, 0.5, 1)), Scale=1.5, Distortion=4.0)),
+        "plinth": _principled("White plinth", (0.8, 0.8, 0.78, 1), 0.6),
+        "charcoal": _principled("Charcoal paint", (0.12, 0.12, 0.13, 1), 0.7),
+        "chrome": _principled("Chrome", (0.95, 0.95, 0.95, 1), 0.02, 1.0),
+        "gold": _principled("Rough gold", (1.0, 0.72, 0.3, 1), 0.35, 1.0),
+        "copper": _principled("Copper", (0.95, 0.5, 0.35, 1), 0.12, 1.0),
+        "steel": _principled("Brushed steel", (0.6, 0.6, 0.62, 1), 0.3, 1.0, inputs={"Anisotropic": 0.8}),
+        "glass": _principled("Clear glass", (1, 1, 1, 1), 0.0, inputs={**glass, "IOR": 1.5}),
+        "frosted": _principled("Frosted glass", (0.9, 0.95, 1.0, 1), 0.25, inputs={**glass, "IOR": 1.45}),
+        "water": _principled("Water glass", (0.55, 0.8, 0.9, 1), 0.02, inputs={**glass, "IOR": 1.33}),
+        "amber": _principled("Amber glass", (0.9, 0.5, 0.15, 1), 0.05, inputs={**glass, "IOR": 1.6}),
+        "red": _principled("Red clay", (0.55, 0.08, 0.05, 1), 0.9),
+        "yellow": _principled("Yellow paint", (0.8, 0.6, 0.1, 1), 0.5),
+        "rubber": _principled("Green rubber", (0.05, 0.25, 0.08, 1), 0.7),
+        "coat": _principled("Blue clear coat", (0.05, 0.12, 0.5, 1), 0.4,
+                            inputs={"Coat Weight": 1.0, "Coat Roughness": 0.03}),
+        "black": _principled("Black gloss", (0.02, 0.02, 0.02, 1), 0.05),
+        "marble": _principled("Noise marble", roughness=0.15, build=ramped(
+            "ShaderNodeTexNoise", ((0.2, 0.22, 0.25, 1), (0.9, 0.9, 0.88, 1)), Scale=6.0, Detail=8.0)),
+        "voronoi": _principled("Voronoi tiles", roughness=0.4, build=ramped(
+            "ShaderNodeTexVoronoi", ((0.6, 0.25, 0.05, 1), (0.95, 0.8, 0.5, 1)), Scale=8.0)),
+        "lamp": _emission("Wall lamp", colour=(1.0, 0.75, 0.45, 1), strength=20.0),
+    }
+
+    def ball(name, location, radius, material):
+        # 48 x 24: smooth glass silhouettes, and more than 512 vertices and faces, which the
+        # subpass cache's scene fingerprint hashes in bulk instead of element by element through
+        # RNA (with 32 x 16 spheres, fingerprinting this scene took 1.9 s, rendering it at the
+        # tests' 32x24 0.05 s).
+        return _sphere(scene, name, location, radius, material, 48, 24)
+
+    def box(name, lo, hi, material, location=(0, 0, 0), turn=0.0):
+        b = MeshBuilder()
+        b.box(lo, hi)
+        return _object(scene, name, b.mesh(name), location, (0, 0, math.radians(turn)), material)
+
+    # -- the room: floor, walls, ceiling -------------------------------------------------------
+    box("Floor", (-8, -6, -0.01), (8, 8, 0.0), m["tiles"])
+    box("Wall", (-8, 7.0, 0.0), (8, 7.2, 4.0), m["wall"])
+    # Out of frame: a ceiling and side walls keep diffuse paths bouncing, as in a room (they
+    # took the CPU time of a 160x120, 16 spp render from 0.89x the interior's to 1.08x); the
+    # front, behind the camera, stays open to the sky.
+    box("Ceiling", (-3.2, -6, 3.4), (3.2, 7.0, 3.5), m["charcoal"])
+    box("Left wall", (-3.3, -6, 0.0), (-3.2, 7.0, 3.5), m["charcoal"])
+    box("Right wall", (3.2, -6, 0.0), (3.3, 7.0, 3.5), m["charcoal"])
+    # Faint lamps along the wall, bokeh discs behind the focus plane.  Instances of one mesh, as
+    # are the columns below: the fingerprint hashes a shared mesh once (small meshes are walked
+    # element by element, 0.045 s each).
+    lamp = _sphere(scene, "Wall lamp 0", (-2.4, 6.95, 0.5), 0.04, m["lamp"], 12, 6).data
+    lamp.name = "Wall lamp"
+    for i in range(1, 7):
+        _object(scene, f"Wall lamp {i}", lamp, (-2.4 + 0.8 * i, 6.95, 0.5 + 0.25 * (i % 2)))
+
+    # -- the middle row, in focus (4.8 m from the camera) -----------------------------------------
+    box("Plinth", (-0.2, -0.2, 0.0), (0.2, 0.2, 0.1), m["plinth"])
+    focus = ball("Glass ball", (0.0, 0.0, 0.26), 0.16, m["glass"])
+    ball("Chrome ball", (-0.72, 0.05, 0.14), 0.14, m["chrome"])
+    ball("Gold ball", (-0.38, -0.08, 0.12), 0.12, m["gold"])
+    ball("Clay ball", (0.38, -0.05, 0.12), 0.12, m["red"])
+    box("Coated cube", (-0.1, -0.1, 0.0), (0.1, 0.1, 0.2), m["coat"], (0.7, 0.05, 0.0), 30)
+    _cylinder(scene, "Frosted cylinder", (-0.5, 0.35, 0.0), 0.08, 0.35, m["frosted"])
+    _cylinder(scene, "Amber cylinder", (0.5, 0.35, 0.0), 0.06, 0.25, m["amber"])
+    _torus(scene, "Copper ring", (0.2, 0.3, 0.03), 0.12, 0.03, m["copper"])
+    box("Marble block", (-0.12, -0.08, 0.0), (0.12, 0.08, 0.12), m["marble"], (-0.15, 0.4, 0.0), -15)
+
+    # -- the foreground, out of focus (3.4-3.7 m) -----------------------------------------------
+    _torus(scene, "Glass ring", (-0.35, -1.3, 0.1), 0.08, 0.02, m["glass"], rotation=(math.radians(90), 0, 0.4))
+    ball("Copper bead", (0.3, -1.4, 0.05), 0.05, m["copper"])
+    snake = MeshBuilder()
+    snake.tube([(0.05 + 0.06 * i, -1.1 + 0.04 * math.sin(i), 0.015) for i in range(8)], 0.015, sides=8)
+    _object(scene, "Rubber tube", snake.mesh("Rubber tube", smooth=True), material=m["rubber"])
+
+    # -- the background, out of focus (6-12 m) -------------------------------------------------
+    column = _cylinder(scene, "Column 0", (-1.3, 2.8, 0.0), 0.1, 1.3, m["marble"]).data
+    column.name = "Column"
+    for i, (x, mat) in enumerate(((-1.3, "marble"), (-0.5, "steel"), (0.5, "black"), (1.3, "steel"))):
+        obj = scene.objects[f"Column {i}"] if i == 0 else _object(scene, f"Column {i}", column, (x, 2.8, 0.0))
+        obj.material_slots[0].link = "OBJECT"  # one mesh, a material per column
+        obj.material_slots[0].material = m[mat]
+    ball("Big copper ball", (-1.4, 4.6, 0.35), 0.35, m["copper"])
+    ball("Water ball", (0.1, 4.0, 0.3), 0.3, m["water"])
+    ball("Yellow ball", (1.1, 4.8, 0.4), 0.4, m["yellow"])
+    spring = MeshBuilder()
+    spring.tube([(0.12 * math.cos(t / 6), 0.12 * math.sin(t / 6), 0.02 + 0.008 * t) for t in range(96)], 0.015)
+    _object(scene, "Copper spring", spring.mesh("Copper spring", smooth=True), (0.95, 1.8, 0.0), material=m["copper"])
+    box("Crate", (-0.2, -0.2, 0.0), (0.2, 0.2, 0.4), m["voronoi"], (-1.1, 1.8, 0.0), 20)
+    box("Crate lid", (-0.15, -0.15, 0.4), (0.15, 0.15, 0.6), m["black"], (-1.1, 1.8, 0.0), 35)
+    box("Glass pane", (-0.25, -0.01, 0.0), (0.25, 0.01, 0.7), m["frosted"], (-0.5, 1.5, 0.0), 25)
+    box("Step", (-2.0, -0.3, 0.0), (2.0, 0.3, 0.15), m["plinth"], (0.0, 6.4, 0.0))
+
+    # -- lights ----------------------------------------------------------------------------------
+    def light(name, kind, location, energy, colour=(1, 1, 1), target=(0, 0, 0.2), **settings):
+        data = bpy.data.lights.new(name, kind)
+        data.energy, data.color = energy, colour
+        for key, value in settings.items():
+            setattr(data, key, value)
+        return _object(scene, name, data, location, aim(location, target))
+
+    light("Key", "AREA", (-2.0, -2.0, 2.8), 150.0, (1.0, 0.95, 0.9), shape="RECTANGLE", size=1.5, size_y=1.0)
+    light("Fill", "AREA", (3.0, -1.0, 2.0), 60.0, (0.8, 0.9, 1.0), shape="DISK", size=2.5)
+    light("Rim", "AREA", (0.0, 5.5, 3.2), 250.0, target=(0, 1.0, 0.0), shape="SQUARE", size=2.0)
+    light("Warm point", "POINT", (-1.6, 2.2, 1.6), 80.0, (1.0, 0.6, 0.3), shadow_soft_size=0.2)
+    light("Cool point", "POINT", (1.7, 3.6, 1.2), 80.0, (0.4, 0.7, 1.0), shadow_soft_size=0.15)
+
+    # -- camera: the glass ball on its plinth in focus --------------------------------------------
+    cam = _camera(scene, (0.0, -4.8, 0.8), (math.radians(83), 0, 0), lens=85.0)
+    # From the rotation, not matrix_world: a new object's matrix is stale until the depsgraph updates.
+    forward = cam.rotation_euler.to_matrix() @ Vector((0.0, 0.0, -1.0))
+    cam.data.dof.use_dof = True
+    # Cycles focuses on a plane: the focus distance is measured along the view axis.
+    cam.data.dof.focus_distance = (Vector(focus.location) - cam.location).dot(forward)
+    cam.data.dof.aperture_fstop = 1.4
+
+
+def _dim_sky(nodes, links):
+    """A dim sky for the showroom's world light: a little brighter at the horizon than overhead."""
+    coord = nodes.new("ShaderNodeTexCoord")
+    sep = nodes.new("ShaderNodeSeparateXYZ")
+    links.new(coord.outputs["Generated"], sep.inputs[0])
+    ramp = nodes.new("ShaderNodeValToRGB")
+    ramp.color_ramp.elements[0].color = (0.12, 0.12, 0.14, 1)
+    ramp.color_ramp.elements[1].position = 0.8
+    ramp.color_ramp.elements[1].color = (0.03, 0.04, 0.08, 1)
+    links.new(sep.outputs["Z"], ramp.inputs["Fac"])
+    return ramp.outputs["Color"]
+
+
+def _cylinder(scene, name: str, base: Vec, radius: float, height: float, material, segments=24):
+    """A closed upright cylinder standing on ``base``; the caps have their own vertices, so
+    smooth shading rounds the side and leaves the caps flat."""
+    ring = [(radius * math.cos(2 * math.pi * j / segments), radius * math.sin(2 * math.pi * j / segments))
+            for j in range(segments)]
+    verts = [(x, y, z) for z in (0.0, height) for x, y in ring]  # the side
+    verts += [(x, y, z) for z in (0.0, height) for x, y in ring]  # the caps
+    faces = [(j, (j + 1) % segments, segments + (j + 1) % segments, segments + j) for j in range(segments)]
+    faces.append(tuple(reversed(range(2 * segments, 3 * segments))))  # bottom faces down
+    faces.append(tuple(range(3 * segments, 4 * segments)))
+    return _object(scene, name, _mesh(name, verts, faces, smooth=True), base, material=material)
+
+
+def _torus(scene, name: str, location: Vec, major: float, minor: float, material, rotation: Vec = (0, 0, 0),
+           segments=48, sides=12):
+    """A closed torus around the local z axis (no seam, unlike a tube along a closed polyline)."""
+    verts = []
+    for i in range(segments):
+        u = 2 * math.pi * i / segments
+        for j in range(sides):
+            v = 2 * math.pi * j / sides
+            r = major + minor * math.cos(v)
+            verts.append((r * math.cos(u), r * math.sin(u), minor * math.sin(v)))
+    faces = [(i * sides + j, ((i + 1) % segments) * sides + j, ((i + 1) % segments) * sides + (j + 1) % sides,
+              i * sides + (j + 1) % sides) for i in range(segments) for j in range(sides)]
+    return _object(scene, name, _mesh(name, verts, faces, smooth=True), location, rotation, material)
+
+
 def _sphere(scene, name: str, location: Vec, radius: float, material, segments=32, rings=16):
     verts = [(0.0, 0.0, radius)]
     for i in range(1, rings):
@@ -549,6 +765,8 @@ SCENES: Dict[str, Tuple[Callable, int, str, int]] = {
     # Path-traced scenes for adaptive sampling (scripts/bench_adaptive.py, issue 19).
     "room_corner": (room_corner, 128, "AgX", 4),
     "dof_subject": (dof_subject, 128, "AgX", 4),
+    # The performance profile's heavier path-traced scene (issue 20): 8 bounces as the interior.
+    "showroom": (showroom, 128, "AgX", 8),
 }
 
 

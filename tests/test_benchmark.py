@@ -145,6 +145,19 @@ def test_user_errors_exit_2_with_one_message(argv, needle, capsys, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_the_path_traced_scenes_get_samples_per_subpass(tmp_path):
+    """Plan only (nothing renders): the showroom and the interior need N > 1 samples per subpass,
+    the emission-only test cards run N = 1."""
+    from kit.benchmark.plan import make_plan
+
+    args = benchmark.build_parser().parse_args(["--scenes", "showroom,interior,text", "--out", str(tmp_path / "o")])
+    plan = {sp.name: sp for sp in make_plan(args).scenes}
+    for name in ("showroom", "interior"):
+        assert (plan[name].resolution, plan[name].samples, plan[name].ref_samples) == ((80, 60), 4, 1024)
+        assert plan[name].path.name == f"{name}.blend"
+    assert plan["text"].samples == 1
+
+
 def test_reanalyse_rebuilds_the_report_without_rendering(quick, tmp_path):
     out, report = quick
     copy = tmp_path / "again"

@@ -13,6 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
 import make_scenes  # noqa: E402
+from mathutils import Vector  # noqa: E402  (bpy's)
 from addon.blender.scene_fingerprint import scene_fingerprint  # noqa: E402
 from addon.core import exr_io  # noqa: E402
 
@@ -168,6 +169,34 @@ def test_interior_has_glossy_objects_and_tiny_bright_emitters():
         strength = led.active_material.node_tree.nodes["Emission"].inputs["Strength"].default_value
         assert strength >= 1000
     assert [o.type for o in scene.objects].count("LIGHT") >= 1
+
+
+def test_showroom_is_heavy_glossy_transmissive_and_out_of_focus_behind():
+    """Issue 20's heavier scene: dozens of objects, a dozen+ materials (glass at several IORs,
+    metals, a clear coat, textures), area, point and world light, depth of field."""
+    scene = make_scenes.build("showroom")
+    kinds = [o.type for o in scene.objects]
+    assert kinds.count("MESH") >= 30
+    lights = {o.data.type for o in scene.objects if o.type == "LIGHT"}
+    assert {"AREA", "POINT"} <= lights
+    assert scene.world is not None
+    bsdfs = [m.node_tree.nodes["Principled BSDF"] for m in bpy.data.materials if "Principled BSDF" in m.node_tree.nodes]
+    assert len(bsdfs) >= 12
+    glass = {round(b.inputs["IOR"].default_value, 2) for b in bsdfs if b.inputs["Transmission Weight"].default_value == 1}
+    assert len(glass) >= 3
+    assert sum(b.inputs["Metallic"].default_value == 1 for b in bsdfs) >= 3
+    assert any(b.inputs["Base Color"].is_linked for b in bsdfs)  # procedural textures
+    # No tiny, strong emitter: the emissive lamps are faint, so 64 spp has no fireflies.
+    for o in scene.objects:
+        if o.type == "MESH" and "Emission" in o.active_material.node_tree.nodes:
+            assert o.active_material.node_tree.nodes["Emission"].inputs["Strength"].default_value <= 50
+    dof = scene.camera.data.dof
+    assert dof.use_dof and dof.aperture_fstop <= 2.0
+    # Focused on the glass ball in the middle row: its distance along the view axis.
+    cam, ball = scene.camera, scene.objects["Glass ball"]
+    forward = cam.matrix_world.to_3x3() @ Vector((0, 0, -1))
+    assert abs((ball.matrix_world.translation - cam.matrix_world.translation).dot(forward) - dof.focus_distance) < 1e-4
+    assert scene.cycles.max_bounces == make_scenes.SCENES["interior"][3]
 
 
 # -- the command line ----------------------------------------------------------------------

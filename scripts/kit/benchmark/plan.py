@@ -16,12 +16,15 @@ KS = (1, 4, 16, 64)
 # Emission-only test cards have no Monte Carlo noise: N > 1 samples at one offset would only
 # resample the same point (the point filter is 0.0025 px wide), so they run N = 1.  The path-traced
 # interior needs samples, and at 160x120 one sample per pixel costs it 40x what a test card does.
+# The showroom (issue 20's heavier path-traced scene: glass, metals, depth of field) runs as the
+# interior does.
 FULL_SCENES = {
     "checker_horizon": dict(resolution=(200, 150), samples=1, ref_samples=1024, ref_subpasses=512),
     "fence": dict(resolution=(200, 150), samples=1, ref_samples=1024, ref_subpasses=512),
     "text": dict(resolution=(200, 150), samples=1, ref_samples=1024, ref_subpasses=512),
     "zone_plate": dict(resolution=(200, 150), samples=1, ref_samples=1024, ref_subpasses=512),
     "interior": dict(resolution=(80, 60), samples=4, ref_samples=1024, ref_subpasses=256),
+    "showroom": dict(resolution=(80, 60), samples=4, ref_samples=1024, ref_subpasses=256),
 }
 OTHER_SCENE = dict(resolution=(200, 150), samples=1, ref_samples=1024, ref_subpasses=512)
 QUICK = dict(scenes=["checker_horizon"], patterns=["best-candidate", "jittered"],
