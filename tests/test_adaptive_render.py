@@ -18,6 +18,7 @@ import scenes  # noqa: E402
 from render_cli import assert_refused, run_cli  # noqa: E402
 from addon.blender import jobs  # noqa: E402
 from addon.blender.jobs import adaptive_job as ar  # noqa: E402
+from addon.blender.jobs import noise_probe  # noqa: E402
 from addon.blender.scene_state import snapshot, view_layer_pass_attrs  # noqa: E402
 from addon.core import exr_io  # noqa: E402
 from addon.core.adaptive import AdaptiveSettings  # noqa: E402
@@ -223,6 +224,30 @@ def test_noise_probe_does_not_trigger_on_a_path_traced_scene():
     # The probe leaves no trace in the result.
     np.testing.assert_array_equal(out.pixels, jobs.render_frame("shift", scene, settings(samples=2, subpasses=4)).pixels)
     assert scene.cycles.seed == 0
+
+
+def test_the_noise_probe_of_a_tall_frame_renders_a_band_first():
+    # A path-traced frame of 64 rows or more: the two seeds already differ in the middle band of
+    # rows, so the probe costs two renders of that band and never renders the whole frame.
+    scene = scenes.lit_scene(48, 64)
+    with RenderLog(scene) as log:
+        out = jobs.render_frame("shift", scene, settings(samples=2, subpasses=4), noise_probe=True)
+    assert out.metadata["noise_free"] is False and out.metadata["samples_per_subpass"] == 2
+    band = noise_probe.band_rect((0, 0, 48, 64))
+    assert band == (0, 28, 48, 36)
+    assert [r["border"] for r in log.renders[:2]] == [band, band]
+    assert [r["seed"] for r in log.renders[:2]] == [scene.cycles.seed, scene.cycles.seed + 1]
+    assert len(log.renders) == 2 + 4 and all(r["border"] == (0, 0, 48, 64) for r in log.renders[2:])
+    np.testing.assert_array_equal(out.pixels, jobs.render_frame("shift", scene, settings(samples=2, subpasses=4)).pixels)
+    # Noise-free: the band's two images are identical, which proves nothing about the rest of the
+    # frame, so the whole frame is probed too; its first image is subpass 0 at N = 1.
+    card = scenes.checker_scene(48, 64)
+    with RenderLog(card) as log:
+        out = jobs.render_frame("shift", card, settings(samples=4), noise_probe=True)
+    assert out.metadata["noise_free"] is True and out.metadata["samples_per_subpass"] == 1
+    assert [r["border"] for r in log.renders[:4]] == [band, band, (0, 0, 48, 64), (0, 0, 48, 64)]
+    assert len(log.renders) == 4 + K - 1
+    np.testing.assert_array_equal(out.pixels, jobs.render_frame("shift", card, settings(samples=1)).pixels)
 
 
 def test_noise_probe_with_adaptive_on_the_flat_and_detail_scene():

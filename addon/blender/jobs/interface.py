@@ -77,7 +77,8 @@ class RenderOutput:
 class Task:
     """One Cycles render: subpass ``subpass`` over ``rect`` (frame pixels, half-open, rows top-down).
 
-    ``probe`` is 0 or 1 for the two noise-probe renders (one sample, two seeds), -1 otherwise.
+    ``probe`` is 0..3 for the noise-probe renders (one sample, two seeds; 0 and 1 over a band of
+    rows, 2 and 3 over the whole frame: ``noise_probe``), -1 otherwise.
     """
 
     subpass: int
@@ -86,7 +87,7 @@ class Task:
 
     def __str__(self):
         if self.probe >= 0:
-            return f"noise probe {self.probe + 1}/2"
+            return f"noise probe {self.probe % 2 + 1}/2 ({'band' if self.probe < 2 else 'frame'})"
         return f"subpass {self.subpass} over {self.rect}"
 
 

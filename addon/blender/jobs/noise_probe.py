@@ -8,6 +8,14 @@ the same image as N, and the render uses N = 1; the first probe image *is* subpa
 render and is kept.  A comparison of sample 0 against sample N (another subset) does not work:
 the point filter's 0.0025 px jitter alone changed 75 % of the zone plate's pixels.
 
+The probe renders a band of rows first.  In a path-traced scene the two seeds differ somewhere
+in any band that shows a lit surface, and the verdict "noisy" costs two one-sample renders of a
+sixteenth of the frame instead of two of the whole frame (on the interior at K = 16 x N = 4 the
+whole-frame probe was 2/64 of the frame's path tracing).  Only if the band's two images are
+identical (noise-free scenes, or a band of plain background) does the probe render the whole
+frame under the two seeds, which decides; its first image is then subpass 0 at N = 1.  Frames
+under ``BAND_MIN_ROWS`` rows probe the whole frame at once: there a band would save little.
+
 The verdict is remembered per (scene fingerprint, frame, rectangle, size) in the cache folder,
 so a second render of the same scene and frame needs no probe.
 """
@@ -16,7 +24,7 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import List, Optional
+from typing import List, Optional, Tuple
 
 import numpy as np
 
@@ -25,6 +33,23 @@ from .cache_key import CacheKey
 
 PROBE_MEMO = "noise_probe.json"  # in the cache folder: the probe's verdict per scene and frame
 NOISE_FREE_NOTE = "noise-free scene: using 1 sample per subpass"
+BAND_MIN_ROWS = 64  # frames this tall or taller probe a band of rows first
+BAND_FRACTION = 16  # the band is 1/16 of the rows, at least 8
+# Probe renders: 0 and 1 are the band under the two seeds, 2 and 3 the whole frame.
+BAND_PROBES, FRAME_PROBES = (0, 1), (2, 3)
+GIFT_PROBE = 2  # the whole frame under the user's seed: subpass 0 at N = 1
+
+
+def band_rect(rect) -> Optional[Tuple[int, int, int, int]]:
+    """The middle rows of ``rect`` (x0, y0, x1, y1) that the probe renders first, or None when
+    ``rect`` is too short for a band to pay."""
+    x0, y0, x1, y1 = (int(v) for v in rect)
+    h = y1 - y0
+    if h < BAND_MIN_ROWS:
+        return None
+    rows = max(8, -(-h // BAND_FRACTION))
+    top = y0 + (h - rows) // 2
+    return (x0, top, x1, top + rows)
 
 
 class ProbeMemo:
@@ -63,33 +88,44 @@ class ProbeMemo:
 
 
 class NoiseProbe:
-    """The two probe renders of one job: which are left, their images, and the verdict."""
+    """The probe renders of one job (two for the band, then two for the whole frame if the band
+    said nothing): which are left, their images, and the verdict."""
 
-    def __init__(self, memo: ProbeMemo):
+    def __init__(self, memo: ProbeMemo, rect):
         self.memo = memo
+        self.rect = tuple(int(v) for v in rect)
+        self.band = band_rect(self.rect)
         self.todo: List[int] = []
+        self.rendered: List[int] = []  # the probe renders done, in order
         self._images: List[np.ndarray] = []
 
     def start(self, refilter_only: bool) -> Optional[bool]:
-        """The remembered verdict, or None: then the two renders are to do (never when
-        re-filtering, which renders nothing, not even a probe)."""
+        """The remembered verdict, or None: then the renders are to do (never when re-filtering,
+        which renders nothing, not even a probe)."""
         known = self.memo.read()
         if known is None and not refilter_only:
-            self.todo = [0, 1]
+            self.todo = list(BAND_PROBES if self.band is not None else FRAME_PROBES)
         return known
+
+    def task_rect(self, probe: int) -> Tuple[int, int, int, int]:
+        return self.band if probe in BAND_PROBES else self.rect
 
     def seed(self, probe: int, user_seed: int) -> int:
         # Sample 0 sits at the pixel centre under every seed: only the random numbers differ.
-        return user_seed if probe == 0 else (user_seed + 1) % (2**31 - 1)
+        return user_seed if probe % 2 == 0 else (user_seed + 1) % (2**31 - 1)
 
     def collect(self, probe: int, image: np.ndarray) -> Optional[bool]:
-        """Take probe render ``probe``; the verdict once both are in (remembered), else None."""
+        """Take probe render ``probe``; the verdict once it is known (remembered), else None."""
         self.todo.remove(probe)
+        self.rendered.append(probe)
         self._images.append(image)
         if self.todo:
             return None
         a, b = self._images
         self._images = []
-        noise_free = bool(np.array_equal(a, b))
-        self.memo.write(noise_free)
-        return noise_free
+        same = bool(np.array_equal(a, b))
+        if same and probe in BAND_PROBES:
+            self.todo = list(FRAME_PROBES)  # a quiet band proves nothing about the rest
+            return None
+        self.memo.write(same)
+        return same

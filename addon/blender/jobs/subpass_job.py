@@ -46,7 +46,7 @@ from ..scene_state import SceneStateGuard
 from .cache_key import CacheKey
 from .cycles_setup import FrameGeometry, SubpassSetup, check_scene, fast_temp_dir
 from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput, Task
-from .noise_probe import NOISE_FREE_NOTE, NoiseProbe, ProbeMemo
+from .noise_probe import GIFT_PROBE, NOISE_FREE_NOTE, NoiseProbe, ProbeMemo
 
 
 class SubpassRender(Job):
@@ -104,7 +104,7 @@ class SubpassRender(Job):
         self.cache_entry = None
         self.refilter_only = refilter_only
         self.noise_probe = bool(noise_probe)
-        self.probe = NoiseProbe(ProbeMemo(self.key, cache_dir))
+        self.probe = NoiseProbe(ProbeMemo(self.key, cache_dir), self.rect)
         self.noise_free: Optional[bool] = None  # the probe's verdict; None when it did not run
         self.notes: List[str] = []
         self.done: List[int] = []
@@ -198,7 +198,7 @@ class SubpassRender(Job):
 
     def _remove_temp(self) -> None:
         paths = [self._temp_path(k) for k in range(self.settings.subpasses)]
-        for p in paths + [self._probe_path(0), self._probe_path(1)]:
+        for p in paths + [self._probe_path(i) for i in range(4)]:
             if p.exists():
                 p.unlink()
 
@@ -237,22 +237,24 @@ class SubpassRender(Job):
         path = self._probe_path(task.probe)
         image = self._read(path, task)
         self.timings["probe"] += time.perf_counter() - self._render_started
-        if task.probe == 0:
+        if task.probe == GIFT_PROBE:
             self._probe_first = image  # subpass 0 itself, should the scene be noise-free
             self._probe_first_planes = self._take_planes()
         else:
-            self._take_planes()  # probe 2's passes are never used
+            self._take_planes()  # the other probes' passes are never used
+            path.unlink()
         noise_free = self.probe.collect(task.probe, image)
         if noise_free is None:
             return
         self.scene.cycles.seed = self.setup.user_seed
-        self._probe_path(1).unlink()
         self._set_noise_free(noise_free)
+        gift = self._probe_path(GIFT_PROBE)
         if not noise_free:
             self.setup.apply_samples()
-            self._probe_path(0).unlink()
+            if gift.exists():
+                gift.unlink()
         else:
-            self._probe_gift = (self._probe_path(0), self._probe_first)
+            self._probe_gift = (gift, self._probe_first)
             if self._probe_first_planes is not None:
                 self._pass_planes[0] = self._probe_first_planes
         self._probe_first = self._probe_first_planes = None
@@ -262,7 +264,8 @@ class SubpassRender(Job):
     def next_task(self) -> Optional[Task]:
         """The next render to do or load, or None when every subpass is in."""
         if self.probe.todo:
-            return Task(0, self.rect, probe=self.probe.todo[0])
+            probe = self.probe.todo[0]
+            return Task(0, self.probe.task_rect(probe), probe=probe)
         pending = self.pending()
         return Task(pending[0], self.rect) if pending else None
 
