@@ -24,16 +24,23 @@ Writes to --out: results.json (one row per run, the machine's CPU count and the 
 plots/<scene>_<filter>.png (error against time, log-log), summary.md (headline ratios) and
 readme_snippet.md.  User errors exit with status 2 and one message.
 
-The parts (plan, scenes, analysis, plots, reports) are in scripts/kit/benchmark/.
+``--overhead`` measures instead what custom sampling costs over native Cycles, whole process
+against whole process (K subpasses of N samples against one render of K·N, Blackman-Harris 1.5 on
+both sides), with the profile of both per stage (kit/benchmark/overhead.py):
+
+    python scripts/benchmark.py --overhead [--overhead-cases interior:320x240:16x4,...] [--overhead-rounds 3]
+
+The parts (plan, scenes, analysis, plots, reports, overhead) are in scripts/kit/benchmark/.
 """
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import kit.bootstrap  # noqa: F401  the repository root on sys.path
 import kit.cli
-from kit.benchmark import runner
+from kit.benchmark import overhead, runner
 from kit.benchmark.plan import default_out, make_plan
 
 
@@ -62,6 +69,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="render nothing: recompute curves, equal-time tables, plots and summaries from "
                         "OUT/results.json (after a change to the analysis)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    o = p.add_argument_group("overhead (whole process against whole process, with the profile)")
+    o.add_argument("--overhead", action="store_true",
+                   help="measure the overhead over native Cycles and its profile instead (default out "
+                        "bench_out/overhead)")
+    o.add_argument("--overhead-cases", metavar="SCENE:WxH:KxN,...",
+                   help="the cases (default " + ",".join(overhead.DEFAULT_CASES) + ")")
+    o.add_argument("--overhead-rounds", type=int, default=3, metavar="R",
+                   help="alternating native/ours rounds per case, median kept (default 3)")
     return p
 
 
@@ -71,6 +86,15 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.overhead:
+        if args.overhead_rounds < 1:
+            raise ValueError(f"--overhead-rounds {args.overhead_rounds} must be at least 1")
+        cases = overhead.parse_cases(args.overhead_cases or ",".join(overhead.DEFAULT_CASES))
+        out = Path(args.out) if args.out else kit.bootstrap.ROOT / "bench_out" / "overhead"
+        log = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
+        overhead.run(cases, args.overhead_rounds, out, log, seed=args.seed)
+        print(f"wrote {out / 'overhead.md'}, overhead.json and profile.png")
+        return 0
     if args.reanalyse:
         runner.reanalyse(default_out(args))
         return 0

@@ -79,7 +79,53 @@ def progress_line(p, unit: str = "Subpass") -> str:
             f"elapsed {p.elapsed:.2f} s | ETA {p.eta:.2f} s")
 
 
+def process_age() -> Optional[float]:
+    """Seconds since this process started (Linux /proc), None where that cannot be read: the
+    profile's "start and imports" is the interpreter, bpy and this add-on loading."""
+    try:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        return uptime - int(fields[19]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class Profile:
+    """What ``--profile FILE`` writes: the process's stages, and per frame the job's timings and
+    its per-task stages (``RenderOutput.profile``)."""
+
+    def __init__(self, path):
+        self.path = path
+        age = process_age()
+        self.started = time.perf_counter() - (age or 0.0)
+        self.stages = {"start_and_imports": age}
+        self.frames = []
+
+    def stage(self, name: str, since: float) -> float:
+        now = time.perf_counter()
+        self.stages[name] = self.stages.get(name, 0.0) + now - since
+        return now
+
+    def frame(self, frame: int, out, render_seconds: float, write_seconds: float) -> None:
+        self.frames.append({"frame": frame, "render_seconds": render_seconds, "write_seconds": write_seconds,
+                            "subpasses_rendered": out.rendered, "subpasses_cached": out.cached,
+                            "timings": dict(out.timings), "tasks": list(out.profile)})
+
+    def write(self) -> None:
+        import json
+
+        from ..core import exr_io
+
+        self.stages["total"] = time.perf_counter() - self.started
+        exr_io.write_atomic(self.path, json.dumps({"stages": self.stages, "frames": self.frames}, indent=1),
+                            what="the --profile file")
+
+
 def _run(args, extensions, closing: contextlib.ExitStack) -> None:
+    profile = Profile(args.profile) if getattr(args, "profile", None) else None
+    t_imports = time.perf_counter()
     settings = cli.settings_from_args(args)
     adaptive = cli.adaptive_from_args(args)
     backend = None  # (extension, options) of the one extension whose flags were given
@@ -102,11 +148,17 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
 
     from .scene_loading import apply_size_overrides, open_scene
 
+    if profile is not None:
+        t_open = profile.stage("imports_and_checks", t_imports)
     with render_log.captured():  # Blender's "Read blend: ..." line
         scene = open_scene(args.blend)
+    if profile is not None:
+        profile.stage("scene_open", t_open)
     apply_size_overrides(scene, args.resolution, args.percentage)
     frames = frames or [scene.frame_current]
     many = len(frames) > 1
+    if profile is not None:
+        check_writable(profile.path)
     for frame in frames:
         if only is not None:  # a partial writes no EXR, PNG or map (refused above)
             check_writable(frame_path(args.partial, frame, many))
@@ -153,9 +205,12 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
                            refilter_only=args.refilter, progress=progress, frame=frame,
                            # The probe picks N for camera-shift subpasses only.
                            noise_probe=args.noise_probe and args.mode == "shift", **extra)
+        t_write = time.perf_counter()
         for note in out.notes:
             say(note, "note")
         exr = write_render(frame_path(args.out, frame, many), out)
+        if profile is not None:
+            profile.frame(frame, out, t_write - t, time.perf_counter() - t_write)
         # One Saved: line per frame, naming the output (the first quoted path: what farm tools read).
         msg = f"Saved: '{os.path.abspath(exr)}'"
         if args.png:
@@ -172,6 +227,8 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
                 msg += ", subpass map '" + str(write_count_map(frame_path(args.subpass_map, frame, many),
                                                                 out.subpass_counts, settings.subpasses)) + "'"
         say(f"{msg} ({out.rendered} rendered, {out.cached} from cache, {time.perf_counter() - t:.2f} s)", "final")
+    if profile is not None:
+        profile.write()
 
 
 # -- blender -c custom_sampling ... (the installed extension's command line) -------------------

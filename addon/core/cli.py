@@ -215,6 +215,10 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
                       help="also print Blender's and Cycles' own lines (Read blend, each subpass's Saved:, ...)")
     lg.add_argument("--log", metavar="FILE",
                     help="write everything to FILE: our lines and Blender's, whatever --quiet says")
+    lg.add_argument("--profile", metavar="FILE",
+                    help="write where the time went, as JSON: process start and imports, scene open, "
+                         "pattern, noise probe, per subpass Python set-up, Cycles sync, path tracing, "
+                         "film and image write, EXR read, cache and reconstruction, and the final write")
     a = p.add_argument_group("adaptive (render later subpasses only where tiles still need them)")
     a.add_argument("--adaptive", action="store_true", help="turn adaptive subpasses on")
     stop = a.add_mutually_exclusive_group()

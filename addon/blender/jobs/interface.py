@@ -71,6 +71,9 @@ class RenderOutput:
     passes: Dict[str, np.ndarray] = field(default_factory=dict)
     header: Dict[str, str] = field(default_factory=dict)  # extra EXR header attributes (Cryptomatte)
     view_layer: Optional[str] = None  # the layer of ``passes`` (names may contain dots)
+    # Per Cycles render or cached load, in order: its stages (render_stages.STAGES) and its EXR
+    # read, cache and reconstruction seconds; [] where a job keeps none (the per-pixel modes).
+    profile: List[dict] = field(default_factory=list)
 
 
 @dataclass(frozen=True)

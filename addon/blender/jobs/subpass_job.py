@@ -47,6 +47,7 @@ from .cache_key import CacheKey
 from .cycles_setup import FrameGeometry, SubpassSetup, check_scene, fast_temp_dir
 from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput, Task
 from .noise_probe import GIFT_PROBE, NOISE_FREE_NOTE, NoiseProbe, ProbeMemo
+from .render_stages import StageClock
 
 
 class SubpassRender(Job):
@@ -73,8 +74,10 @@ class SubpassRender(Job):
         self.requested_samples = settings.samples
         self.filter = settings.make_filter()
         # Explicit offsets (tests, per-pixel patterns) bypass the pattern registry.
+        t_pattern = time.perf_counter()
         self.offsets = np.asarray(settings.offsets(pattern_cache_dir) if offsets is None else offsets,
                                   dtype=np.float64).reshape(-1, 2)
+        t_pattern = time.perf_counter() - t_pattern
         if len(self.offsets) != settings.subpasses:
             raise RenderError(f"{len(self.offsets)} offsets given for {settings.subpasses} subpasses")
         self.only = None if only is None else sorted(set(int(k) for k in only))
@@ -110,7 +113,12 @@ class SubpassRender(Job):
         self.done: List[int] = []
         self.rendered = 0
         self.cached = 0
-        self.timings = {"cycles": 0.0, "exr_read": 0.0, "reconstruct": 0.0, "cache": 0.0, "probe": 0.0}
+        # "cycles" is every render call of a subpass, split into the StageClock's stages (setup,
+        # sync, trace, finish); "probe" holds the probe renders whole; "pattern" the offsets.
+        self.timings = {"cycles": 0.0, "exr_read": 0.0, "reconstruct": 0.0, "cache": 0.0, "probe": 0.0,
+                        "pattern": t_pattern, "setup": 0.0, "sync": 0.0, "trace": 0.0, "finish": 0.0}
+        self.profile: List[dict] = []  # one entry per task: its stages and its read, cache and add
+        self._stages = StageClock()
         self._render_seconds: List[float] = []
         self._guard = SceneStateGuard(scene)
         self._t0 = None
@@ -132,6 +140,7 @@ class SubpassRender(Job):
 
     def __enter__(self):
         self._guard.__enter__()
+        self._stages.__enter__()
         try:
             if self.scene.frame_current != self.frame:
                 self.scene.frame_set(self.frame)
@@ -146,6 +155,7 @@ class SubpassRender(Job):
                 self._open_cache()
         except BaseException:
             self._remove_temp()
+            self._stages.__exit__()
             self._guard.__exit__(None, None, None)
             raise
         self._t0 = time.perf_counter()
@@ -153,6 +163,7 @@ class SubpassRender(Job):
 
     def __exit__(self, exc_type, exc, tb):
         self._remove_temp()
+        self._stages.__exit__()
         return self._guard.__exit__(exc_type, exc, tb)
 
     def _open_cache(self) -> None:
@@ -222,6 +233,7 @@ class SubpassRender(Job):
                 self.notes.append(NOISE_FREE_NOTE)
 
     def _prepare_probe(self, task: Task) -> Path:
+        self._stages.mark()
         c = self.scene.cycles
         self.setup.apply_samples(subset=1)
         self.setup.set_camera(self.offsets[0])
@@ -234,9 +246,11 @@ class SubpassRender(Job):
         return path
 
     def _collect_probe(self, task: Task) -> None:
+        stages = self._stages.split()
         path = self._probe_path(task.probe)
-        image = self._read(path, task)
+        image = self._read(path, task, timing="probe")  # the probe's time is its render and its read
         self.timings["probe"] += time.perf_counter() - self._render_started
+        self.profile.append({"task": str(task), "rect": list(task.rect), **stages})
         if task.probe == GIFT_PROBE:
             self._probe_first = image  # subpass 0 itself, should the scene be noise-free
             self._probe_first_planes = self._take_planes()
@@ -343,7 +357,10 @@ class SubpassRender(Job):
         self._add_cached(task, image)
 
     def _add_cached(self, task: Task, image: np.ndarray) -> None:
+        t = self.timings["reconstruct"]
         self._add(task.subpass, image)
+        self.profile.append({"task": str(task), "rect": list(task.rect), "cached": True,
+                             "reconstruct": self.timings["reconstruct"] - t})
         self.cached += 1
         self._report(from_cache=True)
 
@@ -374,6 +391,7 @@ class SubpassRender(Job):
 
     def _prepare_subpass(self, k: int, rect) -> Path:
         """Set camera shift, sample subset, border and output path for subpass k; return the EXR path."""
+        self._stages.mark()
         self.setup.set_camera(self.offsets[k])
         self.setup.set_border(tuple(rect))
         self.scene.cycles.sample_offset = k * self.settings.samples
@@ -382,16 +400,19 @@ class SubpassRender(Job):
         self._render_started = time.perf_counter()
         return path
 
-    def _read(self, path: Path, task: Task) -> np.ndarray:
+    def _read(self, path: Path, task: Task, timing: Optional[str] = "exr_read") -> np.ndarray:
+        """The image Cycles wrote for ``task``; its read time goes to ``timings[timing]``."""
         if not path.exists():
             raise RenderError(f"Cycles wrote no image for {task} (expected {str(path)!r})")
         t = time.perf_counter()
         if self.pass_info:
             planes, header = exr_io.read_planes(path)
-            self.timings["exr_read"] += time.perf_counter() - t
+            if timing == "exr_read":
+                self.timings["exr_read"] += time.perf_counter() - t
             return self._split_planes(planes, header, task, f"the image Cycles wrote for {task}")
         image, _, _ = exr_io.read_exr(path)
-        self.timings["exr_read"] += time.perf_counter() - t
+        if timing == "exr_read":
+            self.timings["exr_read"] += time.perf_counter() - t
         x0, y0, x1, y1 = task.rect
         if image.shape[:2] != (y1 - y0, x1 - x0) or image.shape[2] < 4:
             raise RenderError(
@@ -444,15 +465,21 @@ class SubpassRender(Job):
 
     def _collect_subpass(self, k: int, rect) -> None:
         """Read the EXR Cycles just wrote for subpass k, cache it, and add it."""
+        stages = self._stages.split()
         now = time.perf_counter()
         self._render_seconds.append(now - self._render_started)
         self.timings["cycles"] += now - self._render_started
+        for name, seconds in stages.items():
+            self.timings[name] += seconds
+        before = {name: self.timings[name] for name in ("exr_read", "cache", "reconstruct")}
         task = Task(k, tuple(rect))
         path = self._temp_path(k)
         image = self._read(path, task)
         if self.pass_info:
             self._pass_planes[k] = self._take_planes()
         self._keep_rendered(task, path, image)
+        self.profile.append({"task": str(task), "rect": list(task.rect), **stages,
+                             **{name: self.timings[name] - t for name, t in before.items()}})
 
     def _keep_rendered(self, task: Task, path: Path, image: np.ndarray) -> None:
         """A rendered subpass's EXR at ``path`` goes to the cache (then away), and its image, as
@@ -602,4 +629,5 @@ class SubpassRender(Job):
         return RenderOutput(pixels, metadata, self.rendered, self.cached,
                             dict(self.timings), stats, list(self.notes), counts,
                             passes=pass_planes, header=self.passes.header() if self.passes else {},
-                            view_layer=self.pass_info.layer_name if self.pass_info else None)
+                            view_layer=self.pass_info.layer_name if self.pass_info else None,
+                            profile=list(self.profile))

@@ -1,0 +1,197 @@
+"""Whole process against whole process: what custom sampling costs over native Cycles, and where.
+
+``benchmark.py --overhead`` runs, per case (scene, size, K x N), a native Cycles process at K·N
+samples (``kit/native_process.py``: Cycles' default Blackman-Harris 1.5, the scene's sampling
+pattern) and ``scripts/render.py`` at K subpasses of N samples with Blackman-Harris 1.5
+(``--filter cycles-blackman-harris --cycles-width 1.5``), alternating, --overhead-rounds times, so
+that machine noise hits both alike.  The ratio of a round is ours over native, wall clock from
+spawn to exit; the case's ratio is the median of its rounds.  Both processes write a profile of
+the same stages (render.py's ``--profile``), and the report gives the medians per stage:
+
+  start_and_imports, scene_open   the process before any render (both sides)
+  pattern, probe                  ours only: offsets, the noise probe's renders
+  setup, sync, trace, finish      per Cycles render: Python set-up, Cycles sync, path tracing,
+                                  film and image write (summed over the subpasses)
+  exr_read, cache, reconstruct    ours only, per subpass
+  write                           the final EXR (native: inside ``finish``)
+  other                           the rest of the wall time (process exit, our bookkeeping)
+
+Writes OUT/overhead.json, OUT/overhead.md and OUT/profile.png.
+"""
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Sequence
+
+from addon.core.cli import parse_resolution
+from kit.bootstrap import ROOT
+
+RENDER = ROOT / "scripts" / "render.py"
+NATIVE = ROOT / "scripts" / "kit" / "native_process.py"
+# The default cases: the path-traced interior and showroom at the issue's two configurations, and
+# an emission test card (N = 1: the noise probe would set it anyway).  1280x720 cases are given
+# with --overhead-cases (one 64-spp interior render at 1280x720 takes minutes on 2 cores).
+DEFAULT_CASES = ("interior:320x240:16x4", "interior:320x240:64x1", "showroom:320x240:16x4",
+                 "checker_horizon:640x480:16x1")
+OURS_STAGES = ("start_and_imports", "scene_open", "pattern", "probe", "setup", "sync", "trace", "finish",
+               "exr_read", "cache", "reconstruct", "write", "other")
+
+
+@dataclass(frozen=True)
+class Case:
+    scene: str
+    width: int
+    height: int
+    k: int
+    n: int
+
+    @property
+    def label(self) -> str:
+        return f"{self.scene} {self.width}x{self.height} K={self.k}xN={self.n}"
+
+    @property
+    def blend(self) -> Path:
+        return ROOT / "blend" / f"{self.scene}.blend"
+
+
+def parse_cases(text: str) -> List[Case]:
+    """'interior:320x240:16x4,...' -> cases; a ValueError naming the bad one."""
+    cases = []
+    for item in [t.strip() for t in text.split(",") if t.strip()]:
+        parts = item.split(":")
+        if len(parts) != 3:
+            raise ValueError(f"--overhead-cases item {item!r} must be SCENE:WxH:KxN, e.g. interior:320x240:16x4")
+        scene, size, kn = parts
+        w, h = parse_resolution(size)
+        try:
+            k, n = (int(v) for v in kn.lower().split("x"))
+        except ValueError:
+            raise ValueError(f"--overhead-cases item {item!r}: {kn!r} is not KxN (e.g. 16x4)") from None
+        if k < 1 or n < 1:
+            raise ValueError(f"--overhead-cases item {item!r}: K and N must be at least 1")
+        case = Case(scene, w, h, k, n)
+        if not case.blend.is_file():
+            raise ValueError(f"--overhead-cases item {item!r}: no scene {str(case.blend)!r}")
+        cases.append(case)
+    if not cases:
+        raise ValueError(f"--overhead-cases {text!r} names no case")
+    return cases
+
+
+def _timed(cmd: Sequence[str]) -> float:
+    t = time.perf_counter()
+    proc = subprocess.run([str(c) for c in cmd], cwd=ROOT, capture_output=True, text=True)
+    seconds = time.perf_counter() - t
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(map(str, cmd))} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
+    return seconds
+
+
+def run_native(case: Case, tmp: Path, seed: int) -> dict:
+    prof = tmp / "native.json"
+    wall = _timed([sys.executable, NATIVE, case.blend, "--resolution", f"{case.width}x{case.height}",
+                   "--samples", case.k * case.n, "--out", tmp / "native.exr", "--profile", prof])
+    stages = json.loads(prof.read_text())["stages"]
+    stages["other"] = wall - sum(v for v in stages.values() if v is not None)
+    return {"wall": wall, "stages": stages}
+
+
+def run_ours(case: Case, tmp: Path, seed: int) -> dict:
+    prof = tmp / "ours.json"
+    wall = _timed([sys.executable, RENDER, case.blend, "--resolution", f"{case.width}x{case.height}",
+                   "--subpasses", case.k, "--samples", case.n, "--filter", "cycles-blackman-harris",
+                   "--cycles-width", "1.5", "--seed", seed, "--out", tmp / "ours.exr", "--quiet",
+                   "--profile", prof])
+    data = json.loads(prof.read_text())
+    frame = data["frames"][0]
+    t = frame["timings"]
+    stages = {"start_and_imports": data["stages"].get("start_and_imports") or 0.0,
+              "scene_open": data["stages"].get("scene_open", 0.0)}
+    for name in ("pattern", "probe", "setup", "sync", "trace", "finish", "exr_read", "cache", "reconstruct"):
+        stages[name] = t.get(name, 0.0)
+    stages["write"] = frame["write_seconds"]
+    stages["other"] = wall - sum(stages.values())
+    return {"wall": wall, "stages": stages, "tasks": len(frame["tasks"])}
+
+
+def _median_stages(runs: List[dict]) -> Dict[str, float]:
+    names = sorted({k for r in runs for k in r["stages"]})
+    return {k: statistics.median(r["stages"].get(k) or 0.0 for r in runs) for k in names}
+
+
+def run(cases: Sequence[Case], rounds: int, out: Path, log, seed: int = 0) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for case in cases:
+        log(f"overhead: {case.label}, {rounds} rounds")
+        natives, ours = [], []
+        with tempfile.TemporaryDirectory(prefix="cs_overhead_") as tmp:
+            tmp = Path(tmp)
+            for i in range(rounds):
+                # Alternate which side goes first, so a trend in the machine's load hits both.
+                pair = (run_native, run_ours) if i % 2 == 0 else (run_ours, run_native)
+                for fn in pair:
+                    (natives if fn is run_native else ours).append(fn(case, tmp, seed))
+                log(f"  round {i + 1}: native {natives[-1]['wall']:.2f} s, ours {ours[-1]['wall']:.2f} s, "
+                    f"ratio {ours[-1]['wall'] / natives[-1]['wall']:.3f}")
+        ratios = [o["wall"] / n["wall"] for o, n in zip(ours, natives)]
+        rows.append({"case": case.label, "scene": case.scene, "resolution": [case.width, case.height],
+                     "k": case.k, "n": case.n, "samples": case.k * case.n,
+                     "native_wall": [r["wall"] for r in natives], "ours_wall": [r["wall"] for r in ours],
+                     "ratios": ratios, "ratio_median": statistics.median(ratios),
+                     "native_stages": _median_stages(natives), "ours_stages": _median_stages(ours),
+                     "load_average": list(os.getloadavg())})
+        write(rows, out)
+    return {"rows": rows}
+
+
+def write(rows: List[dict], out: Path) -> None:
+    (out / "overhead.json").write_text(json.dumps({"rows": rows}, indent=1))
+    lines = ["| case | native s | ours s | ours / native (rounds) |", "|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['case']} | {statistics.median(r['native_wall']):.2f} | {statistics.median(r['ours_wall']):.2f} "
+                     f"| **{r['ratio_median']:.3f}** ({', '.join(f'{x:.3f}' for x in r['ratios'])}) |")
+    lines += ["", "Seconds per stage (medians over the rounds; ours' per-subpass stages summed over the frame):", "",
+              "| case | side | " + " | ".join(OURS_STAGES) + " |", "|---|---|" + "---|" * len(OURS_STAGES)]
+    for r in rows:
+        for side in ("native", "ours"):
+            st = r[f"{side}_stages"]
+            lines.append(f"| {r['case']} | {side} | " + " | ".join(
+                f"{st[k]:.3f}" if k in st else "" for k in OURS_STAGES) + " |")
+    (out / "overhead.md").write_text("\n".join(lines) + "\n")
+    _plot(rows, out / "profile.png")
+
+
+def _plot(rows: List[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels, bars = [], []
+    for r in rows:
+        for side in ("native", "ours"):
+            labels.append(f"{r['case']}\n{side}")
+            bars.append(r[f"{side}_stages"])
+    fig, ax = plt.subplots(figsize=(10, 0.6 * len(labels) + 1.5))
+    cmap = plt.get_cmap("tab20")
+    for j, name in enumerate(OURS_STAGES):
+        left = [sum(max(b.get(k) or 0.0, 0.0) for k in OURS_STAGES[:j]) for b in bars]
+        ax.barh(range(len(bars)), [max(b.get(name) or 0.0, 0.0) for b in bars], left=left,
+                color=cmap(j), label=name)
+    ax.set_yticks(range(len(labels)), labels, fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlabel("seconds (median round)")
+    ax.set_title("Whole process: where the time goes")
+    ax.legend(fontsize=7, ncol=4, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
