@@ -479,7 +479,27 @@ def tile_estimates(images, settings, ref, tile_size=16):
     return estimated.ravel(), measured.ravel()
 
 
+def oracle_speedup(images, ref, tile_size=16, k_max_factor=None):
+    """The most any tile-by-tile allocation of subpasses can gain over uniform at equal RMSE of
+    x / (1 + x), knowing each tile's true noise: with v_t a tile's mean per-pixel variance of one
+    subpass (the spread of the subpass images, weighted by the metric's slope 1 / (1 + x)^2 at
+    the reference), uniform costs mean(v) / MSE and the best allocation (n_t in proportion to
+    sqrt(v_t)) (mean sqrt(v))^2 / MSE, so the bound is mean(v) / (mean sqrt(v))^2.  The
+    reconstruction filter scales every pixel's variance alike, so it cancels."""
+    stack = np.stack([img[..., :3] for img in images]).astype(np.float64)
+    slope = 1.0 / (1.0 + np.maximum(ref[..., :3].astype(np.float64), 0.0)) ** 2
+    var = (stack.var(axis=0, ddof=1) * slope ** 2).mean(axis=-1)
+    h, w = var.shape
+    th, tw = -(-h // tile_size), -(-w // tile_size)
+    padded = np.full((th * tile_size, tw * tile_size), np.nan)
+    padded[:h, :w] = var
+    v = np.nanmean(padded.reshape(th, tile_size, tw, tile_size), axis=(1, 3)).ravel()
+    return float(v.mean() / np.sqrt(v).mean() ** 2)
+
+
 def estimate_row(name, images, settings, ref, ref_spp):
+    bound = oracle_speedup(images, ref)
+    print(f"[{name}] the most a tile allocation could gain over uniform at equal RMSE_c: {bound:.3f}x", flush=True)
     est, meas = tile_estimates(images, settings, ref)
     # The reference's own noise adds ref_spp-th of the tested variance to every measurement.
     spp = settings.subpasses * settings.samples
@@ -488,7 +508,8 @@ def estimate_row(name, images, settings, ref, ref_spp):
     ratio = float(np.sqrt((est ** 2).mean() / (meas_clean ** 2).mean()))
     corr = float(np.corrcoef(np.log(est[lit]), np.log(meas_clean[lit]))[0, 1]) if lit.sum() > 2 else None
     print(f"[{name}] estimate / measured RMS error over the tiles: {ratio:.3f}, log correlation {corr}", flush=True)
-    return {"ratio_rms": round(ratio, 4), "log_correlation": None if corr is None else round(corr, 4),
+    return {"oracle_speedup_bound": round(bound, 4),
+            "ratio_rms": round(ratio, 4), "log_correlation": None if corr is None else round(corr, 4),
             "estimated": [round(float(v), 6) for v in est], "measured": [round(float(v), 6) for v in meas_clean]}
 
 

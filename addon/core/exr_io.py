@@ -160,9 +160,19 @@ def read_exr(path) -> Tuple[np.ndarray, Tuple[str, ...], Dict[str, object]]:
     """
     OpenEXR, path = _exr_to_read(path)
     try:
-        with OpenEXR.File(path, separate_channels=True) as f:
+        # Grouped first: for a plain RGB(A) image (every subpass Cycles writes) OpenEXR hands back
+        # one interleaved (H, W, C) array itself, 2.3x faster than stacking per-channel planes
+        # (640x480 RGBA: 2.5 ms against 5.9 ms, the fastest of 20 reads each).
+        with OpenEXR.File(path) as f:
             channels = f.channels()
             header = dict(f.header())  # copy: the live header is emptied when the file closes
+            if len(channels) == 1:
+                key, channel = next(iter(channels.items()))
+                pixels = np.asarray(channel.pixels)
+                if key in ("RGBA", "RGB") and pixels.ndim == 3 and pixels.shape[2] == len(key):
+                    return pixels.astype(np.float32, copy=False), tuple(key), _decode_metadata(header)
+        with OpenEXR.File(path, separate_channels=True) as f:
+            channels = f.channels()
             names = tuple(sorted(channels, key=_channel_key))
             planes = [np.asarray(channels[n].pixels, dtype=np.float32) for n in names]
     except Exception as exc:  # truncated or corrupt files raise a bare RuntimeError in OpenEXR
