@@ -77,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the cases (default " + ",".join(overhead.DEFAULT_CASES) + ")")
     o.add_argument("--overhead-rounds", type=int, default=3, metavar="R",
                    help="alternating native/ours rounds per case, median kept (default 3)")
+    o.add_argument("--overhead-reference-spp", type=int, default=256, metavar="S",
+                   help="samples of the converged native reference for the equal-time RMSE of the "
+                        "path-traced cases, in two halves (default 256; 0: no equal-time RMSE)")
     return p
 
 
@@ -92,7 +95,11 @@ def main(argv=None) -> int:
         cases = overhead.parse_cases(args.overhead_cases or ",".join(overhead.DEFAULT_CASES))
         out = Path(args.out) if args.out else kit.bootstrap.ROOT / "bench_out" / "overhead"
         log = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
-        overhead.run(cases, args.overhead_rounds, out, log, seed=args.seed)
+        if args.overhead_reference_spp < 0 or args.overhead_reference_spp % 2:
+            raise ValueError(f"--overhead-reference-spp {args.overhead_reference_spp} must be 0 or an even "
+                             "number of samples (two halves)")
+        overhead.run(cases, args.overhead_rounds, out, log, seed=args.seed,
+                     reference_spp=args.overhead_reference_spp)
         print(f"wrote {out / 'overhead.md'}, overhead.json and profile.png")
         return 0
     if args.reanalyse:

@@ -16,6 +16,14 @@ the same stages (render.py's ``--profile``), and the report gives the medians pe
   write                           the final EXR (native: inside ``finish``)
   other                           the rest of the wall time (process exit, our bookkeeping)
 
+Equal time (path-traced cases, --overhead-reference-spp > 0): the last round's two images are
+scored against a converged native Blackman-Harris 1.5 render (two processes at half the samples
+under two other seeds, their mean; half the RMS difference of the halves is the reference's own
+noise, taken out of every error), RMSE of x / (1 + x).  Native Cycles at our time would trace
+S' = S (T_ours - F) / (T_native - F) samples, F its measured fixed cost (start, open, exit), and
+its error falls as 1 / sqrt(samples), so the equal-time ratio is
+RMSE_ours / (RMSE_native sqrt(S / S')).  References are kept in OUT/references/.
+
 Writes OUT/overhead.json, OUT/overhead.md and OUT/profile.png.
 """
 from __future__ import annotations
@@ -31,8 +39,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Sequence
 
+import numpy as np
+
 from addon.core.cli import parse_resolution
 from kit.bootstrap import ROOT
+from kit.metrics import rmse_compressed
 
 RENDER = ROOT / "scripts" / "render.py"
 NATIVE = ROOT / "scripts" / "kit" / "native_process.py"
@@ -41,6 +52,7 @@ NATIVE = ROOT / "scripts" / "kit" / "native_process.py"
 # with --overhead-cases (one 64-spp interior render at 1280x720 takes minutes on 2 cores).
 DEFAULT_CASES = ("interior:320x240:16x4", "interior:320x240:64x1", "showroom:320x240:16x4",
                  "checker_horizon:640x480:16x1")
+NOISE_FREE_SCENES = ("checker_horizon", "fence", "text", "zone_plate", "flat_and_detail")  # emission test cards
 OURS_STAGES = ("start_and_imports", "scene_open", "pattern", "probe", "setup", "sync", "trace", "finish",
                "exr_read", "cache", "reconstruct", "write", "other")
 
@@ -95,10 +107,11 @@ def _timed(cmd: Sequence[str]) -> float:
     return seconds
 
 
-def run_native(case: Case, tmp: Path, seed: int) -> dict:
+def run_native(case: Case, tmp: Path, seed: int, samples=None, out_name="native.exr", cycles_seed=None) -> dict:
     prof = tmp / "native.json"
+    extra = [] if cycles_seed is None else ["--seed", cycles_seed]
     wall = _timed([sys.executable, NATIVE, case.blend, "--resolution", f"{case.width}x{case.height}",
-                   "--samples", case.k * case.n, "--out", tmp / "native.exr", "--profile", prof])
+                   "--samples", samples or case.k * case.n, "--out", tmp / out_name, "--profile", prof, *extra])
     stages = json.loads(prof.read_text())["stages"]
     stages["other"] = wall - sum(v for v in stages.values() if v is not None)
     return {"wall": wall, "stages": stages}
@@ -137,7 +150,49 @@ def compile_sources() -> None:
         compileall.compile_dir(str(ROOT / folder), quiet=2)
 
 
-def run(cases: Sequence[Case], rounds: int, out: Path, log, seed: int = 0) -> dict:
+REFERENCE_SEEDS = (7001, 7002)  # Cycles seeds of the two reference halves (the scenes use 0)
+
+
+def _read(path: Path):
+    from addon.core import exr_io
+
+    return exr_io.read_exr(path)[0][..., :4].astype(np.float64)
+
+
+def reference(case: Case, spp: int, folder: Path, log):
+    """(mean of the two halves, the MSE of x / (1 + x) the mean's own noise adds), cached."""
+    folder.mkdir(parents=True, exist_ok=True)
+    halves = []
+    for i, cycles_seed in enumerate(REFERENCE_SEEDS):
+        path = folder / f"{case.scene}_{case.width}x{case.height}_{spp}spp_half{i}.exr"
+        if not path.is_file():
+            log(f"  reference half {i + 1}/2: native {spp // 2} spp")
+            run_native(case, folder, 0, samples=spp // 2, out_name=path.name, cycles_seed=cycles_seed)
+        halves.append(_read(path))
+    a, b = halves
+    noise = (rmse_compressed(a, b) / 2) ** 2  # the mean of two halves: (|a - b| / 2)^2
+    return (a + b) / 2, noise
+
+
+def equal_time(case: Case, row: dict, tmp: Path, spp: int, folder: Path, log) -> dict:
+    ref, noise = reference(case, spp, folder, log)
+    err = {side: float(np.sqrt(max(rmse_compressed(_read(tmp / f"{side}.exr"), ref) ** 2 - noise, 0.0)))
+           for side in ("ours", "native")}
+    nat = row["native_stages"]
+    fixed = sum(nat.get(k) or 0.0 for k in ("start_and_imports", "scene_open", "other"))
+    t_native, t_ours = statistics.median(row["native_wall"]), statistics.median(row["ours_wall"])
+    samples = case.k * case.n
+    s_equal = samples * (t_ours - fixed) / (t_native - fixed)
+    native_at_equal_time = err["native"] * np.sqrt(samples / s_equal)
+    return {"reference_spp": spp, "reference_noise_rmse_c": float(np.sqrt(noise)),
+            "rmse_c_ours": err["ours"], "rmse_c_native": err["native"],
+            "native_samples_at_equal_time": float(s_equal), "native_fixed_seconds": fixed,
+            "rmse_c_native_at_equal_time": float(native_at_equal_time),
+            "equal_samples_ratio": err["ours"] / err["native"],
+            "equal_time_ratio": float(err["ours"] / native_at_equal_time)}
+
+
+def run(cases: Sequence[Case], rounds: int, out: Path, log, seed: int = 0, reference_spp: int = 0) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     compile_sources()
     rows = []
@@ -153,13 +208,18 @@ def run(cases: Sequence[Case], rounds: int, out: Path, log, seed: int = 0) -> di
                     (natives if fn is run_native else ours).append(fn(case, tmp, seed))
                 log(f"  round {i + 1}: native {natives[-1]['wall']:.2f} s, ours {ours[-1]['wall']:.2f} s, "
                     f"ratio {ours[-1]['wall'] / natives[-1]['wall']:.3f}")
-        ratios = [o["wall"] / n["wall"] for o, n in zip(ours, natives)]
-        rows.append({"case": case.label, "scene": case.scene, "resolution": [case.width, case.height],
-                     "k": case.k, "n": case.n, "samples": case.k * case.n,
-                     "native_wall": [r["wall"] for r in natives], "ours_wall": [r["wall"] for r in ours],
-                     "ratios": ratios, "ratio_median": statistics.median(ratios),
-                     "native_stages": _median_stages(natives), "ours_stages": _median_stages(ours),
-                     "load_average": list(os.getloadavg())})
+            ratios = [o["wall"] / n["wall"] for o, n in zip(ours, natives)]
+            row = {"case": case.label, "scene": case.scene, "resolution": [case.width, case.height],
+                   "k": case.k, "n": case.n, "samples": case.k * case.n,
+                   "native_wall": [r["wall"] for r in natives], "ours_wall": [r["wall"] for r in ours],
+                   "ratios": ratios, "ratio_median": statistics.median(ratios),
+                   "native_stages": _median_stages(natives), "ours_stages": _median_stages(ours),
+                   "load_average": list(os.getloadavg())}
+            if reference_spp and case.scene not in NOISE_FREE_SCENES:
+                row["equal_time"] = equal_time(case, row, tmp, reference_spp, out / "references", log)
+                log(f"  equal time: ours {row['equal_time']['equal_time_ratio']:.3f} of native's RMSE "
+                    f"(equal samples {row['equal_time']['equal_samples_ratio']:.3f})")
+        rows.append(row)
         write(rows, out)
     return {"rows": rows}
 
@@ -177,6 +237,18 @@ def write(rows: List[dict], out: Path) -> None:
             st = r[f"{side}_stages"]
             lines.append(f"| {r['case']} | {side} | " + " | ".join(
                 f"{st[k]:.3f}" if k in st else "" for k in OURS_STAGES) + " |")
+    eq = [r for r in rows if "equal_time" in r]
+    if eq:
+        lines += ["", "Equal time (RMSE of x / (1 + x) against a converged native Blackman-Harris 1.5 render, "
+                  "its own noise taken out):", "",
+                  "| case | reference spp | RMSE ours | RMSE native (K·N spp) | native spp at our time | "
+                  "RMSE native at our time | ours / native, equal samples | ours / native, equal time |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in eq:
+            e = r["equal_time"]
+            lines.append(f"| {r['case']} | {e['reference_spp']} | {e['rmse_c_ours']:.5f} | {e['rmse_c_native']:.5f} | "
+                         f"{e['native_samples_at_equal_time']:.1f} | {e['rmse_c_native_at_equal_time']:.5f} | "
+                         f"{e['equal_samples_ratio']:.3f} | **{e['equal_time_ratio']:.3f}** |")
     (out / "overhead.md").write_text("\n".join(lines) + "\n")
     _plot(rows, out / "profile.png")
 
