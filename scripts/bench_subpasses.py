@@ -6,7 +6,10 @@
 Both are timed side by side in one run (alternating, median of --repeats), on the same loaded
 scene with persistent data (the native render is kit.native's, with the scene's pixel filter),
 so machine noise hits both alike.  The subpass time is split into
-Cycles (render call), EXR read and reconstruction.  Writes results.json and overhead.png.
+Cycles (render call), EXR read and reconstruction.  The subpass job runs twice per repeat: as
+blocking renders run it (subpass k read and added on a worker thread while Cycles renders k + 1)
+and with that overlap off, so the overlap's gain is measured side by side too.  Writes
+results.json and overhead.png.
 """
 from __future__ import annotations
 
@@ -45,7 +48,7 @@ def main(argv=None) -> int:
         p.error(str(exc))
     import bpy
 
-    from addon.blender.jobs import render_frame
+    from addon.blender.jobs import make_job, run_blocking
     from addon.core.settings import SamplingSettings
 
     bpy.ops.wm.open_mainfile(filepath=str(Path(args.scene).resolve()))
@@ -62,22 +65,29 @@ def main(argv=None) -> int:
     for n in ns:
         for k in ks:
             settings = SamplingSettings(pattern=args.pattern, subpasses=k, samples=n, filter=args.filter)
-            nat, sub, parts = [], [], []
-            for _ in range(args.repeats):
+            nat, sub, serial, parts = [], [], [], []
+            for i in range(args.repeats):
                 nat.append(native_seconds(k * n))
-                t = time.perf_counter()
-                out = render_frame("shift", scene, settings)
-                sub.append(time.perf_counter() - t)
-                parts.append(out.timings)
+                for overlap in ((True, False) if i % 2 == 0 else (False, True)):
+                    t = time.perf_counter()
+                    with make_job("shift", scene, settings) as job:
+                        out = run_blocking(job, overlap=overlap)
+                    (sub if overlap else serial).append(time.perf_counter() - t)
+                    if overlap:
+                        parts.append(out.timings)
             med_nat, med_sub = statistics.median(nat), statistics.median(sub)
+            med_serial = statistics.median(serial)
             share = {key: statistics.median(t[key] for t in parts) / med_sub
                      for key in ("cycles", "exr_read", "reconstruct")}
             row = {"k": k, "n": n, "total_samples": k * n, "native_seconds": med_nat,
                    "subpass_seconds": med_sub, "overhead_ratio": med_sub / med_nat,
-                   "share": share, "native_runs": nat, "subpass_runs": sub}
+                   "serial_seconds": med_serial, "serial_overhead_ratio": med_serial / med_nat,
+                   "overlap_over_serial": [a / b for a, b in zip(sub, serial)],
+                   "share": share, "native_runs": nat, "subpass_runs": sub, "serial_runs": serial}
             rows.append(row)
             print(f"K={k:3d} N={n}  native {med_nat:7.3f} s  subpasses {med_sub:7.3f} s  "
-                  f"ratio {med_sub / med_nat:5.2f}  cycles {share['cycles']:.0%}  "
+                  f"ratio {med_sub / med_nat:5.3f} (serial {med_serial / med_nat:5.3f}, overlap/serial paired "
+                  f"{statistics.median(row['overlap_over_serial']):.3f})  cycles {share['cycles']:.0%}  "
                   f"exr {share['exr_read']:.0%}  reconstruct {share['reconstruct']:.0%}", flush=True)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)

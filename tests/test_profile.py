@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -111,3 +112,43 @@ def test_overhead_cases_are_checked_with_a_message_naming_the_case():
                          ("interior:320x240:0x4", "at least 1"), ("nowhere:32x24:2x2", "no scene")):
         with pytest.raises(ValueError, match=message):
             parse_cases(bad)
+
+
+# -- overlap: subpass k is read and added on a worker thread while Cycles renders k + 1 -----------
+def _render(scene, settings, overlap, **kw):
+    with jobs.make_job("shift", scene, settings, **kw) as job:
+        return jobs.run_blocking(job, overlap=overlap), job
+
+
+def test_overlapped_adds_give_the_serial_image_bit_for_bit(tmp_path):
+    scene = scenes.lit_scene(48, 36)
+    st = SamplingSettings(subpasses=6, samples=2, filter="mitchell", radius=2.0)
+    serial, _ = _render(scene, st, overlap=False)
+    overlapped, job = _render(scene, st, overlap=True, cache_dir=tmp_path)
+    assert job._overlapping() and job._worker is None  # used, and shut down on leaving
+    assert not _render(scene, st, overlap=False)[1]._overlapping()
+    assert np.array_equal(serial.pixels, overlapped.pixels)
+    tasks = [t for t in overlapped.profile if t["task"].startswith("subpass")]
+    assert len(tasks) == 6 and all(t["reconstruct"] > 0 and t["exr_read"] > 0 and t["cache"] > 0 for t in tasks)
+    # The cache got every subpass from the worker thread: a re-filter renders nothing.
+    again = jobs.render_frame("shift", scene, st, cache_dir=tmp_path, refilter_only=True)
+    assert again.rendered == 0 and np.array_equal(again.pixels, serial.pixels)
+
+
+def test_an_error_on_the_worker_thread_ends_the_render_and_leaves_nothing_behind():
+    scene = scenes.lit_scene(32, 24)
+    before = (scene.camera.data.shift_x, scene.cycles.samples, scene.render.filepath)
+    st = SamplingSettings(subpasses=4, samples=1)
+    with pytest.raises(jobs.RenderError, match="subpass 1 could not be read"):
+        with jobs.make_job("shift", scene, st) as job:
+            read = job._read
+
+            def failing_read(path, task, timing="exr_read"):
+                if task.subpass == 1:
+                    raise jobs.RenderError("subpass 1 could not be read")
+                return read(path, task, timing)
+
+            job._read = failing_read
+            jobs.run_blocking(job)
+    assert (scene.camera.data.shift_x, scene.cycles.samples, scene.render.filepath) == before
+    assert not list(Path(jobs.fast_temp_dir()).glob(f"{job._tag}_*"))

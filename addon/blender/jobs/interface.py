@@ -137,7 +137,7 @@ class Job(abc.ABC):
         ...
 
 
-def run_blocking(job: Job) -> RenderOutput:
+def run_blocking(job: Job, overlap: bool = True) -> RenderOutput:
     """Drive an entered job to the end with blocking Cycles renders.  Blender's own lines of each
     render (its ``Saved:`` of the temporary image, Cycles' log) are captured by ``render_log``,
     which passes its errors on (and everything with --verbose or into --log)."""
@@ -145,6 +145,10 @@ def run_blocking(job: Job) -> RenderOutput:
 
     from ...core.render_log import captured
 
+    if hasattr(job, "overlap"):
+        # No window to update: the next render may trace while one is added (off: the serial
+        # loop, for comparisons).
+        job.overlap = overlap
     while True:
         task = job.next_task()
         if task is None:

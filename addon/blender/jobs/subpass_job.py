@@ -119,6 +119,11 @@ class SubpassRender(Job):
                         "pattern": t_pattern, "setup": 0.0, "sync": 0.0, "trace": 0.0, "finish": 0.0}
         self.profile: List[dict] = []  # one entry per task: its stages and its read, cache and add
         self._stages = StageClock()
+        # Blocking renders set this (run_blocking): subpass k is read and added on a worker thread
+        # while Cycles renders k + 1 (_overlapping says where).  The modal render never does.
+        self.overlap = False
+        self._worker = None
+        self._in_flight = None
         self._render_seconds: List[float] = []
         self._guard = SceneStateGuard(scene)
         self._t0 = None
@@ -162,8 +167,14 @@ class SubpassRender(Job):
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        self._remove_temp()
-        self._stages.__exit__()
+        try:
+            self._drain(raise_errors=exc_type is None)
+        finally:
+            if self._worker is not None:
+                self._worker.shutdown(wait=True)
+                self._worker = None
+            self._remove_temp()
+            self._stages.__exit__()
         return self._guard.__exit__(exc_type, exc, tb)
 
     def _open_cache(self) -> None:
@@ -342,6 +353,7 @@ class SubpassRender(Job):
         return image
 
     def load_task(self, task: Task) -> None:
+        self._drain()  # cached subpasses are added after the one on the worker thread
         if self._is_gift(task):
             path, image = self._probe_gift
             self._probe_gift = None
@@ -471,15 +483,68 @@ class SubpassRender(Job):
         self.timings["cycles"] += now - self._render_started
         for name, seconds in stages.items():
             self.timings[name] += seconds
-        before = {name: self.timings[name] for name in ("exr_read", "cache", "reconstruct")}
         task = Task(k, tuple(rect))
         path = self._temp_path(k)
+        entry = {"task": str(task), "rect": list(task.rect), **stages}
+        self.profile.append(entry)
+        if self._overlapping():
+            self._collect_overlapped(task, path, entry)
+            return
+        before = {name: self.timings[name] for name in ("exr_read", "cache", "reconstruct")}
         image = self._read(path, task)
         if self.pass_info:
             self._pass_planes[k] = self._take_planes()
         self._keep_rendered(task, path, image)
-        self.profile.append({"task": str(task), "rect": list(task.rect), **stages,
-                             **{name: self.timings[name] - t for name, t in before.items()}})
+        entry.update({name: self.timings[name] - t for name, t in before.items()})
+
+    # -- overlap: Cycles renders subpass k + 1 while subpass k is read, cached and added -------
+    def _overlapping(self) -> bool:
+        """Whether collected subpasses are read and added on the worker thread: only when asked
+        (``overlap``: blocking renders), and only where adding has no side effect outside the
+        accumulator (no passes, no ``on_subpass`` callback, no subclass that plans on images)."""
+        return (self.overlap and not self.pass_info and self.on_subpass is None
+                and type(self)._deliver is SubpassRender._deliver)
+
+    def _collect_overlapped(self, task: Task, path: Path, entry: dict) -> None:
+        self._drain()  # one at a time, in subpass order: the sums are the serial ones, bit for bit
+        if self._worker is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="custom_sampling_add")
+        # Stored here, before its progress line, as in the serial loop: a line printed means the
+        # subpass is in the cache, whatever kills the process next.
+        cache = self.timings["cache"]
+        self._store(task, path)
+        entry["cache"] = self.timings["cache"] - cache
+        self.done.append(task.subpass)
+        self.rendered += 1
+        self._in_flight = self._worker.submit(self._read_add, task, path, entry)
+        self._report(from_cache=False)
+
+    def _read_add(self, task: Task, path: Path, entry: dict) -> None:
+        """On the worker thread: NumPy, OpenEXR and files only (no bpy), while Cycles (which
+        releases the GIL) traces the next subpass.  The main thread touches these timings only
+        after ``_drain``."""
+        before = {name: self.timings[name] for name in ("exr_read", "reconstruct")}
+        image = self._read(path, task)
+        image = self._as_stored(image)
+        path.unlink()
+        t = time.perf_counter()
+        self.accumulator.add(image, tuple(self.offsets[task.subpass]))
+        self.timings["reconstruct"] += time.perf_counter() - t
+        entry.update({name: self.timings[name] - v for name, v in before.items()})
+
+    def _drain(self, raise_errors: bool = True) -> None:
+        """Wait for the subpass on the worker thread, re-raising what it raised (a damaged EXR,
+        a full disk: the same errors as the serial path, one subpass later)."""
+        future, self._in_flight = self._in_flight, None
+        if future is None:
+            return
+        try:
+            future.result()
+        except BaseException:
+            if raise_errors:
+                raise
 
     def _keep_rendered(self, task: Task, path: Path, image: np.ndarray) -> None:
         """A rendered subpass's EXR at ``path`` goes to the cache (then away), and its image, as
@@ -524,6 +589,7 @@ class SubpassRender(Job):
         ``noise_free`` is the noise probe's verdict that came with it, applied as the probe does."""
         if self.pass_info:
             self.pass_info.refuse("a render farm (subpass images sent from other processes)")
+        self._drain()  # after any subpass still being added here
         if noise_free is not None and self.noise_free is None:
             self._set_noise_free(noise_free)
         self._deliver(Task(k, self.rect), image)
@@ -581,6 +647,7 @@ class SubpassRender(Job):
         return np.ascontiguousarray(pixels)
 
     def finish(self) -> RenderOutput:
+        self._drain()
         t = time.perf_counter()
         full = self._final_image()
         pass_planes = {}
