@@ -71,13 +71,17 @@ class RenderOutput:
     passes: Dict[str, np.ndarray] = field(default_factory=dict)
     header: Dict[str, str] = field(default_factory=dict)  # extra EXR header attributes (Cryptomatte)
     view_layer: Optional[str] = None  # the layer of ``passes`` (names may contain dots)
+    # Per Cycles render or cached load, in order: its stages (render_stages.STAGES) and its EXR
+    # read, cache and reconstruction seconds; [] where a job keeps none (the per-pixel modes).
+    profile: List[dict] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
 class Task:
     """One Cycles render: subpass ``subpass`` over ``rect`` (frame pixels, half-open, rows top-down).
 
-    ``probe`` is 0 or 1 for the two noise-probe renders (one sample, two seeds), -1 otherwise.
+    ``probe`` is 0..3 for the noise-probe renders (one sample, two seeds; 0 and 1 over a band of
+    rows, 2 and 3 over the whole frame: ``noise_probe``), -1 otherwise.
     """
 
     subpass: int
@@ -86,7 +90,7 @@ class Task:
 
     def __str__(self):
         if self.probe >= 0:
-            return f"noise probe {self.probe + 1}/2"
+            return f"noise probe {self.probe % 2 + 1}/2 ({'band' if self.probe < 2 else 'frame'})"
         return f"subpass {self.subpass} over {self.rect}"
 
 
@@ -133,7 +137,7 @@ class Job(abc.ABC):
         ...
 
 
-def run_blocking(job: Job) -> RenderOutput:
+def run_blocking(job: Job, overlap: bool = True) -> RenderOutput:
     """Drive an entered job to the end with blocking Cycles renders.  Blender's own lines of each
     render (its ``Saved:`` of the temporary image, Cycles' log) are captured by ``render_log``,
     which passes its errors on (and everything with --verbose or into --log)."""
@@ -141,6 +145,10 @@ def run_blocking(job: Job) -> RenderOutput:
 
     from ...core.render_log import captured
 
+    if hasattr(job, "overlap"):
+        # No window to update: the next render may trace while one is added (off: the serial
+        # loop, for comparisons).
+        job.overlap = overlap
     while True:
         task = job.next_task()
         if task is None:

@@ -46,7 +46,8 @@ from ..scene_state import SceneStateGuard
 from .cache_key import CacheKey
 from .cycles_setup import FrameGeometry, SubpassSetup, check_scene, fast_temp_dir
 from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput, Task
-from .noise_probe import NOISE_FREE_NOTE, NoiseProbe, ProbeMemo
+from .noise_probe import GIFT_PROBE, NOISE_FREE_NOTE, NoiseProbe, ProbeMemo
+from .render_stages import StageClock
 
 
 class SubpassRender(Job):
@@ -73,8 +74,10 @@ class SubpassRender(Job):
         self.requested_samples = settings.samples
         self.filter = settings.make_filter()
         # Explicit offsets (tests, per-pixel patterns) bypass the pattern registry.
+        t_pattern = time.perf_counter()
         self.offsets = np.asarray(settings.offsets(pattern_cache_dir) if offsets is None else offsets,
                                   dtype=np.float64).reshape(-1, 2)
+        t_pattern = time.perf_counter() - t_pattern
         if len(self.offsets) != settings.subpasses:
             raise RenderError(f"{len(self.offsets)} offsets given for {settings.subpasses} subpasses")
         self.only = None if only is None else sorted(set(int(k) for k in only))
@@ -104,13 +107,23 @@ class SubpassRender(Job):
         self.cache_entry = None
         self.refilter_only = refilter_only
         self.noise_probe = bool(noise_probe)
-        self.probe = NoiseProbe(ProbeMemo(self.key, cache_dir))
+        self.probe = NoiseProbe(ProbeMemo(self.key, cache_dir), self.rect)
         self.noise_free: Optional[bool] = None  # the probe's verdict; None when it did not run
         self.notes: List[str] = []
         self.done: List[int] = []
         self.rendered = 0
         self.cached = 0
-        self.timings = {"cycles": 0.0, "exr_read": 0.0, "reconstruct": 0.0, "cache": 0.0, "probe": 0.0}
+        # "cycles" is every render call of a subpass, split into the StageClock's stages (setup,
+        # sync, trace, finish); "probe" holds the probe renders whole; "pattern" the offsets.
+        self.timings = {"cycles": 0.0, "exr_read": 0.0, "reconstruct": 0.0, "cache": 0.0, "probe": 0.0,
+                        "pattern": t_pattern, "setup": 0.0, "sync": 0.0, "trace": 0.0, "finish": 0.0}
+        self.profile: List[dict] = []  # one entry per task: its stages and its read, cache and add
+        self._stages = StageClock()
+        # Blocking renders set this (run_blocking): subpass k is read and added on a worker thread
+        # while Cycles renders k + 1 (_overlapping says where).  The modal render never does.
+        self.overlap = False
+        self._worker = None
+        self._in_flight = None
         self._render_seconds: List[float] = []
         self._guard = SceneStateGuard(scene)
         self._t0 = None
@@ -132,6 +145,7 @@ class SubpassRender(Job):
 
     def __enter__(self):
         self._guard.__enter__()
+        self._stages.__enter__()
         try:
             if self.scene.frame_current != self.frame:
                 self.scene.frame_set(self.frame)
@@ -146,13 +160,21 @@ class SubpassRender(Job):
                 self._open_cache()
         except BaseException:
             self._remove_temp()
+            self._stages.__exit__()
             self._guard.__exit__(None, None, None)
             raise
         self._t0 = time.perf_counter()
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        self._remove_temp()
+        try:
+            self._drain(raise_errors=exc_type is None)
+        finally:
+            if self._worker is not None:
+                self._worker.shutdown(wait=True)
+                self._worker = None
+            self._remove_temp()
+            self._stages.__exit__()
         return self._guard.__exit__(exc_type, exc, tb)
 
     def _open_cache(self) -> None:
@@ -198,7 +220,7 @@ class SubpassRender(Job):
 
     def _remove_temp(self) -> None:
         paths = [self._temp_path(k) for k in range(self.settings.subpasses)]
-        for p in paths + [self._probe_path(0), self._probe_path(1)]:
+        for p in paths + [self._probe_path(i) for i in range(4)]:
             if p.exists():
                 p.unlink()
 
@@ -222,6 +244,7 @@ class SubpassRender(Job):
                 self.notes.append(NOISE_FREE_NOTE)
 
     def _prepare_probe(self, task: Task) -> Path:
+        self._stages.mark()
         c = self.scene.cycles
         self.setup.apply_samples(subset=1)
         self.setup.set_camera(self.offsets[0])
@@ -234,25 +257,29 @@ class SubpassRender(Job):
         return path
 
     def _collect_probe(self, task: Task) -> None:
+        stages = self._stages.split()
         path = self._probe_path(task.probe)
-        image = self._read(path, task)
+        image = self._read(path, task, timing="probe")  # the probe's time is its render and its read
         self.timings["probe"] += time.perf_counter() - self._render_started
-        if task.probe == 0:
+        self.profile.append({"task": str(task), "rect": list(task.rect), **stages})
+        if task.probe == GIFT_PROBE:
             self._probe_first = image  # subpass 0 itself, should the scene be noise-free
             self._probe_first_planes = self._take_planes()
         else:
-            self._take_planes()  # probe 2's passes are never used
+            self._take_planes()  # the other probes' passes are never used
+            path.unlink()
         noise_free = self.probe.collect(task.probe, image)
         if noise_free is None:
             return
         self.scene.cycles.seed = self.setup.user_seed
-        self._probe_path(1).unlink()
         self._set_noise_free(noise_free)
+        gift = self._probe_path(GIFT_PROBE)
         if not noise_free:
             self.setup.apply_samples()
-            self._probe_path(0).unlink()
+            if gift.exists():
+                gift.unlink()
         else:
-            self._probe_gift = (self._probe_path(0), self._probe_first)
+            self._probe_gift = (gift, self._probe_first)
             if self._probe_first_planes is not None:
                 self._pass_planes[0] = self._probe_first_planes
         self._probe_first = self._probe_first_planes = None
@@ -262,7 +289,8 @@ class SubpassRender(Job):
     def next_task(self) -> Optional[Task]:
         """The next render to do or load, or None when every subpass is in."""
         if self.probe.todo:
-            return Task(0, self.rect, probe=self.probe.todo[0])
+            probe = self.probe.todo[0]
+            return Task(0, self.probe.task_rect(probe), probe=probe)
         pending = self.pending()
         return Task(pending[0], self.rect) if pending else None
 
@@ -325,6 +353,7 @@ class SubpassRender(Job):
         return image
 
     def load_task(self, task: Task) -> None:
+        self._drain()  # cached subpasses are added after the one on the worker thread
         if self._is_gift(task):
             path, image = self._probe_gift
             self._probe_gift = None
@@ -340,7 +369,10 @@ class SubpassRender(Job):
         self._add_cached(task, image)
 
     def _add_cached(self, task: Task, image: np.ndarray) -> None:
+        t = self.timings["reconstruct"]
         self._add(task.subpass, image)
+        self.profile.append({"task": str(task), "rect": list(task.rect), "cached": True,
+                             "reconstruct": self.timings["reconstruct"] - t})
         self.cached += 1
         self._report(from_cache=True)
 
@@ -371,6 +403,7 @@ class SubpassRender(Job):
 
     def _prepare_subpass(self, k: int, rect) -> Path:
         """Set camera shift, sample subset, border and output path for subpass k; return the EXR path."""
+        self._stages.mark()
         self.setup.set_camera(self.offsets[k])
         self.setup.set_border(tuple(rect))
         self.scene.cycles.sample_offset = k * self.settings.samples
@@ -379,16 +412,19 @@ class SubpassRender(Job):
         self._render_started = time.perf_counter()
         return path
 
-    def _read(self, path: Path, task: Task) -> np.ndarray:
+    def _read(self, path: Path, task: Task, timing: Optional[str] = "exr_read") -> np.ndarray:
+        """The image Cycles wrote for ``task``; its read time goes to ``timings[timing]``."""
         if not path.exists():
             raise RenderError(f"Cycles wrote no image for {task} (expected {str(path)!r})")
         t = time.perf_counter()
         if self.pass_info:
             planes, header = exr_io.read_planes(path)
-            self.timings["exr_read"] += time.perf_counter() - t
+            if timing == "exr_read":
+                self.timings["exr_read"] += time.perf_counter() - t
             return self._split_planes(planes, header, task, f"the image Cycles wrote for {task}")
         image, _, _ = exr_io.read_exr(path)
-        self.timings["exr_read"] += time.perf_counter() - t
+        if timing == "exr_read":
+            self.timings["exr_read"] += time.perf_counter() - t
         x0, y0, x1, y1 = task.rect
         if image.shape[:2] != (y1 - y0, x1 - x0) or image.shape[2] < 4:
             raise RenderError(
@@ -441,15 +477,74 @@ class SubpassRender(Job):
 
     def _collect_subpass(self, k: int, rect) -> None:
         """Read the EXR Cycles just wrote for subpass k, cache it, and add it."""
+        stages = self._stages.split()
         now = time.perf_counter()
         self._render_seconds.append(now - self._render_started)
         self.timings["cycles"] += now - self._render_started
+        for name, seconds in stages.items():
+            self.timings[name] += seconds
         task = Task(k, tuple(rect))
         path = self._temp_path(k)
+        entry = {"task": str(task), "rect": list(task.rect), **stages}
+        self.profile.append(entry)
+        if self._overlapping():
+            self._collect_overlapped(task, path, entry)
+            return
+        before = {name: self.timings[name] for name in ("exr_read", "cache", "reconstruct")}
         image = self._read(path, task)
         if self.pass_info:
             self._pass_planes[k] = self._take_planes()
         self._keep_rendered(task, path, image)
+        entry.update({name: self.timings[name] - t for name, t in before.items()})
+
+    # -- overlap: Cycles renders subpass k + 1 while subpass k is read, cached and added -------
+    def _overlapping(self) -> bool:
+        """Whether collected subpasses are read and added on the worker thread: only when asked
+        (``overlap``: blocking renders), and only where adding has no side effect outside the
+        accumulator (no passes, no ``on_subpass`` callback, no subclass that plans on images)."""
+        return (self.overlap and not self.pass_info and self.on_subpass is None
+                and type(self)._deliver is SubpassRender._deliver)
+
+    def _collect_overlapped(self, task: Task, path: Path, entry: dict) -> None:
+        self._drain()  # one at a time, in subpass order: the sums are the serial ones, bit for bit
+        if self._worker is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="custom_sampling_add")
+        # Stored here, before its progress line, as in the serial loop: a line printed means the
+        # subpass is in the cache, whatever kills the process next.
+        cache = self.timings["cache"]
+        self._store(task, path)
+        entry["cache"] = self.timings["cache"] - cache
+        self.done.append(task.subpass)
+        self.rendered += 1
+        self._in_flight = self._worker.submit(self._read_add, task, path, entry)
+        self._report(from_cache=False)
+
+    def _read_add(self, task: Task, path: Path, entry: dict) -> None:
+        """On the worker thread: NumPy, OpenEXR and files only (no bpy), while Cycles (which
+        releases the GIL) traces the next subpass.  The main thread touches these timings only
+        after ``_drain``."""
+        before = {name: self.timings[name] for name in ("exr_read", "reconstruct")}
+        image = self._read(path, task)
+        image = self._as_stored(image)
+        path.unlink()
+        t = time.perf_counter()
+        self.accumulator.add(image, tuple(self.offsets[task.subpass]))
+        self.timings["reconstruct"] += time.perf_counter() - t
+        entry.update({name: self.timings[name] - v for name, v in before.items()})
+
+    def _drain(self, raise_errors: bool = True) -> None:
+        """Wait for the subpass on the worker thread, re-raising what it raised (a damaged EXR,
+        a full disk: the same errors as the serial path, one subpass later)."""
+        future, self._in_flight = self._in_flight, None
+        if future is None:
+            return
+        try:
+            future.result()
+        except BaseException:
+            if raise_errors:
+                raise
 
     def _keep_rendered(self, task: Task, path: Path, image: np.ndarray) -> None:
         """A rendered subpass's EXR at ``path`` goes to the cache (then away), and its image, as
@@ -494,6 +589,7 @@ class SubpassRender(Job):
         ``noise_free`` is the noise probe's verdict that came with it, applied as the probe does."""
         if self.pass_info:
             self.pass_info.refuse("a render farm (subpass images sent from other processes)")
+        self._drain()  # after any subpass still being added here
         if noise_free is not None and self.noise_free is None:
             self._set_noise_free(noise_free)
         self._deliver(Task(k, self.rect), image)
@@ -551,6 +647,7 @@ class SubpassRender(Job):
         return np.ascontiguousarray(pixels)
 
     def finish(self) -> RenderOutput:
+        self._drain()
         t = time.perf_counter()
         full = self._final_image()
         pass_planes = {}
@@ -599,4 +696,5 @@ class SubpassRender(Job):
         return RenderOutput(pixels, metadata, self.rendered, self.cached,
                             dict(self.timings), stats, list(self.notes), counts,
                             passes=pass_planes, header=self.passes.header() if self.passes else {},
-                            view_layer=self.pass_info.layer_name if self.pass_info else None)
+                            view_layer=self.pass_info.layer_name if self.pass_info else None,
+                            profile=list(self.profile))
