@@ -114,7 +114,7 @@ def test_overhead_cases_are_checked_with_a_message_naming_the_case():
             parse_cases(bad)
 
 
-# -- overlap: subpass k is read and added on a worker thread while Cycles renders k + 1 -----------
+# -- overlap: subpass k is added on a worker thread while Cycles renders k + 1 -------------------
 def _render(scene, settings, overlap, **kw):
     with jobs.make_job("shift", scene, settings, **kw) as job:
         return jobs.run_blocking(job, overlap=overlap), job
@@ -135,7 +135,7 @@ def test_overlapped_adds_give_the_serial_image_bit_for_bit(tmp_path):
     assert again.rendered == 0 and np.array_equal(again.pixels, serial.pixels)
 
 
-def test_an_error_on_the_worker_thread_ends_the_render_and_leaves_nothing_behind():
+def test_a_failed_read_while_overlapping_ends_the_render_and_leaves_nothing_behind():
     scene = scenes.lit_scene(32, 24)
     before = (scene.camera.data.shift_x, scene.cycles.samples, scene.render.filepath)
     st = SamplingSettings(subpasses=4, samples=1)

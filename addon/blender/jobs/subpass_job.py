@@ -497,46 +497,47 @@ class SubpassRender(Job):
         self._keep_rendered(task, path, image)
         entry.update({name: self.timings[name] - t for name, t in before.items()})
 
-    # -- overlap: Cycles renders subpass k + 1 while subpass k is read, cached and added -------
+    # -- overlap: Cycles renders subpass k + 1 while subpass k is added ----------------------------
     def _overlapping(self) -> bool:
-        """Whether collected subpasses are read and added on the worker thread: only when asked
-        (``overlap``: blocking renders), and only where adding has no side effect outside the
-        accumulator (no passes, no ``on_subpass`` callback, no subclass that plans on images)."""
+        """Whether collected subpasses are added to the accumulator on the worker thread: only
+        when asked (``overlap``: blocking renders), and only where adding has no side effect
+        outside the accumulator (no passes, no ``on_subpass`` callback, no subclass that plans
+        on the images)."""
         return (self.overlap and not self.pass_info and self.on_subpass is None
                 and type(self)._deliver is SubpassRender._deliver)
 
     def _collect_overlapped(self, task: Task, path: Path, entry: dict) -> None:
-        self._drain()  # one at a time, in subpass order: the sums are the serial ones, bit for bit
+        """Read, check and cache here, exactly as the serial loop does (an unreadable image is
+        never cached; a progress line means the subpass is in the cache), then add on the
+        worker thread while the caller starts the next Cycles render."""
+        before = {name: self.timings[name] for name in ("exr_read", "cache")}
+        image = self._read(path, task)
+        self._store(task, path)
+        image = self._as_stored(image)
+        path.unlink()
+        entry.update({name: self.timings[name] - t for name, t in before.items()})
+        self._drain()  # one add at a time, in subpass order: the sums are the serial ones, bit for bit
         if self._worker is None:
             from concurrent.futures import ThreadPoolExecutor
 
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="custom_sampling_add")
-        # Stored here, before its progress line, as in the serial loop: a line printed means the
-        # subpass is in the cache, whatever kills the process next.
-        cache = self.timings["cache"]
-        self._store(task, path)
-        entry["cache"] = self.timings["cache"] - cache
         self.done.append(task.subpass)
         self.rendered += 1
-        self._in_flight = self._worker.submit(self._read_add, task, path, entry)
+        self._in_flight = self._worker.submit(self._add_in_background, task.subpass, image, entry)
         self._report(from_cache=False)
 
-    def _read_add(self, task: Task, path: Path, entry: dict) -> None:
-        """On the worker thread: NumPy, OpenEXR and files only (no bpy), while Cycles (which
-        releases the GIL) traces the next subpass.  The main thread touches these timings only
-        after ``_drain``."""
-        before = {name: self.timings[name] for name in ("exr_read", "reconstruct")}
-        image = self._read(path, task)
-        image = self._as_stored(image)
-        path.unlink()
+    def _add_in_background(self, k: int, image: np.ndarray, entry: dict) -> None:
+        """On the worker thread: NumPy only, while Cycles (which releases the GIL) traces the
+        next subpass.  The main thread reads ``timings["reconstruct"]`` only after ``_drain``."""
         t = time.perf_counter()
-        self.accumulator.add(image, tuple(self.offsets[task.subpass]))
-        self.timings["reconstruct"] += time.perf_counter() - t
-        entry.update({name: self.timings[name] - v for name, v in before.items()})
+        self.accumulator.add(image, tuple(self.offsets[k]))
+        seconds = time.perf_counter() - t
+        self.timings["reconstruct"] += seconds
+        entry["reconstruct"] = seconds
 
     def _drain(self, raise_errors: bool = True) -> None:
-        """Wait for the subpass on the worker thread, re-raising what it raised (a damaged EXR,
-        a full disk: the same errors as the serial path, one subpass later)."""
+        """Wait for the add on the worker thread, re-raising what it raised (one subpass later
+        than the serial loop would)."""
         future, self._in_flight = self._in_flight, None
         if future is None:
             return
