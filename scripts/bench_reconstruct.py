@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 
 from addon.core.filters import make  # noqa: E402
 from addon.core.reconstruct import NEGATIVE_POLICIES, Accumulator  # noqa: E402
+from addon.core.reconstruct_reference import PreviousAccumulator  # noqa: E402
 from addon.core.seeding import as_generator  # noqa: E402
 
 
@@ -53,26 +54,43 @@ class _Clock:
         self.wall, self.cpu = time.perf_counter() - self.wall, time.process_time() - self.cpu
 
 
-def time_filter(filt, pool, offsets, negative):
-    """Per subpass k, paired on the same image: read floor, accumulate floor, then add."""
+def time_filter(filt, pool, offsets, negative, classes):
+    """Per subpass k, paired on the same image: read floor, accumulate floor, the two-sum floor
+    (filters with negative lobes), then one add per accumulator class, back to back."""
     H, W, C = pool[0].shape
-    acc = Accumulator(H, W, C, filt, negative=negative)
-    floor_total = np.zeros((H, W, C))
-    times = {key: {"wall": [], "cpu": []} for key in ("read", "accumulate", "add")}
+    accs = [cls(H, W, C, filt, negative=negative) for cls in classes]
+    floor_total, floor_box = np.zeros((H, W, C)), np.zeros((H, W, C))
+    keys = ["read", "accumulate", "two_sums"] + [f"add{i}" for i in range(len(accs))]
+    times = {key: {"wall": [], "cpu": []} for key in keys}
     for k, offset in enumerate(offsets):
         image = pool[k % len(pool)]
+        clocks = []
         with _Clock() as read:
             image.sum()
+        clocks.append(read)
         with _Clock() as accumulate:
             np.add(floor_total, image, out=floor_total)
-        with _Clock() as add:
-            acc.add(image, offset)
-        for key, clock in (("read", read), ("accumulate", accumulate), ("add", add)):
+        clocks.append(accumulate)
+        # A filter with negative lobes also keeps the box fallback's float64 sums: the least
+        # it must do is two such accumulations.
+        with _Clock() as two:
+            np.add(floor_total, image, out=floor_total)
+            if filt.negative_lobes:
+                np.add(floor_box, image, out=floor_box)
+        clocks.append(two)
+        for acc in accs:
+            with _Clock() as add:
+                acc.add(image, offset)
+            clocks.append(add)
+        for key, clock in zip(keys, clocks):
             times[key]["wall"].append(clock.wall)
             times[key]["cpu"].append(clock.cpu)
-    with _Clock() as result:
-        acc.result()
-    return times, result
+    results = []
+    for acc in accs:
+        with _Clock() as result:
+            image = acc.result(np.float64)
+        results.append((result, image))
+    return times, results
 
 
 def peak_memory(filt, pool, offsets, negative):
@@ -113,19 +131,20 @@ def plot(report, path):
     floors = np.array([r["floor_accumulate_cpu_s"] for r in runs]) * 1e3
     ax.bar(x - 0.2, medians, 0.4, label="median add")
     ax.bar(x + 0.2, floors, 0.4, color="gray", label="floor: acc += image")
-    ax.hlines(5 * floors, x - 0.4, x + 0.4, colors="tab:red", linestyles="--",
-              label="target: 5 x floor")
+    ax.hlines(3 * floors, x - 0.4, x + 0.4, colors="tab:red", linestyles="--",
+              label="target: 3 x floor")
     for i, run in enumerate(runs):
         ax.annotate(f"{run['ratio_accumulate']:.1f}x acc floor\n{run['ratio_read']:.0f}x read floor",
                     (x[i] - 0.2, medians[i]), ha="center", va="bottom", fontsize=8)
     ax.set_xticks(x, [r["label"] for r in runs])
     ax.set(ylabel="ms (CPU time, medians)", title="add vs the floor of the same run",
-           ylim=(0, 1.3 * max(medians.max(), 5 * floors.max())))
+           ylim=(0, 1.3 * max(medians.max(), 3 * floors.max())))
     ax.legend(fontsize=8)
 
     ax = axes[2]
     ks = report["memory_subpasses"]
-    for i, (run, colour) in enumerate(zip(runs, colours)):
+    measured = [(run, colour) for run, colour in zip(runs, colours) if "peak_mib" in run]
+    for i, (run, colour) in enumerate(measured):
         peaks = [run["peak_mib"][str(k)] for k in ks]
         ax.plot(ks, peaks, "o-" if i == 0 else "s--", color=colour, label=run["label"],
                 markersize=8 - 3 * i)
@@ -134,7 +153,7 @@ def plot(report, path):
                         xytext=(0, 6 + 12 * i), ha="center", fontsize=8, color=colour)
     ax.axhline(report["image_mib"], color="gray", ls=":", label="one float32 subpass")
     ax.set(xlabel="subpasses K", ylabel="peak MiB (tracemalloc)", title="peak memory vs K",
-           ylim=(0, 1.25 * max(max(r["peak_mib"].values()) for r in runs)))
+           ylim=(0, 1.25 * max(max(r["peak_mib"].values()) for r, _ in measured)))
     ax.legend(fontsize=8)
     fig.suptitle(f"{report['width']}x{report['height']}x{report['channels']} float32, "
                  f"K={report['subpasses']}, negative={report['negative']}")
@@ -158,6 +177,10 @@ def main(argv=None):
                         help="distinct random images cycled through (memory of the benchmark "
                              "itself, not of the accumulator)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--previous", action="store_true",
+                        help="also time the element-wise passes used before "
+                             "(reconstruct_reference.PreviousAccumulator), add for add beside the "
+                             "current ones, and compare the two results")
     parser.add_argument("--out", type=Path, default=Path("bench_out/reconstruct"))
     args = parser.parse_args(argv)
 
@@ -170,55 +193,83 @@ def main(argv=None):
               "subpasses": args.subpasses, "negative": args.negative,
               "memory_subpasses": args.memory_subpasses,
               "image_mib": pool[0].nbytes / 2**20, "filters": []}
+    classes = [Accumulator] + ([PreviousAccumulator] if args.previous else [])
     for spec in args.filters:
         filt = build(*parse_filter(spec))
-        times, result = time_filter(filt, pool, offsets[: args.subpasses], args.negative)
+        times, results = time_filter(filt, pool, offsets[: args.subpasses], args.negative,
+                                     classes)
         med = {key: {clock: statistics.median(v) for clock, v in t.items()}
                for key, t in times.items()}
-        ratios = lambda floor: statistics.median(  # noqa: E731 - per-k paired ratios
-            a / max(f, 1e-12) for a, f in zip(times["add"]["cpu"], times[floor]["cpu"]))
-        run = {
-            "filter": repr(filt),
-            "label": f"{filt.name} r={filt.radius:g}",
-            "add_seconds": times["add"]["wall"],
-            "add_cpu_seconds": times["add"]["cpu"],
-            "floor_accumulate_seconds": times["accumulate"]["wall"],
-            "floor_read_seconds": times["read"]["wall"],
-            "add_median_s": med["add"]["wall"],
-            "add_median_cpu_s": med["add"]["cpu"],
-            "add_mean_s": statistics.fmean(times["add"]["wall"]),
-            "result_s": result.wall,
-            "total_s": sum(times["add"]["wall"]) + result.wall,
-            "floor_read_s": med["read"]["wall"],
-            "floor_accumulate_s": med["accumulate"]["wall"],
-            "floor_read_cpu_s": med["read"]["cpu"],
-            "floor_accumulate_cpu_s": med["accumulate"]["cpu"],
-            "floor_total_s": sum(times["accumulate"]["wall"]),
-            # Median over k of add / floor, both CPU time, measured back to back on image k.
-            "ratio_accumulate": ratios("accumulate"),
-            "ratio_read": ratios("read"),
-            "ratio_accumulate_wall": med["add"]["wall"] / med["accumulate"]["wall"],
-            "peak_mib": {str(k): peak_memory(filt, pool, offsets[:k], args.negative) / 2**20
-                         for k in args.memory_subpasses},
-        }
-        report["filters"].append(run)
+        for i, cls in enumerate(classes):
+            add = times[f"add{i}"]
+            ratios = lambda floor: statistics.median(  # noqa: E731 - per-k paired ratios
+                a / max(f, 1e-12) for a, f in zip(add["cpu"], times[floor]["cpu"]))
+            result, image = results[i]
+            run = {
+                "filter": repr(filt),
+                "implementation": "current" if cls is Accumulator else "previous",
+                "label": f"{filt.name} r={filt.radius:g}" + ("" if i == 0 else " (previous)"),
+                "add_seconds": add["wall"],
+                "add_cpu_seconds": add["cpu"],
+                "floor_accumulate_seconds": times["accumulate"]["wall"],
+                "floor_read_seconds": times["read"]["wall"],
+                "add_median_s": med[f"add{i}"]["wall"],
+                "add_median_cpu_s": med[f"add{i}"]["cpu"],
+                "add_mean_s": statistics.fmean(add["wall"]),
+                "result_s": result.wall,
+                "total_s": sum(add["wall"]) + result.wall,
+                "floor_read_s": med["read"]["wall"],
+                "floor_accumulate_s": med["accumulate"]["wall"],
+                "floor_read_cpu_s": med["read"]["cpu"],
+                "floor_accumulate_cpu_s": med["accumulate"]["cpu"],
+                "floor_two_sums_cpu_s": med["two_sums"]["cpu"],
+                "floor_total_s": sum(times["accumulate"]["wall"]),
+                # Median over k of add / floor, both CPU time, measured back to back on image k.
+                "ratio_accumulate": ratios("accumulate"),
+                "ratio_read": ratios("read"),
+                "ratio_two_sums": ratios("two_sums"),
+                "ratio_accumulate_wall": med[f"add{i}"]["wall"] / med["accumulate"]["wall"],
+            }
+            if i == 0:
+                run["peak_mib"] = {str(k): peak_memory(filt, pool, offsets[:k], args.negative)
+                                   / 2**20 for k in args.memory_subpasses}
+            else:
+                current = results[0][1]
+                scale = max(float(np.abs(p).max()) for p in pool)
+                run["vs_current"] = {
+                    "max_abs_diff": float(np.abs(image - current).max()),
+                    "max_diff_over_largest_sample": float(np.abs(image - current).max()) / scale,
+                    "float32_identical": bool(np.array_equal(image.astype(np.float32),
+                                                             current.astype(np.float32))),
+                }
+            report["filters"].append(run)
 
     print(f"{args.width}x{args.height}x{args.channels} float32, K = {args.subpasses}, "
           f"negative = {args.negative}; one subpass = {report['image_mib']:.1f} MiB")
-    header = (f"{'filter':<42} {'add median':>11} {'add cpu':>9} {'result':>7} {'total':>7} "
-              f"{'floor acc':>10} {'ratio':>6} {'floor read':>11} {'ratio':>6} "
+    header = (f"{'filter':<42} {'passes':>8} {'add median':>11} {'add cpu':>9} {'result':>7} "
+              f"{'total':>7} {'floor acc':>10} {'ratio':>6} {'floor read':>11} {'ratio':>6} "
+              f"{'2 sums':>6} "
               + " ".join(f"{'peak K=' + str(k):>11}" for k in args.memory_subpasses))
     print(header)
     print("-" * len(header))
     for run in report["filters"]:
-        print(f"{run['filter']:<42} {run['add_median_s'] * 1e3:>9.1f}ms "
+        peaks = (" ".join(f"{run['peak_mib'][str(k)]:>8.0f}MiB" for k in args.memory_subpasses)
+                 if "peak_mib" in run else "")
+        print(f"{run['filter']:<42} {run['implementation']:>8} "
+              f"{run['add_median_s'] * 1e3:>9.1f}ms "
               f"{run['add_median_cpu_s'] * 1e3:>7.1f}ms {run['result_s']:>6.2f}s "
               f"{run['total_s']:>6.2f}s {run['floor_accumulate_s'] * 1e3:>8.1f}ms "
               f"{run['ratio_accumulate']:>5.1f}x {run['floor_read_s'] * 1e3:>9.1f}ms "
-              f"{run['ratio_read']:>5.1f}x "
-              + " ".join(f"{run['peak_mib'][str(k)]:>8.0f}MiB" for k in args.memory_subpasses))
+              f"{run['ratio_read']:>5.1f}x {run['ratio_two_sums']:>5.1f}x " + peaks)
+        if "vs_current" in run:
+            v = run["vs_current"]
+            print(f"{'':<42} {'':>8} vs current: max |diff| {v['max_abs_diff']:.3g} "
+                  f"({v['max_diff_over_largest_sample']:.3g} of the largest sample), float32 "
+                  f"result {'bit-identical' if v['float32_identical'] else 'differs'}")
     print("ratio = median over subpasses of add / floor in CPU time, each pair timed back to back "
-          "on the same image (the machine is shared); the other columns are wall time, medians.")
+          "on the same image (the machine is shared); '2 sums': the floor of two float64 "
+          "accumulations (numerator and box fallback, for filters with negative lobes); the other "
+          "columns are wall time, medians.")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_reconstruct.json").write_text(json.dumps(report, indent=2))
     plot(report, args.out / "bench_reconstruct.png")

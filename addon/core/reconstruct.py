@@ -10,8 +10,9 @@ weighs f(px + 0.5 - qx - ox, py + 0.5 - qy - oy) in output pixel p.
 Because every filter is separable, a subpass contributes the small kernel
 hx[dx] * hy[dy] = g(dx + 0.5 - ox) * g(dy + 0.5 - oy) over integer taps d = p - q, applied as a row
 pass then a column pass.  Numerator and weight sum are float64 and live for the whole run: memory
-is O(image) whatever the number of subpasses.  Only element-wise NumPy operations touch the
-numerator (no BLAS), so the same inputs in the same order give bit-identical output.
+is O(image) whatever the number of subpasses.  Each pass is an np.einsum sum over a strided view,
+element-wise multiply-adds in tap order (no BLAS), so the same inputs in the same order give
+bit-identical output whatever the chunking (see ``Accumulator._filter_rows``).
 
 Stability policy (each part is counted, see the ``Accumulator`` attributes):
 
@@ -198,6 +199,15 @@ def finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int],
 
     ``sample_range`` (``compress`` only): (lo, hi) like ``out``, the smallest and largest sample
     that reached each value, NaN where no clamp applies; the expanded colour is clamped to it."""
+    if negative != "compress":
+        # Most images have nothing to count: two reductions tell, instead of a mask of changes.
+        lo, hi = out.min(), out.max()  # NaN: both comparisons below fail
+        if (negative == "keep" or lo >= 0.0) and -FLOAT32_LIMIT < lo and hi < FLOAT32_LIMIT:
+            if negative == "clamp":
+                np.maximum(out, 0.0, out=out)  # turns -0.0 into 0.0, as below
+            if not (-FLOAT32_MAX <= lo and hi <= FLOAT32_MAX):
+                np.clip(out, -FLOAT32_MAX, FLOAT32_MAX, out=out)
+            return out, 0
     changed = np.zeros(out.shape, dtype=bool)
     if negative == "compress":
         colour, flags = colour_parts(out, alpha_channel), colour_parts(changed, alpha_channel)
@@ -251,10 +261,26 @@ class Accumulator:
     accumulated elsewhere, e.g. in another process and pickled): the result is that of one
     accumulator fed both sequences, up to the order of the float64 additions (bound in
     ``merge``), and merging into a fresh accumulator copies the other bit for bit.
+
+    Against the element-wise passes used before (a multiply into a temporary and an add per tap,
+    kept as ``reconstruct_reference.PreviousAccumulator``), the sums differ in the order of the
+    float64 additions only (and, where NumPy's einsum fuses multiply and add, as on arm64, in
+    the products' rounding): each element of the numerator is a sum of at most
+    K (2m + 1) + 2m + 1 rounded terms before and K + 2 (2m + 1) now, both within
+    n = (K + 2)(2m + 1).  A value then differs by at most merge's bound with that n,
+    2 gamma(n) (wabs / wsum) (Lmax + |r|) + 2 u |r| (under 'compress' times the expansion's
+    slope); box-fallback sums and sample ranges are unchanged bit for bit.
+    ``tests/test_reconstruct_previous.py`` asserts it; on its cases (HDR values, regions,
+    rejected samples) the largest difference is 1.3 % of the bound, and on the benchmark's
+    1920 x 1080 images the float32 result is bit-identical.
     """
 
-    # Rows per chunk are chosen so that the chunk buffers stay in cache.
-    _CHUNK_BYTES = 1 << 20
+    # Bytes of padded row per chunk (8 rows of a 1920-pixel RGBA frame): of 128 KiB to 2 MiB,
+    # 256 to 512 KiB ran fastest (scripts/bench_reconstruct.py); smaller chunks pay NumPy's cost
+    # per call more often, larger ones spill out of the caches.
+    _CHUNK_BYTES = 1 << 19
+    # Chunks of rows the ring of row-pass rows holds before its last rows move to the top.
+    _RING_CHUNKS = 2
 
     def __init__(
         self,
@@ -462,20 +488,51 @@ class Accumulator:
             lw = (w + 2 * m) * c
             rows = int(max(1, min(64, self._CHUNK_BYTES // (8 * lw))))
             padded = np.zeros(2 * m * c + rows * lw)  # zero pads around every row, never written
-            self._buffers[key] = (rows, padded, np.empty(rows * lw), np.empty(rows * lw))
+            # Row-pass output, oldest row first: a chunk's column pass reads its own rows and the
+            # last (taps - 1) <= 2m rows of the chunks before; those are moved to the top when the
+            # ring is full, i.e. once every _RING_CHUNKS chunks.
+            ring = np.empty((self._RING_CHUNKS * rows + 4 * m, lw))
+            column = np.empty(max(rows, 2 * m) * lw)  # column-pass output (the last: < 2m rows)
+            self._buffers[key] = (rows, padded, ring, column)
         return self._buffers[key]
 
     def _filter_rows(self, src, x0, y0, kernel, flat_target, compress, box) -> None:
         """Add src (h, w, c) filtered by the kernel to flat_target, the padded frame as
-        (rows, columns * c)."""
+        (rows, columns * c).
+
+        Both passes are np.einsum sums over strided views: its inner loop multiplies and adds in
+        one pass over the data (y <- y + v * x for each tap v in turn, starting from y = 0), two
+        passes fewer per tap than a multiply into a temporary and an add.  The row pass runs on a
+        flat chunk: a tap d is a shift by d*c elements, and the zero pads (>= margin pixels wide)
+        keep neighbouring rows apart.  The column pass gathers: every output row is the sum over
+        the taps of the row-pass rows that reach it (the last rows of the chunk before are kept
+        in a ring), and is added to the target, the only array in main memory, once.
+        """
         h, w, c = src.shape
         m = self._margin
         lw = (w + 2 * m) * c
-        rows, padded, t, tmp = self._buffers_for(w, c)
+        rows, padded, ring, column = self._buffers_for(w, c)
         interior = padded[m * c : m * c + rows * lw].reshape(rows, w + 2 * m, c)[:, m : m + w]
         col = x0 * c  # chunk column j lands on padded frame column x0 + j
+        item = padded.itemsize
+        einsum, ndarray, dtype = np.einsum, np.ndarray, padded.dtype
+        if kernel is not None:
+            (lo_x, hx), (lo_y, hy) = kernel
+            nx, ny = len(hx), len(hy)
+            # Row-pass output j is the sum over taps i of hx[i] * padded[(m - lo_x - i) * c + j]:
+            # row k of the view is the shift of tap i = nx - 1 - k.
+            shift = (m - lo_x - nx + 1) * c * item
+            hx, hy = hx[::-1].copy(), hy[::-1].copy()
+            ring[: ny - 1] = 0.0  # the rows above the first input row
+            top = ny - 1  # the ring row of the next input row
+            out_row = y0 + m + lo_y  # the padded-frame row of the first output row
+            # einsum iterates in Fortran order: the taps outermost, each a pass over the chunk
+            # (with order 'K' a one-channel view, whose two strides tie, would sum the taps
+            # innermost instead, in another order).
+            order = "F"
         for a in range(0, h, rows):
             s = min(rows, h - a)
+            n = s * lw
             np.copyto(interior[:s], src[a : a + s])
             if compress:
                 compress_colour(interior[:s], self.alpha_channel)
@@ -484,30 +541,30 @@ class Accumulator:
                 np.add(dst, interior[:s], out=dst)
             if kernel is None:
                 continue
-            (lo_x, hx), (lo_y, hy) = kernel
+            if top + s > len(ring):
+                ring[: ny - 1] = ring[top - ny + 1 : top]
+                top = ny - 1
+            einsum("kn,k->n", ndarray((nx, n), dtype, padded, shift, (c * item, item)), hx,
+                   out=ring[top : top + s].reshape(n), order=order)
+            top += s
+            out = column[:n]
+            einsum("kn,k->n", ndarray((ny, n), dtype, ring, (top - s - ny + 1) * lw * item,
+                                      (lw * item, item)), hy, out=out, order=order)
+            dst = flat_target[out_row + a : out_row + a + s, col : col + lw]
+            np.add(dst, out.reshape(s, lw), out=dst)
+        if kernel is not None and ny > 1:
+            # The last ny - 1 output rows: their taps past the last input row weigh zero rows.
+            s = ny - 1
+            if top + s > len(ring):
+                ring[:s] = ring[top - s : top]
+                top = s
+            ring[top : top + s] = 0.0
             n = s * lw
-            # Row pass on the flat chunk: a tap d is a shift by d*c elements; the zero pads
-            # (>= margin pixels wide) keep neighbouring rows from leaking into each other.
-            first = True
-            for i, v in enumerate(hx):
-                if v == 0.0:
-                    continue
-                start = (m - lo_x - i) * c
-                if first:
-                    np.multiply(padded[start : start + n], v, out=t[:n])
-                    first = False
-                else:
-                    np.multiply(padded[start : start + n], v, out=tmp[:n])
-                    np.add(t[:n], tmp[:n], out=t[:n])
-            # Column pass, scattered: input row a + r adds v * row to output row a + r + d.
-            rowed, scaled = t[:n].reshape(s, lw), tmp[:n].reshape(s, lw)
-            for i, v in enumerate(hy):
-                if v == 0.0:
-                    continue
-                r = y0 + m + a + lo_y + i
-                dst = flat_target[r : r + s, col : col + lw]
-                np.multiply(rowed, v, out=scaled)
-                np.add(dst, scaled, out=dst)
+            out = column[:n]
+            einsum("kn,k->n", ndarray((ny, n), dtype, ring, (top - s) * lw * item,
+                                      (lw * item, item)), hy, out=out, order=order)
+            dst = flat_target[out_row + h : out_row + h + s, col : col + lw]
+            np.add(dst, out.reshape(s, lw), out=dst)
 
     def _add_range(self, src: np.ndarray, x0: int, y0: int, kernel) -> None:
         """Fold src (h, w, c; NaN: rejected) into the running min and max of the samples each
@@ -567,15 +624,22 @@ class Accumulator:
         wabs = self._wabs.total((m + y0, m + y1, m + x0, m + x1)) if self._fallback else wsum
         covered = wabs >= TINY_WEIGHT
         good = covered & (wsum > GUARD_RATIO * wabs)
-        out = np.zeros((h, w, self.channels))
-        np.divide(self._num[rows, cols], wsum[..., None], out=out, where=good[..., None])
+        # Divide everywhere (a masked divide costs more), then set the few pixels that are not
+        # good: 0, or the box fallback where it has samples.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.divide(self._num[rows, cols], wsum[..., None])
+        flat = out.reshape(h * w, self.channels)
+        bad = np.flatnonzero(~good)
+        flat[bad] = 0.0
         fallback = np.zeros_like(good)
-        if self._fallback:
-            count = np.full((h, w), float(self._box_frames))
+        if self._fallback and bad.size:
+            r, c = np.divmod(bad, w)
+            count = np.full(bad.size, float(self._box_frames))
             if self._box_count is not None:
-                count += self._box_count[y0:y1, x0:x1]
-            fallback = covered & ~good & (count > 0)
-            np.divide(self._box[y0:y1, x0:x1], count[..., None], out=out, where=fallback[..., None])
+                count += self._box_count[y0 + r, x0 + c]
+            keep = covered.reshape(-1)[bad] & (count > 0)
+            fallback.reshape(-1)[bad[keep]] = True
+            flat[bad[keep]] = self._box[y0 + r[keep], x0 + c[keep]] / count[keep, None]
         sample_range = None
         if self._range:  # only divided pixels can leave their samples' range
             sample_range = tuple(np.where(good[..., None], b[rows, cols], np.nan)

@@ -1,9 +1,18 @@
-"""Brute-force reference for ``reconstruct.Accumulator``, for tests and ``scripts/stress.py``.
+"""References for ``reconstruct.Accumulator``, for tests, ``scripts/stress.py`` and the benchmark.
 
 A direct double sum over every sample and every output pixel, f evaluated in 2-D for each pair,
 with the same stability policy written out independently.  O(K * (H W)^2): small images only.
+
+``PreviousAccumulator``: the streaming accumulator as it was before its passes became sums over
+strided views (commit 1bb3efa): element-wise multiply and add per tap, the column pass scattered
+into the frame tap by tap, and ``result`` with masked divides and a mask of changed values.
+``tests/test_reconstruct_previous.py`` bounds the difference of the two (and checks that the
+results of the same sums are the same bits), ``scripts/bench_reconstruct.py --previous`` times
+both side by side.
 """
 from __future__ import annotations
+
+from typing import Optional
 
 import numpy as np
 
@@ -13,6 +22,10 @@ from .reconstruct import (
     GUARD_RATIO,
     RANGE_SLACK,
     TINY_WEIGHT,
+    Accumulator,
+    _taps,
+    colour_parts,
+    compress_colour,
     rangecompress,
     rangeexpand,
 )
@@ -148,3 +161,167 @@ def compare(acc, ref, subpasses, rel=1e-9, got=None):
         and abs(acc.clamp_count - ref["clamp_count"]) <= int(np.count_nonzero(near))
     )
     return {"deviation": deviation, "agree": agree, "scale": scale}
+
+
+
+def _previous_finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int],
+                  sample_range: Optional[Tuple[np.ndarray, np.ndarray]] = None):
+    """The per-pixel tail of a result, in place: the negative policy (alpha left alone) and
+    saturation to the float32 range.  Returns (out, how many values it changed).
+
+    ``sample_range`` (``compress`` only): (lo, hi) like ``out``, the smallest and largest sample
+    that reached each value, NaN where no clamp applies; the expanded colour is clamped to it."""
+    changed = np.zeros(out.shape, dtype=bool)
+    if negative == "compress":
+        colour, flags = colour_parts(out, alpha_channel), colour_parts(changed, alpha_channel)
+        ranges = ([colour_parts(b, alpha_channel) for b in sample_range]
+                  if sample_range is not None else [[None] * len(colour)] * 2)
+        for v, f, lo, hi in zip(colour, flags, *ranges):
+            f |= (v > _YMAX) | (v < -_YMAX)
+            np.clip(v, -_YMAX, _YMAX, out=v)
+            for r in range(0, len(v), 64):  # row blocks keep the temporaries small
+                v[r : r + 64] = rangeexpand(v[r : r + 64])
+            if lo is not None:
+                # fmin/fmax ignore a NaN bound, and comparisons with NaN are False.
+                slack = RANGE_SLACK * np.fmax(np.abs(lo), np.abs(hi))
+                f |= (v > hi + slack) | (v < lo - slack)
+                np.fmin(v, hi, out=v)
+                np.fmax(v, lo, out=v)
+    if negative in ("clamp", "compress"):
+        changed |= out < 0.0
+        np.maximum(out, 0.0, out=out)
+    # Saturate so that the float32 result stays finite whatever the policy.
+    changed |= (out >= FLOAT32_LIMIT) | (out <= -FLOAT32_LIMIT)
+    np.clip(out, -FLOAT32_MAX, FLOAT32_MAX, out=out)
+    return out, int(np.count_nonzero(changed))
+
+class PreviousAccumulator(Accumulator):
+    """``Accumulator`` with the element-wise passes and the masked-divide result of commit 1bb3efa
+    (see the module docstring); everything else (weights, ranges, merge) is the current code."""
+
+    _CHUNK_BYTES = 1 << 20
+
+    def _add(self, image: np.ndarray, ox: float, oy: float, x0: int, y0: int) -> None:
+        h, w, _ = image.shape
+        valid = self._valid(image)
+        tx, ty = _taps(self.filter, (ox, oy), self._margin)
+        kernel = None if tx is None or ty is None else (tx, ty)
+        if self._range and kernel is not None:
+            self._add_range(image if valid is None else
+                            np.where(valid[..., None], image, np.nan), x0, y0, kernel)
+        if valid is not None:
+            self.nonfinite_count += int(valid.size - np.count_nonzero(valid))
+            image = np.where(valid[..., None], image, 0.0)
+        self._filter_rows(
+            image, x0, y0, kernel, self._flat_num, self.negative == "compress", self._fallback
+        )
+        if kernel is not None:
+            self._add_weights(tx, ty, x0, y0, w, h, valid)
+        if self._fallback:
+            if valid is None and (h, w) == (self.height, self.width):
+                self._box_frames += 1
+            else:
+                if self._box_count is None:
+                    self._box_count = np.zeros((self.height, self.width))
+                block = self._box_count[y0 : y0 + h, x0 : x0 + w]
+                np.add(block, 1.0 if valid is None else valid, out=block)
+
+    @staticmethod
+    def _valid(image: np.ndarray) -> Optional[np.ndarray]:
+        """None if every sample is usable, else the (h, w) mask of usable samples."""
+        if image.dtype == np.float32:
+            # One cheap pass: any NaN/Inf makes the sum non-finite (so can a huge finite
+            # float32 sum, which only sends us to the exact check below).
+            with np.errstate(over="ignore", invalid="ignore"):
+                if np.isfinite(np.sum(image)):
+                    return None
+        ok = np.all(np.abs(image) <= FLOAT32_MAX, axis=2)
+        return None if ok.all() else ok
+
+    def _buffers_for(self, w: int, c: int):
+        key = (w, c)
+        if key not in self._buffers:
+            if len(self._buffers) >= 4:  # regions of many widths must not pile up buffers
+                self._buffers.pop(next(iter(self._buffers)))
+            m = self._margin
+            lw = (w + 2 * m) * c
+            rows = int(max(1, min(64, self._CHUNK_BYTES // (8 * lw))))
+            padded = np.zeros(2 * m * c + rows * lw)  # zero pads around every row, never written
+            self._buffers[key] = (rows, padded, np.empty(rows * lw), np.empty(rows * lw))
+        return self._buffers[key]
+
+    def _filter_rows(self, src, x0, y0, kernel, flat_target, compress, box) -> None:
+        """Add src (h, w, c) filtered by the kernel to flat_target, the padded frame as
+        (rows, columns * c)."""
+        h, w, c = src.shape
+        m = self._margin
+        lw = (w + 2 * m) * c
+        rows, padded, t, tmp = self._buffers_for(w, c)
+        interior = padded[m * c : m * c + rows * lw].reshape(rows, w + 2 * m, c)[:, m : m + w]
+        col = x0 * c  # chunk column j lands on padded frame column x0 + j
+        for a in range(0, h, rows):
+            s = min(rows, h - a)
+            np.copyto(interior[:s], src[a : a + s])
+            if compress:
+                compress_colour(interior[:s], self.alpha_channel)
+            if box:
+                dst = self._box[y0 + a : y0 + a + s, x0 : x0 + w]
+                np.add(dst, interior[:s], out=dst)
+            if kernel is None:
+                continue
+            (lo_x, hx), (lo_y, hy) = kernel
+            n = s * lw
+            # Row pass on the flat chunk: a tap d is a shift by d*c elements; the zero pads
+            # (>= margin pixels wide) keep neighbouring rows from leaking into each other.
+            first = True
+            for i, v in enumerate(hx):
+                if v == 0.0:
+                    continue
+                start = (m - lo_x - i) * c
+                if first:
+                    np.multiply(padded[start : start + n], v, out=t[:n])
+                    first = False
+                else:
+                    np.multiply(padded[start : start + n], v, out=tmp[:n])
+                    np.add(t[:n], tmp[:n], out=t[:n])
+            # Column pass, scattered: input row a + r adds v * row to output row a + r + d.
+            rowed, scaled = t[:n].reshape(s, lw), tmp[:n].reshape(s, lw)
+            for i, v in enumerate(hy):
+                if v == 0.0:
+                    continue
+                r = y0 + m + a + lo_y + i
+                dst = flat_target[r : r + s, col : col + lw]
+                np.multiply(rowed, v, out=scaled)
+                np.add(dst, scaled, out=dst)
+
+    def _result(self, window: Optional[Tuple[int, int, int, int]] = None) -> np.ndarray:
+        m = self._margin
+        x0, y0, x1, y1 = (0, 0, self.width, self.height) if window is None else window
+        h, w = y1 - y0, x1 - x0
+        rows, cols = slice(m + y0, m + y1), slice(m + x0, m + x1)
+        wsum = self._wsum.total((m + y0, m + y1, m + x0, m + x1))
+        wabs = self._wabs.total((m + y0, m + y1, m + x0, m + x1)) if self._fallback else wsum
+        covered = wabs >= TINY_WEIGHT
+        good = covered & (wsum > GUARD_RATIO * wabs)
+        out = np.zeros((h, w, self.channels))
+        np.divide(self._num[rows, cols], wsum[..., None], out=out, where=good[..., None])
+        fallback = np.zeros_like(good)
+        if self._fallback:
+            count = np.full((h, w), float(self._box_frames))
+            if self._box_count is not None:
+                count += self._box_count[y0:y1, x0:x1]
+            fallback = covered & ~good & (count > 0)
+            np.divide(self._box[y0:y1, x0:x1], count[..., None], out=out, where=fallback[..., None])
+        sample_range = None
+        if self._range:  # only divided pixels can leave their samples' range
+            sample_range = tuple(np.where(good[..., None], b[rows, cols], np.nan)
+                                 for b in (self._lo, self._hi))
+        out, clamped = _previous_finish_values(out, self.negative, self.alpha_channel, sample_range)
+        if window is not None:
+            return out
+        self._guard_mask = fallback
+        self._uncovered_mask = ~good & ~fallback
+        self.guard_count = int(np.count_nonzero(fallback))
+        self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
+        self.clamp_count = clamped
+        return out
