@@ -7,9 +7,27 @@ accumulator (``acc += image``, the least any float64 streaming reconstruction mu
 ratio uses CPU time, and the median of the per-subpass ratios, so that other processes on a shared
 machine disturb it as little as possible.  Peak
 memory (tracemalloc, which sees NumPy's buffers) is measured for two values of K to show that it
-does not depend on K.
+does not depend on K.  A third floor, '2 sums', adds the image to two float64 accumulators: a
+filter with negative lobes keeps the box fallback's sums beside the numerator, the least its add
+must do.  ``--previous`` also times the element-wise passes used before
+(``reconstruct_reference.PreviousAccumulator``), add for add beside the current ones, and says how
+far the two results lie apart.
 
     python scripts/bench_reconstruct.py            # 1920 x 1080 RGBA, K = 64, Mitchell 2, Lanczos 3
+    python scripts/bench_reconstruct.py --previous --subpasses 8   # quick, before and after
+
+Measured with ``--previous`` (defaults otherwise) on the project's shared 2-core machine, load
+average 0.61 at the start, 1.86 at the end; add and result in CPU time, ratios as above:
+
+    filter        passes        add      ratio  2 sums  peak K=16 and 64
+    Mitchell r=2  element-wise   99.3 ms  7.5x   3.8x
+                  einsum         76.4 ms  5.9x   3.0x    237 MiB (275 MiB before)
+    Lanczos r=3   element-wise  119.3 ms  8.5x   4.3x
+                  einsum         83.0 ms  5.8x   3.0x    238 MiB (275 MiB before)
+
+(an earlier run of the same passes at load 0.75 to 0.89: Mitchell 6.0x to 4.6x, Lanczos 8.2x to
+5.7x).  The results differ by at most 2e-15 (the samples are in [0, 1)) and the float32 images
+are bit-identical.  The issue's target, 3x, is not reached: see "Speed" in docs/design.md.
 """
 from __future__ import annotations
 
@@ -85,11 +103,16 @@ def time_filter(filt, pool, offsets, negative, classes):
         for key, clock in zip(keys, clocks):
             times[key]["wall"].append(clock.wall)
             times[key]["cpu"].append(clock.cpu)
-    results = []
-    for acc in accs:
-        with _Clock() as result:
-            image = acc.result(np.float64)
-        results.append((result, image))
+    # result() three times per accumulator, taking turns (the first calls of a process also pay
+    # for fresh pages): the median of each.
+    clocks, images = [[] for _ in accs], [None] * len(accs)
+    for _ in range(3):
+        for i, acc in enumerate(accs):
+            with _Clock() as result:
+                images[i] = acc.result(np.float64)
+            clocks[i].append(result)
+    results = [({clock: statistics.median(getattr(c, clock) for c in cs)
+                 for clock in ("wall", "cpu")}, image) for cs, image in zip(clocks, images)]
     return times, results
 
 
@@ -216,8 +239,9 @@ def main(argv=None):
                 "add_median_s": med[f"add{i}"]["wall"],
                 "add_median_cpu_s": med[f"add{i}"]["cpu"],
                 "add_mean_s": statistics.fmean(add["wall"]),
-                "result_s": result.wall,
-                "total_s": sum(add["wall"]) + result.wall,
+                "result_s": result["wall"],
+                "result_cpu_s": result["cpu"],
+                "total_s": sum(add["wall"]) + result["wall"],
                 "floor_read_s": med["read"]["wall"],
                 "floor_accumulate_s": med["accumulate"]["wall"],
                 "floor_read_cpu_s": med["read"]["cpu"],
@@ -269,7 +293,7 @@ def main(argv=None):
     print("ratio = median over subpasses of add / floor in CPU time, each pair timed back to back "
           "on the same image (the machine is shared); '2 sums': the floor of two float64 "
           "accumulations (numerator and box fallback, for filters with negative lobes); the other "
-          "columns are wall time, medians.")
+          "columns are wall time, medians (result: of three calls).")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_reconstruct.json").write_text(json.dumps(report, indent=2))
     plot(report, args.out / "bench_reconstruct.png")

@@ -370,7 +370,7 @@ class Accumulator:
             raise ValueError(f"dtype={dtype!r} must be float32 or float64")
         window = None if region is None else check_region(region, self.width, self.height)
         with np.errstate(under="ignore"):
-            return self._result(window).astype(dtype)
+            return self._result(window).astype(dtype, copy=False)  # a fresh array either way
 
     def merge(self, other: "Accumulator") -> None:
         """Add the partial sums of ``other`` into this accumulator (``other`` is left as it is).
@@ -500,36 +500,30 @@ class Accumulator:
         """Add src (h, w, c) filtered by the kernel to flat_target, the padded frame as
         (rows, columns * c).
 
-        Both passes are np.einsum sums over strided views: its inner loop multiplies and adds in
-        one pass over the data (y <- y + v * x for each tap v in turn, starting from y = 0), two
-        passes fewer per tap than a multiply into a temporary and an add.  The row pass runs on a
-        flat chunk: a tap d is a shift by d*c elements, and the zero pads (>= margin pixels wide)
-        keep neighbouring rows apart.  The column pass gathers: every output row is the sum over
-        the taps of the row-pass rows that reach it (the last rows of the chunk before are kept
-        in a ring), and is added to the target, the only array in main memory, once.
+        Both passes are sums of shifted views (``_sum_of_shifts``: one np.einsum pass per tap
+        instead of a multiply into a temporary and an add).  The row pass runs on a flat chunk: a
+        tap d is a shift by d*c elements, and the zero pads (>= margin pixels wide) keep
+        neighbouring rows apart.  The column pass gathers: every output row is the sum over the
+        taps of the row-pass rows that reach it (the last rows of the chunk before are kept in a
+        ring), and is added to the target, the only array in main memory, once.
         """
         h, w, c = src.shape
         m = self._margin
         lw = (w + 2 * m) * c
         rows, padded, ring, column = self._buffers_for(w, c)
         interior = padded[m * c : m * c + rows * lw].reshape(rows, w + 2 * m, c)[:, m : m + w]
+        flat_ring = ring.reshape(-1)
         col = x0 * c  # chunk column j lands on padded frame column x0 + j
-        item = padded.itemsize
-        einsum, ndarray, dtype = np.einsum, np.ndarray, padded.dtype
         if kernel is not None:
             (lo_x, hx), (lo_y, hy) = kernel
             nx, ny = len(hx), len(hy)
             # Row-pass output j is the sum over taps i of hx[i] * padded[(m - lo_x - i) * c + j]:
-            # row k of the view is the shift of tap i = nx - 1 - k.
-            shift = (m - lo_x - nx + 1) * c * item
+            # shift k of the sum is tap i = nx - 1 - k.
+            start = (m - lo_x - nx + 1) * c
             hx, hy = hx[::-1].copy(), hy[::-1].copy()
             ring[: ny - 1] = 0.0  # the rows above the first input row
             top = ny - 1  # the ring row of the next input row
             out_row = y0 + m + lo_y  # the padded-frame row of the first output row
-            # einsum iterates in Fortran order: the taps outermost, each a pass over the chunk
-            # (with order 'K' a one-channel view, whose two strides tie, would sum the taps
-            # innermost instead, in another order).
-            order = "F"
         for a in range(0, h, rows):
             s = min(rows, h - a)
             n = s * lw
@@ -544,14 +538,11 @@ class Accumulator:
             if top + s > len(ring):
                 ring[: ny - 1] = ring[top - ny + 1 : top]
                 top = ny - 1
-            einsum("kn,k->n", ndarray((nx, n), dtype, padded, shift, (c * item, item)), hx,
-                   out=ring[top : top + s].reshape(n), order=order)
+            _sum_of_shifts(padded, start, c, hx, n, flat_ring[top * lw : top * lw + n])
             top += s
-            out = column[:n]
-            einsum("kn,k->n", ndarray((ny, n), dtype, ring, (top - s - ny + 1) * lw * item,
-                                      (lw * item, item)), hy, out=out, order=order)
+            _sum_of_shifts(flat_ring, (top - s - ny + 1) * lw, lw, hy, n, column[:n])
             dst = flat_target[out_row + a : out_row + a + s, col : col + lw]
-            np.add(dst, out.reshape(s, lw), out=dst)
+            np.add(dst, column[:n].reshape(s, lw), out=dst)
         if kernel is not None and ny > 1:
             # The last ny - 1 output rows: their taps past the last input row weigh zero rows.
             s = ny - 1
@@ -560,11 +551,9 @@ class Accumulator:
                 top = s
             ring[top : top + s] = 0.0
             n = s * lw
-            out = column[:n]
-            einsum("kn,k->n", ndarray((ny, n), dtype, ring, (top - s) * lw * item,
-                                      (lw * item, item)), hy, out=out, order=order)
+            _sum_of_shifts(flat_ring, (top - s) * lw, lw, hy, n, column[:n])
             dst = flat_target[out_row + h : out_row + h + s, col : col + lw]
-            np.add(dst, out.reshape(s, lw), out=dst)
+            np.add(dst, column[:n].reshape(s, lw), out=dst)
 
     def _add_range(self, src: np.ndarray, x0: int, y0: int, kernel) -> None:
         """Fold src (h, w, c; NaN: rejected) into the running min and max of the samples each
@@ -653,6 +642,25 @@ class Accumulator:
         self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
         self.clamp_count = clamped
         return out
+
+
+def _sum_of_shifts(flat: np.ndarray, start: int, step: int, taps: np.ndarray, n: int,
+                   out: np.ndarray) -> None:
+    """out = the sum over k of taps[k] * flat[start + k step : start + k step + n].
+
+    np.einsum adds the taps in order, each in one pass over the data (y <- y + v x, from
+    y = 0): one pass per tap where a multiply into a temporary and an add take two.  One tap is a
+    multiply (einsum's zeroing pass and its cost per call would be the larger part).
+    """
+    if len(taps) == 1:
+        np.multiply(flat[start : start + n], taps[0], out=out)
+        return
+    item = flat.itemsize
+    view = np.ndarray((len(taps), n), flat.dtype, flat, start * item, (step * item, item))
+    # Fortran order: the taps outermost, each a pass over n (with the default order a
+    # one-channel row view, whose two strides tie, would put the taps innermost and sum them in
+    # another order).
+    np.einsum("kn,k->n", view, taps, out=out, order="F")
 
 
 def _tap_sums(length: int, start: int, n: int, taps: np.ndarray) -> np.ndarray:
