@@ -614,21 +614,22 @@ class Accumulator:
         covered = wabs >= TINY_WEIGHT
         good = covered & (wsum > GUARD_RATIO * wabs)
         # Divide everywhere (a masked divide costs more), then set the few pixels that are not
-        # good: 0, or the box fallback where it has samples.
-        with np.errstate(divide="ignore", invalid="ignore"):
+        # good: 0, or the box fallback where it has samples (what their division gave, 0/0,
+        # x/0 or an overflow past a tiny weight sum, is thrown away).
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             out = np.divide(self._num[rows, cols], wsum[..., None])
         flat = out.reshape(h * w, self.channels)
         bad = np.flatnonzero(~good)
         flat[bad] = 0.0
         fallback = np.zeros_like(good)
         if self._fallback and bad.size:
-            r, c = np.divmod(bad, w)
+            ys, xs = np.divmod(bad, w)
             count = np.full(bad.size, float(self._box_frames))
             if self._box_count is not None:
-                count += self._box_count[y0 + r, x0 + c]
+                count += self._box_count[y0 + ys, x0 + xs]
             keep = covered.reshape(-1)[bad] & (count > 0)
             fallback.reshape(-1)[bad[keep]] = True
-            flat[bad[keep]] = self._box[y0 + r[keep], x0 + c[keep]] / count[keep, None]
+            flat[bad[keep]] = self._box[y0 + ys[keep], x0 + xs[keep]] / count[keep, None]
         sample_range = None
         if self._range:  # only divided pixels can leave their samples' range
             sample_range = tuple(np.where(good[..., None], b[rows, cols], np.nan)
