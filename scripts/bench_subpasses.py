@@ -6,9 +6,10 @@
 Both are timed side by side in one run (alternating, median of --repeats), on the same loaded
 scene with persistent data (the native render is kit.native's, with the scene's pixel filter),
 so machine noise hits both alike.  The subpass time is split into
-Cycles (render call), EXR read and reconstruction.  The subpass job runs twice per repeat: as
-blocking renders run it (subpass k read and added on a worker thread while Cycles renders k + 1)
-and with that overlap off, so the overlap's gain is measured side by side too.  Writes
+Cycles (render call), EXR read and reconstruction.  The subpass job runs twice per repeat: with
+subpass k added on a worker thread while Cycles renders k + 1 (blocking renders do it when Cycles
+renders on a GPU) and with that overlap off (the serial loop), so the overlap's gain is measured
+side by side too.  Writes
 results.json and overhead.png.
 """
 from __future__ import annotations
@@ -71,7 +72,7 @@ def main(argv=None) -> int:
                 for overlap in ((True, False) if i % 2 == 0 else (False, True)):
                     t = time.perf_counter()
                     with make_job("shift", scene, settings) as job:
-                        out = run_blocking(job, overlap=overlap)
+                        out = run_blocking(job, overlap=overlap)  # explicit: on the CPU too
                     (sub if overlap else serial).append(time.perf_counter() - t)
                     if overlap:
                         parts.append(out.timings)

@@ -127,6 +127,8 @@ def test_overlapped_adds_give_the_serial_image_bit_for_bit(tmp_path):
     overlapped, job = _render(scene, st, overlap=True, cache_dir=tmp_path)
     assert job._overlapping() and job._worker is None  # used, and shut down on leaving
     assert not _render(scene, st, overlap=False)[1]._overlapping()
+    # By default only a GPU render overlaps: on the CPU the worker would take Cycles' cores.
+    assert scene.cycles.device == "CPU" and not _render(scene, st, overlap=None)[1]._overlapping()
     assert np.array_equal(serial.pixels, overlapped.pixels)
     tasks = [t for t in overlapped.profile if t["task"].startswith("subpass")]
     assert len(tasks) == 6 and all(t["reconstruct"] > 0 and t["exr_read"] > 0 and t["cache"] > 0 for t in tasks)

@@ -137,7 +137,14 @@ class Job(abc.ABC):
         ...
 
 
-def run_blocking(job: Job, overlap: bool = True) -> RenderOutput:
+def _renders_on_gpu(scene) -> bool:
+    try:
+        return scene.cycles.device == "GPU"
+    except AttributeError:  # not a Cycles scene: the jobs refuse it before any render
+        return False
+
+
+def run_blocking(job: Job, overlap: Optional[bool] = None) -> RenderOutput:
     """Drive an entered job to the end with blocking Cycles renders.  Blender's own lines of each
     render (its ``Saved:`` of the temporary image, Cycles' log) are captured by ``render_log``,
     which passes its errors on (and everything with --verbose or into --log)."""
@@ -146,9 +153,11 @@ def run_blocking(job: Job, overlap: bool = True) -> RenderOutput:
     from ...core.render_log import captured
 
     if hasattr(job, "overlap"):
-        # No window to update: the next render may trace while one is added (off: the serial
-        # loop, for comparisons).
-        job.overlap = overlap
+        # The next render may trace while the last subpass is added (no window to update).  By
+        # default only when Cycles renders on a GPU, which leaves the CPU idle meanwhile: on the
+        # CPU it takes the cores Cycles is using (measured, 640x480 test card, K = 16: overlapped
+        # over serial 1.022, paired median of 6, scripts/bench_subpasses.py).
+        job.overlap = overlap if overlap is not None else _renders_on_gpu(job.scene)
     while True:
         task = job.next_task()
         if task is None:

@@ -119,8 +119,9 @@ class SubpassRender(Job):
                         "pattern": t_pattern, "setup": 0.0, "sync": 0.0, "trace": 0.0, "finish": 0.0}
         self.profile: List[dict] = []  # one entry per task: its stages and its read, cache and add
         self._stages = StageClock()
-        # Blocking renders set this (run_blocking): subpass k is read and added on a worker thread
-        # while Cycles renders k + 1 (_overlapping says where).  The modal render never does.
+        # run_blocking sets this when Cycles renders on a GPU (or when asked): subpass k is added
+        # on a worker thread while Cycles renders k + 1 (_overlapping says where).  The modal
+        # render never does.
         self.overlap = False
         self._worker = None
         self._in_flight = None
