@@ -36,6 +36,10 @@ COMPAT = (
     "tests/test_extension_build.py",
     "tests/test_versions.py",
     "tests/test_adaptive_render.py::test_unused_passes_denoising_and_compositing_are_off_while_motion_blur_and_dof_stay",
+    # The profile reads each version's Cycles status lines.
+    "tests/test_profile.py::test_the_stage_clock_splits_a_cycles_render_into_stages_that_sum_to_its_time",
+    "tests/test_profile.py::test_a_job_profiles_every_task_and_its_stages_add_up_to_its_timings",
+    "tests/test_profile.py::test_render_py_profile_writes_the_process_stages_and_every_subpass",
 )
 
 # Tests of a feature some supported versions lack: skipped there, with the version named (a
@@ -45,6 +49,8 @@ PER_PIXEL_MODES = {"mode": ("camera", "atlas", "mapped")}
 SUBSETS = "sample subsets (cycles.use_sample_subset) are new in Blender 4.5"
 CUSTOM_CAMERAS = "the per-pixel modes need custom (OSL) cameras, new in Blender 4.5"
 NEEDS = {
+    "tests/test_profile.py::test_a_job_profiles_every_task_and_its_stages_add_up_to_its_timings":
+        ((4, 5, 0), SUBSETS + " (the noise probe's two renders open the task list)"),
     "tests/test_renderer.py::test_every_persistent_data_subpass_equals_a_fresh_render_of_its_subset":
         ((4, 5, 0), SUBSETS),
     "tests/test_addon.py::test_noise_probe_from_the_panel_reports_one_sample_per_subpass":
