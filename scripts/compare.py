@@ -32,7 +32,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/, for 
 import kit.bootstrap  # noqa: E402,F401  the repository root on sys.path
 import kit.cli  # noqa: E402
 from addon.core import cli  # noqa: E402
-from kit.compare import comparison  # noqa: E402
+from kit.compare import comparison, options  # noqa: E402
 from kit.compare.options import DEFAULT_FILTERS, DEFAULT_PATTERNS  # noqa: E402
 
 
@@ -59,16 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="samples per reference subpass (default: --samples)")
     g.add_argument("--no-cross-check", action="store_true",
                    help="skip the high-sample native Cycles renders that cross-check the references")
-    g.add_argument("--crop", metavar="X0,Y0,X1,Y1",
-                   help="region to magnify, pixels, rows top-down (default: highest error variance)")
-    g.add_argument("--crop-size", type=int, default=32, help="side of the automatic crop (default 32)")
-    g.add_argument("--magnify", type=int, default=8, help="nearest-neighbour magnification of crops (default 8)")
-    g = p.add_argument_group("scene and output")
-    g.add_argument("--resolution", metavar="WxH", help="override the render resolution, e.g. 320x240")
-    g.add_argument("--percentage", type=int, help="override the resolution percentage (1-10000)")
-    g.add_argument("--out", default="compare_out", help="output folder (created; default compare_out)")
-    g.add_argument("--cache", metavar="DIR", help="subpass and native render cache (default OUT/cache)")
-    g.add_argument("--quiet", action="store_true", help="no progress lines")
+    options.add_crop_and_output_arguments(p, g, crop_default="highest error variance", example_size="320x240",
+                                          default_out="compare_out", cache_help="subpass and native render cache",
+                                          quiet_help="no progress lines")
     return p
 
 

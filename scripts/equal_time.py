@@ -34,6 +34,7 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/, for blender -P
 import kit.bootstrap  # noqa: E402,F401  the repository root on sys.path
 import kit.cli  # noqa: E402
+from kit.compare import options  # noqa: E402
 from addon.core import cli  # noqa: E402
 
 DEFAULT_FILTERS = "cycles-blackman-harris,mitchell,lanczos"
@@ -56,16 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--cycles-reference", action="store_true",
                    help="also render Cycles' own reference (two halves of --reference-samples / 2) for the filters "
                         "Cycles has and the baseline, and cross-check it against the jittered one")
-    g.add_argument("--crop", metavar="X0,Y0,X1,Y1",
-                   help="region to magnify, pixels, rows top-down (default: where the filters' references differ most)")
-    g.add_argument("--crop-size", type=int, default=32, help="side of the automatic crop (default 32)")
-    g.add_argument("--magnify", type=int, default=8, help="nearest-neighbour magnification of crops (default 8)")
-    g = p.add_argument_group("scene and output")
-    g.add_argument("--resolution", metavar="WxH", help="override the render resolution, e.g. 128x96")
-    g.add_argument("--percentage", type=int, help="override the resolution percentage (1-10000)")
-    g.add_argument("--out", default="equal_time_out", help="output folder (created; default equal_time_out)")
-    g.add_argument("--cache", metavar="DIR", help="reference cache (default OUT/cache)")
-    g.add_argument("--quiet", action="store_true", help="no progress lines (the verdict is still printed)")
+    options.add_crop_and_output_arguments(p, g, crop_default="where the filters' references differ most",
+                                          example_size="128x96", default_out="equal_time_out",
+                                          cache_help="reference cache",
+                                          quiet_help="no progress lines (the verdict is still printed)")
     return p
 
 

@@ -1,5 +1,7 @@
 """Partial accumulator state: pickle round trips are exact; merge() of partial accumulations."""
 import pickle
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -7,6 +9,9 @@ import pytest
 from addon.core.filters import make
 from addon.core.reconstruct import _B, _C, NEGATIVE_POLICIES, Accumulator, rangecompress
 from addon.core.reconstruct_per_pixel import PerPixelAccumulator
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from accumulator_cases import random_subpasses  # noqa: E402
 
 # Larger than the borders, so that full frames take the structured (strips + constant) weight
 # sums and regions and rejected samples the dense part.
@@ -18,21 +23,7 @@ SETUPS = [(f, neg, alpha) for f in FILTERS for neg in NEGATIVE_POLICIES for alph
 
 def subpasses(seed, K=7):
     """Full frames and regions of HDR-ish values (0 to 1e4), with a NaN and an Inf sample."""
-    rng = np.random.default_rng(seed)
-    subs = []
-    for k in range(K):
-        region = None
-        if k % 3 == 2:
-            x0, y0 = int(rng.integers(0, W - 3)), int(rng.integers(0, H - 3))
-            region = (x0, y0, int(rng.integers(x0 + 1, W + 1)), int(rng.integers(y0 + 1, H + 1)))
-        h, w = (H, W) if region is None else (region[3] - region[1], region[2] - region[0])
-        image = (rng.random((h, w, C)) * 10.0 ** rng.integers(0, 5, (h, w, 1))).astype(np.float32)
-        if k == 1:
-            image[3, 4, 0] = np.nan  # a rejected sample: the weight sums go dense
-        if k == 4:
-            image[0, 0, 2] = np.inf
-        subs.append((image, (float(rng.random()), float(rng.random())), region))
-    return subs
+    return random_subpasses(seed, (H, W, C), K, nan_row=3)
 
 
 def per_pixel_slots(seed, K=5):

@@ -1,12 +1,18 @@
 """The einsum passes of ``Accumulator`` against the element-wise passes they replaced
 (``reconstruct_reference.PreviousAccumulator``): within the bound stated in the ``Accumulator``
 docstring, the same counters, masks and box sums; and chunking changes no bit."""
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from addon.core.filters import FILTERS, make
 from addon.core.reconstruct import _B, _C, NEGATIVE_POLICIES, Accumulator, rangecompress
 from addon.core.reconstruct_reference import PreviousAccumulator, compare, reconstruct_reference
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from accumulator_cases import random_subpasses  # noqa: E402
 
 # Larger than the filters' borders, so that full frames take the structured weight sums.
 H, W, C = 21, 26, 4
@@ -16,21 +22,7 @@ SETUPS = [(f, neg, alpha) for f in ("lanczos", "mitchell", "gaussian")
 
 def subpasses(seed, K=9):
     """Full frames and regions of HDR-ish values (0 to 1e4), with rejected samples."""
-    rng = np.random.default_rng(seed)
-    subs = []
-    for k in range(K):
-        region = None
-        if k % 3 == 2:
-            x0, y0 = int(rng.integers(0, W - 3)), int(rng.integers(0, H - 3))
-            region = (x0, y0, int(rng.integers(x0 + 1, W + 1)), int(rng.integers(y0 + 1, H + 1)))
-        h, w = (H, W) if region is None else (region[3] - region[1], region[2] - region[0])
-        image = (rng.random((h, w, C)) * 10.0 ** rng.integers(0, 5, (h, w, 1))).astype(np.float32)
-        if k == 1:
-            image[h - 2, 4, 0] = np.nan
-        if k == 4:
-            image[0, 0, 2] = np.inf
-        subs.append((image, (float(rng.random()), float(rng.random())), region))
-    return subs
+    return random_subpasses(seed, (H, W, C), K, nan_row=-2)
 
 
 def chunked(rows):

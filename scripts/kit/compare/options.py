@@ -72,6 +72,23 @@ def check_modes_available(specs: Sequence[Spec], scene=None) -> None:
                 raise ValueError(f"--patterns {spec.label!r}: mode {spec.mode!r} is unavailable: {reason}")
 
 
+def add_crop_and_output_arguments(p, group, *, crop_default: str, example_size: str, default_out: str,
+                                  cache_help: str, quiet_help: str) -> None:
+    """The crop flags (into ``group``) and the scene-size and output flags (a group of their own
+    on parser ``p``) that compare.py and equal_time.py share; parse_crop reads --crop."""
+    group.add_argument("--crop", metavar="X0,Y0,X1,Y1",
+                       help=f"region to magnify, pixels, rows top-down (default: {crop_default})")
+    group.add_argument("--crop-size", type=int, default=32, help="side of the automatic crop (default 32)")
+    group.add_argument("--magnify", type=int, default=8,
+                       help="nearest-neighbour magnification of crops (default 8)")
+    g = p.add_argument_group("scene and output")
+    g.add_argument("--resolution", metavar="WxH", help=f"override the render resolution, e.g. {example_size}")
+    g.add_argument("--percentage", type=int, help="override the resolution percentage (1-10000)")
+    g.add_argument("--out", default=default_out, help=f"output folder (created; default {default_out})")
+    g.add_argument("--cache", metavar="DIR", help=f"{cache_help} (default OUT/cache)")
+    g.add_argument("--quiet", action="store_true", help=quiet_help)
+
+
 def parse_crop(text: Optional[str], width: int, height: int) -> Optional[Tuple[int, int, int, int]]:
     if text is None:
         return None
