@@ -513,19 +513,17 @@ class SubpassRender(Job):
         worker thread while the caller starts the next Cycles render."""
         before = {name: self.timings[name] for name in ("exr_read", "cache")}
         image = self._read(path, task)
-        self._store(task, path)
-        image = self._as_stored(image)
-        path.unlink()
-        entry.update({name: self.timings[name] - t for name, t in before.items()})
+        self._keep_rendered(task, path, image, deliver=lambda t, img: self._add_later(t.subpass, img, entry))
+        entry.update({name: self.timings[name] - v for name, v in before.items()})
+
+    def _add_later(self, k: int, image: np.ndarray, entry: dict) -> None:
         self._drain()  # one add at a time, in subpass order: the sums are the serial ones, bit for bit
         if self._worker is None:
             from concurrent.futures import ThreadPoolExecutor
 
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="custom_sampling_add")
-        self.done.append(task.subpass)
-        self.rendered += 1
-        self._in_flight = self._worker.submit(self._add_in_background, task.subpass, image, entry)
-        self._report(from_cache=False)
+        self.done.append(k)
+        self._in_flight = self._worker.submit(self._add_in_background, k, image, entry)
 
     def _add_in_background(self, k: int, image: np.ndarray, entry: dict) -> None:
         """On the worker thread: NumPy only, while Cycles (which releases the GIL) traces the
@@ -548,14 +546,15 @@ class SubpassRender(Job):
             if raise_errors:
                 raise
 
-    def _keep_rendered(self, task: Task, path: Path, image: np.ndarray) -> None:
+    def _keep_rendered(self, task: Task, path: Path, image: np.ndarray, deliver=None) -> None:
         """A rendered subpass's EXR at ``path`` goes to the cache (then away), and its image, as
-        the cache stores it, into the accumulator: a fresh render and a cached one add the same."""
+        the cache stores it, into the accumulator (``deliver``, by default ``_deliver``): a fresh
+        render and a cached one add the same."""
         self._store(task, path)
         image = self._as_stored(image)
         path.unlink()
         self.rendered += 1
-        self._deliver(task, image)
+        (deliver or self._deliver)(task, image)
         self._report(from_cache=False)
 
     def _store(self, task: Task, path: Path) -> None:
