@@ -260,7 +260,7 @@ class SubpassRender(Job):
     def _collect_probe(self, task: Task) -> None:
         stages = self._stages.split()
         path = self._probe_path(task.probe)
-        image = self._read(path, task, timing="probe")  # the probe's time is its render and its read
+        image = self._read(path, task, count_read=False)  # the probe's time is its render and its read
         self.timings["probe"] += time.perf_counter() - self._render_started
         self.profile.append({"task": str(task), "rect": list(task.rect), **stages})
         if task.probe == GIFT_PROBE:
@@ -413,18 +413,19 @@ class SubpassRender(Job):
         self._render_started = time.perf_counter()
         return path
 
-    def _read(self, path: Path, task: Task, timing: Optional[str] = "exr_read") -> np.ndarray:
-        """The image Cycles wrote for ``task``; its read time goes to ``timings[timing]``."""
+    def _read(self, path: Path, task: Task, count_read: bool = True) -> np.ndarray:
+        """The image Cycles wrote for ``task``; its read time goes to ``timings["exr_read"]``
+        unless ``count_read`` is False (the probe counts its reads in its own time)."""
         if not path.exists():
             raise RenderError(f"Cycles wrote no image for {task} (expected {str(path)!r})")
         t = time.perf_counter()
         if self.pass_info:
             planes, header = exr_io.read_planes(path)
-            if timing == "exr_read":
+            if count_read:
                 self.timings["exr_read"] += time.perf_counter() - t
             return self._split_planes(planes, header, task, f"the image Cycles wrote for {task}")
         image, _, _ = exr_io.read_exr(path)
-        if timing == "exr_read":
+        if count_read:
             self.timings["exr_read"] += time.perf_counter() - t
         x0, y0, x1, y1 = task.rect
         if image.shape[:2] != (y1 - y0, x1 - x0) or image.shape[2] < 4:
