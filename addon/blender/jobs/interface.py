@@ -32,6 +32,7 @@ Contract for implementations:
 from __future__ import annotations
 
 import abc
+import contextlib
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
 
@@ -158,6 +159,12 @@ def run_blocking(job: Job, overlap: Optional[bool] = None) -> RenderOutput:
         # CPU it takes the cores Cycles is using (measured, 640x480 test card, K = 16: overlapped
         # over serial 1.022, paired median of 6, scripts/bench_subpasses.py).
         job.overlap = overlap if overlap is not None else _renders_on_gpu(job.scene)
+    clock = getattr(job, "stage_clock", None)  # a job that profiles its renders' stages
+    with clock if clock is not None else contextlib.nullcontext():
+        return _run_tasks(job, captured, bpy)
+
+
+def _run_tasks(job: Job, captured, bpy) -> RenderOutput:
     while True:
         task = job.next_task()
         if task is None:

@@ -118,7 +118,10 @@ class SubpassRender(Job):
         self.timings = {"cycles": 0.0, "exr_read": 0.0, "reconstruct": 0.0, "cache": 0.0, "probe": 0.0,
                         "pattern": t_pattern, "setup": 0.0, "sync": 0.0, "trace": 0.0, "finish": 0.0}
         self.profile: List[dict] = []  # one entry per task: its stages and its read, cache and add
-        self._stages = StageClock()
+        # The render callbacks behind the stages are registered by run_blocking only (stage_clock
+        # entered around its loop): a modal render keeps none, so disabling the add-on mid-render
+        # leaves no handler of ours behind; its stages then read as one (trace).
+        self.stage_clock = StageClock()
         # run_blocking sets this when Cycles renders on a GPU (or when asked): subpass k is added
         # on a worker thread while Cycles renders k + 1 (_overlapping says where).  The modal
         # render never does.
@@ -146,7 +149,6 @@ class SubpassRender(Job):
 
     def __enter__(self):
         self._guard.__enter__()
-        self._stages.__enter__()
         try:
             if self.scene.frame_current != self.frame:
                 self.scene.frame_set(self.frame)
@@ -161,7 +163,6 @@ class SubpassRender(Job):
                 self._open_cache()
         except BaseException:
             self._remove_temp()
-            self._stages.__exit__()
             self._guard.__exit__(None, None, None)
             raise
         self._t0 = time.perf_counter()
@@ -175,7 +176,6 @@ class SubpassRender(Job):
                 self._worker.shutdown(wait=True)
                 self._worker = None
             self._remove_temp()
-            self._stages.__exit__()
         return self._guard.__exit__(exc_type, exc, tb)
 
     def _open_cache(self) -> None:
@@ -245,7 +245,7 @@ class SubpassRender(Job):
                 self.notes.append(NOISE_FREE_NOTE)
 
     def _prepare_probe(self, task: Task) -> Path:
-        self._stages.mark()
+        self.stage_clock.mark()
         c = self.scene.cycles
         self.setup.apply_samples(subset=1)
         self.setup.set_camera(self.offsets[0])
@@ -258,7 +258,7 @@ class SubpassRender(Job):
         return path
 
     def _collect_probe(self, task: Task) -> None:
-        stages = self._stages.split()
+        stages = self.stage_clock.split()
         path = self._probe_path(task.probe)
         image = self._read(path, task, count_read=False)  # the probe's time is its render and its read
         self.timings["probe"] += time.perf_counter() - self._render_started
@@ -404,7 +404,7 @@ class SubpassRender(Job):
 
     def _prepare_subpass(self, k: int, rect) -> Path:
         """Set camera shift, sample subset, border and output path for subpass k; return the EXR path."""
-        self._stages.mark()
+        self.stage_clock.mark()
         self.setup.set_camera(self.offsets[k])
         self.setup.set_border(tuple(rect))
         self.scene.cycles.sample_offset = k * self.settings.samples
@@ -479,7 +479,7 @@ class SubpassRender(Job):
 
     def _collect_subpass(self, k: int, rect) -> None:
         """Read the EXR Cycles just wrote for subpass k, cache it, and add it."""
-        stages = self._stages.split()
+        stages = self.stage_clock.split()
         now = time.perf_counter()
         self._render_seconds.append(now - self._render_started)
         self.timings["cycles"] += now - self._render_started
