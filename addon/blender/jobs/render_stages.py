@@ -3,7 +3,8 @@
 A subpass costs more than its path tracing: Python sets the camera shift, border and samples;
 Cycles syncs the scene (with persistent data only what changed); it traces; then Blender finishes
 the film and writes the image file.  ``StageClock`` timestamps the callbacks Blender calls in every
-version this add-on supports, in background renders and in the window alike:
+version this add-on supports.  ``run_blocking`` enters a job's clock around its loop; the panel's
+modal render never registers it (so disabling the add-on mid-render leaves no handler behind):
 
 - ``render_pre``: the render job starts (Python set-up before it is the caller's ``mark``);
 - ``render_stats``: Cycles' status line; the first one naming a sample (``Sample 0/4``) is the
