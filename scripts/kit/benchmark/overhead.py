@@ -254,6 +254,8 @@ def write(rows: List[dict], out: Path) -> None:
 
 
 def _plot(rows: List[dict], path: Path) -> None:
+    """Stacked stages per case and side: everything (left), and everything but path tracing
+    (right), where the differences between the two sides are."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -264,17 +266,21 @@ def _plot(rows: List[dict], path: Path) -> None:
         for side in ("native", "ours"):
             labels.append(f"{r['case']}\n{side}")
             bars.append(r[f"{side}_stages"])
-    fig, ax = plt.subplots(figsize=(10, 0.6 * len(labels) + 1.5))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 0.55 * len(labels) + 2.2), sharey=True)
     cmap = plt.get_cmap("tab20")
-    for j, name in enumerate(OURS_STAGES):
-        left = [sum(max(b.get(k) or 0.0, 0.0) for k in OURS_STAGES[:j]) for b in bars]
-        ax.barh(range(len(bars)), [max(b.get(name) or 0.0, 0.0) for b in bars], left=left,
-                color=cmap(j), label=name)
-    ax.set_yticks(range(len(labels)), labels, fontsize=7)
-    ax.invert_yaxis()
-    ax.set_xlabel("seconds (median round)")
-    ax.set_title("Whole process: where the time goes")
-    ax.legend(fontsize=7, ncol=4, loc="lower right")
-    fig.tight_layout()
+    for ax, stages, title in ((axes[0], OURS_STAGES, "whole process"),
+                              (axes[1], tuple(k for k in OURS_STAGES if k != "trace"), "all but path tracing")):
+        for name in stages:
+            j = OURS_STAGES.index(name)
+            left = [sum(max(b.get(k) or 0.0, 0.0) for k in stages[:stages.index(name)]) for b in bars]
+            ax.barh(range(len(bars)), [max(b.get(name) or 0.0, 0.0) for b in bars], left=left,
+                    color=cmap(j), label=name if ax is axes[0] else None)
+        ax.set_xlabel("seconds (median round)")
+        ax.set_title(title)
+    axes[0].set_yticks(range(len(labels)), labels, fontsize=7)
+    axes[0].invert_yaxis()
+    fig.suptitle("Whole process: where the time goes")
+    fig.legend(fontsize=7, ncol=len(OURS_STAGES), loc="lower center")
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
