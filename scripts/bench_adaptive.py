@@ -66,10 +66,12 @@ SCENES = {
 # everywhere, ours and native.
 PT_SCENES = {"interior": (160, 120), "room_corner": (160, 120), "dof_subject": (160, 120)}
 PT_K, PT_N, PT_REF = 16, 4, 64
-PT_THRESHOLDS = (0.01, 0.02, 0.04)  # ours, K_max = 2K; the default is 0.01; halved until one
-PT_HALVINGS = 3                      # reaches the uniform error, at most this many times
-PT_NATIVE_SAMPLES = (32, 64, 128)  # native, adaptive off
-PT_NATIVE_THRESHOLDS = (0.01, 0.02, 0.04)  # native adaptive, at most 2x the uniform samples
+PT_THRESHOLDS = (0.01, 0.02, 0.04)  # ours; the default is 0.01.  Halved until one reaches the
+PT_HALVINGS = 3                      # uniform error, doubled until one misses it (so that the two
+                                     # runs around it are known), at most this many times each
+PT_NATIVE_SAMPLES = (32, 64, 128)  # native, adaptive off; doubled while none reaches the uniform error
+PT_NATIVE_THRESHOLDS = (0.01, 0.02, 0.04)  # native adaptive, halved and doubled likewise
+PT_MAX = 4  # ours (K_max) and native adaptive render at most this many times the uniform samples
 # Adaptive targets as multiples of the uniform render's RMSE at K, each with K_max = K and 2K.
 # 0 stops only tiles whose estimate is exactly 0 (flat within the filter's reach): the image is
 # then the uniform one wherever anything varies.
@@ -438,6 +440,19 @@ def markdown(report) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _bracket(runs, key, target, limit):
+    """The next threshold of a sweep, or none: half the smallest while no run reaches ``target``,
+    twice the largest while every run does (the cheapest run must have a dearer-to-cheaper
+    neighbour that misses, or the time to the target is only an upper bound)."""
+    if len(runs) >= limit:
+        return []
+    if all(r["rmse_c"] > target for r in runs):
+        return [min(r[key] for r in runs) / 2]
+    if all(r["rmse_c"] <= target for r in runs):
+        return [max(r[key] for r in runs) * 2]
+    return []
+
+
 def time_to(target, points):
     """Seconds to reach error ``target`` along ``points`` [(seconds, error)]: the cheapest point at
     or below it, log-log interpolated with the next cheaper point above it; None when none gets there."""
@@ -562,26 +577,28 @@ def bench_path_traced(name, args, out_dir):
         "identical_to_uniform": bool(np.array_equal(in_out.pixels, u_out.pixels)),
         "scene_threshold": scene.cycles.adaptive_threshold, "scene_min_samples": scene.cycles.adaptive_min_samples}
     ours, best_out = [], None
+    k_max = PT_MAX * PT_K
     sweep = list(PT_THRESHOLDS)
     while sweep:
         t = sweep.pop(0)
         ad = AdaptiveSettings(noise_threshold=t)
         start = time.perf_counter()
-        out = jobs.render_frame("shift", scene, SamplingSettings(subpasses=2 * PT_K, samples=PT_N, **bh), adaptive=ad)
+        out = jobs.render_frame("shift", scene, SamplingSettings(subpasses=k_max, samples=PT_N, **bh), adaptive=ad)
         sec = time.perf_counter() - start
         meta = out.metadata["adaptive"]
-        r = {"threshold": t, "k_max": 2 * PT_K, "seconds": round(sec, 3), "rmse_c": err(out.pixels, ref),
-             "work_vs_uniform_k": round(meta["work_fraction"] * 2, 4), "mean_subpasses": meta["mean_subpasses"],
-             "renders": meta["renders"]}
+        r = {"threshold": t, "k_max": k_max, "seconds": round(sec, 3), "rmse_c": err(out.pixels, ref),
+             "work_vs_uniform_k": round(meta["work_fraction"] * PT_MAX, 4), "mean_subpasses": meta["mean_subpasses"],
+             "max_subpasses_got": meta["max_subpasses_got"], "renders": meta["renders"]}
         ours.append(r)
         if r["rmse_c"] <= target and (best_out is None or sec < best_out[0]):
             best_out = (sec, out, t)
-        print(f"[{name}] ours T={t}: {sec:.2f} s, RMSE_c {r['rmse_c']:.5g}, mean subpasses {r['mean_subpasses']}", flush=True)
-        if not sweep and best_out is None and len(ours) < len(PT_THRESHOLDS) + PT_HALVINGS:
-            sweep.append(min(o["threshold"] for o in ours) / 2)  # nothing reached the uniform error yet
+        print(f"[{name}] ours T={t}: {sec:.2f} s, RMSE_c {r['rmse_c']:.5g}, mean subpasses {r['mean_subpasses']}, "
+              f"{r['renders']} renders", flush=True)
+        if not sweep:
+            sweep = _bracket(ours, "threshold", target, len(PT_THRESHOLDS) + PT_HALVINGS)
     if best_out is None:  # nothing reached the target: map the most accurate run
         best_out = (None, out, PT_THRESHOLDS[0])
-    write_count_map(out_dir / f"{name}_subpasses.png", best_out[1].subpass_counts, 2 * PT_K)
+    write_count_map(out_dir / f"{name}_subpasses.png", best_out[1].subpass_counts, k_max)
     row["ours"] = ours
     row["ours_map_threshold"] = best_out[2]
     # Native Cycles' own converged image (4x the uniform samples, another seed): how far the two
@@ -590,20 +607,30 @@ def bench_path_traced(name, args, out_dir):
         nref = native.render(scene, "BLACKMAN_HARRIS", 1.5, PT_REF * PT_N).pixels
     row["references_rmse_c"] = err(nref, ref)
     print(f"[{name}] native reference vs ours: RMSE_c {row['references_rmse_c']:.5g}", flush=True)
-    off = []
-    for spp in PT_NATIVE_SAMPLES:
+    # Both native sweeps go on, as ours does, until the uniform error is reached: doubling the
+    # samples (adaptive off); halving the threshold until a run reaches it and doubling it until
+    # one misses it (adaptive on, at most PT_MAX x the uniform samples, as ours).
+    off, sweep = [], list(PT_NATIVE_SAMPLES)
+    while sweep:
+        spp = sweep.pop(0)
         n = native.render(scene, "BLACKMAN_HARRIS", 1.5, spp)
         off.append({"samples": spp, "seconds": round(n.seconds + n.io_seconds, 3), "rmse_c": err(n.pixels, ref),
                     "rmse_c_native_ref": err(n.pixels, nref)})
         print(f"[{name}] native {spp} spp: {off[-1]['seconds']:.2f} s, RMSE_c {off[-1]['rmse_c']:.5g} "
               f"(own ref {off[-1]['rmse_c_native_ref']:.5g})", flush=True)
-    on = []
-    for t in PT_NATIVE_THRESHOLDS:
-        n = native.render(scene, "BLACKMAN_HARRIS", 1.5, 2 * PT_K * PT_N, adaptive_threshold=t)
-        on.append({"threshold": t, "max_samples": 2 * PT_K * PT_N, "seconds": round(n.seconds + n.io_seconds, 3),
+        if not sweep and all(r["rmse_c"] > target for r in off) and len(off) < len(PT_NATIVE_SAMPLES) + PT_HALVINGS:
+            sweep.append(2 * max(r["samples"] for r in off))  # more samples until one gets there
+    on, sweep = [], list(PT_NATIVE_THRESHOLDS)
+    max_spp = PT_MAX * PT_K * PT_N
+    while sweep:
+        t = sweep.pop(0)
+        n = native.render(scene, "BLACKMAN_HARRIS", 1.5, max_spp, adaptive_threshold=t)
+        on.append({"threshold": t, "max_samples": max_spp, "seconds": round(n.seconds + n.io_seconds, 3),
                    "rmse_c": err(n.pixels, ref), "rmse_c_native_ref": err(n.pixels, nref)})
         print(f"[{name}] native adaptive T={t}: {on[-1]['seconds']:.2f} s, RMSE_c {on[-1]['rmse_c']:.5g} "
               f"(own ref {on[-1]['rmse_c_native_ref']:.5g})", flush=True)
+        if not sweep:
+            sweep = _bracket(on, "threshold", target, len(PT_NATIVE_THRESHOLDS) + 2 * PT_HALVINGS)
     row["native_off"], row["native_adaptive"] = off, on
     tt = {"uniform": t_u,
           "ours": time_to(target, [(r["seconds"], r["rmse_c"]) for r in ours]),
