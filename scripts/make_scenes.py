@@ -184,18 +184,24 @@ def _cross(a: Vec, b: Vec) -> Vec:
 
 
 # -- the scenes -------------------------------------------------------------------------------
+def _object_checker(scale: float, colour1, colour2) -> Callable:
+    """A material builder: a checker texture of ``scale`` in object space (its colour socket)."""
+    def build(nodes, links):
+        coord = nodes.new("ShaderNodeTexCoord")
+        tex = nodes.new("ShaderNodeTexChecker")
+        tex.inputs["Scale"].default_value = scale
+        tex.inputs["Color1"].default_value = colour1
+        tex.inputs["Color2"].default_value = colour2
+        links.new(coord.outputs["Object"], tex.inputs["Vector"])
+        return tex.outputs["Color"]
+    return build
+
+
 def checker_horizon(scene) -> None:
     """An emissive checkerboard plane receding to the horizon under a flat sky."""
     _world(scene, lambda nodes, links: (0.55, 0.7, 0.95, 1.0))
 
-    def checker(nodes, links):
-        coord = nodes.new("ShaderNodeTexCoord")
-        tex = nodes.new("ShaderNodeTexChecker")
-        tex.inputs["Scale"].default_value = 1.0  # one-metre squares in object space
-        tex.inputs["Color1"].default_value = (0.9, 0.9, 0.9, 1)
-        tex.inputs["Color2"].default_value = (0.02, 0.02, 0.02, 1)
-        links.new(coord.outputs["Object"], tex.inputs["Vector"])
-        return tex.outputs["Color"]
+    checker = _object_checker(1.0, (0.9, 0.9, 0.9, 1), (0.02, 0.02, 0.02, 1))  # one-metre squares
 
     size = 4000.0  # far enough that the board meets the sky at the horizon, not at an edge
     plane = _mesh("Checkerboard", [(-size, -size, 0), (size, -size, 0), (size, size, 0), (-size, size, 0)],
@@ -327,14 +333,7 @@ def interior(scene) -> None:
         links.new(swap.outputs[0], tex.inputs["Vector"])
         return tex.outputs["Color"]
 
-    def floor_checker(nodes, links):
-        coord = nodes.new("ShaderNodeTexCoord")
-        tex = nodes.new("ShaderNodeTexChecker")
-        tex.inputs["Scale"].default_value = 2.0
-        tex.inputs["Color1"].default_value = (0.7, 0.68, 0.62, 1)
-        tex.inputs["Color2"].default_value = (0.08, 0.08, 0.09, 1)
-        links.new(coord.outputs["Object"], tex.inputs["Vector"])
-        return tex.outputs["Color"]
+    floor_checker = _object_checker(2.0, (0.7, 0.68, 0.62, 1), (0.08, 0.08, 0.09, 1))
 
     def plaster(nodes, links):
         coord = nodes.new("ShaderNodeTexCoord")
@@ -507,14 +506,7 @@ def showroom(scene) -> None:
         return tuple((Vector(target) - Vector(location)).to_track_quat("-Z", "Y").to_euler())
 
     # -- materials -----------------------------------------------------------------------------
-    def checker(nodes, links):
-        coord = nodes.new("ShaderNodeTexCoord")
-        tex = nodes.new("ShaderNodeTexChecker")
-        tex.inputs["Scale"].default_value = 4.0
-        tex.inputs["Color1"].default_value = (0.75, 0.72, 0.66, 1)
-        tex.inputs["Color2"].default_value = (0.1, 0.1, 0.11, 1)
-        links.new(coord.outputs["Object"], tex.inputs["Vector"])
-        return tex.outputs["Color"]
+    checker = _object_checker(4.0, (0.75, 0.72, 0.66, 1), (0.1, 0.1, 0.11, 1))
 
     def ramped(tex_type: str, colours, **values):
         """A procedural texture in object space through a two-colour ramp."""

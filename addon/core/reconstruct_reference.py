@@ -23,7 +23,6 @@ from .reconstruct import (
     RANGE_SLACK,
     TINY_WEIGHT,
     Accumulator,
-    _taps,
     colour_parts,
     compress_colour,
     rangecompress,
@@ -200,43 +199,6 @@ class PreviousAccumulator(Accumulator):
     (see the module docstring); everything else (weights, ranges, merge) is the current code."""
 
     _CHUNK_BYTES = 1 << 20
-
-    def _add(self, image: np.ndarray, ox: float, oy: float, x0: int, y0: int) -> None:
-        h, w, _ = image.shape
-        valid = self._valid(image)
-        tx, ty = _taps(self.filter, (ox, oy), self._margin)
-        kernel = None if tx is None or ty is None else (tx, ty)
-        if self._range and kernel is not None:
-            self._add_range(image if valid is None else
-                            np.where(valid[..., None], image, np.nan), x0, y0, kernel)
-        if valid is not None:
-            self.nonfinite_count += int(valid.size - np.count_nonzero(valid))
-            image = np.where(valid[..., None], image, 0.0)
-        self._filter_rows(
-            image, x0, y0, kernel, self._flat_num, self.negative == "compress", self._fallback
-        )
-        if kernel is not None:
-            self._add_weights(tx, ty, x0, y0, w, h, valid)
-        if self._fallback:
-            if valid is None and (h, w) == (self.height, self.width):
-                self._box_frames += 1
-            else:
-                if self._box_count is None:
-                    self._box_count = np.zeros((self.height, self.width))
-                block = self._box_count[y0 : y0 + h, x0 : x0 + w]
-                np.add(block, 1.0 if valid is None else valid, out=block)
-
-    @staticmethod
-    def _valid(image: np.ndarray) -> Optional[np.ndarray]:
-        """None if every sample is usable, else the (h, w) mask of usable samples."""
-        if image.dtype == np.float32:
-            # One cheap pass: any NaN/Inf makes the sum non-finite (so can a huge finite
-            # float32 sum, which only sends us to the exact check below).
-            with np.errstate(over="ignore", invalid="ignore"):
-                if np.isfinite(np.sum(image)):
-                    return None
-        ok = np.all(np.abs(image) <= FLOAT32_MAX, axis=2)
-        return None if ok.all() else ok
 
     def _buffers_for(self, w: int, c: int):
         key = (w, c)
