@@ -208,6 +208,12 @@ def finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int],
             if not (-FLOAT32_MAX <= lo and hi <= FLOAT32_MAX):
                 np.clip(out, -FLOAT32_MAX, FLOAT32_MAX, out=out)
             return out, 0
+    return counted_finish_values(out, negative, alpha_channel, sample_range)
+
+
+def counted_finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int],
+                          sample_range: Optional[Tuple[np.ndarray, np.ndarray]] = None):
+    """``finish_values`` without its shortcut: every value checked against a mask of changes."""
     changed = np.zeros(out.shape, dtype=bool)
     if negative == "compress":
         colour, flags = colour_parts(out, alpha_channel), colour_parts(changed, alpha_channel)
@@ -604,15 +610,37 @@ class Accumulator:
         m = self._margin
         return a[m : m + self.height, m : m + self.width]
 
-    def _result(self, window: Optional[Tuple[int, int, int, int]] = None) -> np.ndarray:
+    def _weights(self, window):
+        """For the pixels of ``window`` (all when None): their rectangle, the padded frame's rows
+        and columns of it, the weight sum, and which pixels are covered and safely divided."""
         m = self._margin
         x0, y0, x1, y1 = (0, 0, self.width, self.height) if window is None else window
-        h, w = y1 - y0, x1 - x0
         rows, cols = slice(m + y0, m + y1), slice(m + x0, m + x1)
         wsum = self._wsum.total((m + y0, m + y1, m + x0, m + x1))
         wabs = self._wabs.total((m + y0, m + y1, m + x0, m + x1)) if self._fallback else wsum
         covered = wabs >= TINY_WEIGHT
-        good = covered & (wsum > GUARD_RATIO * wabs)
+        return (x0, y0, x1, y1), rows, cols, wsum, covered, covered & (wsum > GUARD_RATIO * wabs)
+
+    def _finish(self, out, good, fallback, rows, cols, window, finish=finish_values) -> np.ndarray:
+        """The divided image's tail: the sample-range clamp, the negative policy and, for the
+        whole frame, the masks and counts the result reports."""
+        sample_range = None
+        if self._range:  # only divided pixels can leave their samples' range
+            sample_range = tuple(np.where(good[..., None], b[rows, cols], np.nan)
+                                 for b in (self._lo, self._hi))
+        out, clamped = finish(out, self.negative, self.alpha_channel, sample_range)
+        if window is not None:
+            return out
+        self._guard_mask = fallback
+        self._uncovered_mask = ~good & ~fallback
+        self.guard_count = int(np.count_nonzero(fallback))
+        self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
+        self.clamp_count = clamped
+        return out
+
+    def _result(self, window: Optional[Tuple[int, int, int, int]] = None) -> np.ndarray:
+        (x0, y0, x1, y1), rows, cols, wsum, covered, good = self._weights(window)
+        h, w = y1 - y0, x1 - x0
         # Divide everywhere (a masked divide costs more), then set the few pixels that are not
         # good: 0, or the box fallback where it has samples (what their division gave, 0/0,
         # x/0 or an overflow past a tiny weight sum, is thrown away).
@@ -630,19 +658,7 @@ class Accumulator:
             keep = covered.reshape(-1)[bad] & (count > 0)
             fallback.reshape(-1)[bad[keep]] = True
             flat[bad[keep]] = self._box[y0 + ys[keep], x0 + xs[keep]] / count[keep, None]
-        sample_range = None
-        if self._range:  # only divided pixels can leave their samples' range
-            sample_range = tuple(np.where(good[..., None], b[rows, cols], np.nan)
-                                 for b in (self._lo, self._hi))
-        out, clamped = finish_values(out, self.negative, self.alpha_channel, sample_range)
-        if window is not None:
-            return out
-        self._guard_mask = fallback
-        self._uncovered_mask = ~good & ~fallback
-        self.guard_count = int(np.count_nonzero(fallback))
-        self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
-        self.clamp_count = clamped
-        return out
+        return self._finish(out, good, fallback, rows, cols, window)
 
 
 def _sum_of_shifts(flat: np.ndarray, start: int, step: int, taps: np.ndarray, n: int,

@@ -23,8 +23,8 @@ from .reconstruct import (
     RANGE_SLACK,
     TINY_WEIGHT,
     Accumulator,
-    colour_parts,
     compress_colour,
+    counted_finish_values,
     rangecompress,
     rangeexpand,
 )
@@ -162,38 +162,6 @@ def compare(acc, ref, subpasses, rel=1e-9, got=None):
     return {"deviation": deviation, "agree": agree, "scale": scale}
 
 
-
-def _previous_finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int],
-                  sample_range: Optional[Tuple[np.ndarray, np.ndarray]] = None):
-    """The per-pixel tail of a result, in place: the negative policy (alpha left alone) and
-    saturation to the float32 range.  Returns (out, how many values it changed).
-
-    ``sample_range`` (``compress`` only): (lo, hi) like ``out``, the smallest and largest sample
-    that reached each value, NaN where no clamp applies; the expanded colour is clamped to it."""
-    changed = np.zeros(out.shape, dtype=bool)
-    if negative == "compress":
-        colour, flags = colour_parts(out, alpha_channel), colour_parts(changed, alpha_channel)
-        ranges = ([colour_parts(b, alpha_channel) for b in sample_range]
-                  if sample_range is not None else [[None] * len(colour)] * 2)
-        for v, f, lo, hi in zip(colour, flags, *ranges):
-            f |= (v > _YMAX) | (v < -_YMAX)
-            np.clip(v, -_YMAX, _YMAX, out=v)
-            for r in range(0, len(v), 64):  # row blocks keep the temporaries small
-                v[r : r + 64] = rangeexpand(v[r : r + 64])
-            if lo is not None:
-                # fmin/fmax ignore a NaN bound, and comparisons with NaN are False.
-                slack = RANGE_SLACK * np.fmax(np.abs(lo), np.abs(hi))
-                f |= (v > hi + slack) | (v < lo - slack)
-                np.fmin(v, hi, out=v)
-                np.fmax(v, lo, out=v)
-    if negative in ("clamp", "compress"):
-        changed |= out < 0.0
-        np.maximum(out, 0.0, out=out)
-    # Saturate so that the float32 result stays finite whatever the policy.
-    changed |= (out >= FLOAT32_LIMIT) | (out <= -FLOAT32_LIMIT)
-    np.clip(out, -FLOAT32_MAX, FLOAT32_MAX, out=out)
-    return out, int(np.count_nonzero(changed))
-
 class PreviousAccumulator(Accumulator):
     """``Accumulator`` with the element-wise passes and the masked-divide result of commit 1bb3efa
     (see the module docstring); everything else (weights, ranges, merge) is the current code."""
@@ -257,14 +225,8 @@ class PreviousAccumulator(Accumulator):
                 np.add(dst, scaled, out=dst)
 
     def _result(self, window: Optional[Tuple[int, int, int, int]] = None) -> np.ndarray:
-        m = self._margin
-        x0, y0, x1, y1 = (0, 0, self.width, self.height) if window is None else window
+        (x0, y0, x1, y1), rows, cols, wsum, covered, good = self._weights(window)
         h, w = y1 - y0, x1 - x0
-        rows, cols = slice(m + y0, m + y1), slice(m + x0, m + x1)
-        wsum = self._wsum.total((m + y0, m + y1, m + x0, m + x1))
-        wabs = self._wabs.total((m + y0, m + y1, m + x0, m + x1)) if self._fallback else wsum
-        covered = wabs >= TINY_WEIGHT
-        good = covered & (wsum > GUARD_RATIO * wabs)
         out = np.zeros((h, w, self.channels))
         np.divide(self._num[rows, cols], wsum[..., None], out=out, where=good[..., None])
         fallback = np.zeros_like(good)
@@ -274,16 +236,4 @@ class PreviousAccumulator(Accumulator):
                 count += self._box_count[y0:y1, x0:x1]
             fallback = covered & ~good & (count > 0)
             np.divide(self._box[y0:y1, x0:x1], count[..., None], out=out, where=fallback[..., None])
-        sample_range = None
-        if self._range:  # only divided pixels can leave their samples' range
-            sample_range = tuple(np.where(good[..., None], b[rows, cols], np.nan)
-                                 for b in (self._lo, self._hi))
-        out, clamped = _previous_finish_values(out, self.negative, self.alpha_channel, sample_range)
-        if window is not None:
-            return out
-        self._guard_mask = fallback
-        self._uncovered_mask = ~good & ~fallback
-        self.guard_count = int(np.count_nonzero(fallback))
-        self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
-        self.clamp_count = clamped
-        return out
+        return self._finish(out, good, fallback, rows, cols, window, finish=counted_finish_values)
