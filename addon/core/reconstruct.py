@@ -494,13 +494,28 @@ class Accumulator:
             lw = (w + 2 * m) * c
             rows = int(max(1, min(64, self._CHUNK_BYTES // (8 * lw))))
             padded = np.zeros(2 * m * c + rows * lw)  # zero pads around every row, never written
-            # Row-pass output, oldest row first: a chunk's column pass reads its own rows and the
-            # last (taps - 1) <= 2m rows of the chunks before; those are moved to the top when the
-            # ring is full, i.e. once every _RING_CHUNKS chunks.
-            ring = np.empty((self._RING_CHUNKS * rows + 4 * m, lw))
-            column = np.empty(max(rows, 2 * m) * lw)  # column-pass output (the last: < 2m rows)
-            self._buffers[key] = (rows, padded, ring, column)
+            self._buffers[key] = (rows, padded) + self._pass_buffers(rows, lw)
         return self._buffers[key]
+
+    def _pass_buffers(self, rows: int, lw: int):
+        """The two passes' outputs for chunks of ``rows`` rows of ``lw`` values."""
+        m = self._margin
+        # Row-pass output, oldest row first: a chunk's column pass reads its own rows and the
+        # last (taps - 1) <= 2m rows of the chunks before; those are moved to the top when the
+        # ring is full, i.e. once every _RING_CHUNKS chunks.
+        ring = np.empty((self._RING_CHUNKS * rows + 4 * m, lw))
+        column = np.empty(max(rows, 2 * m) * lw)  # column-pass output (the last: < 2m rows)
+        return ring, column
+
+    def _load_chunk(self, chunk, src, x0, y0, compress, box) -> None:
+        """Copy src rows (frame rows from y0, columns from x0) into the padded chunk as float64,
+        range-compressed under ``compress``; with ``box``, add them to the box fallback's sums."""
+        np.copyto(chunk, src)
+        if compress:
+            compress_colour(chunk, self.alpha_channel)
+        if box:
+            dst = self._box[y0 : y0 + len(chunk), x0 : x0 + chunk.shape[1]]
+            np.add(dst, chunk, out=dst)
 
     def _filter_rows(self, src, x0, y0, kernel, flat_target, compress, box) -> None:
         """Add src (h, w, c) filtered by the kernel to flat_target, the padded frame as
@@ -533,12 +548,7 @@ class Accumulator:
         for a in range(0, h, rows):
             s = min(rows, h - a)
             n = s * lw
-            np.copyto(interior[:s], src[a : a + s])
-            if compress:
-                compress_colour(interior[:s], self.alpha_channel)
-            if box:
-                dst = self._box[y0 + a : y0 + a + s, x0 : x0 + w]
-                np.add(dst, interior[:s], out=dst)
+            self._load_chunk(interior[:s], src[a : a + s], x0, y0 + a, compress, box)
             if kernel is None:
                 continue
             if top + s > len(ring):

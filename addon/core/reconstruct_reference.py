@@ -23,7 +23,6 @@ from .reconstruct import (
     RANGE_SLACK,
     TINY_WEIGHT,
     Accumulator,
-    compress_colour,
     counted_finish_values,
     rangecompress,
     rangeexpand,
@@ -168,17 +167,8 @@ class PreviousAccumulator(Accumulator):
 
     _CHUNK_BYTES = 1 << 20
 
-    def _buffers_for(self, w: int, c: int):
-        key = (w, c)
-        if key not in self._buffers:
-            if len(self._buffers) >= 4:  # regions of many widths must not pile up buffers
-                self._buffers.pop(next(iter(self._buffers)))
-            m = self._margin
-            lw = (w + 2 * m) * c
-            rows = int(max(1, min(64, self._CHUNK_BYTES // (8 * lw))))
-            padded = np.zeros(2 * m * c + rows * lw)  # zero pads around every row, never written
-            self._buffers[key] = (rows, padded, np.empty(rows * lw), np.empty(rows * lw))
-        return self._buffers[key]
+    def _pass_buffers(self, rows: int, lw: int):
+        return np.empty(rows * lw), np.empty(rows * lw)  # the row pass's sum and a temporary
 
     def _filter_rows(self, src, x0, y0, kernel, flat_target, compress, box) -> None:
         """Add src (h, w, c) filtered by the kernel to flat_target, the padded frame as
@@ -191,12 +181,7 @@ class PreviousAccumulator(Accumulator):
         col = x0 * c  # chunk column j lands on padded frame column x0 + j
         for a in range(0, h, rows):
             s = min(rows, h - a)
-            np.copyto(interior[:s], src[a : a + s])
-            if compress:
-                compress_colour(interior[:s], self.alpha_channel)
-            if box:
-                dst = self._box[y0 + a : y0 + a + s, x0 : x0 + w]
-                np.add(dst, interior[:s], out=dst)
+            self._load_chunk(interior[:s], src[a : a + s], x0, y0 + a, compress, box)
             if kernel is None:
                 continue
             (lo_x, hx), (lo_y, hy) = kernel
