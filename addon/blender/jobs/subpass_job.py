@@ -489,14 +489,18 @@ class SubpassRender(Job):
         path = self._temp_path(k)
         entry = {"task": str(task), "rect": list(task.rect), **stages}
         self.profile.append(entry)
-        if self._overlapping():
-            self._collect_overlapped(task, path, entry)
-            return
-        before = {name: self.timings[name] for name in ("exr_read", "cache", "reconstruct")}
+        # Read, check and cache here in either case (an unreadable image is never cached; a
+        # progress line means the subpass is in the cache).  Overlapped, the add then runs on
+        # the worker thread while the caller starts the next Cycles render, and the worker
+        # times it into the entry itself.
+        overlapped = self._overlapping()
+        measured = ("exr_read", "cache") if overlapped else ("exr_read", "cache", "reconstruct")
+        before = {name: self.timings[name] for name in measured}
         image = self._read(path, task)
         if self.pass_info:
             self._pass_planes[k] = self._take_planes()
-        self._keep_rendered(task, path, image)
+        deliver = (lambda t, img: self._add_later(t.subpass, img, entry)) if overlapped else None
+        self._keep_rendered(task, path, image, deliver=deliver)
         entry.update({name: self.timings[name] - t for name, t in before.items()})
 
     # -- overlap: Cycles renders subpass k + 1 while subpass k is added ----------------------------
@@ -507,15 +511,6 @@ class SubpassRender(Job):
         on the images)."""
         return (self.overlap and not self.pass_info and self.on_subpass is None
                 and type(self)._deliver is SubpassRender._deliver)
-
-    def _collect_overlapped(self, task: Task, path: Path, entry: dict) -> None:
-        """Read, check and cache here, exactly as the serial loop does (an unreadable image is
-        never cached; a progress line means the subpass is in the cache), then add on the
-        worker thread while the caller starts the next Cycles render."""
-        before = {name: self.timings[name] for name in ("exr_read", "cache")}
-        image = self._read(path, task)
-        self._keep_rendered(task, path, image, deliver=lambda t, img: self._add_later(t.subpass, img, entry))
-        entry.update({name: self.timings[name] - v for name, v in before.items()})
 
     def _add_later(self, k: int, image: np.ndarray, entry: dict) -> None:
         self._drain()  # one add at a time, in subpass order: the sums are the serial ones, bit for bit
