@@ -630,7 +630,7 @@ def bench_path_traced(name, args, out_dir):
         print(f"[{name}] native adaptive T={t}: {on[-1]['seconds']:.2f} s, RMSE_c {on[-1]['rmse_c']:.5g} "
               f"(own ref {on[-1]['rmse_c_native_ref']:.5g})", flush=True)
         if not sweep:
-            sweep = _bracket(on, "threshold", target, len(PT_NATIVE_THRESHOLDS) + 2 * PT_HALVINGS)
+            sweep = _bracket(on, "threshold", target, len(PT_NATIVE_THRESHOLDS) + PT_HALVINGS)
     row["native_off"], row["native_adaptive"] = off, on
     tt = {"uniform": t_u,
           "ours": time_to(target, [(r["seconds"], r["rmse_c"]) for r in ours]),
