@@ -96,7 +96,6 @@ class NoiseProbe:
         self.rect = tuple(int(v) for v in rect)
         self.band = band_rect(self.rect)
         self.todo: List[int] = []
-        self.rendered: List[int] = []  # the probe renders done, in order
         self._images: List[np.ndarray] = []
 
     def start(self, refilter_only: bool) -> Optional[bool]:
@@ -117,7 +116,6 @@ class NoiseProbe:
     def collect(self, probe: int, image: np.ndarray) -> Optional[bool]:
         """Take probe render ``probe``; the verdict once it is known (remembered), else None."""
         self.todo.remove(probe)
-        self.rendered.append(probe)
         self._images.append(image)
         if self.todo:
             return None
