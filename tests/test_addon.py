@@ -119,15 +119,20 @@ def test_every_property_has_a_description_limits_and_a_sane_default(registered):
 
 
 def test_defaults_are_the_core_defaults(registered):
-    cs = bpy.context.scene.custom_sampling
-    core = SamplingSettings()
-    got = request.to_settings(cs)
-    for field in ("pattern", "subpasses", "samples", "seed", "filter", "negative"):
-        assert getattr(got, field) == getattr(core, field), field
-    assert cs.radius == pytest.approx(filters.FILTERS[core.filter].default_radius)
-    assert got.make_filter().params == pytest.approx(core.make_filter().params, abs=1e-6)
-    assert cs.use_cache is True
-    assert cs.output_path.startswith("//") and cs.output_path.endswith(".exr")
+    # A new scene: the current one may carry settings an earlier test in this process made.
+    scene = bpy.data.scenes.new("custom_sampling_defaults")
+    try:
+        cs = scene.custom_sampling
+        core = SamplingSettings()
+        got = request.to_settings(cs)
+        for field in ("pattern", "subpasses", "samples", "seed", "filter", "negative"):
+            assert getattr(got, field) == getattr(core, field), field
+        assert cs.radius == pytest.approx(filters.FILTERS[core.filter].default_radius)
+        assert got.make_filter().params == pytest.approx(core.make_filter().params, abs=1e-6)
+        assert cs.use_cache is True
+        assert cs.output_path.startswith("//") and cs.output_path.endswith(".exr")
+    finally:
+        bpy.data.scenes.remove(scene)
 
 
 def test_limits_match_the_core_and_assignments_are_clamped(registered):
