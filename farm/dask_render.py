@@ -24,7 +24,6 @@ from __future__ import annotations
 import logging
 import os
 import re
-import signal
 import sys
 import threading
 import time
@@ -142,6 +141,7 @@ def probe_verdict(result) -> Optional[bool]:
 
 
 # -- client side -------------------------------------------------------------------------
+POLL_S = 0.05  # how often the wait for a task looks for a Ctrl-C
 CLOSE_TIMEOUT_S = 10  # for closing the client and a local cluster; past it they are left to die
 
 
@@ -258,11 +258,6 @@ class Backend:
             if not bpy.data.filepath:
                 raise ValueError("--dask/--workers need a saved .blend file (workers open it themselves)")
             self.blend = str(Path(bpy.data.filepath).resolve())
-        # Ctrl-C must reach this process as KeyboardInterrupt whatever it inherited (a command
-        # started in the background by a script inherits SIGINT ignored); restored on exit.
-        self._sigint = None
-        if threading.current_thread() is threading.main_thread():
-            self._sigint = signal.signal(signal.SIGINT, signal.default_int_handler)
         self.client, self.cluster = connect(self.options)
         try:
             where = self.options.address or self.cluster.scheduler_address
@@ -296,9 +291,6 @@ class Backend:
             except Exception:  # noqa: BLE001
                 pass
         self.client = self.cluster = None
-        if getattr(self, "_sigint", None) is not None:
-            signal.signal(signal.SIGINT, self._sigint)
-            self._sigint = None
         return False
 
     def _say(self, text):
@@ -341,7 +333,7 @@ class Backend:
 
         with jobs.SubpassRender(scene, settings, frame=frame, noise_probe=noise_probe) as job:
             # Workers send Combined images only: refuse passes before any worker renders.
-            job.pass_info.refuse("the Dask farm backend")
+            job.pass_info.refuse("the Dask farm backend", "render without --dask or --workers")
             if not self.futures:
                 self._submit(settings, noise_probe)
             for first in [c[0] for c in self.chunks[frame]]:
@@ -354,6 +346,13 @@ class Backend:
             return job.finish()
 
     def _collect_one(self):
+        from addon.core import interrupts
+
+        # A first Ctrl-C or SIGTERM (addon/core/interrupts.py) stops the wait; leaving cancels
+        # the unfinished tasks (__exit__).
+        while not self._done.has_ready():
+            interrupts.check("while the farm rendered")
+            time.sleep(POLL_S)
         future = next(self._done)
         result = future.result()  # a worker's RenderError re-raises here (exit 2, its message)
         frame = self._frame_of[future.key]

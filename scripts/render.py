@@ -52,7 +52,9 @@ def main(argv=None) -> int:
     with session:  # run() finds it open and keeps it
         with render_log.captured(python_to_terminal=False):  # bpy prints as it loads (5.2: Using OCIO=)
             from addon.blender import command_line
-        return command_line.run(args, prog="render.py", extensions=[DASK])
+        code = command_line.run(args, prog="render.py", extensions=[DASK])
+    render_log.silence_exit(args.verbose)  # Blender's exit report; see docs/command_line.md
+    return code
 
 
 def _exit_without_bpy_teardown(code: int) -> None:

@@ -21,14 +21,43 @@ def run_cli(*args, cwd=None):
                           capture_output=True, text=True, cwd=cwd, timeout=300)
 
 
-def start_cli(*args, pause_before_publish=None):
+def start_cli(*args, pause_before_publish=None, pause_in=(), pause_in_render=None):
     """render.py running, stdout and stderr merged and read line by line (progress lines are
-    flushed as they happen), stdin a pipe: for tests that act at a moment of the render."""
+    flushed as they happen), stdin a pipe: for tests that act at a moment of the render.
+
+    ``pause_in`` names functions ("addon.blender.denoise:denoise", "module:Class.method"): at
+    each call the process prints ``pausing in NAME`` and waits for a line on stdin.
+    ``pause_in_render=n`` does the same inside the n-th Cycles render (1-based), from Blender's
+    ``render_pre`` handler, so the pause is within the render call."""
     cmd = [sys.executable, str(RENDER), *map(str, args)]
-    if pause_before_publish is not None:
-        cmd[1:1] = [__file__, str(pause_before_publish)]
+    if pause_before_publish is not None or pause_in or pause_in_render is not None:
+        cmd[1:1] = [__file__, str(pause_before_publish or ""), "|".join(pause_in), str(pause_in_render or 0)]
     return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, bufsize=1)
+
+
+def _pause(name):
+    print(f"pausing in {name}", flush=True)
+    sys.stdin.readline()
+
+
+def _wrap(spec):
+    import functools
+    import importlib
+
+    module, _, qual = spec.partition(":")
+    owner = importlib.import_module(module)
+    *path, attr = qual.split(".")
+    for part in path:
+        owner = getattr(owner, part)
+    real = getattr(owner, attr)
+
+    @functools.wraps(real)
+    def paused(*a, **kw):
+        _pause(spec)
+        return real(*a, **kw)
+
+    setattr(owner, attr, paused)
 
 
 def assert_refused(p, message, out: Path) -> None:
@@ -39,18 +68,32 @@ def assert_refused(p, message, out: Path) -> None:
 
 
 if __name__ == "__main__":
-    pattern, script, *argv = sys.argv[1:]
+    pattern, calls, render_n, script, *argv = sys.argv[1:]
     sys.path.insert(0, str(ROOT))
     from addon.core import exr_io
 
     real_publish = exr_io.publish
 
     def paused_publish(tmp, path):
-        if any(fnmatch.fnmatch(str(path), p) for p in pattern.split("|")):
+        if pattern and any(fnmatch.fnmatch(str(path), p) for p in pattern.split("|")):
             print(f"publishing {path}", flush=True)
             sys.stdin.readline()
         real_publish(tmp, path)
 
     exr_io.publish = paused_publish  # published() looks it up at each call
+    for spec in filter(None, calls.split("|")):
+        _wrap(spec)
+    if int(render_n):
+        import bpy
+
+        renders = []
+
+        @bpy.app.handlers.persistent  # render.py opens the .blend, which clears the others
+        def pre(*_):
+            renders.append(1)
+            if len(renders) == int(render_n):
+                _pause(f"render {render_n}")
+
+        bpy.app.handlers.render_pre.append(pre)
     sys.argv = [script, *argv]
     runpy.run_path(script, run_name="__main__")

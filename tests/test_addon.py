@@ -389,7 +389,7 @@ def test_the_panel_says_what_the_cache_holds_and_when_a_pattern_re_renders(scene
     assert cache_probe.PROBE.report(ctx) == "All 4 subpasses cached: filter changes re-filter without rendering"
     cs.subpasses = 6  # best-candidate is progressive: the first 4 are reused
     cache_probe.PROBE.invalidate()
-    assert cache_probe.PROBE.report(ctx) == "4 of 6 subpasses cached; rendering the other 2"
+    assert cache_probe.PROBE.report(ctx) == "4 of 6 subpasses cached; the other 2 need rendering"
     cs.pattern, cs.subpasses = "jittered", 4
     assert bpy.ops.custom_sampling.render() == {"FINISHED"}
     cs.subpasses = 6

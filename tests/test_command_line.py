@@ -28,6 +28,8 @@ FLAGS = ["--pattern", "poisson-disk", "--subpasses", "4", "--samples", "2", "--f
 def exec_like_blender(execute, argv) -> int:
     """``bpy_cli_command_exec``: execute(list of str); SystemExit -> its code; an int is the exit
     status, anything else (or an exception) is printed and fails with 1."""
+    from addon.core import render_log
+
     try:
         result = execute(list(argv))
     except SystemExit as exc:
@@ -35,6 +37,8 @@ def exec_like_blender(execute, argv) -> int:
     except Exception:  # noqa: BLE001  Blender prints it (PyErr_Print) and exits 1
         traceback.print_exc()
         return 1
+    finally:
+        render_log.unsilence()  # Blender would exit here; this driver runs the next command
     if not isinstance(result, int):
         print(f"TypeError: Expected an int return value, not a {type(result).__name__}", file=sys.stderr)
         return 1

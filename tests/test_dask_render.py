@@ -258,7 +258,7 @@ def test_ctrl_c_cancels_and_writes_nothing(tmp_path):
         if render.poll() is None:
             render.kill()
     assert render.returncode == 130, err
-    assert "cancelled" in err and "Traceback" not in err
+    assert "stopped by Ctrl-C" in err and "Traceback" not in err
     assert not out.exists() and not list(tmp_path.glob("*.exr*"))
 
 

@@ -21,11 +21,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import signal
 import sys
 import time
 from typing import List, Optional, Sequence
 
-from ..core import cli
+from ..core import cli, interrupts
 from ..core import render_log
 from ..core.render_log import say
 
@@ -49,18 +50,19 @@ def run(args, *, prog: str = "render.py", extensions: Sequence[cli.CommandExtens
     except (ValueError, OSError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
-    with log:
+    done = _Written()
+    with log, interrupts.handled(prog, hint=_kept_hint(args)):
         try:
-            _run(args, extensions, closing)
-        except KeyboardInterrupt:
+            _run(args, extensions, closing, done)
+        except KeyboardInterrupt:  # only where no handler could be installed (not the main thread)
             say(f"{prog}: cancelled; scene settings restored", "error")
             return 130
         except Exception as exc:
             from .jobs import RenderCancelled
 
-            if isinstance(exc, RenderCancelled):
-                say(f"{prog}: {exc}", "error")
-                return 130
+            if isinstance(exc, (RenderCancelled, interrupts.Interrupted)):
+                say(stop_line(prog, exc, args, done), "error")
+                return interrupts.exit_status(interrupts.signum() or signal.SIGINT)
             if isinstance(exc, ValueError):  # every user error in the project is a ValueError
                 say(f"{prog}: error: {exc}", "error")
                 return 2
@@ -68,6 +70,57 @@ def run(args, *, prog: str = "render.py", extensions: Sequence[cli.CommandExtens
         finally:
             closing.close()  # cancels a backend's unfinished work (Ctrl-C, errors) and stops what it started
     return 0
+
+
+class _Written:
+    """The frames a run has written so far, and those it was asked for: what a stop reports."""
+
+    def __init__(self):
+        self.frames: List[int] = []
+        self.wanted: List[int] = []
+        self.paths: List[str] = []
+
+
+def _kept_hint(args) -> str:
+    if getattr(args, "cache", None):
+        return (f"the finished subpasses are in the cache {os.path.abspath(args.cache)!r}; to resume, run the "
+                f"same command: {interrupts.resume_command()}")
+    return "nothing is kept without --cache DIR (give one to make a render resumable)"
+
+
+def _frames_text(frames: Sequence[int]) -> str:
+    """1-3, 7, 9-10"""
+    runs, out = [], []
+    for f in sorted(frames):
+        if runs and f == runs[-1][1] + 1:
+            runs[-1][1] = f
+        else:
+            runs.append([f, f])
+    for a, b in runs:
+        out.append(str(a) if a == b else f"{a}-{b}")
+    return ", ".join(out)
+
+
+def stop_line(prog: str, exc: Exception, args, done: _Written) -> str:
+    """The one line a stopped render prints: what stopped it, what was kept, how to resume."""
+    sig = interrupts.signum()
+    what = interrupts.NAMES.get(sig, "a cancel") if sig is not None else "a cancel"
+    parts = [f"{prog}: stopped by {what}"]
+    detail = str(exc)
+    if detail.startswith("cancelled "):  # the job's "cancelled after 7 of 80 subpasses"
+        parts[0] += " " + detail[len("cancelled "):]
+    if len(done.wanted) > 1:
+        missing = [f for f in done.wanted if f not in done.frames]
+        parts.append(f"frames written: {_frames_text(done.frames) or 'none'}; missing: "
+                     f"{_frames_text(missing) or 'none'}")
+    elif done.frames:
+        parts.append(f"the output {done.paths[-1]!r} was written complete")
+    if getattr(args, "cache", None):
+        parts.append(f"finished subpasses are kept in the cache {os.path.abspath(args.cache)!r}; to resume, "
+                     f"run the same command: {interrupts.resume_command()}")
+    elif not done.frames or len(done.wanted) > 1:
+        parts.append("no subpass was kept (no --cache DIR; give one to make a render resumable)")
+    return "; ".join(parts)
 
 
 def progress_line(p, unit: str = "Subpass") -> str:
@@ -123,11 +176,12 @@ class Profile:
                             what="the --profile file")
 
 
-def _run(args, extensions, closing: contextlib.ExitStack) -> None:
+def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> None:
     profile = Profile(args.profile) if getattr(args, "profile", None) else None
     t_imports = time.perf_counter()
     settings = cli.settings_from_args(args)
     adaptive = cli.adaptive_from_args(args)
+    outputs = cli.outputs_from_args(args)
     backend = None  # (extension, options) of the one extension whose flags were given
     for ext in extensions:
         options = ext.options(args)
@@ -139,7 +193,7 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
     cache = cli.cache_from_args(args)
     only = cli.partial_range_from_args(args, settings, adaptive)
     from . import jobs
-    from .output import check_writable, frame_path, write_png_preview, write_render
+    from .output import check_writable, frame_path, write_image, write_png_preview, write_render
 
     if adaptive is not None:
         from .jobs.adaptive_job import check_adaptive_pattern, write_count_map
@@ -155,7 +209,12 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
     if profile is not None:
         profile.stage("scene_open", t_open)
     apply_size_overrides(scene, args.resolution, args.percentage)
+    if outputs.switches:  # --passes, --cryptomatte: on the loaded scene only
+        from .jobs.cycles_setup import enable_passes
+
+        enable_passes(scene, outputs.switches)
     frames = frames or [scene.frame_current]
+    done.wanted = list(frames)
     many = len(frames) > 1
     if profile is not None:
         check_writable(profile.path)
@@ -186,6 +245,7 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
         ext, options = backend
         render_frame = closing.enter_context(ext.backend(options, args, frames))
     for frame in frames:
+        interrupts.check("between frames")
         t = time.perf_counter()
         if only is not None:
             from .partial_render import render_partial
@@ -193,22 +253,41 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
             path = frame_path(args.partial, frame, many)
             out = render_partial(path, scene, settings, only, frame=frame, cache_dir=cache,
                                  refilter_only=args.refilter, progress=progress,
-                                 noise_probe=args.noise_probe)
+                                 noise_probe=args.noise_probe, cancel=interrupts.requested)
+            done.frames.append(frame)
+            done.paths.append(os.path.abspath(path))
             for note in out.notes:
                 say(note, "note")
             say(f"Saved: '{os.path.abspath(path)}' (partial: subpasses {only.start}:{only.stop} of {settings.subpasses}; "
                 f"{out.rendered} rendered, {out.cached} from cache, {time.perf_counter() - t:.2f} s)", "final")
             continue
-        if args.cache and adaptive is None and not args.quiet and frame == scene.frame_current:
-            say(f"cache: {jobs.cache_report(scene, settings, cache, args.noise_probe).message()}", "info")
+        if args.cache and adaptive is None and (args.refilter or not args.quiet) and frame == scene.frame_current:
+            with render_log.captured():  # Cycles may start its devices here (the CUEW warning)
+                report = jobs.cache_report(scene, settings, cache, args.noise_probe)
+            if args.refilter and report.to_render:
+                raise ValueError(f"--refilter cannot re-filter: only {report.cached} of the {report.total} subpasses are in the "
+                                 f"cache {os.path.abspath(args.cache)!r}; drop --refilter to render the other "
+                                 f"{report.to_render}" + (f", or ask for --subpasses {report.cached}"
+                                                          if report.cached and report.progressive else ""))
+            say(f"cache: {report.message()}", "info")
         out = render_frame(args.mode, scene, settings, adaptive=adaptive, cache_dir=cache,
                            refilter_only=args.refilter, progress=progress, frame=frame,
                            # The probe picks N for camera-shift subpasses only.
-                           noise_probe=args.noise_probe and args.mode == "shift", **extra)
+                           noise_probe=args.noise_probe and args.mode == "shift",
+                           cancel=interrupts.requested, **extra)
+        interrupts.check("before the output was written")
         t_write = time.perf_counter()
         for note in out.notes:
             say(note, "note")
-        exr = write_render(frame_path(args.out, frame, many), out)
+        if outputs.fmt.is_exr:
+            exr = write_render(frame_path(args.out, frame, many), out)
+        else:
+            if out.passes:
+                say(f"note: --out {args.out!r} is {outputs.fmt.label}, which holds the image only; the passes "
+                    f"go to an .exr --out", "note")
+            with render_log.captured():  # through Blender's image writer
+                exr = write_image(scene, out.pixels, frame_path(args.out, frame, many), outputs.fmt,
+                                  outputs.depth)
         if profile is not None:
             profile.frame(frame, out, t_write - t, time.perf_counter() - t_write)
         # One Saved: line per frame, naming the output (the first quoted path: what farm tools read).
@@ -227,8 +306,13 @@ def _run(args, extensions, closing: contextlib.ExitStack) -> None:
                 msg += ", subpass map '" + str(write_count_map(frame_path(args.subpass_map, frame, many),
                                                                 out.subpass_counts, settings.subpasses)) + "'"
         say(f"{msg} ({out.rendered} rendered, {out.cached} from cache, {time.perf_counter() - t:.2f} s)", "final")
+        done.frames.append(frame)
+        done.paths.append(os.path.abspath(exr))
     if profile is not None:
         profile.write()
+    # A stop asked for while the last frame was written: that frame is complete, and the exit
+    # status still says the run was stopped (a shell loop around it must stop too).
+    interrupts.check("after the last frame")
 
 
 # -- blender -c custom_sampling ... (the installed extension's command line) -------------------
@@ -241,7 +325,7 @@ def build_command_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=COMMAND_PROG, description="Custom Sampling from Blender's command line.")
     sub = p.add_subparsers(dest="command", required=True, metavar="{render,info}")
     r = sub.add_parser("render", help=cli.RENDER_DESCRIPTION, description=cli.RENDER_DESCRIPTION,
-                       epilog=cli.RENDER_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       epilog=cli.RENDER_EPILOG, formatter_class=cli.HelpFormatter)
     cli.add_render_arguments(r)
     sub.add_parser("info", help="the add-on's version, Blender's, and the patterns, filters and modes")
     return p
@@ -261,7 +345,9 @@ def blender_command(argv: List[str]) -> int:
     if args.blend is None:  # -c starts Blender without a file: there is no scene of the user's yet
         print(f"{prog}: error: render needs a .blend file: {prog} scene.blend [flags]", file=sys.stderr)
         return 2
-    return run(args, prog=prog)
+    code = run(args, prog=prog)
+    render_log.silence_exit(args.verbose)  # Blender exits next; its memory report is not the user's
+    return code
 
 
 def _info() -> int:

@@ -29,9 +29,9 @@ import numpy as np
 
 import bpy
 
-from ..core import denoising, exr_io
+from ..core import denoising, exr_io, interrupts, render_log
 from .jobs.cycles_setup import fast_temp_dir, render_layer
-from .jobs.interface import Job, RenderError, RenderOutput
+from .jobs.interface import Job, RenderCancelled, RenderError, RenderOutput
 from .scene_state import SceneStateGuard
 
 TEMP_NAME = "Custom Sampling denoise"
@@ -200,7 +200,10 @@ def _run_compositor(image, aux, *, prefilter, hdr):
                 _set_option(dn, "Quality", "quality", QUALITY, QUALITY.title())
             nt.links.new(dn.outputs["Image"], target)
 
-        bpy.ops.render.render(write_still=True, scene=scene.name)
+        # Its "Saved: '<temp>'" line is Blender's, like every subpass's: captured (errors passed
+        # on); a hard stop (a second Ctrl-C) removes the temp image.
+        with render_log.captured(), interrupts.in_flight(tmp):
+            bpy.ops.render.render(write_still=True, scene=scene.name)
         if not os.path.isfile(tmp):
             raise DenoiseError(f"Blender {bpy.app.version_string}'s compositor wrote no image")
         pixels, names, _ = exr_io.read_exr(tmp)
@@ -364,6 +367,8 @@ class DenoisedRender(Job):
 
     def finish(self) -> RenderOutput:
         out = self.inner.finish()
+        if self.inner.cancel():  # asked to stop while the last subpass rendered: before OIDN runs
+            raise RenderCancelled(f"cancelled before denoising (all {self.settings.subpasses} subpasses rendered)")
         if self._box is None:
             raise RenderError("no subpass reached the denoiser")
         # Cropped exactly as the job crops its own image (render border, crop or not).

@@ -1,4 +1,5 @@
-"""Writing the reconstructed image: EXR (atomic, with metadata) and a colour-managed PNG preview.
+"""Writing the reconstructed image: EXR (atomic, with metadata), and colour-managed PNG, JPEG
+and TIFF images (``core/output_formats.py`` says which extension is which).
 
 A render with passes (``RenderOutput.passes``) is one multilayer EXR per frame with Blender's
 ``<view layer>.<pass>.<channel>`` names, Combined as ``<view layer>.Combined.R/G/B/A``; without
@@ -7,12 +8,14 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
 import bpy
 
 from ..core import exr_io
+from ..core.output_formats import FORMATS, JPEG_QUALITY, ImageFormat
 from .scene_state import SceneStateGuard
 
 
@@ -68,23 +71,34 @@ def write_render(path, out) -> Path:
                                        header=out.header, what="the output EXR")
 
 
-def write_png_preview(scene, pixels: np.ndarray, path) -> Path:
-    """PNG through the scene's view transform, look, exposure and gamma, like Blender's own save."""
+def write_image(scene, pixels: np.ndarray, path, fmt: ImageFormat, depth: Optional[str] = None,
+                what: str = "the output image") -> Path:
+    """``pixels`` as a PNG, JPEG or TIFF (``fmt``) through the scene's view transform, look,
+    exposure and gamma, like Blender's own save of a render."""
+    if fmt.is_exr:
+        raise ValueError(f"write_image writes display images, not {fmt.label}")
     path = check_writable(path)
     h, w = pixels.shape[:2]
-    image = bpy.data.images.new("Custom Sampling PNG preview", w, h, alpha=True, float_buffer=True)
+    image = bpy.data.images.new("Custom Sampling output", w, h, alpha=True, float_buffer=True)
     try:
         # Blender images are stored bottom-up.
         image.pixels.foreach_set(np.ascontiguousarray(pixels[::-1], np.float32).ravel())
-        with SceneStateGuard(scene), exr_io.published(path, suffix=".png", what="the PNG preview") as tmp:
+        with SceneStateGuard(scene), exr_io.published(path, suffix=path.suffix, what=what) as tmp:
             im = scene.render.image_settings
             if hasattr(im, "media_type"):
                 im.media_type = "IMAGE"
-            im.file_format = "PNG"
-            im.color_mode = "RGBA"
-            im.color_depth = "8"
+            im.file_format = fmt.name
+            im.color_mode = fmt.color_mode
+            im.color_depth = fmt.depth(depth)
+            if fmt.name == "JPEG":
+                im.quality = JPEG_QUALITY
             im.color_management = "FOLLOW_SCENE"
             image.save_render(tmp, scene=scene)
     finally:
         bpy.data.images.remove(image)
     return path
+
+
+def write_png_preview(scene, pixels: np.ndarray, path) -> Path:
+    """PNG through the scene's view transform, look, exposure and gamma, like Blender's own save."""
+    return write_image(scene, pixels, path, FORMATS[".png"], what="the PNG preview")

@@ -25,6 +25,8 @@ from .adaptive import (DEFAULT_MIN_SUBPASSES, DEFAULT_NOISE_THRESHOLD, DEFAULT_P
 from .reconstruct import NEGATIVE_POLICIES
 from .settings import SamplingSettings
 
+DEFAULTS = SamplingSettings()  # the flags' defaults are the settings' own
+
 RENDER_DESCRIPTION = ("Render a scene with Custom Sampling: one Cycles subpass per pattern offset, "
                       "then reconstruct.")
 RENDER_EPILOG = """\
@@ -68,23 +70,50 @@ def _param_flags(registry) -> Dict[str, List[Tuple[str, str, object]]]:
     return table
 
 
+def _param_help(users) -> str:
+    """A registry parameter's help, with its default per variant ("default 0.333 for mitchell")."""
+    defaults = sorted({f"{p.default:g}" for _, _, p in users})
+    if len(defaults) == 1:
+        default = f"default {defaults[0]}"
+    else:
+        default = "default " + ", ".join(f"{p.default:g} for {name}" for name, _, p in users)
+    return f"{users[0][2].description} ({', '.join(u[0] for u in users)}; {default})"
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every flag's help ends with its default, unless the help already says it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.default is argparse.SUPPRESS or not action.option_strings or "default" in text:
+            return text
+        if action.default is None:
+            shown = "none"
+        elif action.default is False:
+            shown = "off"
+        elif action.default is True:
+            shown = "on"
+        else:
+            shown = str(action.default)
+        return f"{text} (default: {shown})".replace("%", "%%")
+
+
 def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("sampling")
-    g.add_argument("--pattern", default="best-candidate",
-                   help=f"subpixel pattern, one of {sorted(patterns.PATTERNS)} (default best-candidate)")
-    g.add_argument("--subpasses", type=int, default=16, metavar="K", help="number of subpasses (pattern offsets)")
-    g.add_argument("--samples", type=int, default=4, metavar="N", help="Cycles samples per subpass")
-    g.add_argument("--seed", type=int, default=0, help="pattern seed (Cycles' own seed is the scene's)")
+    g.add_argument("--pattern", default=DEFAULTS.pattern,
+                   help=f"subpixel pattern, one of {sorted(patterns.PATTERNS)}")
+    g.add_argument("--subpasses", type=int, default=DEFAULTS.subpasses, metavar="K",
+                   help="number of subpasses (pattern offsets)")
+    g.add_argument("--samples", type=int, default=DEFAULTS.samples, metavar="N", help="Cycles samples per subpass")
+    g.add_argument("--seed", type=int, default=DEFAULTS.seed, help="pattern seed (Cycles' own seed is the scene's)")
     for flag, users in _param_flags(patterns.PATTERNS).items():
-        p = users[0][2]
-        g.add_argument(flag, type=p.kind, default=None, help=f"{p.description} ({', '.join(u[0] for u in users)})")
+        g.add_argument(flag, type=users[0][2].kind, default=None, help=_param_help(users))
     g = parser.add_argument_group("reconstruction")
-    g.add_argument("--filter", default="mitchell", help=f"reconstruction filter, one of {sorted(filters.FILTERS)}")
+    g.add_argument("--filter", default=DEFAULTS.filter, help=f"reconstruction filter, one of {sorted(filters.FILTERS)}")
     g.add_argument("--radius", type=float, default=None, help="filter radius in pixels (default: the filter's own)")
     for flag, users in _param_flags(filters.FILTERS).items():
-        p = users[0][2]
-        g.add_argument(flag, type=p.kind, default=None, help=f"{p.description} ({', '.join(u[0] for u in users)})")
-    g.add_argument("--negative", default="keep", choices=list(NEGATIVE_POLICIES),
+        g.add_argument(flag, type=users[0][2].kind, default=None, help=_param_help(users))
+    g.add_argument("--negative", default=DEFAULTS.negative, choices=list(NEGATIVE_POLICIES),
                    help="what to do with negative lobes' output: keep, clamp to >= 0, or range-compress")
 
 
@@ -182,12 +211,25 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
                         "mapped: one ordinary render whose samples land on the slots, averaged by "
                         "Cycles (filters without negative lobes; subpasses and samples powers of two)")
     g = p.add_argument_group("scene and output")
-    g.add_argument("--resolution", metavar="WxH", help="override the render resolution, e.g. 640x480")
-    g.add_argument("--percentage", type=int, help="override the resolution percentage (1-10000)")
+    g.add_argument("--resolution", metavar="WxH", help="override the render resolution, e.g. 640x480 (default: the scene's)")
+    g.add_argument("--percentage", type=int, help="override the resolution percentage, 1-10000 (default: the scene's)")
     g.add_argument("--frames", metavar="A-B", help="frame or inclusive frame range (default: current frame)")
+    from .output_formats import choices
+
     g.add_argument("--out", default="custom_sampling.exr",
-                   help="output EXR; '#' runs become the frame number (default custom_sampling.exr)")
-    g.add_argument("--png", help="also write a PNG preview through the scene's view transform")
+                   help=f"output image; its extension picks the format ({choices()}): .exr is float, "
+                        "multilayer with passes, the others go through the scene's view transform; "
+                        "'#' runs become the frame number")
+    g.add_argument("--color-depth", choices=("8", "16"), default=None,
+                   help="bits per channel of a .png or .tif --out (default 8)")
+    g.add_argument("--png", help="also write a PNG preview through the scene's view transform (default: none)")
+    g.add_argument("--passes", metavar="NAMES",
+                   help="turn on these view-layer passes for this render, comma-separated, as Blender "
+                        "names them (depth,normal,mist,diffuse-direct,denoising-data,...); the .blend "
+                        "is not changed; they go to the .exr (default: the passes the .blend enables)")
+    g.add_argument("--cryptomatte", metavar="KINDS",
+                   help="turn on Cryptomatte passes: object, material and/or asset, comma-separated "
+                        "(default: those the .blend enables)")
     g.add_argument("--cache", metavar="DIR", help="subpass cache folder: reuse subpasses already rendered")
     g.add_argument("--refilter", action="store_true", help="reconstruct from the cache only; never render")
     g.add_argument("--cache-max-size", metavar="SIZE",
@@ -210,7 +252,7 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
     lg = p.add_argument_group("log (Blender's own per-render lines are kept out of the terminal; its errors are not)")
     loud = lg.add_mutually_exclusive_group()
     loud.add_argument("--quiet", action="store_true",
-                      help="print only notes, warnings, errors and each frame's final 'Saved:' line")
+                      help="print only each frame's result line ('Saved: ...'), warnings and errors")
     loud.add_argument("--verbose", action="store_true",
                       help="also print Blender's and Cycles' own lines (Read blend, each subpass's Saved:, ...)")
     lg.add_argument("--log", metavar="FILE",
@@ -256,7 +298,7 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
 def build_render_parser(prog: str = "render.py",
                         extensions: Sequence[CommandExtension] = ()) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description=RENDER_DESCRIPTION, epilog=RENDER_EPILOG,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                                formatter_class=HelpFormatter)
     add_render_arguments(p, extensions)
     return p
 
@@ -332,3 +374,36 @@ def partial_range_from_args(args, settings, adaptive):
             raise ValueError(f"--{flag.replace('_', '-')} does not apply to --partial (a partial has no image; "
                              "scripts/merge.py writes the EXR and --png)")
     return only
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """What --out, --png, --color-depth, --passes and --cryptomatte ask for, checked."""
+
+    fmt: object  # output_formats.ImageFormat of --out
+    depth: str  # its colour depth ("32" for EXR)
+    switches: Tuple[str, ...]  # view-layer pass switches to turn on
+
+
+def outputs_from_args(args) -> Outputs:
+    """Check the output flags before anything renders; ValueError naming the value."""
+    from . import passes
+    from .output_formats import output_format
+
+    switches = []
+    if getattr(args, "passes", None) is not None:
+        switches += passes.parse_pass_names(args.passes, "--passes")
+    if getattr(args, "cryptomatte", None) is not None:
+        switches += passes.parse_crypto_kinds(args.cryptomatte, "--cryptomatte")
+    if getattr(args, "partial", None) is not None:  # a partial is no image: --out is not written
+        if getattr(args, "color_depth", None) is not None:
+            raise ValueError("--color-depth does not apply to --partial (scripts/merge.py writes the image)")
+        return Outputs(None, "32", tuple(switches))
+    fmt = output_format(args.out, "--out")
+    depth = fmt.depth(getattr(args, "color_depth", None), "--color-depth")
+    if switches and not fmt.is_exr:
+        raise ValueError(f"--passes and --cryptomatte go to an EXR, but --out {args.out!r} is {fmt.label}, "
+                         f"which holds the image only; write an .exr (add --png for a preview)")
+    if getattr(args, "png", None) is not None and output_format(args.png, "--png").name != "PNG":
+        raise ValueError(f"--png {args.png!r} must end in .png (for other formats, --out picks the format)")
+    return Outputs(fmt, depth, tuple(switches))

@@ -16,6 +16,8 @@ from typing import Dict, Mapping, Sequence, Tuple
 
 import numpy as np
 
+from . import interrupts
+
 # Canonical channel order: colour first, alpha last, the way every consumer indexes them.
 _ORDER = {"R": 0, "G": 1, "B": 2, "A": 3, "Y": 4}
 METADATA_PREFIX = "customSampling/"
@@ -101,7 +103,7 @@ def published(path, suffix: str = "", what: str | None = None):
                                    dir=path.parent if str(path.parent) else ".")
         os.close(fd)
     try:
-        with _naming(what, path):
+        with _naming(what, path), interrupts.in_flight(tmp):
             yield tmp
             publish(tmp, path)
     finally:

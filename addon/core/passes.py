@@ -127,6 +127,59 @@ ALIASES = {
 RULES.update({short: RULES[long] for short, long in ALIASES.items()})
 
 
+SWITCH_NAMES = {
+    "use_pass_z": "Depth", "use_pass_vector": "Vector", "use_pass_position": "Position",
+    "use_pass_normal": "Normal", "use_pass_uv": "UV", "use_pass_mist": "Mist",
+    "use_pass_object_index": "Object Index", "use_pass_material_index": "Material Index",
+    "use_pass_ambient_occlusion": "Ambient Occlusion", "use_pass_emit": "Emission",
+    "use_pass_environment": "Environment",
+    **{f"use_pass_{a}_{b}": f"{a.title()} {b.title()}" for a in ("diffuse", "glossy", "transmission")
+       for b in ("direct", "indirect", "color")},
+    "use_pass_cryptomatte_object": "CryptoObject", "use_pass_cryptomatte_material": "CryptoMaterial",
+    "use_pass_cryptomatte_asset": "CryptoAsset", "use_pass_grease_pencil": "Grease Pencil",
+    "use_pass_volume_direct": "Volume Direct", "use_pass_volume_indirect": "Volume Indirect",
+    "use_pass_shadow_catcher": "Shadow Catcher", "denoising_store_passes": "Denoising Data",
+    "pass_debug_sample_count": "Debug Sample Count", "pass_render_time": "Render Time",
+}
+# What ``--passes`` turns on, by the names above in any case, spaces or hyphens ("depth",
+# "diffuse-direct"); Cryptomatte has ``--cryptomatte``, and the rest are no image passes.
+USER_PASSES = {name: attr for attr, name in SWITCH_NAMES.items()
+               if not name.startswith("Crypto") and name not in ("Grease Pencil", "Debug Sample Count", "Render Time")}
+CRYPTO_KINDS = {"object": "use_pass_cryptomatte_object", "material": "use_pass_cryptomatte_material",
+                "asset": "use_pass_cryptomatte_asset"}
+
+
+def _key(name: str) -> str:
+    return " ".join(name.replace("-", " ").replace("_", " ").lower().split())
+
+
+def parse_pass_names(text: str, flag: str = "--passes") -> List[str]:
+    """``--passes depth,normal`` -> the view-layer switches to turn on, in the order given;
+    ValueError naming an unknown pass and listing the choices."""
+    table = {_key(n): a for n, a in USER_PASSES.items()}
+    table.update({"z": "use_pass_z", "emit": "use_pass_emit", "ao": "use_pass_ambient_occlusion"})
+    return _parse(text, table, flag, sorted(USER_PASSES))
+
+
+def parse_crypto_kinds(text: str, flag: str = "--cryptomatte") -> List[str]:
+    """``--cryptomatte object,material`` -> the Cryptomatte switches to turn on."""
+    return _parse(text, CRYPTO_KINDS, flag, list(CRYPTO_KINDS))
+
+
+def _parse(text: str, table: Dict[str, str], flag: str, names: List[str]) -> List[str]:
+    out = []
+    items = [t.strip() for t in (text or "").split(",") if t.strip()]
+    if not items:
+        raise ValueError(f"{flag} {text!r} names no pass; choose from {', '.join(names)}")
+    for item in items:
+        attr = table.get(_key(item))
+        if attr is None:
+            raise ValueError(f"{flag}: {item!r} is not a pass; choose from {', '.join(names)}")
+        if attr not in out:
+            out.append(attr)
+    return out
+
+
 def canonical(pass_name: str) -> str:
     """Blender 5's name of a pass ("DiffDir" -> "Diffuse Direct"); others unchanged."""
     return ALIASES.get(pass_name, pass_name)

@@ -16,10 +16,12 @@ Python code keeps printing to the terminal while Blender's descriptors are captu
 descriptors, so our own warnings, and Python tracebacks that Blender prints through
 ``sys.stderr`` (a failing render handler), are not hidden.
 
-``say(text, kind)`` is how the command line prints: ``progress`` and ``info`` lines are dropped by
-``--quiet``; ``note`` (what the user should know about the result: a noise-free scene, a damaged
-cache entry rendered again, the adaptive summary), ``warning``, ``error`` and ``final`` (the
-``Saved: '<output>'`` line) always show; warnings and errors on stderr, the rest on stdout.
+``say(text, kind)`` is how the command line prints: ``--quiet`` keeps only ``final`` (the
+``Saved: '<output>'`` result line), ``warning`` and ``error``; the default adds ``progress``,
+``info`` and ``note`` (what the user should know about the result: a noise-free scene, a damaged
+cache entry rendered again, the adaptive summary).  Warnings and errors go to stderr, the rest to
+stdout.  On a terminal the progress lines are one line rewritten in place (``\r``); anywhere else
+(a pipe, a farm's log) each is a line of its own, as farm tools parse them.
 ``configured(...)`` sets the level for one command run.  This module imports no bpy (it is
 pure Python), so the capture can also cover bpy's own import.  Without it (the background operator,
 tests, ``jobs.render_frame`` from a script) the level is ``normal``: Blender's per-render lines
@@ -52,6 +54,9 @@ _PREFIX = re.compile(r"^\s*(?:\d+:\d+\.\d+\s+\S+\s+\|\s*)?")
 # cannot save: '...'"; Blender's reports: "Error: ..."; a traceback's last line: "ValueError: ...".
 _ERROR = re.compile(r"\b(?:error|fatal|critical)\b|^[A-Za-z_][\w.]*(?:Error|Exception):\s", re.IGNORECASE)
 _NEVER_ERRORS = ("Saved:", "Read blend:", "Info:")  # they name files, whose names may say "error"
+# Blender's and Cycles' warnings are not errors, whatever they contain: at every start without a
+# GPU Cycles logs "WARNING CUEW initialization failed: Error opening the library".
+_WARNINGS = re.compile(r"^(?:WARNING\b|Warning:)")
 
 
 def is_error_line(line: str) -> bool:
@@ -59,7 +64,7 @@ def is_error_line(line: str) -> bool:
     exception line of a traceback.  ``Saved:``, ``Read blend:``, Cycles' statistics and warnings
     are not."""
     body = line[_PREFIX.match(line).end():]
-    return not body.startswith(_NEVER_ERRORS) and bool(_ERROR.search(body))
+    return not body.startswith(_NEVER_ERRORS) and not _WARNINGS.match(body) and bool(_ERROR.search(body))
 
 
 def _message(line: str) -> str:
@@ -74,6 +79,7 @@ class _State:
     depth: int = 0  # captured() nesting: only the outermost one redirects
     sessions: int = 0  # configured() nesting: only the outermost one sets the level and the log
     shown: set = field(default_factory=set)  # Blender's error messages passed on (once each)
+    open_line: Optional[IO[str]] = None  # the terminal whose progress line is being rewritten
 
 
 STATE = _State()
@@ -121,10 +127,80 @@ def say(text: str, kind: str = "info") -> None:
         raise ValueError(f"kind {kind!r} is not one of {KINDS}")
     if STATE.log is not None and not STATE.depth:  # during a capture the print below is logged
         STATE.log.write(text + "\n")
-    if STATE.level == "quiet" and kind in ("progress", "info"):
+    if STATE.level == "quiet" and kind in ("progress", "info", "note"):
         return
     stream = sys.stderr if kind in ("warning", "error") else sys.stdout
+    if kind == "progress" and _isatty(stream):
+        # One line, rewritten in place; cleared to its end, as the new text may be shorter.
+        stream.write("\r" + text + "\x1b[K")
+        stream.flush()
+        STATE.open_line = stream
+        return
+    end_progress_line()
     print(text, file=stream, flush=True)
+
+
+def _isatty(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+def end_progress_line() -> None:
+    """Finish a progress line being rewritten on a terminal, so the next line starts below it."""
+    stream, STATE.open_line = STATE.open_line, None
+    if stream is not None:
+        try:
+            stream.write("\n")
+            stream.flush()
+        except (AttributeError, ValueError, OSError):
+            pass
+
+
+def silence_exit(verbose: bool = False) -> None:
+    """Point descriptors 1 and 2 at /dev/null for the rest of the process, unless ``verbose``.
+
+    For an entry point that has printed its last line: bpy's teardown, after it, prints Blender's
+    memory report ("Error: Not freed memory blocks: 1, total unfreed memory 0.29 MB" after a
+    denoised render: the compositor's, not ours), which is no error of the user's render.
+    Python's own streams are flushed first."""
+    end_progress_line()
+    _flush(sys.stdout, sys.stderr)
+    if verbose:
+        return
+    fflush = _libc_fflush()
+    if fflush is not None:
+        fflush()
+    global _SILENCED
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        saved = os.dup(1), os.dup(2)
+    except OSError:
+        return
+    os.dup2(null, 1)
+    os.dup2(null, 2)
+    os.close(null)
+    if _SILENCED is None:
+        _SILENCED = saved
+    else:
+        os.close(saved[0])
+        os.close(saved[1])
+
+
+_SILENCED = None  # the descriptors silence_exit replaced
+
+
+def unsilence() -> None:
+    """Undo ``silence_exit``: for a process that goes on after a command (a driver that runs
+    several ``blender -c`` commands in one Blender, as tests do)."""
+    global _SILENCED
+    if _SILENCED is not None:
+        os.dup2(_SILENCED[0], 1)
+        os.dup2(_SILENCED[1], 2)
+        os.close(_SILENCED[0])
+        os.close(_SILENCED[1])
+        _SILENCED = None
 
 
 # -- the C-level capture ------------------------------------------------------------------------
@@ -272,6 +348,7 @@ def _deliver(lines: List[str]) -> None:
     if STATE.log is not None:
         STATE.log.write("".join(line + "\n" for line in lines))
     if STATE.level == "verbose":  # with a log: Blender's lines after the call instead of during it
+        end_progress_line()
         sys.stdout.write("".join(line + "\n" for line in lines))
         sys.stdout.flush()
         return
@@ -281,5 +358,6 @@ def _deliver(lines: List[str]) -> None:
             STATE.shown.add(_message(line))  # the log keeps every repeat
             shown.append(line)
     if shown:
+        end_progress_line()
         sys.stderr.write("".join(line + "\n" for line in shown))
         sys.stderr.flush()

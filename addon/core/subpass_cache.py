@@ -63,6 +63,7 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Set, 
 
 import numpy as np
 
+from . import interrupts
 from .exr_io import (ExrError, WriteError, _naming, make_dirs, publish, published, read_exr, read_planes,
                      write_atomic)
 
@@ -728,7 +729,7 @@ class CacheEntry:
                 fd, tmp = tempfile.mkstemp(prefix=f".subpass_{index:05d}.", suffix=".exr", dir=self.path)
                 os.close(fd)
             try:
-                with _naming(what, named):
+                with _naming(what, named), interrupts.in_flight(tmp):
                     encode_exr(exr_path, tmp, half=self.half)
                 sha, size = _sha256(Path(tmp)), os.stat(tmp).st_size
                 name = f"subpass_{index:05d}_{sha[:16]}.exr"

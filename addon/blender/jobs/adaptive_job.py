@@ -57,7 +57,7 @@ class AdaptiveRender(SubpassRender):
     def __init__(self, scene, settings, adaptive: AdaptiveSettings, **kwargs):
         super().__init__(scene, settings, **kwargs)
         # Adaptive tiles add partial subpasses over regions; the passes are not carried there.
-        self.pass_info.refuse("adaptive subpasses")
+        self.pass_info.refuse("adaptive subpasses", "render uniform subpasses (without --adaptive)")
         if not isinstance(adaptive, AdaptiveSettings):
             raise RenderError(f"adaptive={adaptive!r} must be AdaptiveSettings")
         if kwargs.get("offsets") is None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Optional
 
+from ...core.render_log import captured
 from ...core.settings import SamplingSettings
 from ...core.subpass_cache import SubpassCache
 from ..scene_fingerprint import scene_fingerprint
@@ -32,7 +33,10 @@ class CacheKey:
     def fingerprint(self) -> str:
         """The scene's hash, taken once (before any setting is overridden)."""
         if self._fingerprint is None:
-            self._fingerprint = scene_fingerprint(self.scene)
+            # Reading every Cycles property starts Cycles' device lists, which logs the CUEW
+            # warning on a machine without CUDA: Blender's line, captured like a render's.
+            with captured():
+                self._fingerprint = scene_fingerprint(self.scene)
         return self._fingerprint
 
     def fields(self, settings: Optional[SamplingSettings] = None) -> dict:

@@ -52,7 +52,7 @@ class CacheReport:
                     f"of subpasses, so all {self.total} subpasses are rendered again "
                     f"({self.stale} cached ones were for another count)")
         if self.cached:
-            return f"{self.cached} of {self.total} subpasses cached; rendering the other {self.to_render}"
+            return f"{self.cached} of {self.total} subpasses cached; the other {self.to_render} need rendering"
         if not self.progressive:
             return (f"pattern {self.pattern!r} is not progressive: changing the number of subpasses "
                     "later re-renders all of them")

@@ -12,6 +12,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from ...core import passes
 from ...core.camera_shift import effective_resolution, offset_to_shift
 from ..scene_state import view_layer_cycles_pass_attrs, view_layer_pass_attrs
 from .interface import RenderError
@@ -91,20 +92,7 @@ def check_scene(scene) -> None:
 # -- render passes (issue 17) ------------------------------------------------------------------
 # Blender's pass names (as in a multilayer EXR) of the view-layer switches; the reconstruction
 # rule per name is in core/passes.py.  A switch missing here is named by its identifier.
-PASS_NAMES = {
-    "use_pass_z": "Depth", "use_pass_vector": "Vector", "use_pass_position": "Position",
-    "use_pass_normal": "Normal", "use_pass_uv": "UV", "use_pass_mist": "Mist",
-    "use_pass_object_index": "Object Index", "use_pass_material_index": "Material Index",
-    "use_pass_ambient_occlusion": "Ambient Occlusion", "use_pass_emit": "Emission",
-    "use_pass_environment": "Environment",
-    **{f"use_pass_{a}_{b}": f"{a.title()} {b.title()}" for a in ("diffuse", "glossy", "transmission")
-       for b in ("direct", "indirect", "color")},
-    "use_pass_cryptomatte_object": "CryptoObject", "use_pass_cryptomatte_material": "CryptoMaterial",
-    "use_pass_cryptomatte_asset": "CryptoAsset", "use_pass_grease_pencil": "Grease Pencil",
-    "use_pass_volume_direct": "Volume Direct", "use_pass_volume_indirect": "Volume Indirect",
-    "use_pass_shadow_catcher": "Shadow Catcher", "denoising_store_passes": "Denoising Data",
-    "pass_debug_sample_count": "Debug Sample Count", "pass_render_time": "Render Time",
-}
+PASS_NAMES = passes.SWITCH_NAMES
 # Switches that are no pass (a Cryptomatte option) or that Cycles never renders (EEVEE's):
 # they are left out of "enabled passes" and switched off as before.
 NOT_CYCLES_PASSES = {"use_pass_cryptomatte_accurate", "use_pass_shadow", "use_pass_subsurface_direct",
@@ -180,8 +168,6 @@ class PassInfo:
 
     def unsupported(self):
         """[(pass name, why)] of the enabled passes the camera-shift mode cannot reconstruct."""
-        from ...core import passes
-
         out = []
         for attr in self.switches:
             name = PASS_NAMES.get(attr, attr)
@@ -194,14 +180,28 @@ class PassInfo:
                 out.append((name, passes.missing_reason(kind)))
         return out
 
-    def refuse(self, where: str) -> None:
+    def refuse(self, where: str, instead: str) -> None:
         """RenderError naming every enabled pass: ``where`` ("mode 'camera'") renders Combined
-        only, and a pass is never dropped silently."""
+        only, and a pass is never dropped silently; ``instead`` is the way that renders them
+        ("render in mode 'shift'")."""
         if self:
             raise RenderError(
                 f"{where} reconstructs the Combined pass only, but view layer {self.layer_name!r} "
                 f"has passes {self.names()} enabled: switch them off (View Layer Properties > "
-                f"Passes; shader AOVs and light groups: remove them) or render in mode 'shift'")
+                f"Passes; shader AOVs and light groups: remove them) or {instead}")
+
+
+def enable_passes(scene, switches) -> None:
+    """Turn on view-layer pass switches (``core.passes.parse_pass_names``) on the rendered view
+    layer of the loaded scene (``--passes``, ``--cryptomatte``); the .blend on disk is untouched.
+    A switch this Blender does not have is a ValueError naming it."""
+    layer = render_layer(scene)
+    for attr in switches:
+        owner = next((o for o in (layer, layer.cycles) if hasattr(o, attr)), None)
+        if owner is None:
+            raise ValueError(f"Blender has no pass switch {attr!r} (pass {PASS_NAMES.get(attr, attr)!r}) on "
+                             f"view layer {layer.name!r}")
+        setattr(owner, attr, True)
 
 
 def apply_point_sampling(scene, adaptive_sampling: bool = False, keep_passes=False) -> None:

@@ -122,7 +122,7 @@ class PerPixelRender(Job):
                  mode: str = "camera"):
         _check(scene)
         # One render holds many slots' samples per pixel; the passes are not carried there.
-        PassInfo(scene).refuse(f"mode {mode!r}")
+        PassInfo(scene).refuse(f"mode {mode!r}", "render in mode 'shift'")
         r = scene.render
         W, H = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
         K = settings.subpasses

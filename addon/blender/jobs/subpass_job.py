@@ -37,7 +37,7 @@ import numpy as np
 import bpy
 
 from ... import __version__
-from ...core import exr_io
+from ...core import exr_io, interrupts
 from ...core import passes as core_passes
 from ...core.reconstruct import Accumulator
 from ...core.settings import SamplingSettings
@@ -149,6 +149,9 @@ class SubpassRender(Job):
 
     def __enter__(self):
         self._guard.__enter__()
+        # A hard stop (a second Ctrl-C) removes this job's temporary subpass images.
+        self._temps = interrupts.in_flight(self.temp_dir / self._tag, prefix=True)
+        self._temps.__enter__()
         try:
             if self.scene.frame_current != self.frame:
                 self.scene.frame_set(self.frame)
@@ -163,6 +166,7 @@ class SubpassRender(Job):
                 self._open_cache()
         except BaseException:
             self._remove_temp()
+            self._temps.__exit__(None, None, None)
             self._guard.__exit__(None, None, None)
             raise
         self._t0 = time.perf_counter()
@@ -176,6 +180,7 @@ class SubpassRender(Job):
                 self._worker.shutdown(wait=True)
                 self._worker = None
             self._remove_temp()
+            self._temps.__exit__(None, None, None)
         return self._guard.__exit__(exc_type, exc, tb)
 
     def _open_cache(self) -> None:
@@ -204,7 +209,7 @@ class SubpassRender(Job):
         if not self.pass_info:
             return
         if self.only is not None:
-            self.pass_info.refuse("a farm task's partial render (only=...)")
+            self.pass_info.refuse("a farm task's partial render (only=...)", "render the frame whole (without --partial)")
         bad = self.pass_info.unsupported()
         if bad:
             raise RenderError("; ".join(f"pass {name!r} of view layer {self.pass_info.layer_name!r} "
@@ -585,7 +590,8 @@ class SubpassRender(Job):
         own adding step, so the sums equal a serial render's when added in subpass order;
         ``noise_free`` is the noise probe's verdict that came with it, applied as the probe does."""
         if self.pass_info:
-            self.pass_info.refuse("a render farm (subpass images sent from other processes)")
+            self.pass_info.refuse("a render farm (subpass images sent from other processes)",
+                                  "render on one machine")
         self._drain()  # after any subpass still being added here
         if noise_free is not None and self.noise_free is None:
             self._set_noise_free(noise_free)
