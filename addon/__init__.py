@@ -8,7 +8,7 @@ testable in plain Python; the Blender layer is imported inside ``register()``.
 bl_info = {
     "name": "Custom Sampling",
     "author": "Custom Sampling developers",
-    "version": (0, 1, 0),
+    "version": (0, 2, 0),
     "blender": (3, 4, 0),
     "location": "Properties > Render > Custom Sampling",
     "description": "Best-candidate and Poisson-disk subpixel patterns with custom reconstruction filters",

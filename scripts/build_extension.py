@@ -1,6 +1,6 @@
 """Build the Blender extension zip: fetch the OpenEXR wheels the manifest lists, build, validate.
 
-    python scripts/build_extension.py                    # -> build/extension/custom_sampling-0.1.0.zip
+    python scripts/build_extension.py                    # -> build/extension/custom_sampling-0.2.0.zip
     python scripts/build_extension.py --offline          # reuse wheels already in addon/wheels/
     python scripts/build_extension.py --blender blender  # use `blender --command extension ...`
 

@@ -39,12 +39,40 @@ def _cpu() -> float:
     return t.children_user + t.children_system
 
 
-def run(step: str, args) -> None:
-    print(f"== {step}", flush=True)
+LOG = None  # out/demo/demo.log: every step's own lines (Blender's too); --verbose shows them
+
+
+def run(step: str, args, verbose: bool = False) -> None:
+    """One step in its own process.  Its lines go to the log; the terminal gets one line per
+    step (rewritten in place with the step's latest line when it is a terminal), and the log's
+    tail if the step fails."""
     t, cpu = time.perf_counter(), _cpu()
-    subprocess.run([sys.executable, *map(str, args)], check=True, cwd=ROOT)
+    cmd = [sys.executable, *map(str, args)]
+    tty = sys.stdout.isatty()
+    with open(LOG, "a", encoding="utf-8") as log:
+        log.write(f"\n== {step}: {' '.join(map(str, cmd))}\n")
+        log.flush()
+        # The steps keep Blender's own lines to themselves unless asked (scripts/kit/cli.py).
+        env = {**os.environ, **({"CUSTOM_SAMPLING_VERBOSE": "1"} if verbose else {})}
+        p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             errors="replace", env=env)
+        tail = []
+        for line in p.stdout:
+            log.write(line)
+            tail = (tail + [line.rstrip()])[-20:]
+            if verbose:
+                print(line, end="", flush=True)
+            elif tty:
+                print(f"\r\x1b[K{step}: {line.strip()[:100]}", end="", flush=True)
+        code = p.wait()
+    if tty and not verbose:
+        print("\r\x1b[K", end="")
+    if code:
+        print(f"{step}: failed (exit {code}); the last lines of {LOG}:", file=sys.stderr)
+        print("\n".join(tail), file=sys.stderr)
+        raise SystemExit(code)
     # CPU time too: on a machine shared with other jobs, wall time says little about the step.
-    print(f"== {step}: {time.perf_counter() - t:.1f} s ({_cpu() - cpu:.1f} s of CPU)", flush=True)
+    print(f"{step}: {time.perf_counter() - t:.1f} s ({_cpu() - cpu:.1f} s of CPU)", flush=True)
 
 
 def card_line(report: dict) -> str:
@@ -70,14 +98,19 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(ROOT / "out" / "demo"))
     p.add_argument("--resolution", default="128x96", help="path-traced scene's size (default 128x96)")
     p.add_argument("--card-resolution", default="160x120", help="checker card's size (default 160x120)")
+    p.add_argument("--verbose", action="store_true", help="show every step's lines, Blender's too")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    global LOG
+    LOG = out / "demo.log"
+    LOG.write_text("")
+    v = args.verbose
     blend = ROOT / "blend"
     missing = [n for n in (PATH_TRACED, CARD) if not (blend / n).is_file()]
     if missing:
         run("making demo scenes", [ROOT / "scripts" / "make_scenes.py", "--out", blend,
-                                   "--only", ",".join(Path(n).stem for n in missing)])
+                                   "--only", ",".join(Path(n).stem for n in missing)], v)
     t0, cpu0 = time.perf_counter(), _cpu()
     cache = out / "cache"
     pt = out / "path_traced"
@@ -85,29 +118,29 @@ def main(argv=None) -> int:
         ROOT / "scripts" / "equal_time.py", blend / PATH_TRACED, "--pattern", "best-candidate",
         "--subpasses", 16, "--samples", 4, "--filters", "cycles-blackman-harris,mitchell,lanczos",
         "--reference-samples", 256, "--resolution", args.resolution, "--crop", SPHERE_CROP,
-        "--out", pt, "--cache", cache])
+        "--out", pt, "--cache", cache], v)
     card = out / "checker_card"
     run("checker card: patterns and filters without noise", [
         ROOT / "scripts" / "compare.py", blend / CARD, "--patterns", "jittered,best-candidate",
         "--filters", "box,mitchell,lanczos", "--subpasses", 16, "--samples", 1,
         "--reference-subpasses", 128, "--resolution", args.card_resolution,
-        "--out", card, "--cache", cache])
+        "--out", card, "--cache", cache], v)
     run("pattern and spectrum", [
         ROOT / "scripts" / "patterns.py", "--pattern", "best-candidate", "-n", 1024, "--seed", 0,
-        "--plot", out / "best_candidate.png", "--json", out / "best_candidate.json"])
+        "--plot", out / "best_candidate.png", "--json", out / "best_candidate.json"], v)
     print(f"\ndone in {time.perf_counter() - t0:.0f} s ({_cpu() - cpu0:.0f} s of CPU; load average "
-          f"{os.getloadavg()[0]:.2f}); files:")
+          f"{os.getloadavg()[0]:.2f}); in {out}:")
     for f in (pt / "contact_sheet.png", pt / "crops.png", pt / "results.md", pt / "images",
               card / "contact_sheet.png", card / "crops.png", card / "heatmaps.png", card / "results.md",
               out / "best_candidate.png"):
-        print(f"  {f}{'' if f.exists() else '  (missing!)'}")
+        print(f"  {f.relative_to(out)}{'' if f.exists() else '  (missing!)'}")
     pt_report = json.loads((pt / "results.json").read_text())
     lines = [card_line(json.loads((card / "results.json").read_text())), pt_report["verdict"]]
     (out / "summary.md").write_text(
         f"# make demo\n\n**{lines[1]}.**\n\n{pt_report['equal_samples']}.\n\n"
         f"Path-traced scene: path_traced/results.md, contact_sheet.png, crops.png.\n\n{lines[0]}.\n\n"
         "Checker card: checker_card/results.md, contact_sheet.png, crops.png, heatmaps.png.\n")
-    print(f"  {out / 'summary.md'}")
+    print(f"  summary.md, demo.log (every step's own lines)")
     print("\n" + lines[0] + "\n\n" + lines[1], flush=True)
     return 0
 

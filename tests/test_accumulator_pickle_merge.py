@@ -98,10 +98,10 @@ def test_pickle_carries_the_sums_but_not_the_scratch_buffers(negative):
         acc.add(image, offset, region)
     m = acc._margin
     padded = (H + 2 * m) * (W + 2 * m)
-    # Every sum at its full size: numerator (under compress also the samples' min and max),
+    # Every sum at its full size: numerator (under compress and range also the samples' min and max),
     # weight sum and |w| sum (each a dense part and border strips smaller than the frame), box
     # sums and counts, the two masks; plus 4 KiB of pickle.
-    values = 3 if negative == "compress" else 1
+    values = 3 if negative in ("compress", "range") else 1
     arrays = 8 * (values * padded * C + 4 * padded + H * W * (C + 1))
     bound = arrays + 2 * H * W + 4096
     scratch = sum(a.nbytes for buffers in acc._buffers.values() for a in buffers[1:])

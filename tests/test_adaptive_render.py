@@ -302,7 +302,7 @@ def test_cli_adaptive_writes_the_subpass_map_and_refilters_from_the_cache(flat_b
               "--tile-size", 8, "--patience", 2, "--patience-near", 6, "--cache", cache,
               # At this size "auto" renders whole frames, and then no tile stops (uniform fallback).
               "--merge", "regions"]
-    p = run_cli(*common, "--out", tmp_path / "a.exr", "--subpass-map", tmp_path / "n.png", "--quiet")
+    p = run_cli(*common, "--out", tmp_path / "a.exr", "--subpass-map", tmp_path / "n.png")
     assert p.returncode == 0, p.stderr
     assert jobs.NOISE_FREE_NOTE in p.stdout and "subpasses per pixel on average" in p.stdout
     assert (tmp_path / "n.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

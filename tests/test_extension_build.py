@@ -133,7 +133,7 @@ def test_built_zip_installs_and_enables(tmp_path):
             pytest.skip(f"cannot fetch the OpenEXR wheels (PyPI unreachable?): {reason.strip()}")
         pytest.fail(proc.stdout + proc.stderr)
     zip_path = Path(json.loads(proc.stdout.strip().splitlines()[-1])["zip"])
-    assert zip_path.is_file() and zip_path.name == "custom_sampling-0.1.0.zip"
+    assert zip_path.is_file() and zip_path.name == "custom_sampling-0.2.0.zip"
 
     # Install into a throw-away Blender user directory, never the real one.
     user = tmp_path / "user"

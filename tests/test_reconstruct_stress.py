@@ -104,7 +104,7 @@ def test_matches_the_reference_and_stays_finite(case):
     assert acc.nonfinite_count == expected_rejected
     if case["negative"] != "keep":
         assert np.all(out >= 0)
-    if case["negative"] == "compress":
+    if case["negative"] in ("compress", "range"):
         # Divided pixels' colour stays within the samples that reached them, to the bit.
         lo, hi = ref["range"]
         got = acc.result(np.float64)

@@ -114,7 +114,8 @@ def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
     for flag, users in _param_flags(filters.FILTERS).items():
         g.add_argument(flag, type=users[0][2].kind, default=None, help=_param_help(users))
     g.add_argument("--negative", default=DEFAULTS.negative, choices=list(NEGATIVE_POLICIES),
-                   help="what to do with negative lobes' output: keep, clamp to >= 0, or range-compress")
+                   help="what to do with negative lobes' output: keep, clamp to >= 0, compress (range-compress "
+                        "HDR samples), or range (clamp each pixel to its samples' range: no black holes)")
 
 
 def _collect(args, registry, chosen: str) -> Dict[str, float]:

@@ -24,7 +24,11 @@ Stability policy (each part is counted, see the ``Accumulator`` attributes):
   non-negative estimate kept in a second accumulator.  This only exists for filters with
   negative lobes: for the others sum w = sum |w|.  A pixel whose sum |w| is below TINY_WEIGHT is
   uncovered: it gets 0 and is reported;
-* negative output: ``keep``, ``clamp`` to >= 0, or ``compress``: colour samples are range-
+* negative output: ``keep``, ``clamp`` to >= 0, ``range`` (the default: a divided pixel's
+  colour is clamped to the range of the samples that reached it, as under ``compress`` below,
+  which removes the black holes that negative lobes dig next to highlights and leaves every
+  pixel inside its samples' range as it is; docs/negative_lobes.md compares them), or
+  ``compress``: colour samples are range-
   compressed before filtering and expanded after (OpenImageIO's rangecompress/rangeexpand), which
   tames the ringing of negative lobes around HDR highlights; the result is then clamped to >= 0.
   The expansion is exponential (each 0.18 of compressed value is a factor e), so the overshoot
@@ -45,7 +49,9 @@ import numpy as np
 
 from .filters import Filter, make
 
-NEGATIVE_POLICIES = ("keep", "clamp", "compress")
+NEGATIVE_POLICIES = ("keep", "clamp", "compress", "range")
+# The policies that keep each pixel's sample range and clamp a divided pixel to it.
+RANGE_POLICIES = ("compress", "range")
 
 # Below this ratio the division could amplify the numerator by more than 1/GUARD_RATIO = 1000x.
 GUARD_RATIO = 1e-3
@@ -199,7 +205,7 @@ def finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int],
 
     ``sample_range`` (``compress`` only): (lo, hi) like ``out``, the smallest and largest sample
     that reached each value, NaN where no clamp applies; the expanded colour is clamped to it."""
-    if negative != "compress":
+    if negative not in RANGE_POLICIES:
         # Most images have nothing to count: two reductions tell, instead of a mask of changes.
         lo, hi = out.min(), out.max()  # NaN: both comparisons below fail
         if (negative == "keep" or lo >= 0.0) and -FLOAT32_LIMIT < lo and hi < FLOAT32_LIMIT:
@@ -215,22 +221,23 @@ def counted_finish_values(out: np.ndarray, negative: str, alpha_channel: Optiona
                           sample_range: Optional[Tuple[np.ndarray, np.ndarray]] = None):
     """``finish_values`` without its shortcut: every value checked against a mask of changes."""
     changed = np.zeros(out.shape, dtype=bool)
-    if negative == "compress":
+    if negative in RANGE_POLICIES:
         colour, flags = colour_parts(out, alpha_channel), colour_parts(changed, alpha_channel)
         ranges = ([colour_parts(b, alpha_channel) for b in sample_range]
                   if sample_range is not None else [[None] * len(colour)] * 2)
         for v, f, lo, hi in zip(colour, flags, *ranges):
-            f |= (v > _YMAX) | (v < -_YMAX)
-            np.clip(v, -_YMAX, _YMAX, out=v)
-            for r in range(0, len(v), 64):  # row blocks keep the temporaries small
-                v[r : r + 64] = rangeexpand(v[r : r + 64])
+            if negative == "compress":
+                f |= (v > _YMAX) | (v < -_YMAX)
+                np.clip(v, -_YMAX, _YMAX, out=v)
+                for r in range(0, len(v), 64):  # row blocks keep the temporaries small
+                    v[r : r + 64] = rangeexpand(v[r : r + 64])
             if lo is not None:
                 # fmin/fmax ignore a NaN bound, and comparisons with NaN are False.
                 slack = RANGE_SLACK * np.fmax(np.abs(lo), np.abs(hi))
                 f |= (v > hi + slack) | (v < lo - slack)
                 np.fmin(v, hi, out=v)
                 np.fmax(v, lo, out=v)
-    if negative in ("clamp", "compress"):
+    if negative in ("clamp", "compress", "range"):
         changed |= out < 0.0
         np.maximum(out, 0.0, out=out)
     # Saturate so that the float32 result stays finite whatever the policy.
@@ -309,7 +316,7 @@ class Accumulator:
             self._box = np.zeros((self.height, self.width, self.channels))
             self._box_frames = 0  # full-frame subpasses without rejected samples
             self._box_count: Optional[np.ndarray] = None  # the others, allocated when needed
-        self._range = self.negative == "compress"
+        self._range = self.negative in RANGE_POLICIES
         if self._range:
             # The smallest and largest sample each padded-frame value received with non-zero
             # weight (NaN: none yet), for the clamp of finish_values.

@@ -26,7 +26,7 @@ from typing import Optional
 import numpy as np
 
 from .reconstruct import (FLOAT32_MAX, GUARD_RATIO, TINY_WEIGHT, check_mergeable, check_setup,
-                          compress_colour, finish_values, setup_frame)
+                          RANGE_POLICIES, compress_colour, finish_values, setup_frame)
 
 
 def check_offsets(offsets, height: int, width: int) -> np.ndarray:
@@ -102,7 +102,7 @@ class PerPixelAccumulator:
             self._wabs = np.zeros(shape)
             self._box = np.zeros((self.height, self.width, self.channels))
             self._count = np.zeros((self.height, self.width))
-        self._range = self.negative == "compress"
+        self._range = self.negative in RANGE_POLICIES
         if self._range:  # as in Accumulator: the samples' range per value, NaN until reached
             self._lo = np.full(self._num.shape, np.nan)
             self._hi = np.full(self._num.shape, np.nan)

@@ -87,10 +87,13 @@ def reconstruct_reference(height, width, channels, filt, subpasses, negative="ke
         raw = out.copy()
 
         changed = np.zeros(out.shape, dtype=bool)
-        if negative == "compress":
-            y = out[..., colour]
-            changed[..., colour] |= np.abs(y) > _YMAX
-            x = rangeexpand(np.clip(y, -_YMAX, _YMAX))
+        if negative in ("compress", "range"):
+            if negative == "compress":
+                y = out[..., colour]
+                changed[..., colour] |= np.abs(y) > _YMAX
+                x = rangeexpand(np.clip(y, -_YMAX, _YMAX))
+            else:
+                x = out[..., colour].copy()
             # Divided pixels are clamped to the range of their samples; beyond the slack, counted.
             lo_c, hi_c, xg = lo[..., colour][good], hi[..., colour][good], x[good]
             slack = RANGE_SLACK * np.maximum(np.abs(lo_c), np.abs(hi_c))
@@ -99,7 +102,7 @@ def reconstruct_reference(height, width, channels, filt, subpasses, negative="ke
             changed[..., colour] = flags
             x[good] = np.clip(xg, lo_c, hi_c)
             out[..., colour] = x
-        if negative in ("clamp", "compress"):
+        if negative in ("clamp", "compress", "range"):
             changed |= out < 0
             out = np.maximum(out, 0.0)
         changed |= np.abs(out) >= FLOAT32_LIMIT

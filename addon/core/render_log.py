@@ -42,6 +42,7 @@ import os
 import re
 import sys
 import tempfile
+import threading
 from dataclasses import dataclass, field
 from typing import IO, Iterator, List, Optional
 
@@ -361,3 +362,86 @@ def _deliver(lines: List[str]) -> None:
         end_progress_line()
         sys.stderr.write("".join(line + "\n" for line in shown))
         sys.stderr.flush()
+
+
+# -- a whole process's terminal without Blender's lines (scripts that call Blender directly) ----
+# Lines only Blender prints: its log prefix ("00:02.138  render  | "), and the unprefixed lines of
+# Blender 4.2 and of bpy's import and exit.
+_BLENDER_LINE = re.compile(r"^\s*\d+:\d+\.\d+\s+\S+\s+\||^(?:Saved: '|Read blend: |Info: |Fra:\d|Blender quit|"
+                           r"Error: Not freed memory blocks|Using OCIO=|Color management: )")
+
+
+def is_blender_line(line: str) -> bool:
+    """True for a line of Blender's own (not ours, not a Python traceback) that --verbose shows."""
+    return bool(_BLENDER_LINE.match(line))
+
+
+def _pump(read_fd: int, write_fd: int) -> None:
+    """Copy ``read_fd`` to ``write_fd`` line by line (a carriage return ends a piece too, so a
+    progress line rewritten in place shows as it is written), dropping Blender's lines but its
+    errors (not its exit memory report)."""
+    pending = b""
+    while True:
+        try:
+            chunk = os.read(read_fd, 1 << 16)
+        except InterruptedError:
+            continue
+        except OSError:
+            chunk = b""
+        if chunk:
+            *pieces, pending = re.split(rb"(?<=[\r\n])", pending + chunk)
+        else:  # the end: what is left is a last line without its newline
+            pieces, pending = ([pending] if pending else []), b""
+        keep = []
+        for piece in pieces:
+            text = piece.decode("utf-8", "replace").rstrip("\r\n")
+            if is_blender_line(text) and (not is_error_line(text) or "Not freed memory" in text):
+                continue
+            keep.append(piece)
+        if keep:
+            try:
+                os.write(write_fd, b"".join(keep))
+            except OSError:
+                pass
+        if not chunk:
+            return
+
+
+@contextlib.contextmanager
+def blender_lines_hidden(verbose: bool = False) -> Iterator[None]:
+    """For a whole script (``scripts/kit/cli.main_exit``): descriptors 1 and 2 go through a filter
+    that drops Blender's own lines (``is_blender_line``) but its errors, for this process and the
+    processes it starts; with ``verbose`` nothing changes.  On leaving, the filter is drained and
+    1 and 2 point at /dev/null (``silence_exit``: Blender's exit report comes after)."""
+    if verbose:
+        yield
+        return
+    _flush(sys.stdout, sys.stderr)
+    pumps = []
+    try:
+        for fd in (1, 2):
+            original = os.dup(fd)
+            read_fd, write_fd = os.pipe()
+            os.dup2(write_fd, fd)
+            os.close(write_fd)
+            t = threading.Thread(target=_pump, args=(read_fd, original), daemon=True, name=f"blender-lines-{fd}")
+            t.start()
+            pumps.append((fd, original, read_fd, t))
+    except OSError:
+        pass
+    try:
+        yield
+    finally:
+        end_progress_line()
+        _flush(sys.stdout, sys.stderr)
+        fflush = _libc_fflush()
+        if fflush is not None:
+            fflush()
+        null = os.open(os.devnull, os.O_WRONLY)
+        for fd, original, read_fd, t in pumps:
+            os.dup2(null, fd)  # the pipe's last write end in this process: the pump sees its end
+        os.close(null)
+        for fd, original, read_fd, t in pumps:
+            t.join(timeout=10)
+            os.close(read_fd)
+            os.close(original)

@@ -34,7 +34,17 @@ def user_errors(prog: str) -> Callable:
 
 def main_exit(main: Callable[[], int]) -> None:
     """Run ``main()`` and exit with its status, except 0: ``sys.exit(0)`` inside ``blender -b -P``
-    would end Blender before it has processed the rest of its command line."""
-    code = main()
+    would end Blender before it has processed the rest of its command line.  Blender's own lines
+    are kept off the terminal (``render_log.blender_lines_hidden``) unless --verbose is given."""
+    from addon.core import render_log
+
+    # Blender's own lines (each render's "Saved:", the CUEW warning, its exit memory report)
+    # stay off the terminal unless --verbose is among the arguments (or CUSTOM_SAMPLING_VERBOSE=1,
+    # which make demo --verbose sets); its errors still show.
+    import os
+
+    verbose = "--verbose" in sys.argv or os.environ.get("CUSTOM_SAMPLING_VERBOSE") == "1"
+    with render_log.blender_lines_hidden(verbose=verbose):
+        code = main()
     if code:
         sys.exit(code)

@@ -44,6 +44,9 @@ _PARAM_LABELS = {"b": "B", "c": "C", "tau": "\u03c4", "sigma": "\u03c3", "cycles
 _NEGATIVE_TEXT = {
     "keep": ("Keep", "Keep the filter's negative lobes as they are (sharpest; may ring and go below 0)"),
     "clamp": ("Clamp", "Clamp the reconstructed pixels to be non-negative"),
+    "range": ("Clamp to Samples",
+              "Clamp each pixel to the range of the samples that reached it: no black holes next to "
+              "highlights, and every pixel inside that range as the filter made it"),
     "compress": ("Range Compress",
                        "Compress HDR values before filtering and expand after, so highlights do not ring"),
 }

@@ -183,6 +183,7 @@ class Comparison:
         s = self.settings[(self.pattern_names[0], self.filter_names[0])]
         title = (f"{self.scene.name}: {self.width}×{self.height}, K={s.subpasses} × N={s.samples} "
                  f"= {s.subpasses * s.samples} spp; reference {REFERENCE_PATTERN} K={self.args.reference_subpasses}")
+        title = verdict(scored) + "\n" + title
         files = {"contact_sheet": plots.sheet(rows, display, self.out / "contact_sheet.png", title, crop=crop)}
         files["crops"] = plots.crop_sheet(self.methods, rows, display, crop, self.args.magnify, self.out, title)
         heat = {m.name: metrics.error_luminance(m.pixels, by_name[m.reference].pixels) for m in scored}
@@ -240,3 +241,23 @@ def run(args) -> dict:
     return result
 
 
+
+
+def verdict(scored) -> str:
+    """One line per reference filter that Cycles also renders natively: ours (the lowest error of
+    our methods) against Cycles' own, in error and in time, saying which one wins each."""
+    parts = []
+    groups = {}
+    for m in scored:
+        groups.setdefault(m.reference, []).append(m)
+    for ref, rows in groups.items():
+        native = [m for m in rows if m.kind == "native"]
+        ours = sorted((m for m in rows if m.kind == "custom"), key=lambda m: m.extra["rmse"])
+        if not native or not ours:
+            continue
+        n, o = native[0], ours[0]
+        err = "lower error" if o.extra["rmse"] < n.extra["rmse"] else "HIGHER error"
+        speed = o.seconds / n.seconds if n.seconds > 0 else float("inf")
+        parts.append(f"{o.name}: {err} than {n.name} (RMSE {o.extra['rmse']:.3f} against "
+                     f"{n.extra['rmse']:.3f}), {speed:.1f}x its time ({o.seconds:.2f} s against {n.seconds:.2f} s)")
+    return "\n".join(parts) if parts else "no Cycles render of the same filter to compare with"

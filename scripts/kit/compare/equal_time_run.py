@@ -280,6 +280,14 @@ class EqualTime:
         label = MEASURES[VERDICT_MEASURE][0]
         line = et.verdict(ours.name, ours.seconds, ours.extra[VERDICT_MEASURE], f"{CYCLES_DETAIL}",
                           cyc.spp, cyc.seconds, cyc.extra[VERDICT_MEASURE], label)
+        # Where ours loses is said as plainly as where it wins: every other filter of ours whose
+        # error (against its own filter's reference) is above Cycles' at equal time.
+        worse = [m for m in self.methods[1:] if m.kind == ours.kind
+                 and m.extra[VERDICT_MEASURE] > cyc.extra[VERDICT_MEASURE]]
+        if worse:
+            line += ("; ours loses with " + ", ".join(f"{m.name} ({m.extra[VERDICT_MEASURE]:.4g}, {m.seconds:.2f} s)"
+                                                      for m in worse)
+                     + f" against Cycles' {cyc.extra[VERDICT_MEASURE]:.4g}")
         same_line = (f"At equal samples ({self.spp} spp): {ours.extra[VERDICT_MEASURE] / same.extra[VERDICT_MEASURE]:.2f}× "
                      f"the error of {CYCLES_NAME} ({label} {ours.extra[VERDICT_MEASURE]:.4g} against "
                      f"{same.extra[VERDICT_MEASURE]:.4g}), in {ours.seconds / same.seconds:.2f}× its time "
