@@ -352,7 +352,7 @@ def test_render_py_cache_flags_refuse_bad_values_and_report_evictions(tmp_path):
     p = run_cli(blend, "--cache-max-size", "1G", "--out", out)
     assert_refused(p, "--cache-max-size needs --cache DIR", tmp_path / "out_1.exr")
     p = run_cli(blend, "--cache", tmp_path / "c", "--cache-max-size", "1", "--cache-half",
-                "--subpasses", "2", "--samples", "1", "--frames", "1-2", "--quiet", "--out", out)
+                "--subpasses", "2", "--samples", "1", "--frames", "1-2", "--out", out)
     assert p.returncode == 0, p.stderr
     assert "evicted 1 least recently used entry: frame 1" in p.stdout
     log = [json.loads(line) for line in (tmp_path / "c" / sc.EVICTIONS).read_text().splitlines()]
