@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 RENDER = ROOT / "scripts" / "render.py"
 
@@ -58,6 +60,20 @@ def _wrap(spec):
         return real(*a, **kw)
 
     setattr(owner, attr, paused)
+
+
+def serial_reference(blend, args, folder: Path, frames=(1, 2)):
+    """``frames`` rendered serially, no cache, with ``args``: {frame: pixels}, the image every
+    interrupted, shared or resumed run must reproduce bit for bit."""
+    from addon.core import exr_io
+
+    p = run_cli(blend, *args, "--frames", f"{frames[0]}-{frames[-1]}", "--out", folder / "ref_#.exr", "--quiet")
+    assert p.returncode == 0, p.stderr
+    return {f: exr_io.read_exr(folder / f"ref_{f}.exr")[0] for f in frames}
+
+
+def same_bits(a, b) -> bool:
+    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a.view(np.uint32), b.view(np.uint32))
 
 
 def assert_refused(p, message, out: Path) -> None:

@@ -93,12 +93,16 @@ def lit_scene(width=32, height=24):
     return scene
 
 
-def saved_scene(path, make, width=32, height=24, frame_end=None):
+def saved_scene(path, make, width=32, height=24, frame_end=None, animated_seed=False):
     """``make(width, height)`` (one of the builders above) saved as ``path``; frames up to
-    ``frame_end`` when given.  Returns the path, for the command-line tests' fixtures."""
+    ``frame_end`` when given; ``animated_seed``: Cycles' seed changes per frame (frames differ,
+    so an entry mixed up between them shows).  Returns the path, for the command-line tests'
+    fixtures."""
     import bpy
 
     scene = make(width, height)
+    if animated_seed:
+        scene.cycles.use_animated_seed = True
     if frame_end is not None:
         scene.frame_end = frame_end
     bpy.ops.wm.save_as_mainfile(filepath=str(path))

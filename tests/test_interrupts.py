@@ -21,7 +21,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
-from render_cli import run_cli, start_cli  # noqa: E402
+from render_cli import run_cli, same_bits, serial_reference, start_cli  # noqa: E402
 from addon.blender import jobs  # noqa: E402
 from addon.core import exr_io, interrupts  # noqa: E402
 from addon.core.subpass_cache import SubpassCache  # noqa: E402
@@ -33,24 +33,13 @@ PROGRESS = re.compile(r"^Custom Sampling: Frame (\d+) \| Subpass (\d+)/(\d+) \| 
 
 @pytest.fixture(scope="module")
 def blend(tmp_path_factory):
-    path = tmp_path_factory.mktemp("scene") / "lit.blend"
-    scene = scenes.lit_scene(32, 24)
-    scene.cycles.use_animated_seed = True
-    scene.frame_end = 2
-    bpy.ops.wm.save_as_mainfile(filepath=str(path))
-    return path
+    return scenes.saved_scene(tmp_path_factory.mktemp("scene") / "lit.blend", scenes.lit_scene, frame_end=2,
+                              animated_seed=True)
 
 
 @pytest.fixture(scope="module")
 def reference(blend, tmp_path_factory):
-    folder = tmp_path_factory.mktemp("reference")
-    p = run_cli(blend, *ARGS, "--frames", "1-2", "--out", folder / "ref_#.exr", "--quiet")
-    assert p.returncode == 0, p.stderr
-    return {f: exr_io.read_exr(folder / f"ref_{f}.exr")[0] for f in (1, 2)}
-
-
-def same_bits(a, b) -> bool:
-    return a.shape == b.shape and np.array_equal(a.view(np.uint32), b.view(np.uint32))
+    return serial_reference(blend, ARGS, tmp_path_factory.mktemp("reference"))
 
 
 def verified(cache: Path, frame: int = 1):

@@ -23,7 +23,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
-from render_cli import ROOT, assert_refused, run_cli, start_cli  # noqa: E402
+from render_cli import ROOT, assert_refused, run_cli, same_bits, serial_reference, start_cli  # noqa: E402
 from addon.blender import output  # noqa: E402
 from addon.blender import jobs  # noqa: E402
 from addon.core import exr_io  # noqa: E402
@@ -35,10 +35,6 @@ K = 16
 ARGS = ("--subpasses", K, "--samples", 1)  # 1 sample: no noise probe, so one kind of render
 PROGRESS = re.compile(r"^Custom Sampling: Frame (\d+) \| Subpass (\d+)/(\d+) \| (rendered|cached)")
 SUMMARY = re.compile(r"\((\d+) rendered, (\d+) from cache")
-
-
-def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
-    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a.view(np.uint32), b.view(np.uint32))
 
 
 def counts(stdout: str):
@@ -64,21 +60,14 @@ def visible_files(entry):
 
 @pytest.fixture(scope="module")
 def blend(tmp_path_factory):
-    path = tmp_path_factory.mktemp("scene") / "lit.blend"
-    scene = scenes.lit_scene(32, 24)
-    scene.cycles.use_animated_seed = True  # frames 1 and 2 differ: an entry mixed up between them shows
-    scene.frame_end = 2
-    bpy.ops.wm.save_as_mainfile(filepath=str(path))
-    return path
+    return scenes.saved_scene(tmp_path_factory.mktemp("scene") / "lit.blend", scenes.lit_scene, frame_end=2,
+                              animated_seed=True)
 
 
 @pytest.fixture(scope="module")
 def reference(blend, tmp_path_factory):
     """Frames 1 and 2 rendered serially, no cache: the image every other run must reproduce."""
-    folder = tmp_path_factory.mktemp("reference")
-    p = run_cli(blend, *ARGS, "--frames", "1-2", "--out", folder / "ref_#.exr", "--quiet")
-    assert p.returncode == 0, p.stderr
-    return {f: exr_io.read_exr(folder / f"ref_{f}.exr")[0] for f in (1, 2)}
+    return serial_reference(blend, ARGS, tmp_path_factory.mktemp("reference"))
 
 
 # -- part 4: one cache folder, many processes --------------------------------------------------
