@@ -115,7 +115,8 @@ def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
         g.add_argument(flag, type=users[0][2].kind, default=None, help=_param_help(users))
     g.add_argument("--negative", default=DEFAULTS.negative, choices=list(NEGATIVE_POLICIES),
                    help="what to do with negative lobes' output: keep, clamp to >= 0, compress (range-compress "
-                        "HDR samples), or range (clamp each pixel to its samples' range: no black holes)")
+                        "HDR samples), or range (a pixel pushed outside its samples' range takes their mean: no black "
+                        "holes next to highlights)")
 
 
 def _collect(args, registry, chosen: str) -> Dict[str, float]:

@@ -24,10 +24,11 @@ Stability policy (each part is counted, see the ``Accumulator`` attributes):
   non-negative estimate kept in a second accumulator.  This only exists for filters with
   negative lobes: for the others sum w = sum |w|.  A pixel whose sum |w| is below TINY_WEIGHT is
   uncovered: it gets 0 and is reported;
-* negative output: ``keep``, ``clamp`` to >= 0, ``range`` (the default: a divided pixel's
-  colour is clamped to the range of the samples that reached it, as under ``compress`` below,
-  which removes the black holes that negative lobes dig next to highlights and leaves every
-  pixel inside its samples' range as it is; docs/negative_lobes.md compares them), or
+* negative output: ``keep``, ``clamp`` to >= 0, ``range`` (the default: a divided pixel whose
+  colour leaves the range of the samples that reached it, which only the ringing of negative
+  lobes does, takes the mean of its own samples, as the box fallback below; every other pixel
+  is the filter's; so no black holes next to highlights; ``dering``; docs/negative_lobes.md
+  compares the policies), or
   ``compress``: colour samples are range-
   compressed before filtering and expanded after (OpenImageIO's rangecompress/rangeexpand), which
   tames the ringing of negative lobes around HDR highlights; the result is then clamped to >= 0.
@@ -215,6 +216,27 @@ def finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int],
                 np.clip(out, -FLOAT32_MAX, FLOAT32_MAX, out=out)
             return out, 0
     return counted_finish_values(out, negative, alpha_channel, sample_range)
+
+
+def dering(out: np.ndarray, good: np.ndarray, lo: np.ndarray, hi: np.ndarray, own_mean,
+           alpha_channel: Optional[int]) -> int:
+    """The ``range`` policy's first step, in place: a divided pixel (``good``) whose colour left
+    the range [lo, hi] of the samples that reached it (the ringing of negative lobes: a black hole
+    next to a highlight, an overshoot beside it) takes the mean of its own samples instead, the
+    box fallback's estimate, which lies inside that range.  ``own_mean(ys, xs)`` gives those
+    pixels' means and which of them have samples.  Returns how many pixels were replaced.  With a
+    filter without negative lobes no divided pixel leaves its range, and nothing changes."""
+    colour = [c for c in range(out.shape[-1]) if c != alpha_channel]
+    v, lo, hi = out[..., colour], lo[..., colour], hi[..., colour]
+    slack = RANGE_SLACK * np.fmax(np.abs(lo), np.abs(hi))
+    with np.errstate(invalid="ignore"):
+        outside = good & np.any((v > hi + slack) | (v < lo - slack), axis=-1)
+    ys, xs = np.nonzero(outside)
+    if not ys.size:
+        return 0
+    means, has = own_mean(ys, xs)
+    out[ys[has], xs[has]] = means[has]
+    return int(np.count_nonzero(has))
 
 
 def counted_finish_values(out: np.ndarray, negative: str, alpha_channel: Optional[int],
@@ -638,7 +660,7 @@ class Accumulator:
         covered = wabs >= TINY_WEIGHT
         return (x0, y0, x1, y1), rows, cols, wsum, covered, covered & (wsum > GUARD_RATIO * wabs)
 
-    def _finish(self, out, good, fallback, rows, cols, window, finish=finish_values) -> np.ndarray:
+    def _finish(self, out, good, fallback, rows, cols, window, finish=finish_values, deringed=0) -> np.ndarray:
         """The divided image's tail: the sample-range clamp, the negative policy and, for the
         whole frame, the masks and counts the result reports."""
         sample_range = None
@@ -652,7 +674,7 @@ class Accumulator:
         self._uncovered_mask = ~good & ~fallback
         self.guard_count = int(np.count_nonzero(fallback))
         self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
-        self.clamp_count = clamped
+        self.clamp_count = clamped + deringed
         return out
 
     def _result(self, window: Optional[Tuple[int, int, int, int]] = None) -> np.ndarray:
@@ -675,7 +697,22 @@ class Accumulator:
             keep = covered.reshape(-1)[bad] & (count > 0)
             fallback.reshape(-1)[bad[keep]] = True
             flat[bad[keep]] = self._box[y0 + ys[keep], x0 + xs[keep]] / count[keep, None]
-        return self._finish(out, good, fallback, rows, cols, window)
+        return self._finish(out, good, fallback, rows, cols, window, deringed=self._dering(out, good, rows, cols))
+
+    def _dering(self, out, good, rows, cols) -> int:
+        """The ``range`` policy's replacement of ringing pixels (``dering``); their number."""
+        if self.negative != "range" or not self._fallback:
+            return 0
+        y0, x0 = rows.start - self._margin, cols.start - self._margin
+
+        def own_mean(ys, xs):
+            count = np.full(ys.size, float(self._box_frames))
+            if self._box_count is not None:
+                count += self._box_count[y0 + ys, x0 + xs]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                return self._box[y0 + ys, x0 + xs] / count[:, None], count > 0
+
+        return dering(out, good, self._lo[rows, cols], self._hi[rows, cols], own_mean, self.alpha_channel)
 
 
 def _sum_of_shifts(flat: np.ndarray, start: int, step: int, taps: np.ndarray, n: int,

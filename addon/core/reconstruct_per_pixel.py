@@ -26,7 +26,7 @@ from typing import Optional
 import numpy as np
 
 from .reconstruct import (FLOAT32_MAX, GUARD_RATIO, TINY_WEIGHT, check_mergeable, check_setup,
-                          RANGE_POLICIES, compress_colour, finish_values, setup_frame)
+                          RANGE_POLICIES, compress_colour, dering, finish_values, setup_frame)
 
 
 def check_offsets(offsets, height: int, width: int) -> np.ndarray:
@@ -260,10 +260,20 @@ class PerPixelAccumulator:
         self.guard_count = int(np.count_nonzero(fallback))
         self.uncovered_count = int(np.count_nonzero(self._uncovered_mask))
         sample_range = None
+        deringed = 0
         if self._range:
+            if self.negative == "range" and self._fallback:
+                def own_mean(ys, xs):
+                    count = self._count[ys, xs]
+                    with np.errstate(invalid="ignore", divide="ignore"):
+                        return self._box[ys, xs] / count[:, None], count > 0
+
+                deringed = dering(out, good, self._interior(self._lo), self._interior(self._hi), own_mean,
+                                  self.alpha_channel)
             sample_range = tuple(np.where(good[..., None], self._interior(b), np.nan)
                                  for b in (self._lo, self._hi))
-        out, self.clamp_count = finish_values(out, self.negative, self.alpha_channel, sample_range)
+        out, clamped = finish_values(out, self.negative, self.alpha_channel, sample_range)
+        self.clamp_count = clamped + deringed
         return out
 
 

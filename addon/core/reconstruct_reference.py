@@ -85,6 +85,15 @@ def reconstruct_reference(height, width, channels, filt, subpasses, negative="ke
         out[fallback] = box[fallback] / count[fallback][:, None]
         uncovered = ~good & ~fallback
         raw = out.copy()
+        deringed = 0
+        if negative == "range" and filt.negative_lobes:
+            # Brute force: every divided pixel outside its samples' range takes its own samples' mean.
+            for yy, xx in zip(*np.nonzero(good)):
+                v, a, b = out[yy, xx, colour], lo[yy, xx, colour], hi[yy, xx, colour]
+                slack = RANGE_SLACK * np.maximum(np.abs(a), np.abs(b))
+                if np.any((v > b + slack) | (v < a - slack)) and count[yy, xx] > 0:
+                    out[yy, xx] = box[yy, xx] / count[yy, xx]
+                    deringed += 1
 
         changed = np.zeros(out.shape, dtype=bool)
         if negative in ("compress", "range"):
@@ -117,7 +126,7 @@ def reconstruct_reference(height, width, channels, filt, subpasses, negative="ke
         "nonfinite_count": nonfinite,
         "guard_count": int(fallback.sum()),
         "uncovered_count": int(uncovered.sum()),
-        "clamp_count": int(changed.sum()),
+        "clamp_count": int(changed.sum()) + deringed,
     }
 
 
@@ -224,4 +233,5 @@ class PreviousAccumulator(Accumulator):
                 count += self._box_count[y0:y1, x0:x1]
             fallback = covered & ~good & (count > 0)
             np.divide(self._box[y0:y1, x0:x1], count[..., None], out=out, where=fallback[..., None])
-        return self._finish(out, good, fallback, rows, cols, window, finish=counted_finish_values)
+        return self._finish(out, good, fallback, rows, cols, window, finish=counted_finish_values,
+                            deringed=self._dering(out, good, rows, cols))

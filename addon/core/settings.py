@@ -36,7 +36,7 @@ class SamplingSettings:
     radius: Optional[float] = None  # None: the filter's default (or Cycles width for cycles-*)
     filter_params: Dict[str, float] = field(default_factory=dict)
     pattern_params: Dict[str, float] = field(default_factory=dict)
-    negative: str = "range"  # clamp to the samples' range: no black holes (docs/negative_lobes.md)
+    negative: str = "range"  # de-ring: no black holes next to highlights (docs/negative_lobes.md)
     adaptive_sampling: bool = False  # Cycles' own adaptive sampling inside each subpass
 
     def __post_init__(self):

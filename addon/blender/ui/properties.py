@@ -44,9 +44,10 @@ _PARAM_LABELS = {"b": "B", "c": "C", "tau": "\u03c4", "sigma": "\u03c3", "cycles
 _NEGATIVE_TEXT = {
     "keep": ("Keep", "Keep the filter's negative lobes as they are (sharpest; may ring and go below 0)"),
     "clamp": ("Clamp", "Clamp the reconstructed pixels to be non-negative"),
-    "range": ("Clamp to Samples",
-              "Clamp each pixel to the range of the samples that reached it: no black holes next to "
-              "highlights, and every pixel inside that range as the filter made it"),
+    "range": ("De-ring",
+              "A pixel the filter's negative lobes push outside the range of its samples (a black "
+              "hole next to a highlight) takes the mean of its own samples; every other pixel is "
+              "the filter's"),
     "compress": ("Range Compress",
                        "Compress HDR values before filtering and expand after, so highlights do not ring"),
 }
