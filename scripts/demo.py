@@ -26,12 +26,25 @@ import sys
 import time
 from pathlib import Path
 
+import kit.bootstrap  # noqa: F401  the repository root on sys.path (addon.core.cli)
+
 ROOT = Path(__file__).resolve().parents[1]
 PATH_TRACED = "dof_subject.blend"
 CARD = "checker_horizon.blend"
 # The in-focus checkered sphere at 128x96, where the filters' sharpness shows (the automatic crop
 # would pick the bokeh lights, where the references differ most, in Lanczos' ringing).
 SPHERE_CROP = "26,40,58,72"
+
+
+def sphere_crop(resolution: str) -> str:
+    """SPHERE_CROP (for 128x96) scaled to another size of the scene."""
+    from addon.core.cli import parse_resolution
+
+    w, h = parse_resolution(resolution)
+    x0, y0, x1, y1 = map(int, SPHERE_CROP.split(","))
+    sx, sy = w / 128, h / 96
+    box = [int(x0 * sx), int(y0 * sy), max(int(x1 * sx), int(x0 * sx) + 1), max(int(y1 * sy), int(y0 * sy) + 1)]
+    return ",".join(map(str, box))
 
 
 def _cpu() -> float:
@@ -117,7 +130,7 @@ def main(argv=None) -> int:
     run("path-traced scene at equal time against Cycles' default", [
         ROOT / "scripts" / "equal_time.py", blend / PATH_TRACED, "--pattern", "best-candidate",
         "--subpasses", 16, "--samples", 4, "--filters", "cycles-blackman-harris,mitchell,lanczos",
-        "--reference-samples", 256, "--resolution", args.resolution, "--crop", SPHERE_CROP,
+        "--reference-samples", 256, "--resolution", args.resolution, "--crop", sphere_crop(args.resolution),
         "--out", pt, "--cache", cache], v)
     card = out / "checker_card"
     run("checker card: patterns and filters without noise", [

@@ -248,3 +248,39 @@ def test_reset_session_gives_the_fresh_blue_noise_image_after_a_longer_render():
     native.reset_session(scene, "BLACKMAN_HARRIS", 1.5, sampling_pattern=pattern)
     after = native.render(scene, "BLACKMAN_HARRIS", 1.5, 16, sampling_pattern=pattern).pixels
     np.testing.assert_array_equal(after, fresh)
+
+
+def test_the_demo_prints_at_most_40_lines_none_of_them_blenders(tmp_path):
+    pytest.importorskip("bpy")
+    import subprocess
+    import sys
+
+    from addon.core import render_log
+
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "demo.py"), "--out", str(tmp_path / "demo"),
+                        "--resolution", "32x24", "--card-resolution", "32x24"],
+                       capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert p.returncode == 0, p.stdout + p.stderr
+    lines = (p.stdout + p.stderr).splitlines()
+    assert len(lines) <= 40, lines
+    assert not [line for line in lines if render_log.is_blender_line(line) or "CUEW" in line], lines
+    assert any(line.startswith("At equal time (") for line in lines)
+    assert any(line.startswith("Checker card (no noise") for line in lines)
+    log = (tmp_path / "demo" / "demo.log").read_text()
+    assert "Saved: '" in log or "Read blend" in log or "reference" in log  # the steps' own lines went there
+
+
+def test_the_checker_sheets_verdict_says_where_ours_loses():
+    from kit.compare.comparison import verdict
+    from kit.compare.measure import Method
+
+    def method(name, kind, rmse, seconds):
+        m = Method.__new__(Method)
+        m.name, m.kind, m.reference, m.seconds, m.extra = name, kind, "reference + box", seconds, {"rmse": rmse}
+        return m
+
+    line = verdict([method("jittered + box", "custom", 0.042, 0.19), method("cycles native box", "native", 0.034, 0.05)])
+    assert line == ("jittered + box: HIGHER error than cycles native box (RMSE 0.042 against 0.034), "
+                    "3.8x its time (0.19 s against 0.05 s)")
+    line = verdict([method("jittered + box", "custom", 0.030, 0.19), method("cycles native box", "native", 0.034, 0.05)])
+    assert line.startswith("jittered + box: lower error than cycles native box")

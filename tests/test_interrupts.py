@@ -236,3 +236,14 @@ def test_handlers_are_put_back_after_a_run():
                            "    sys.exit(interrupts.exit_status(interrupts.signum()) if interrupts.requested() else 1)"],
                           cwd=Path(__file__).resolve().parents[1], timeout=60).returncode
     assert code == 143
+
+
+def test_a_stopped_farm_partial_writes_no_partial_and_keeps_its_subpasses(blend, tmp_path):
+    cache, part = tmp_path / "cache", tmp_path / "p_0.npz"
+    args = (blend, *ARGS, "--only-subpasses", "0:4", "--partial", part, "--cache", cache)
+    code, rest, _ = stop_at(args, "pausing in render 2", signal.SIGTERM, pause_in_render=2)
+    assert code == 143 and len(rest) == 1 and "stopped by SIGTERM after 2 of" in rest[0], rest
+    assert not part.exists() and verified(cache) == [0, 1]
+    again = run_cli(*args)
+    assert again.returncode == 0 and part.is_file(), again.stderr
+    assert "(partial: subpasses 0:4 of 6; 2 rendered, 2 from cache" in again.stdout
