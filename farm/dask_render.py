@@ -90,7 +90,10 @@ def _scene(blend: str, resolution, percentage):
     key = (blend, st.st_mtime_ns, st.st_size, resolution, percentage)
     if _OPEN_SCENE["key"] != key:
         _OPEN_SCENE["key"] = None
-        scene = open_scene(blend)
+        from addon.core import render_log
+
+        with render_log.captured():  # Blender's "Read blend:" line; its errors are passed on
+            scene = open_scene(blend)
         apply_size_overrides(scene, resolution, percentage)
         _OPEN_SCENE.update(key=key, name=scene.name)
     bpy = sys.modules["bpy"]

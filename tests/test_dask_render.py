@@ -262,6 +262,30 @@ def test_ctrl_c_cancels_and_writes_nothing(tmp_path):
     assert not out.exists() and not list(tmp_path.glob("*.exr*"))
 
 
+def test_ctrl_c_at_a_terminal_stops_the_client_and_its_workers_quietly(tmp_path):
+    """A terminal sends Ctrl-C to its whole process group: the client and the local cluster's
+    worker processes at once.  One line, exit 130, no traceback from any of them."""
+    gate = tmp_path / "gate"
+    gate.mkdir()
+    out = tmp_path / "d.exr"
+    render = subprocess.Popen([sys.executable, str(RENDER), *SCENE, "--workers", "1", "--out", str(out)],
+                              env={**os.environ, "CUSTOM_SAMPLING_DASK_GATE": str(gate)},
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        wait_for(lambda: _markers(gate) or render.poll() is not None, "a task to start")
+        assert render.poll() is None, render.communicate()
+        os.killpg(render.pid, signal.SIGINT)
+        stdout, err = render.communicate(timeout=120)
+    finally:
+        if render.poll() is None:
+            os.killpg(render.pid, signal.SIGKILL)
+    assert render.returncode == 130, err
+    assert err.strip().splitlines() == ["render.py: stopped by Ctrl-C; no subpass was kept (no --cache DIR; "
+                                        "give one to make a render resumable)"], err
+    assert "Traceback" not in stdout + err and "Read blend" not in stdout
+    assert not out.exists()
+
+
 def test_workers_without_bpy_or_of_another_version_refused(tmp_path, procs):
     # A worker whose Python has no bpy: a folder first on its path whose ``bpy`` fails to import,
     # as on a Python without bpy (installing a second venv would cost minutes).
