@@ -375,4 +375,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    import kit.cli
+
+    kit.cli.main_exit(main)  # Blender's own lines hidden unless --verbose

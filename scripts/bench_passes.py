@@ -201,4 +201,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    import kit.cli
+
+    kit.cli.main_exit(main)  # Blender's own lines hidden unless --verbose

@@ -843,4 +843,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import kit.cli
+
+    kit.cli.main_exit(main)  # Blender's own lines hidden unless --verbose
