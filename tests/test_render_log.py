@@ -181,3 +181,29 @@ def test_log_flags_are_checked(tmp_path):
 ])
 def test_error_lines_are_told_from_the_rest(line, error):
     assert render_log.is_error_line(line) is error
+
+
+def test_a_scripts_whole_process_hides_blenders_lines_but_its_errors(tmp_path):
+    """render_log.blender_lines_hidden (scripts/kit/cli.main_exit): for the process and its
+    children, at the descriptor level, Blender's own lines go, ours and Blender's errors stay."""
+    code = (
+        "import os, subprocess, sys\n"
+        "sys.path.insert(0, '.')\n"
+        "from addon.core import render_log\n"
+        "with render_log.blender_lines_hidden(verbose=len(sys.argv) > 1):\n"
+        "    print('ours 1', flush=True)\n"
+        "    os.write(1, b\"00:00.521  blend  | Read blend: '/x.blend'\\n\")\n"
+        "    os.write(2, b\"Saved: '/dev/shm/cs_1_2_00000.exr'\\n\")\n"
+        "    os.write(2, b'00:00.8  cycles  | WARNING CUEW initialization failed: Error opening the library\\n')\n"
+        "    os.write(2, b\"Error: Cannot save '/nope/x.png'\\n\")\n"
+        "    subprocess.run([sys.executable, '-c', \"import os; os.write(1, b'Saved: \\\\'/tmp/child.exr\\\\'\\\\nchild 2\\\\n')\"])\n"
+        "    sys.stdout.write('\\rprogress 1'); sys.stdout.write('\\rprogress 2\\n'); sys.stdout.flush()\n"
+        "os.write(2, b'Error: Not freed memory blocks: 1, total unfreed memory 0.29 MB\\n')\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120, cwd=ROOT)  # bytes: \r stays
+    assert p.returncode == 0, p.stderr
+    assert p.stdout == b"ours 1\nchild 2\n\rprogress 1\rprogress 2\n", p.stdout
+    assert p.stderr == b"Error: Cannot save '/nope/x.png'\n", p.stderr
+    loud = subprocess.run([sys.executable, "-c", code, "verbose"], capture_output=True, text=True, timeout=120,
+                          cwd=ROOT)
+    assert "Read blend" in loud.stdout and "CUEW" in loud.stderr and "Not freed" in loud.stderr
