@@ -527,7 +527,7 @@ def case_k1024(st: Stress) -> None:
                  "cycles_seconds_per_subpass": float(np.median([c for c, _ in times]))}
     row.checks["finite"] = row.stats["finite"]
     row.checks["all subpasses rendered"] = out.rendered == k and len(images) == k
-    again = Accumulator(h, w, 4, filters.make("lanczos"), alpha_channel=3)
+    again = Accumulator(h, w, 4, filters.make("lanczos"), negative=acc.negative, alpha_channel=3)
     for image, o in zip(images, offsets):
         again.add(image, tuple(o))
     row.checks["deterministic (bit-identical re-accumulation)"] = bool(np.array_equal(again.result(), acc.result()))

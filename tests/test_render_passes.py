@@ -442,7 +442,9 @@ COMBINED_ONLY_DIGEST_501 = "7737f0e6cc68a221defe0b05e1a82c99cbbc3521db5fd6ad0896
 
 def test_combined_only_output_is_unchanged(tmp_path):
     scene = scenes.lit_scene(32, 24)
-    out = render(scene, subpasses=4, samples=2, filter="mitchell")
+    # keep: the policy of the code before passes existed (commit 204f568), whose render the
+    # digest is of; the default (range) has its own tests.
+    out = render(scene, subpasses=4, samples=2, filter="mitchell", negative="keep")
     assert out.passes == {} and out.header == {} and "passes" not in out.metadata
     if bpy.app.version[:3] == (5, 0, 1):
         # Digest of the same render made by the code before passes existed (commit 204f568).
@@ -453,7 +455,7 @@ def test_combined_only_output_is_unchanged(tmp_path):
     # Turning passes on does not change Combined itself.
     layer = scene.view_layers[0]
     layer.use_pass_z = layer.use_pass_diffuse_color = True
-    with_passes = render(scene, subpasses=4, samples=2, filter="mitchell")
+    with_passes = render(scene, subpasses=4, samples=2, filter="mitchell", negative="keep")
     np.testing.assert_array_equal(with_passes.pixels, out.pixels)
 
 

@@ -137,7 +137,7 @@ def test_help_shows_every_default():
     for flag, default in (("--subpasses K", "(default: 16)"), ("--samples N", "(default: 4)"),
                           ("--filter FILTER", "(default: mitchell)"), ("--pattern PATTERN", "(default: best-candidate)"),
                           ("--out OUT", "(default: custom_sampling.exr)"), ("--mitchell-b MITCHELL_B", "default 0.333333"),
-                          ("--negative {keep,clamp,compress}", "(default: ")):
+                          ("--negative {keep,clamp,compress,range}", "(default: range)")):
         start = text.index(flag + " ")
         end = min((text.find(" --", start + len(flag)) % (len(text) + 1)), len(text))
         assert default in text[start:end], (flag, text[start:end])
