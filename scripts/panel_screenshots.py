@@ -4,8 +4,8 @@
 
 Runs the window test (tests/test_gui.py: tests/gui/drive.py clicks through the panel inside
 Blender, which must be installed with Xvfb and ImageMagick: apt-get install blender xvfb xdotool
-imagemagick) and copies the screenshots it takes: the panel, a render in progress, and the
-result in Blender's Image Editor.  Exit status 2 when the test did not pass or took no picture.
+imagemagick) and copies the screenshots it takes: the panel, and the panel after a render with
+the status bar's summary.  Exit status 2 when the test did not pass or took no picture.
 """
 from __future__ import annotations
 
@@ -16,7 +16,10 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SHOTS = {"01_panel.png": "panel.png", "02_progress.png": "panel_progress.png", "04_result.png": "panel_result.png"}
+SHOTS = {"01_panel.png": "panel.png", "04_result.png": "panel_result.png"}
+# The test's screen is 1600x1000 with Blender's 1400x900 window 100 px down; ImageMagick crops it
+# to the window and scales it to 75 %, for the README.
+CROP = ["-crop", "1400x900+0+100", "+repage", "-resize", "75%"]
 
 
 def main(argv=None) -> int:
@@ -24,7 +27,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(ROOT / "docs" / "images"))
     args = p.parse_args(argv)
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/test_gui.py",
-                          "-k", "screenshots or result_image or progress"], cwd=ROOT)
+                          "-k", "screenshots or result_image"], cwd=ROOT)
     artifacts = ROOT / "tests" / "artifacts" / "gui"
     missing = [name for name in SHOTS if not (artifacts / name).is_file()]
     if run.returncode or missing:
@@ -33,8 +36,12 @@ def main(argv=None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    convert = shutil.which("convert")
     for src, dst in SHOTS.items():
-        shutil.copyfile(artifacts / src, out / dst)
+        if convert:
+            subprocess.run([convert, str(artifacts / src), *CROP, str(out / dst)], check=True)
+        else:
+            shutil.copyfile(artifacts / src, out / dst)
         print(f"wrote {out / dst}")
     return 0
 
