@@ -51,6 +51,13 @@ import numpy as np
 from .filters import Filter, make
 
 NEGATIVE_POLICIES = ("keep", "clamp", "compress", "range")
+# One line per policy, said wherever a policy is shown (the contact sheets, the panel's tooltips).
+NEGATIVE_TEXT = {
+    "keep": "negative lobes kept as they are (sharpest; may ring and go below 0)",
+    "clamp": "negative pixels clamped to 0",
+    "compress": "HDR samples range-compressed before filtering and expanded after",
+    "range": "de-ring: a pixel that negative lobes push outside its samples' range takes its own samples' mean",
+}
 # The policies that keep each pixel's sample range and clamp a divided pixel to it.
 RANGE_POLICIES = ("compress", "range")
 

@@ -11,6 +11,7 @@ import numpy as np
 
 from addon.core import filters
 from addon.core.cli import parse_names
+from addon.core.reconstruct import NEGATIVE_TEXT
 from addon.core.settings import SamplingSettings
 from kit import metrics, native
 from kit.plots import read_png
@@ -183,7 +184,7 @@ class Comparison:
         s = self.settings[(self.pattern_names[0], self.filter_names[0])]
         title = (f"{self.scene.name}: {self.width}×{self.height}, K={s.subpasses} × N={s.samples} "
                  f"= {s.subpasses * s.samples} spp; reference {REFERENCE_PATTERN} K={self.args.reference_subpasses}")
-        title = verdict(scored) + "\n" + title
+        title = verdict(scored) + "\n" + title + "\n" + NEGATIVE_TEXT[s.negative]
         files = {"contact_sheet": plots.sheet(rows, display, self.out / "contact_sheet.png", title, crop=crop)}
         files["crops"] = plots.crop_sheet(self.methods, rows, display, crop, self.args.magnify, self.out, title)
         heat = {m.name: metrics.error_luminance(m.pixels, by_name[m.reference].pixels) for m in scored}

@@ -17,6 +17,7 @@ import numpy as np
 
 from addon.core import exr_io, filters
 from addon.core.cli import parse_names
+from addon.core.reconstruct import NEGATIVE_TEXT
 from addon.core.settings import SamplingSettings
 from kit import metrics, native
 from kit.jobs import render_job
@@ -316,7 +317,8 @@ class EqualTime:
         s = self.settings[self.filter_names[0]]
         title = "\n".join(textwrap.wrap(verdict, 110)) + (
             f"\n{self.scene.name}, {self.width}×{self.height}: ours K={s.subpasses} × N={s.samples}; "
-            f"errors {MEASURES[VERDICT_MEASURE][0]} against each filter's reference, its own noise removed")
+            f"errors {MEASURES[VERDICT_MEASURE][0]} against each filter's reference, its own noise removed"
+            f"\n{NEGATIVE_TEXT[s.negative]}")
         files = {"contact_sheet": plots.sheet(rows, self.display, self.out / "contact_sheet.png", title,
                                               crop=crop, label=self._label)}
         files["crops"] = plots.crop_sheet(self.methods + self.ref_methods, rows, self.display, crop,
