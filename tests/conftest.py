@@ -122,3 +122,22 @@ def pytest_unconfigure(config):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(_EXIT[-1])
+
+
+# -- the lit scene the signal and shared-cache tests render ---------------------------------------
+@pytest.fixture(scope="module")
+def lit_blend(tmp_path_factory):
+    """The lit scene saved with two frames whose seeds differ (frame 2 is not frame 1 again)."""
+    import scenes
+
+    return scenes.saved_scene(tmp_path_factory.mktemp("scene") / "lit.blend", scenes.lit_scene, frame_end=2,
+                              animated_seed=True)
+
+
+@pytest.fixture(scope="module")
+def lit_reference(lit_blend, request, tmp_path_factory):
+    """Frames 1 and 2 of ``lit_blend`` rendered serially with the module's ``ARGS``, no cache: the
+    image every interrupted, resumed or shared-cache run must reproduce."""
+    from render_cli import serial_reference
+
+    return serial_reference(lit_blend, request.module.ARGS, tmp_path_factory.mktemp("reference"))

@@ -20,8 +20,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-import scenes  # noqa: E402
-from render_cli import run_cli, same_bits, serial_reference, start_cli  # noqa: E402
+from render_cli import run_cli, same_bits, start_cli  # noqa: E402
 from addon.blender import jobs  # noqa: E402
 from addon.core import exr_io, interrupts  # noqa: E402
 from addon.core.subpass_cache import SubpassCache  # noqa: E402
@@ -29,17 +28,6 @@ from addon.core.subpass_cache import SubpassCache  # noqa: E402
 K = 6
 ARGS = ("--subpasses", K, "--samples", 1)
 PROGRESS = re.compile(r"^Custom Sampling: Frame (\d+) \| Subpass (\d+)/(\d+) \| (rendered|cached)")
-
-
-@pytest.fixture(scope="module")
-def blend(tmp_path_factory):
-    return scenes.saved_scene(tmp_path_factory.mktemp("scene") / "lit.blend", scenes.lit_scene, frame_end=2,
-                              animated_seed=True)
-
-
-@pytest.fixture(scope="module")
-def reference(blend, tmp_path_factory):
-    return serial_reference(blend, ARGS, tmp_path_factory.mktemp("reference"))
 
 
 def verified(cache: Path, frame: int = 1):
@@ -107,16 +95,16 @@ def leftovers(pid):
     return list(Path(jobs.fast_temp_dir()).glob(f"cs_{pid}_*"))
 
 
-def resume(args, out, reference, frame=1):
+def resume(args, out, lit_reference, frame=1):
     again = run_cli(*args)
     assert again.returncode == 0, again.stderr
-    return same_bits(exr_io.read_exr(out)[0], reference[frame]), again
+    return same_bits(exr_io.read_exr(out)[0], lit_reference[frame]), again
 
 
 @pytest.mark.parametrize("sig,status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_a_signal_inside_a_cycles_render_stops_after_that_subpass(blend, reference, tmp_path, sig, status):
+def test_a_signal_inside_a_cycles_render_stops_after_that_subpass(lit_blend, lit_reference, tmp_path, sig, status):
     cache, out = tmp_path / "cache", tmp_path / "out.exr"
-    args = (blend, *ARGS, "--cache", cache, "--out", out)
+    args = (lit_blend, *ARGS, "--cache", cache, "--out", out)
     code, rest, before = stop_at(args, "pausing in render 3", sig, pause_in_render=3)
     assert code == status, rest
     name = interrupts.NAMES[sig]
@@ -127,13 +115,13 @@ def test_a_signal_inside_a_cycles_render_stops_after_that_subpass(blend, referen
     assert str(out) in rest[0]  # the command names the output
     assert not out.exists()
     assert verified(cache) == [0, 1, 2]
-    same, again = resume(args, out, reference)
+    same, again = resume(args, out, lit_reference)
     assert same and "(3 rendered, 3 from cache" in again.stdout
 
 
-def test_a_second_ctrl_c_stops_at_once_and_the_cache_stays_valid(blend, reference, tmp_path):
+def test_a_second_ctrl_c_stops_at_once_and_the_cache_stays_valid(lit_blend, lit_reference, tmp_path):
     cache, out = tmp_path / "cache", tmp_path / "out.exr"
-    args = (blend, *ARGS, "--cache", cache, "--out", out)
+    args = (lit_blend, *ARGS, "--cache", cache, "--out", out)
     p = start_cli(*args, pause_in_render=4)
     for line in p.stdout:
         if line.startswith("pausing in render 4"):
@@ -150,37 +138,37 @@ def test_a_second_ctrl_c_stops_at_once_and_the_cache_stays_valid(blend, referenc
     assert not leftovers(p.pid)  # its temporary subpass images are removed too
     assert verified(cache) == [0, 1, 2]
     assert not out.exists()
-    assert resume(args, out, reference)[0]
+    assert resume(args, out, lit_reference)[0]
 
 
-def test_a_stop_during_reconstruction_writes_nothing_and_keeps_every_subpass(blend, reference, tmp_path):
+def test_a_stop_during_reconstruction_writes_nothing_and_keeps_every_subpass(lit_blend, lit_reference, tmp_path):
     cache, out = tmp_path / "cache", tmp_path / "out.exr"
-    args = (blend, *ARGS, "--cache", cache, "--out", out)
+    args = (lit_blend, *ARGS, "--cache", cache, "--out", out)
     spec = "addon.blender.jobs.subpass_job:SubpassRender.finish"
     code, rest, _ = stop_at(args, f"pausing in {spec}", pause_in=[spec])
     assert code == 130 and len(rest) == 1 and "stopped by Ctrl-C" in rest[0], rest
     assert not out.exists()
     assert verified(cache) == list(range(K))
-    same, again = resume(args, out, reference)
+    same, again = resume(args, out, lit_reference)
     assert same and f"(0 rendered, {K} from cache" in again.stdout
 
 
-def test_a_stop_during_the_exr_write_finishes_that_write_and_says_so(blend, reference, tmp_path):
+def test_a_stop_during_the_exr_write_finishes_that_write_and_says_so(lit_blend, lit_reference, tmp_path):
     cache, out = tmp_path / "cache", tmp_path / "out.exr"
-    args = (blend, *ARGS, "--cache", cache, "--out", out)
+    args = (lit_blend, *ARGS, "--cache", cache, "--out", out)
     code, rest, _ = stop_at(args, "publishing ", pause_before_publish="*/out.exr")
     assert code == 130, rest
     assert rest[0].startswith("Saved: ") and len(rest) == 2, rest
     assert f"the output '{out}' was written complete" in rest[1]
-    assert same_bits(exr_io.read_exr(out)[0], reference[1])  # complete, never half a file
+    assert same_bits(exr_io.read_exr(out)[0], lit_reference[1])  # complete, never half a file
     assert verified(cache) == list(range(K))
 
 
-def test_a_stop_during_denoising_keeps_the_cache_and_resumes_to_the_same_image(blend, tmp_path):
+def test_a_stop_during_denoising_keeps_the_cache_and_resumes_to_the_same_image(lit_blend, tmp_path):
     cache, out, ref = tmp_path / "cache", tmp_path / "out.exr", tmp_path / "ref.exr"
-    p = run_cli(blend, *ARGS, "--denoise", "--out", ref, "--quiet")
+    p = run_cli(lit_blend, *ARGS, "--denoise", "--out", ref, "--quiet")
     assert p.returncode == 0, p.stderr
-    args = (blend, *ARGS, "--denoise", "--cache", cache, "--out", out)
+    args = (lit_blend, *ARGS, "--denoise", "--cache", cache, "--out", out)
     spec = "addon.blender.denoise:denoise"
     code, rest, before = stop_at(args, f"pausing in {spec}", pause_in=[spec])
     assert code == 130 and len(rest) == 1 and "stopped by Ctrl-C" in rest[0], rest
@@ -192,23 +180,23 @@ def test_a_stop_during_denoising_keeps_the_cache_and_resumes_to_the_same_image(b
     assert same_bits(exr_io.read_exr(out)[0], exr_io.read_exr(ref)[0])
 
 
-def test_a_stop_between_frames_keeps_the_finished_frames_and_names_the_missing(blend, reference, tmp_path):
+def test_a_stop_between_frames_keeps_the_finished_frames_and_names_the_missing(lit_blend, lit_reference, tmp_path):
     cache = tmp_path / "cache"
-    args = (blend, *ARGS, "--frames", "1-2", "--cache", cache, "--out", tmp_path / "out_#.exr")
+    args = (lit_blend, *ARGS, "--frames", "1-2", "--cache", cache, "--out", tmp_path / "out_#.exr")
     code, rest, _ = stop_at(args, "publishing ", pause_before_publish="*/out_1.exr")
     assert code == 130, rest
     assert "frames written: 1; missing: 2" in rest[-1], rest
-    assert same_bits(exr_io.read_exr(tmp_path / "out_1.exr")[0], reference[1])
+    assert same_bits(exr_io.read_exr(tmp_path / "out_1.exr")[0], lit_reference[1])
     assert not (tmp_path / "out_2.exr").exists()
     assert verified(cache, 1) == list(range(K)) and verified(cache, 2) == []
     again = run_cli(*args)
     assert again.returncode == 0, again.stderr
-    assert same_bits(exr_io.read_exr(tmp_path / "out_2.exr")[0], reference[2])
+    assert same_bits(exr_io.read_exr(tmp_path / "out_2.exr")[0], lit_reference[2])
 
 
-def test_without_a_cache_the_stop_says_nothing_was_kept(blend, tmp_path):
+def test_without_a_cache_the_stop_says_nothing_was_kept(lit_blend, tmp_path):
     out = tmp_path / "out.exr"
-    code, rest, _ = stop_at((blend, *ARGS, "--out", out), "pausing in render 2", pause_in_render=2)
+    code, rest, _ = stop_at((lit_blend, *ARGS, "--out", out), "pausing in render 2", pause_in_render=2)
     assert code == 130 and len(rest) == 1, rest
     assert "no subpass was kept (no --cache DIR" in rest[0]
     assert not out.exists()
@@ -238,9 +226,9 @@ def test_handlers_are_put_back_after_a_run():
     assert code == 143
 
 
-def test_a_stopped_farm_partial_writes_no_partial_and_keeps_its_subpasses(blend, tmp_path):
+def test_a_stopped_farm_partial_writes_no_partial_and_keeps_its_subpasses(lit_blend, tmp_path):
     cache, part = tmp_path / "cache", tmp_path / "p_0.npz"
-    args = (blend, *ARGS, "--only-subpasses", "0:4", "--partial", part, "--cache", cache)
+    args = (lit_blend, *ARGS, "--only-subpasses", "0:4", "--partial", part, "--cache", cache)
     code, rest, _ = stop_at(args, "pausing in render 2", signal.SIGTERM, pause_in_render=2)
     assert code == 143 and len(rest) == 1 and "stopped by SIGTERM after 2 of" in rest[0], rest
     assert not part.exists() and verified(cache) == [0, 1]

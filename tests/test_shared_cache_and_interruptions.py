@@ -23,7 +23,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import scenes  # noqa: E402
-from render_cli import ROOT, assert_refused, run_cli, same_bits, serial_reference, start_cli  # noqa: E402
+from render_cli import ROOT, assert_refused, run_cli, same_bits, start_cli  # noqa: E402
 from addon.blender import output  # noqa: E402
 from addon.blender import jobs  # noqa: E402
 from addon.core import exr_io  # noqa: E402
@@ -58,18 +58,6 @@ def visible_files(entry):
     return sorted(p.name for p in entry.path.iterdir() if not p.name.startswith("."))
 
 
-@pytest.fixture(scope="module")
-def blend(tmp_path_factory):
-    return scenes.saved_scene(tmp_path_factory.mktemp("scene") / "lit.blend", scenes.lit_scene, frame_end=2,
-                              animated_seed=True)
-
-
-@pytest.fixture(scope="module")
-def reference(blend, tmp_path_factory):
-    """Frames 1 and 2 rendered serially, no cache: the image every other run must reproduce."""
-    return serial_reference(blend, ARGS, tmp_path_factory.mktemp("reference"))
-
-
 # -- part 4: one cache folder, many processes --------------------------------------------------
 FARMS = {
     # processes: (frame, subpasses); each frame's subsets are disjoint and cover all K.
@@ -79,10 +67,10 @@ FARMS = {
 
 
 @pytest.mark.parametrize("workers", sorted(FARMS))
-def test_processes_rendering_into_one_cache_folder_keep_every_subpass(blend, reference, tmp_path, workers):
+def test_processes_rendering_into_one_cache_folder_keep_every_subpass(lit_blend, lit_reference, tmp_path, workers):
     cache = tmp_path / "cache"
     procs = [subprocess.Popen([sys.executable, str(ROOT / "tests" / "cache_worker.py"), "--frame", str(frame),
-                               "--only", ",".join(map(str, ks)), "--", str(blend), *map(str, ARGS),
+                               "--only", ",".join(map(str, ks)), "--", str(lit_blend), *map(str, ARGS),
                                "--cache", str(cache)],
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
              for frame, ks in FARMS[workers]]
@@ -105,12 +93,12 @@ def test_processes_rendering_into_one_cache_folder_keep_every_subpass(blend, ref
     assert not hidden_files(cache)
 
     frames = sorted(expected)
-    p = run_cli(blend, *ARGS, "--cache", cache, "--refilter", "--frames", f"{frames[0]}-{frames[-1]}",
+    p = run_cli(lit_blend, *ARGS, "--cache", cache, "--refilter", "--frames", f"{frames[0]}-{frames[-1]}",
                 "--out", tmp_path / "out_#.exr")
     assert p.returncode == 0, p.stderr
     assert counts(p.stdout) == [(0, K)] * len(frames)
     for f in frames:
-        assert same_bits(exr_io.read_exr(tmp_path / f"out_{f}.exr")[0], reference[f])
+        assert same_bits(exr_io.read_exr(tmp_path / f"out_{f}.exr")[0], lit_reference[f])
 
     if workers == 2:  # then damage two subpasses: noted by file, rendered again, never used
         entry = the_entry(cache)
@@ -121,13 +109,13 @@ def test_processes_rendering_into_one_cache_folder_keep_every_subpass(blend, ref
         changed.write_bytes(bytes(data))
         lost = entry.path / json.loads((entry.path / "subpass_00006.json").read_text())["file"]
         (entry.path / "subpass_00006.json").unlink()
-        p = run_cli(blend, *ARGS, "--cache", cache, "--out", tmp_path / "again.exr")
+        p = run_cli(lit_blend, *ARGS, "--cache", cache, "--out", tmp_path / "again.exr")
         assert p.returncode == 0, p.stderr
         assert (f"cached subpass 3: file '{changed}' does not match its record's SHA-256 (changed on disk); "
                 f"rendered again") in p.stdout
         assert f"cached subpass 6: file '{lost}' has no record (its write was interrupted); rendered again" in p.stdout
         assert counts(p.stdout) == [(2, K - 2)]
-        assert same_bits(exr_io.read_exr(tmp_path / "again.exr")[0], reference[1])
+        assert same_bits(exr_io.read_exr(tmp_path / "again.exr")[0], lit_reference[1])
         assert the_entry(cache).available() == list(range(K)) and len(visible_files(entry)) == 1 + 2 * K
 
 
@@ -147,9 +135,9 @@ KILLS = [
 ]
 
 
-def test_kill_9_at_six_moments_then_the_same_command_reuses_every_stored_subpass(blend, reference, tmp_path):
+def test_kill_9_at_six_moments_then_the_same_command_reuses_every_stored_subpass(lit_blend, lit_reference, tmp_path):
     cache, out = tmp_path / "cache", tmp_path / "out.exr"
-    command = (blend, *ARGS, "--cache", cache, "--out", out)
+    command = (lit_blend, *ARGS, "--cache", cache, "--out", out)
     # An earlier complete output: after every kill the output path must still hold exactly it.
     exr_io.write_exr(out, np.zeros((24, 32, 4), np.float32), metadata={"earlier": True})
     earlier = out.read_bytes()
@@ -196,7 +184,7 @@ def test_kill_9_at_six_moments_then_the_same_command_reuses_every_stored_subpass
     again = run_cli(*command)
     assert again.returncode == 0, again.stderr
     assert counts(again.stdout) == [(0, K)]
-    assert same_bits(exr_io.read_exr(out)[0], reference[1])
+    assert same_bits(exr_io.read_exr(out)[0], lit_reference[1])
     # One record and one EXR per subpass: the file whose record a kill prevented is gone.
     assert the_entry(cache).available() == list(range(K)) and len(visible_files(entry)) == 1 + 2 * K
     print(f"leftover temp files: {[os.path.basename(f) for f in hidden_files(tmp_path)]}, "
@@ -230,14 +218,14 @@ def remount(folder, options):
     subprocess.run(["mount", "-o", f"remount,{options}", str(folder)], check=True)
 
 
-def test_full_and_read_only_disks_are_one_error_naming_the_file_and_lose_nothing(blend, reference, tmpfs):
+def test_full_and_read_only_disks_are_one_error_naming_the_file_and_lose_nothing(lit_blend, lit_reference, tmpfs):
     """Real tmpfs mounts: the cache runs out of space mid-render, then turns read-only, then the
     output folder is full; each run ends in one line naming the file, exit 2, no temp file, and
     the next run reuses every subpass stored so far."""
     # 120 KiB: about 9 of the 16 subpasses (ZSTD-compressed, 5 KB each: two 4 KiB pages and a record page)
     cache, folder = tmpfs("cache", "120k"), tmpfs("out", "64k")
     out = folder / "out.exr"
-    command = (blend, *ARGS, "--cache", cache, "--out", out)
+    command = (lit_blend, *ARGS, "--cache", cache, "--out", out)
 
     p = run_cli(*command)
     m = re.search(r"^render\.py: error: cannot write the subpass cache (file|record) '(.+)': No space left on "
@@ -272,7 +260,7 @@ def test_full_and_read_only_disks_are_one_error_naming_the_file_and_lose_nothing
     again = run_cli(*command)
     assert again.returncode == 0, again.stderr
     assert counts(again.stdout) == [(0, K)]
-    assert same_bits(exr_io.read_exr(out)[0], reference[1])
+    assert same_bits(exr_io.read_exr(out)[0], lit_reference[1])
     print(f"cache full after {len(stored)} of {K} subpasses: {m.group(0)}")
 
 
