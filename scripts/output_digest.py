@@ -20,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from addon.core.exr_io import read_exr  # noqa: E402
+from addon.core.exr_io import read_exr, read_planes  # noqa: E402
 
 # Metadata that is measured from the run's own timings, not a property of the image: durations,
 # and the adaptive planner's measured render overhead and partial-subpass worth.
@@ -41,6 +41,16 @@ RENDERS = {
                "--resolution", "64x48", "--cache", "{out}/cache"],
     "refilter": ["blend/zone_plate.blend", "--subpasses", 8, "--samples", 1, "--filter", "lanczos",
                  "--resolution", "64x48", "--cache", "{out}/cache", "--refilter"],
+    # Every kind of pass rule: first-sample data, colour divided by its hidden Color pass, and
+    # Cryptomatte (ids, coverages and the merged manifest in the header).
+    "passes": ["blend/interior.blend", "--subpasses", 4, "--samples", 2, "--filter", "blackman-harris",
+               "--resolution", "48x36", "--passes", "depth,normal,diffuse-direct,emission",
+               "--cryptomatte", "object", "--cache", "{out}/cache_passes"],
+    "passes_refilter": ["blend/interior.blend", "--subpasses", 4, "--samples", 2, "--filter", "mitchell",
+                        "--resolution", "48x36", "--passes", "depth,normal,diffuse-direct,emission",
+                        "--cryptomatte", "object", "--cache", "{out}/cache_passes", "--refilter"],
+    "denoise": ["blend/interior.blend", "--subpasses", 4, "--samples", 2, "--resolution", "48x36",
+                "--denoise"],
 }
 
 
@@ -53,12 +63,24 @@ def _timeless(value):
     return value
 
 
+def _planes_digest(path: Path) -> str:
+    """Every plane of a multilayer file (passes, Cryptomatte) and its header's string attributes."""
+    planes, header = read_planes(path)
+    h = hashlib.sha256()
+    for name in sorted(planes):
+        h.update(name.encode() + planes[name].astype("<f4").tobytes())
+    for key in sorted(k for k, v in header.items() if k.startswith("cryptomatte/")):
+        h.update(f"{key}={header[key]}".encode())
+    return h.hexdigest()
+
+
 def digest(path: Path) -> dict:
     pixels, channels, meta = read_exr(path)
     meta = {k: (json.loads(v) if isinstance(v, str) and v[:1] in "{[" else v) for k, v in meta.items()}
     return {
         "channels": list(channels), "shape": list(pixels.shape),
         "pixels": hashlib.sha256(pixels.astype("<f4").tobytes()).hexdigest(),
+        "planes": _planes_digest(path),
         "metadata": hashlib.sha256(json.dumps(_timeless(meta), sort_keys=True, default=str)
                                    .encode()).hexdigest(),
     }

@@ -372,7 +372,7 @@ class DenoisedRender(Job):
         if self._box is None:
             raise RenderError("no subpass reached the denoiser")
         # Cropped exactly as the job crops its own image (render border, crop or not).
-        box = self.inner._crop(self._box.result())
+        box = self.inner.film.geometry.crop(self._box.result())
         return denoise_output(out, box[..., :4], box[..., 4:7], box[..., 7:10], self.prefilter, self.denoiser,
                               accumulate_seconds=self._box_seconds)
 

@@ -33,6 +33,7 @@ from typing import Tuple
 import numpy as np
 
 from . import exr_io, filters
+from .film import FilmGeometry
 from .reconstruct import Accumulator, _WeightSum
 
 FORMAT = "custom-sampling-partial"
@@ -162,17 +163,8 @@ def parse_subpass_range(text: str, subpasses: int) -> range:
 
 
 def crop(full: np.ndarray, header: dict, fill=0) -> np.ndarray:
-    """The output image from the rendered rectangle, like ``SubpassRender._crop``: the border
-    window, on a full-size canvas when the user's border does not crop."""
-    x0, y0, _, _ = header["rect"]
-    bx0, by0, bx1, by1 = header["border"]
-    width, height = header["size"]
-    pixels = full[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0]
-    if header["user_border"] and not header["user_crop"]:
-        canvas = np.full((height, width) + full.shape[2:], fill, full.dtype)
-        canvas[by0:by1, bx0:bx1] = pixels
-        pixels = canvas
-    return np.ascontiguousarray(pixels)
+    """The output image from the rendered rectangle (``FilmGeometry.crop``, the header's fields)."""
+    return FilmGeometry.from_json(header).crop(full, fill)
 
 
 # Header fields every partial of one frame must share (settings: pattern and its parameters, seed,

@@ -180,6 +180,19 @@ def _parse(text: str, table: Dict[str, str], flag: str, names: List[str]) -> Lis
     return out
 
 
+def division_helpers(switches: Sequence[str]) -> List[str]:
+    """The switches a frame renders besides the user's ``switches``: the Color pass of every
+    enabled Direct/Indirect light pass, which Cycles divides by it (the colour rule here does the
+    same).  Rendered and used, never written."""
+    out = []
+    for family in ("diffuse", "glossy", "transmission"):
+        light = any(f"use_pass_{family}_{b}" in switches for b in ("direct", "indirect"))
+        colour = f"use_pass_{family}_color"
+        if light and colour not in switches:
+            out.append(colour)
+    return out
+
+
 def canonical(pass_name: str) -> str:
     """Blender 5's name of a pass ("DiffDir" -> "Diffuse Direct"); others unchanged."""
     return ALIASES.get(pass_name, pass_name)

@@ -14,6 +14,7 @@ import numpy as np
 
 from ...core import passes
 from ...core.camera_shift import effective_resolution, offset_to_shift
+from ...core.film import FilmGeometry, PassLayout
 from ..scene_state import view_layer_cycles_pass_attrs, view_layer_pass_attrs
 from .interface import RenderError
 
@@ -135,15 +136,8 @@ class PassInfo:
         self.crypto_levels = int(layer.pass_cryptomatte_depth) if crypto else 0
 
     def helper_switches(self):
-        """Switches the subpasses need on besides the user's: the Color pass of every enabled
-        Direct/Indirect light pass (Cycles divides them by it; core/passes.py does the same)."""
-        out = []
-        for family in ("diffuse", "glossy", "transmission"):
-            light = any(f"use_pass_{family}_{b}" in self.switches for b in ("direct", "indirect"))
-            colour = f"use_pass_{family}_color"
-            if light and colour not in self.switches:
-                out.append(colour)
-        return out
+        """Switches the subpasses need on besides the user's (``core.passes.division_helpers``)."""
+        return passes.division_helpers(self.switches)
 
     def hidden_passes(self):
         """The passes of ``helper_switches``: rendered, used, not written."""
@@ -165,6 +159,10 @@ class PassInfo:
         return {"layer": self.layer_name, "switches": list(self.switches),
                 "aovs": [list(a) for a in self.aovs], "lightgroups": list(self.lightgroups),
                 "crypto_levels": self.crypto_levels}
+
+    def layout(self) -> PassLayout:
+        """What the film needs to reconstruct these passes."""
+        return PassLayout.from_key(self.key())
 
     def unsupported(self):
         """[(pass name, why)] of the enabled passes the camera-shift mode cannot reconstruct."""
@@ -274,6 +272,8 @@ class FrameGeometry:
         m = self.margin = max(MIN_BORDER_MARGIN, math.ceil(filter_radius))
         bx0, by0, bx1, by1 = self.border
         self.rect = (max(0, bx0 - m), max(0, by0 - m), min(self.width, bx1 + m), min(self.height, by1 + m))
+        self.film = FilmGeometry(self.width, self.height, self.rect, self.border, bool(self.user_border),
+                                 bool(self.user_crop))
 
 
 class SubpassSetup:

@@ -39,6 +39,7 @@ import bpy
 from ... import __version__
 from ...core import exr_io, interrupts
 from ...core import passes as core_passes
+from ...core.film import Film, FilmError, SubpassSample
 from ...core.reconstruct import Accumulator
 from ...core.settings import SamplingSettings
 from ...core.subpass_cache import CorruptCacheFile, SubpassCache
@@ -95,14 +96,13 @@ class SubpassRender(Job):
         self.key = CacheKey(scene, settings, self.frame, g)
         self.pass_info = self.key.passes  # read before any override, like the key
         self._check_passes()
-        self.passes: Optional[core_passes.PassSet] = None  # built from the first subpass's planes
         self._pass_planes: dict = {}  # subpass index -> its pass planes, until _add takes them
         self._last_planes = None
         self._probe_first_planes = None
         self.setup = SubpassSetup(scene, settings, g)
-        x0, y0, x1, y1 = self.rect
-        self.accumulator = Accumulator(y1 - y0, x1 - x0, 4, self.filter, negative=settings.negative,
-                                       alpha_channel=3)
+        # Everything that turns subpasses into pixels; this job is its Cycles source.
+        self.film = Film(g.film, self.filter, settings.negative,
+                         passes=self.pass_info.layout() if self.pass_info else None)
         self.cache_dir = cache_dir
         self.cache_entry = None
         self.refilter_only = refilter_only
@@ -136,6 +136,16 @@ class SubpassRender(Job):
         self._probe_first = None
         self._fetched = None  # (task, image): what task_cached read, for load_task to add
         self.cache_eviction = None  # the size cap's EvictionReport after finish
+
+    @property
+    def accumulator(self) -> Accumulator:
+        """The film's Combined accumulator."""
+        return self.film.combined
+
+    @property
+    def passes(self) -> Optional[core_passes.PassSet]:
+        """The film's reconstructors of the other passes (None until the first file is read)."""
+        return self.film.passes
 
     def __repr__(self):
         return (f"{type(self).__name__}({self.scene.name!r}, frame={self.frame}, "
@@ -455,11 +465,9 @@ class SubpassRender(Job):
                               f"{x1 - x0}x{y1 - y0}")
         rest = {n[len(prefix):]: p for n, p in planes.items()
                 if n.startswith(prefix) and not n.startswith(prefix + "Combined.")}
-        if self.passes is None:
-            self._make_passes(rest, header, what)
         try:
-            self.passes.add_header(header)
-        except core_passes.PassError as exc:
+            self.film.describe_file(list(rest), header)
+        except FilmError as exc:
             raise RenderError(f"{what}: {exc}") from exc
         self._last_planes = rest
         return image
@@ -469,18 +477,6 @@ class SubpassRender(Job):
         holds 160 MiB of them: not to be kept a subpass longer than needed)."""
         planes, self._last_planes = self._last_planes, None
         return planes
-
-    def _make_passes(self, planes: dict, header: dict, what: str) -> None:
-        info = self.pass_info
-        try:
-            specs = core_passes.specs_from_planes(
-                sorted(planes), aovs=[n for n, _ in info.aovs], lightgroups=info.lightgroups,
-                header=header, layer=info.layer_name)
-            x0, y0, x1, y1 = self.rect
-            setup = core_passes.PassSetup(y1 - y0, x1 - x0, self.filter, self.settings.negative)
-            self.passes = core_passes.PassSet(specs, setup)
-        except core_passes.PassError as exc:
-            raise RenderError(f"{what}: {exc}") from exc
 
     def _collect_subpass(self, k: int, rect) -> None:
         """Read the EXR Cycles just wrote for subpass k, cache it, and add it."""
@@ -530,7 +526,7 @@ class SubpassRender(Job):
         """On the worker thread: NumPy only, while Cycles (which releases the GIL) traces the
         next subpass.  The main thread reads ``timings["reconstruct"]`` only after ``_drain``."""
         t = time.perf_counter()
-        self.accumulator.add(image, tuple(self.offsets[k]))
+        self.film.add(self._sample(k, image))
         seconds = time.perf_counter() - t
         self.timings["reconstruct"] += seconds
         entry["reconstruct"] = seconds
@@ -598,23 +594,23 @@ class SubpassRender(Job):
         self._deliver(Task(k, self.rect), image)
         self.rendered += 1
 
+    def _sample(self, k: int, image: np.ndarray, planes=None) -> SubpassSample:
+        return SubpassSample(k, tuple(self.offsets[k]), self.rect, image, planes)
+
     def _add(self, k: int, image: np.ndarray) -> None:
         if self.on_subpass is not None:
             self.on_subpass(k, image)
         t = time.perf_counter()
-        self.accumulator.add(image, tuple(self.offsets[k]))
+        planes = None
         if self.pass_info:
+            # As the cache gives them back (colour passes in half in a half-float cache; a no-op
+            # on planes loaded from it), so rendered and cached frames agree.
             planes = self._pass_planes.pop(k, None)
-            if planes is None or self.passes is None:
-                raise RenderError(f"subpass {k} came without its render passes "
-                                  f"({self.pass_info.names()})")
-            try:
-                # Subpass 0 renders Cycles' sample 0 (sample_offset 0), the only one with Depth etc.
-                # As the cache gives them back (colour passes in half in a half-float cache; a
-                # no-op on planes loaded from it), so rendered and cached frames agree.
-                self.passes.add(self._as_stored(planes), tuple(self.offsets[k]), first_sample=k == 0)
-            except core_passes.PassError as exc:
-                raise RenderError(f"subpass {k}: {exc}") from exc
+            planes = None if planes is None else self._as_stored(planes)
+        try:
+            self.film.add(self._sample(k, image, planes))
+        except FilmError as exc:
+            raise RenderError(str(exc)) from exc
         self.timings["reconstruct"] += time.perf_counter() - t
         self.done.append(k)
 
@@ -639,40 +635,16 @@ class SubpassRender(Job):
     def _extra_metadata(self) -> dict:
         return {}
 
-    def _crop(self, full: np.ndarray, fill=0) -> np.ndarray:
-        x0, y0, x1, y1 = self.rect
-        bx0, by0, bx1, by1 = self.border
-        pixels = full[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0]
-        if self.user_border and not self.user_crop:
-            canvas = np.full((self.height, self.width) + full.shape[2:], fill, full.dtype)
-            canvas[by0:by1, bx0:bx1] = pixels
-            pixels = canvas
-        return np.ascontiguousarray(pixels)
-
     def finish(self) -> RenderOutput:
         self._drain()
         t = time.perf_counter()
-        full = self._final_image()
-        pass_planes = {}
-        if self.passes is not None:
-            layer = self.pass_info.layer_name
-            hidden = set(self.pass_info.hidden_passes())  # rendered for a division only
-            pass_planes = {f"{layer}.{name}": self._crop(plane)
-                           for name, plane in sorted(self.passes.result().items())
-                           if core_passes.canonical(core_passes.split_plane(name)[0]) not in hidden}
+        film = self.film.result(self._final_image())
         self.timings["reconstruct"] += time.perf_counter() - t
         self._trim_cache()
-        pixels = self._crop(full)
         counts = self._subpass_counts()
         if counts is not None:
-            counts = self._crop(counts)
-        acc = self.accumulator
-        stats = {
-            "nonfinite_samples": int(acc.nonfinite_count),
-            "guard_pixels": int(acc.guard_count),
-            "clamped": int(acc.clamp_count),
-            "uncovered_pixels": int(acc.uncovered_count),  # no sample reached them: they are 0
-        }
+            counts = self.film.geometry.crop(counts)
+        stats = film.stats
         metadata = {
             **self.settings.to_metadata(),
             "addon_version": __version__,
@@ -690,14 +662,11 @@ class SubpassRender(Job):
         if self.cache_eviction is not None and self.cache_eviction.evicted:
             metadata["cache_evicted"] = self.cache_eviction.to_json()
         if self.passes is not None:
-            hidden = set(self.pass_info.hidden_passes())
-            metadata["passes"] = [s.name for s in self.passes.specs
-                                  if core_passes.canonical(s.name) not in hidden]
+            metadata["passes"] = film.pass_names
         metadata.update(self._extra_metadata())
         if self.notes:
             metadata["notes"] = list(self.notes)
-        return RenderOutput(pixels, metadata, self.rendered, self.cached,
+        return RenderOutput(film.pixels, metadata, self.rendered, self.cached,
                             dict(self.timings), stats, list(self.notes), counts,
-                            passes=pass_planes, header=self.passes.header() if self.passes else {},
-                            view_layer=self.pass_info.layer_name if self.pass_info else None,
+                            passes=film.passes, header=film.header, view_layer=film.view_layer,
                             profile=list(self.profile))

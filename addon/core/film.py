@@ -1,0 +1,266 @@
+"""The film: where subpasses become an image.  Pure NumPy; no bpy.
+
+The render is one data flow::
+
+    sources  ->  Film  ->  sinks
+
+A *source* yields ``SubpassSample``s: the Cycles renderer (``blender/jobs``, the only bpy part),
+the subpass cache (``core/refilter.py`` reads it without Blender), farm partials and Dask workers.
+The ``Film`` takes the samples in any order and from any source, and owns everything that turns
+them into pixels: the Combined ``Accumulator``, the ``PassSet`` of the other render passes
+(Cryptomatte included), the frame's geometry (the rendered rectangle, the user's border) and the
+per-pixel statistics.  Its ``result`` goes to the *sinks*: the EXR/PNG writers, the denoiser, the
+panel's preview.
+
+Contract for a source (in the style of pbrt-v4's ``Film::AddSample`` and Mitsuba's
+``ImageBlock``): a sample covers the film's whole rendered rectangle (``FilmGeometry.rect``), its
+``image`` is (h, w, 4) float32 RGBA with rows top-down, and its ``offset`` is the subpixel
+position (x right, y down) inside every pixel's square.  Samples added in one order give the same
+sums bit for bit whatever the source; ``describe_file`` is called once per file a source reads
+(the Cryptomatte manifests in its header are merged in that order).
+
+The film's accumulators are made by ``_sensors``: a film that also keeps two independent halves of
+the subpasses (for an error estimate) adds them there, without any change to a source.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+
+from . import passes as core_passes
+from .filters import Filter
+from .reconstruct import Accumulator
+
+Rect = Tuple[int, int, int, int]
+
+
+class FilmError(ValueError):
+    """A sample or description the film cannot take; the message names the value."""
+
+
+def _rect(value, what: str) -> Rect:
+    try:
+        x0, y0, x1, y1 = (int(v) for v in value)
+    except (TypeError, ValueError):
+        raise FilmError(f"{what} {value!r} must be four integers x0, y0, x1, y1") from None
+    if not (0 <= x0 < x1 and 0 <= y0 < y1):
+        raise FilmError(f"{what} {value!r} must satisfy 0 <= x0 < x1 and 0 <= y0 < y1")
+    return x0, y0, x1, y1
+
+
+@dataclass(frozen=True)
+class FilmGeometry:
+    """Where a frame's pixels are: its effective size, the rectangle the subpasses render (the
+    output window grown by the filter's reach), and the output window itself (``border``), which
+    is the whole frame unless the user set a render border.  Frame pixels, rows top-down."""
+
+    width: int
+    height: int
+    rect: Rect
+    border: Rect
+    user_border: bool = False
+    user_crop: bool = False
+
+    def __post_init__(self):
+        if not (isinstance(self.width, int) and isinstance(self.height, int) and self.width > 0 and self.height > 0):
+            raise FilmError(f"film size {self.width!r}x{self.height!r} must be positive integers")
+        rect, border = _rect(self.rect, "rendered rect"), _rect(self.border, "border")
+        object.__setattr__(self, "rect", rect)
+        object.__setattr__(self, "border", border)
+        if rect[2] > self.width or rect[3] > self.height:
+            raise FilmError(f"rendered rect {rect} lies outside the {self.width}x{self.height} frame")
+        if not (rect[0] <= border[0] and rect[1] <= border[1] and border[2] <= rect[2] and border[3] <= rect[3]):
+            raise FilmError(f"border {border} is not inside the rendered rect {rect}")
+
+    @classmethod
+    def whole_frame(cls, width: int, height: int) -> "FilmGeometry":
+        return cls(width, height, (0, 0, width, height), (0, 0, width, height))
+
+    @property
+    def shape(self) -> Tuple[int, int]:
+        """(rows, columns) of the rendered rectangle: the accumulators' size."""
+        x0, y0, x1, y1 = self.rect
+        return y1 - y0, x1 - x0
+
+    def crop(self, full: np.ndarray, fill=0) -> np.ndarray:
+        """The output image from an array over the rendered rectangle: the border window, on a
+        full-size canvas (``fill`` outside it) when the user's border does not crop."""
+        x0, y0, _, _ = self.rect
+        bx0, by0, bx1, by1 = self.border
+        pixels = full[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0]
+        if self.user_border and not self.user_crop:
+            canvas = np.full((self.height, self.width) + full.shape[2:], fill, full.dtype)
+            canvas[by0:by1, bx0:bx1] = pixels
+            pixels = canvas
+        return np.ascontiguousarray(pixels)
+
+    def to_json(self) -> dict:
+        """The fields under the names the partial files' headers use."""
+        return {"size": [self.width, self.height], "rect": list(self.rect), "border": list(self.border),
+                "user_border": bool(self.user_border), "user_crop": bool(self.user_crop)}
+
+    @classmethod
+    def from_json(cls, data: Mapping) -> "FilmGeometry":
+        try:
+            width, height = (int(v) for v in data["size"])
+            return cls(width, height, tuple(data["rect"]), tuple(data["border"]),
+                       bool(data.get("user_border", False)), bool(data.get("user_crop", False)))
+        except (KeyError, TypeError, ValueError) as exc:
+            if isinstance(exc, FilmError):
+                raise
+            raise FilmError(f"film geometry {dict(data)!r} lacks size, rect or border: {exc}") from None
+
+
+@dataclass(frozen=True)
+class PassLayout:
+    """The passes a frame renders besides Combined, as the film needs them: the view layer's name
+    (the EXR's prefix), its shader AOVs and light groups (which name passes no rule knows), and
+    the passes rendered only for a division (Diffuse Color for Diffuse Direct), kept out of the
+    output."""
+
+    layer: str
+    aovs: Tuple[str, ...] = ()
+    lightgroups: Tuple[str, ...] = ()
+    hidden: Tuple[str, ...] = ()
+
+    @classmethod
+    def from_key(cls, key: Mapping) -> "PassLayout":
+        """From the cache key's ``passes`` field (``PassInfo.key()``)."""
+        try:
+            switches = list(key["switches"])
+            return cls(str(key["layer"]), tuple(str(a[0]) for a in key.get("aovs", ())),
+                       tuple(str(g) for g in key.get("lightgroups", ())),
+                       tuple(core_passes.SWITCH_NAMES[a] for a in core_passes.division_helpers(switches)))
+        except (KeyError, TypeError, IndexError) as exc:
+            raise FilmError(f"pass description {dict(key)!r} lacks {exc}") from None
+
+
+@dataclass
+class SubpassSample:
+    """One subpass over the film's rendered rectangle, from whatever source.
+
+    ``image``: (h, w, 4) float32 Combined RGBA, rows top-down.  ``planes``: the other passes'
+    planes by "<pass>.<channel>" (view layer stripped), None when the frame renders Combined only.
+    """
+
+    k: int
+    offset: Tuple[float, float]
+    rect: Rect
+    image: np.ndarray
+    planes: Optional[Mapping[str, np.ndarray]] = None
+
+
+@dataclass
+class FilmResult:
+    """What the film hands its sinks: the output window's pixels and passes (cropped by the
+    geometry), the EXR header attributes the passes need, and the counts of odd samples."""
+
+    pixels: np.ndarray  # float32 (H, W, 4)
+    passes: Dict[str, np.ndarray]  # "<layer>.<pass>.<channel>" -> (H, W) float32; {} without passes
+    header: Dict[str, str]
+    stats: Dict[str, int]
+    pass_names: List[str]  # the written passes, in the order of their specs
+    view_layer: Optional[str] = None
+
+
+class Film:
+    """The accumulators of one frame.  ``add`` a ``SubpassSample`` at a time; ``result`` at the end.
+
+    ``passes`` (a ``PassLayout``) makes the film reconstruct every pass of the view layer; the
+    ``PassSet`` is built from the first file's planes (``describe_file``), since only a rendered
+    file says which planes Cycles wrote (light groups, Cryptomatte levels)."""
+
+    def __init__(self, geometry: FilmGeometry, filter: Filter, negative: str = "keep",
+                 passes: Optional[PassLayout] = None):
+        self.geometry = geometry
+        self.filter = filter
+        self.negative = negative
+        self.layout = passes
+        self.combined = self._sensors()
+        self.passes: Optional[core_passes.PassSet] = None
+        self.added: List[int] = []
+
+    def __repr__(self):
+        return (f"Film({self.geometry.width}x{self.geometry.height}, rect={self.geometry.rect}, "
+                f"{self.filter!r}, samples={len(self.added)})")
+
+    def _sensors(self) -> Accumulator:
+        h, w = self.geometry.shape
+        return Accumulator(h, w, 4, self.filter, negative=self.negative, alpha_channel=3)
+
+    # -- taking samples -------------------------------------------------------------------
+    def describe_file(self, plane_names: Sequence[str], header: Mapping[str, object]) -> None:
+        """A source read a subpass file with these pass planes and EXR header: the first builds the
+        pass reconstructors; every one's Cryptomatte manifest is merged.  FilmError names what the
+        film cannot reconstruct."""
+        if self.layout is None:
+            return
+        try:
+            if self.passes is None:
+                specs = core_passes.specs_from_planes(
+                    sorted(plane_names), aovs=self.layout.aovs, lightgroups=self.layout.lightgroups,
+                    header=header, layer=self.layout.layer)
+                h, w = self.geometry.shape
+                self.passes = core_passes.PassSet(specs, core_passes.PassSetup(h, w, self.filter, self.negative))
+            self.passes.add_header(header)
+        except core_passes.PassError as exc:
+            raise FilmError(str(exc)) from exc
+
+    def check(self, sample: SubpassSample) -> None:
+        """FilmError when ``sample`` does not fit this film (its rectangle, shape or passes)."""
+        if tuple(sample.rect) != self.geometry.rect:
+            raise FilmError(f"subpass {sample.k} covers {tuple(sample.rect)}, the film {self.geometry.rect}")
+        h, w = self.geometry.shape
+        if sample.image.ndim != 3 or sample.image.shape[:2] != (h, w) or sample.image.shape[2] < 4:
+            raise FilmError(f"subpass {sample.k} is {sample.image.shape}, the film needs ({h}, {w}, 4)")
+        if self.layout is not None and (sample.planes is None or self.passes is None):
+            raise FilmError(f"subpass {sample.k} came without its render passes (view layer "
+                            f"{self.layout.layer!r})")
+
+    def add(self, sample: SubpassSample) -> None:
+        """Add one subpass to every accumulator.  Subpass 0 holds Cycles' sample 0, the only one
+        that Depth and the other first-sample passes read."""
+        self.check(sample)
+        offset = (float(sample.offset[0]), float(sample.offset[1]))
+        self.combined.add(sample.image[:, :, :4], offset)
+        if self.layout is not None:
+            try:
+                self.passes.add(sample.planes, offset, first_sample=sample.k == 0)
+            except core_passes.PassError as exc:
+                raise FilmError(f"subpass {sample.k}: {exc}") from exc
+        self.added.append(int(sample.k))
+
+    # -- the result -------------------------------------------------------------------------
+    def stats(self) -> Dict[str, int]:
+        acc = self.combined
+        return {
+            "nonfinite_samples": int(acc.nonfinite_count),
+            "guard_pixels": int(acc.guard_count),
+            "clamped": int(acc.clamp_count),
+            "uncovered_pixels": int(acc.uncovered_count),  # no sample reached them: they are 0
+        }
+
+    def pass_names(self) -> List[str]:
+        if self.passes is None:
+            return []
+        hidden = set(self.layout.hidden)
+        return [s.name for s in self.passes.specs if core_passes.canonical(s.name) not in hidden]
+
+    def pass_planes(self) -> Dict[str, np.ndarray]:
+        """Every written pass plane by its full EXR name, cropped to the output window."""
+        if self.passes is None:
+            return {}
+        hidden = set(self.layout.hidden)
+        return {f"{self.layout.layer}.{name}": self.geometry.crop(plane)
+                for name, plane in sorted(self.passes.result().items())
+                if core_passes.canonical(core_passes.split_plane(name)[0]) not in hidden}
+
+    def result(self, combined: Optional[np.ndarray] = None) -> FilmResult:
+        """The output window's image; ``combined`` replaces the Combined accumulator's own result
+        (over the rendered rectangle) where a planner reconstructs it another way."""
+        full = self.combined.result() if combined is None else combined
+        return FilmResult(self.geometry.crop(full), self.pass_planes(),
+                          self.passes.header() if self.passes is not None else {}, self.stats(),
+                          self.pass_names(), self.layout.layer if self.layout is not None else None)
