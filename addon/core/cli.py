@@ -108,6 +108,11 @@ def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, default=DEFAULTS.seed, help="pattern seed (Cycles' own seed is the scene's)")
     for flag, users in _param_flags(patterns.PATTERNS).items():
         g.add_argument(flag, type=users[0][2].kind, default=None, help=_param_help(users))
+    add_reconstruction_arguments(parser)
+
+
+def add_reconstruction_arguments(parser: argparse.ArgumentParser) -> None:
+    """The filter flags alone (scripts/refilter.py takes these and nothing about sampling)."""
     g = parser.add_argument_group("reconstruction")
     g.add_argument("--filter", default=DEFAULTS.filter, help=f"reconstruction filter, one of {sorted(filters.FILTERS)}")
     g.add_argument("--radius", type=float, default=None, help="filter radius in pixels (default: the filter's own)")
@@ -132,18 +137,23 @@ def _collect(args, registry, chosen: str) -> Dict[str, float]:
     return params
 
 
-def settings_from_args(args, filter_name: Optional[str] = None, pattern: Optional[str] = None) -> SamplingSettings:
-    """Build validated settings; ValueError (naming the value) on any bad flag."""
+def filter_from_args(args, filter_name: Optional[str] = None) -> Tuple[str, Optional[float], Dict[str, float]]:
+    """(filter, radius, its parameters) from the reconstruction flags; ValueError naming the value."""
     filter_name = filter_name or args.filter
-    pattern = pattern or args.pattern
     if filter_name not in filters.FILTERS:
         raise ValueError(f"{filter_name!r} is not a filter; choose one of {sorted(filters.FILTERS)}")
+    return filter_name, args.radius, _collect(args, filters.FILTERS, filter_name)
+
+
+def settings_from_args(args, filter_name: Optional[str] = None, pattern: Optional[str] = None) -> SamplingSettings:
+    """Build validated settings; ValueError (naming the value) on any bad flag."""
+    filter_name, radius, filter_params = filter_from_args(args, filter_name)
+    pattern = pattern or args.pattern
     if pattern not in patterns.PATTERNS:
         raise ValueError(f"{pattern!r} is not a pattern; choose one of {sorted(patterns.PATTERNS)}")
     return SamplingSettings(
         pattern=pattern, subpasses=args.subpasses, samples=args.samples, seed=args.seed,
-        filter=filter_name, radius=args.radius,
-        filter_params=_collect(args, filters.FILTERS, filter_name),
+        filter=filter_name, radius=radius, filter_params=filter_params,
         pattern_params=_collect(args, patterns.PATTERNS, pattern),
         negative=args.negative,
     )

@@ -349,11 +349,13 @@ class SubpassCache:
     def __hash__(self):
         return hash((self.root, self.half, self.max_size))
 
-    def entry(self, fields: Mapping[str, Any]) -> "CacheEntry":
+    def entry(self, fields: Mapping[str, Any], film: Optional[Mapping[str, Any]] = None) -> "CacheEntry":
+        """The entry of ``fields``; ``film`` (``FilmGeometry.to_json``) describes the frame the
+        subpasses are of, for re-filtering without the scene (``core/refilter.py``)."""
         fields = dict(fields)
         if self.half:  # float entries keep the keys they always had
             fields["storage"] = HALF_STORAGE
-        return CacheEntry(self.root / cache_key(fields), fields, half=self.half)
+        return CacheEntry(self.root / cache_key(fields), fields, half=self.half, film=film)
 
     def entries(self) -> List["CacheEntry"]:
         """Every entry in the folder, opened from its own identity (or version-1 manifest)."""
@@ -434,9 +436,13 @@ class SubpassCache:
 class CacheEntry:
     """The subpasses of one (scene, frame, region, pattern, seed, N)."""
 
-    def __init__(self, path: Path, fields: Dict[str, Any], half: bool = False):
+    def __init__(self, path: Path, fields: Dict[str, Any], half: bool = False,
+                 film: Optional[Mapping[str, Any]] = None):
         self.path = path
         self.fields = json.loads(json.dumps(fields, sort_keys=True))  # normalised like on disk
+        # Not in the key: the first writer's frame geometry (its output border), written into
+        # the identity beside the fields.  Entries written before it have none.
+        self.film = None if film is None else json.loads(json.dumps(film, sort_keys=True))
         self.key = path.name
         self.half = half  # colour passes stored (and delivered, ``as_stored``) in half float
         self._check_identity()
@@ -448,7 +454,24 @@ class CacheEntry:
 
     # -- identity -------------------------------------------------------------------------
     def _identity(self) -> dict:
-        return {"format": FORMAT, "version": VERSION, "key": self.key, "fields": self.fields}
+        out = {"format": FORMAT, "version": VERSION, "key": self.key, "fields": self.fields}
+        if self.film is not None:
+            out["film"] = self.film
+        return out
+
+    def description(self) -> Optional[dict]:
+        """The frame geometry its identity file records (``entry(film=...)``), None when it
+        records none (written before it was kept, or no subpass stored yet)."""
+        identity = self._read_identity(self.path / IDENTITY, {VERSION})
+        film = identity.get("film") if identity else None
+        return film if isinstance(film, dict) else None
+
+    def offset(self, index: int) -> Optional[Tuple[float, float]]:
+        """The offset subpass ``index`` was stored with, None when it is not stored whole."""
+        rec, _ = self._record(index)
+        if rec is None or self._file_damage(rec) is not None:
+            return None
+        return float(rec["offset"][0]), float(rec["offset"][1])
 
     def _read_identity(self, file: Path, versions) -> Optional[dict]:
         """The parsed identity or manifest ``file``, None when absent; CacheError when foreign."""

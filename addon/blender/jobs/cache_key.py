@@ -54,4 +54,4 @@ class CacheKey:
         }
 
     def entry(self, cache_dir, settings: Optional[SamplingSettings] = None, **extra):
-        return SubpassCache(cache_dir).entry({**self.fields(settings), **extra})
+        return SubpassCache(cache_dir).entry({**self.fields(settings), **extra}, film=self.geometry.film.to_json())
