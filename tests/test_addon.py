@@ -321,6 +321,10 @@ def test_refilter_is_greyed_out_without_a_cache_and_instant_with_one(scene, tmp_
     _, _, meta = exr_io.read_exr(tmp_path / "result.exr")
     assert meta["filter"] == "gaussian"
     assert meta["subpasses_rendered"] == 0 and meta["subpasses_cached"] == 4
+    # cache -> film, as the renderer's own re-filter gives it, bit for bit
+    req = request.RenderRequest.from_scene(scene)
+    job = jobs.render_frame("shift", scene, req.settings, refilter_only=True, **req.kwargs())
+    assert job.pixels.tobytes() == exr_io.read_exr(tmp_path / "result.exr")[0].tobytes()
     cs.seed = 3  # other offsets: nothing cached for them
     assert not bpy.ops.custom_sampling.refilter.poll()
     cs.use_cache = False

@@ -164,9 +164,10 @@ def samples_of(entry: CacheEntry, subpasses: int, layout: Optional[PassLayout]):
         yield SubpassSample(k, offset, geometry_rect, image, rest), header
 
 
-def refilter(entry: CacheEntry, settings: SamplingSettings) -> Refiltered:
-    """Reconstruct ``entry``'s first ``settings.subpasses`` subpasses with ``settings``' filter."""
-    geometry = entry_geometry(entry)
+def refilter(entry: CacheEntry, settings: SamplingSettings, geometry: Optional[FilmGeometry] = None) -> Refiltered:
+    """Reconstruct ``entry``'s first ``settings.subpasses`` subpasses with ``settings``' filter;
+    ``geometry`` (the scene's, where there is one) replaces the geometry the entry recorded."""
+    geometry = geometry or entry_geometry(entry)
     if tuple(entry.fields["rect"]) != geometry.rect:
         raise RefilterError(f"cache entry {str(entry.path)!r}: its rect {entry.fields['rect']} is not its "
                             f"film's {list(geometry.rect)}")

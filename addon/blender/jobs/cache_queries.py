@@ -3,13 +3,16 @@ panel's Re-filter button and status line and the command line's cache report ask
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass
 from typing import List
 
+from ...core import refilter
 from ...core.settings import SamplingSettings
 from .cache_key import CacheKey
 from .cycles_setup import check_scene
-from .noise_probe import ProbeMemo
+from .interface import RenderError, RenderOutput
+from .noise_probe import NOISE_FREE_NOTE, ProbeMemo
 
 
 def effective_settings(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False):
@@ -73,3 +76,38 @@ def cache_report(scene, settings: SamplingSettings, cache_dir, noise_probe: bool
                     if k < settings.subpasses and not entry.has(k, offsets[k]))
     nested = bool(getattr(patterns.PATTERNS[settings.pattern], "nested", False))
     return CacheReport(len(cached), settings.subpasses, settings.pattern, nested, stale)
+
+
+def refilter_cached(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False) -> RenderOutput:
+    """The uniform frame of ``settings`` re-filtered from the cache alone (cache -> film): the
+    scene is read for its key and geometry, never set up or rendered.  The pixels are those of a
+    job's re-filter (``render_frame(..., refilter_only=True)``), bit for bit."""
+    import bpy
+
+    t0 = time.perf_counter()
+    if cache_dir is None:
+        raise RenderError("cannot re-filter without rendering: no cache folder was given")
+    used = effective_settings(scene, settings, cache_dir, noise_probe)
+    key = CacheKey(scene, used)
+    entry = key.entry(cache_dir)
+    offsets = used.offsets()
+    missing = [k for k in range(used.subpasses) if not entry.has(k, offsets[k])]
+    if missing:
+        raise RenderError(f"cannot re-filter without rendering: cache {str(entry.path)!r} lacks subpasses "
+                          f"{missing[:8]}{'...' if len(missing) > 8 else ''} for this scene and settings")
+    try:
+        done = refilter.refilter(entry, used, geometry=key.geometry.film)
+    except refilter.RefilterError as exc:
+        raise RenderError(str(exc)) from exc
+    notes = [NOISE_FREE_NOTE] if used.samples != settings.samples else []
+    seconds = time.perf_counter() - t0
+    metadata = {**done.metadata, "blender_version": bpy.app.version_string, "render_seconds": round(seconds, 4)}
+    metadata.pop("refiltered_from")
+    if noise_probe:
+        metadata["noise_free"] = bool(notes)
+        metadata["requested_samples_per_subpass"] = settings.samples
+    if notes:
+        metadata["notes"] = notes
+    r = done.result
+    return RenderOutput(r.pixels, metadata, 0, used.subpasses, {"reconstruct": seconds}, r.stats, notes,
+                        passes=r.passes, header=r.header, view_layer=r.view_layer)

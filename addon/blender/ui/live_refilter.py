@@ -10,6 +10,7 @@ import time
 import bpy
 
 from ..jobs import RenderError, render_frame
+from ..jobs.cache_queries import refilter_cached
 from .. import writes
 from . import hooks
 from .cache_probe import PROBE
@@ -28,8 +29,14 @@ def refilter_now(context) -> str:
         raise RenderError(f"re-filtering needs mode 'shift'; mode {req.mode!r} keeps no subpass cache")
     if req.cache is None:
         raise RenderError("re-filtering needs Use Cache (the subpasses to re-filter)")
-    # Through the write gate: the re-filter sets the scene up as a render does (see writes.py).
-    result = writes.call(lambda: render_frame("shift", req.scene, req.settings, refilter_only=True, **req.kwargs()))
+    if req.adaptive is None and req.denoise is None:
+        # cache -> film: the scene is only read.
+        result = refilter_cached(req.scene, req.settings, req.cache, req.noise_probe)
+    else:
+        # The adaptive schedule and the denoiser live in their jobs.  Through the write gate: the
+        # job sets the scene up as a render does (see writes.py).
+        result = writes.call(lambda: render_frame("shift", req.scene, req.settings, refilter_only=True,
+                                                  **req.kwargs()))
     writes.call(deliver, context, result, req.out)
     msg = summary(result, req.out, time.perf_counter() - t0)
     STATUS.reset(msg.replace("Custom Sampling: ", "Re-filtered: "))
