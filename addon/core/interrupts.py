@@ -139,7 +139,7 @@ def _on_signal(sig: int) -> None:
     with STATE.lock:
         STATE.count += 1
         first = STATE.count == 1
-        if first:
+        if first and STATE.signum is None:
             STATE.signum = sig
     if not first:
         _hard_stop(sig)
@@ -165,8 +165,14 @@ def _watch(read_fd: int) -> None:
                 _on_signal(sig)
 
 
-def _python_handler(_signum, _frame) -> None:
-    """The Python-level half does nothing: the watcher thread has already acted on the byte."""
+def _python_handler(signum, _frame) -> None:
+    """The Python-level half, in the main thread: it makes ``requested()`` true before the main
+    thread goes on, even when the watcher thread has not run yet (a loaded machine: the main
+    thread left a blocking read and reached the output's write first).  It never counts the
+    signal: the watcher counts each one once, and acts on it.  No lock: the main thread may hold
+    it when the handler runs, and one assignment is atomic."""
+    if STATE.signum is None:
+        STATE.signum = signum
 
 
 @contextlib.contextmanager
