@@ -92,9 +92,10 @@ def options_from_args(args) -> Optional[FarmOptions]:
 
 def check_combination(args) -> None:
     """What the Dask backend does not do (yet), refused before anything starts."""
-    for flag, on in (("--cache", args.cache), ("--refilter", args.refilter), ("--adaptive", args.adaptive),
-                     ("--subpass-map", args.subpass_map), ("--partial", getattr(args, "partial", None))):
-        if on:
-            raise ValueError(f"{flag} is not supported with --dask/--workers (render without them)")
-    if args.mode != "shift":
-        raise ValueError(f"--mode {args.mode!r} is not supported with --dask/--workers; use --mode shift")
+    from addon.core import capabilities
+
+    capabilities.check(args.mode, ["farm"] + [name for name, on in (
+        ("cache", args.cache), ("refilter", args.refilter), ("adaptive", args.adaptive),
+        ("partial", getattr(args, "partial", None))) if on])
+    if args.subpass_map:  # an output of adaptive renders, which the table refused already
+        raise ValueError("--subpass-map is not supported with --dask/--workers (render without them)")

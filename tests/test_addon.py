@@ -11,6 +11,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+pytestmark = pytest.mark.compat  # also run on Blender 4.2, 4.5 and 5.2 (tests/conftest.py)
+
 import scenes  # noqa: E402
 import addon  # noqa: E402
 from addon.blender.ui import (cache_probe, hooks, live_refilter, modal_render, operators,  # noqa: E402
@@ -555,8 +557,8 @@ def test_every_panel_draws_in_every_mode(scene, mode):
         expected = per_pixel or (name == "cache_dir" and not cs.use_cache)
         assert _entry(log, "prop", name)[2].inactive() == expected, (mode, name)
     infos = [e[1] for e in log if e[0] == "label" and e[2] == "INFO"]
-    assert any("Adaptive works in mode 'shift' only" in t for t in infos) == per_pixel
-    assert any("subpass cache works in mode 'shift' only" in t for t in infos) == per_pixel
+    assert any(f"mode {mode!r} has no adaptive subpasses (Adaptive)" == t for t in infos) == per_pixel
+    assert any(f"mode {mode!r} has no subpass cache (Use Cache)" == t for t in infos) == per_pixel
 
 
 def test_the_panel_says_why_mapped_cannot_use_the_filter_or_counts(scene):

@@ -172,7 +172,7 @@ def test_command_line_denoise(tmp_path):
     out = tmp_path / "out.exr"
     assert_refused(run_cli(blend, "--denoise", "foo", "--out", out), "'foo' is not a denoiser", out)
     assert_refused(run_cli(blend, "--denoise", "--mode", "atlas", "--pattern", "best-candidate", "--out", out),
-                   "denoising is not available in mode 'atlas'", out)
+                   "mode 'atlas' has no denoising (--denoise)", out)
     p = run_cli(blend, "--subpasses", "2", "--samples", "1", "--no-noise-probe", "--denoise", "--out", out)
     assert p.returncode == 0, p.stderr
     planes, header = exr_io.read_planes(out)

@@ -159,7 +159,7 @@ def test_cli_partials_per_frame_fill_the_cache_for_refilter(blend, tmp_path):
     (["--partial", "p.npz"], "--partial needs --only-subpasses A:B"),
     (["--only-subpasses", "2:9", "--partial", "p.npz"], "--only-subpasses '2:9' must satisfy 0 <= A < B <= K = 4"),
     (["--only-subpasses", "two", "--partial", "p.npz"], "--only-subpasses 'two' must look like A:B"),
-    (["--only-subpasses", "0:2", "--partial", "p.npz", "--adaptive"], "--partial renders uniform"),
+    (["--only-subpasses", "0:2", "--partial", "p.npz", "--adaptive"], "adaptive subpasses (--adaptive) and farm partial render (--partial) do not combine"),
 ])
 def test_cli_refuses_bad_partial_flags(blend, tmp_path, args, message):
     p = run_cli(blend, "--subpasses", 4, *[a.replace("p.npz", str(tmp_path / "p.npz")) for a in args])

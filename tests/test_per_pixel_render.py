@@ -183,7 +183,7 @@ def test_render_frame_camera_runs_like_the_blocking_render():
     out = jobs.render_frame("camera", scene, st, cache_dir=None, refilter_only=False, frame=3,
                                      noise_probe=False, progress=None)
     assert out.metadata["frame"] == 3 and scene.frame_current == 1
-    with pytest.raises(ValueError, match="cache_dir"):
+    with pytest.raises(ValueError, match="has no subpass cache"):
         jobs.render_frame("atlas", scene, st, cache_dir="/tmp/x")
 
 
@@ -220,7 +220,7 @@ def test_job_steps_like_the_modal_operator_and_cancel_restores(tmp_path):
                                cancel=lambda: calls.append(1) or len(calls) > 1)
     assert snapshot(scene) == before and _camera_state(scene) == cam_before
     assert not list(tmp_path.glob("cs_pp_*"))
-    with pytest.raises(ValueError, match="noise_probe=True"):
+    with pytest.raises(ValueError, match="has no noise probe"):
         jobs.make_job("camera", scene, st, noise_probe=True)
 
 

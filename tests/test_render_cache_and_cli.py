@@ -9,6 +9,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+pytestmark = pytest.mark.compat  # also run on Blender 4.2, 4.5 and 5.2 (tests/conftest.py)
+
 import scenes  # noqa: E402
 from render_cli import assert_refused, run_cli  # noqa: E402
 from addon.blender import jobs  # noqa: E402
@@ -175,7 +177,7 @@ def test_cli_per_pixel_modes_render_and_refuse_what_they_cannot_do(blend, tmp_pa
     assert a.shape == (24, 32, 4) and np.isfinite(a).all()
     np.testing.assert_allclose(a, b, atol=1e-5)  # same offsets, one render per slot vs one atlas
     p = run_cli(blend, "--mode", "camera", "--cache", tmp_path / "c", "--out", tmp_path / "x.exr")
-    assert p.returncode == 2 and "not supported in mode 'camera'" in p.stderr
+    assert p.returncode == 2 and "mode 'camera' has no subpass cache (--cache)" in p.stderr
     # mapped: Cycles' film weighs every sample 1, so a filter with negative lobes is refused
     # before anything renders.
     p = run_cli(blend, "--mode", "mapped", "--subpasses", 4, "--out", tmp_path / "x.exr")

@@ -18,6 +18,8 @@ from addon.core.filters import make
 
 bpy = pytest.importorskip("bpy")
 
+pytestmark = pytest.mark.compat  # also run on Blender 4.2, 4.5 and 5.2 (tests/conftest.py)
+
 import scenes  # noqa: E402
 from addon.blender import jobs  # noqa: E402
 from addon.blender.output import write_exr, write_render  # noqa: E402
@@ -493,7 +495,7 @@ def test_modes_that_cannot_carry_passes_refuse_them_by_name():
     scene = scenes.lit_scene(32, 24)
     scene.view_layers[0].use_pass_mist = True
     settings = SamplingSettings(subpasses=4, samples=1, filter="box")
-    with pytest.raises(jobs.RenderError, match=r"a farm task.*'Mist'"):
+    with pytest.raises(jobs.RenderError, match=r"farm partial render \(--partial\).*'Mist'"):
         jobs.make_job("shift", scene, settings, only=[0, 1])
     from addon.core.adaptive import AdaptiveSettings
 

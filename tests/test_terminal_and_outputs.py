@@ -156,5 +156,5 @@ def test_refilter_of_too_few_cached_subpasses_says_one_true_thing(blend, tmp_pat
 
 def test_adaptive_with_passes_names_the_way_that_renders_them(blend, tmp_path):
     p = run_cli(blend, *FAST, "--adaptive", "--passes", "depth", "--out", tmp_path / "a.exr")
-    assert_refused(p, "adaptive subpasses reconstructs the Combined pass only", tmp_path / "a.exr")
+    assert_refused(p, "adaptive subpasses (--adaptive) reconstructs the Combined pass only", tmp_path / "a.exr")
     assert "render uniform subpasses (without --adaptive)" in p.stderr and "mode 'shift'" not in p.stderr

@@ -26,7 +26,7 @@ import sys
 import time
 from typing import List, Optional, Sequence
 
-from ..core import cli, interrupts
+from ..core import capabilities, cli, interrupts
 from ..core import render_log
 from ..core.render_log import say
 
@@ -238,8 +238,7 @@ def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> Non
     extra = {}
     if args.denoise is not None:
         if backend is not None:
-            raise ValueError("--denoise is not available on a render farm backend (--dask, --workers): its "
-                             "tasks do not carry the Denoising Data passes")
+            capabilities.check(args.mode, ["denoise", "farm"])
         extra["denoise"] = args.denoise
     if backend is not None:  # imported only here: plain renders and the add-on never need it
         ext, options = backend

@@ -225,22 +225,6 @@ def _run_compositor(image, aux, *, prefilter, hdr):
             bpy.data.images.remove(img)
 
 
-# Modes whose jobs reconstruct the Denoising Data passes.
-DENOISE_MODES = ("shift",)
-
-
-def check_denoise_mode(mode: str, adaptive=None) -> None:
-    """RenderError before anything renders when ``mode`` cannot give the denoiser its albedo and normal."""
-    if adaptive is not None:
-        raise RenderError("denoising is not available with adaptive subpasses: they do not reconstruct the "
-                          f"{denoising.ALBEDO_PASS!r} and {denoising.NORMAL_PASS!r} passes the denoiser needs")
-    if mode not in DENOISE_MODES:
-        raise RenderError(f"denoising is not available in mode {mode!r}: it does not reconstruct the "
-                          f"{denoising.ALBEDO_PASS!r} and {denoising.NORMAL_PASS!r} passes the denoiser "
-                          f"needs (use mode {DENOISE_MODES[0]!r})")
-    check_available()
-
-
 # -- a frame's job, denoised ------------------------------------------------------------------
 # What OIDN is given: the box reconstruction of the same subpasses.  OIDN needs noise that is
 # independent from pixel to pixel ("weighted pixel sampling (splatting) introduces correlation

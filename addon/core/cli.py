@@ -19,7 +19,7 @@ import sys
 from dataclasses import dataclass
 from typing import Callable, ContextManager, Dict, List, Optional, Sequence, Tuple
 
-from . import filters, patterns
+from . import capabilities, filters, patterns
 from .adaptive import (DEFAULT_MIN_SUBPASSES, DEFAULT_NOISE_THRESHOLD, DEFAULT_PATIENCE, DEFAULT_PATIENCE_NEAR, DEFAULT_TARGET_ERROR,
                        DEFAULT_TILE_SIZE, MERGE_STRATEGIES, AdaptiveSettings)
 from .reconstruct import NEGATIVE_POLICIES
@@ -378,10 +378,9 @@ def partial_range_from_args(args, settings, adaptive):
     from .partial import parse_subpass_range
 
     only = parse_subpass_range(args.only_subpasses, settings.subpasses)
-    # Adaptive tiles and the per-pixel modes do not split into independent subpass sums.
-    if adaptive is not None or args.mode != "shift":
-        raise ValueError("--partial renders uniform camera-shift subpasses only (--mode shift, no --adaptive)")
-    for flag in ("png", "subpass_map", "denoise"):
+    capabilities.check(args.mode, ["partial"] + (["adaptive"] if adaptive is not None else [])
+                       + (["denoise"] if getattr(args, "denoise", None) is not None else []))
+    for flag in ("png", "subpass_map"):
         if getattr(args, flag, None) is not None:
             raise ValueError(f"--{flag.replace('_', '-')} does not apply to --partial (a partial has no image; "
                              "scripts/merge.py writes the EXR and --png)")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Optional
 
+from ...core import capabilities
 from ...core.modes import DEFAULT_MODE, MODE_NAMES, PER_PIXEL_MODES, check_mode, mapped_problem  # noqa: F401
 from .cache_key import CacheKey  # noqa: F401
 from .cache_queries import CacheReport, cache_report, effective_settings, missing_subpasses  # noqa: F401
@@ -18,10 +19,19 @@ from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput
 from .noise_probe import NOISE_FREE_NOTE  # noqa: F401
 from .subpass_job import SubpassRender  # noqa: F401
 
-# Keywords that only the camera-shift jobs understand; per-pixel modes refuse them when set.
+# Keywords that only the camera-shift jobs understand (the capabilities table's features).
 _SHIFT_ONLY = ("cache_dir", "refilter_only", "noise_probe", "only")
 # Keywords that only the camera-shift jobs use, harmless to drop for the per-pixel ones.
 _SHIFT_EXTRAS = ("pattern_cache_dir", "on_subpass")
+
+
+def requested_features(adaptive=None, **kw):
+    """The features of ``capabilities`` a ``make_job`` call asks for."""
+    return [name for name, on in (("adaptive", adaptive is not None), ("denoise", kw.get("denoise") is not None),
+                                  ("cache", kw.get("cache_dir") is not None),
+                                  ("refilter", bool(kw.get("refilter_only"))),
+                                  ("noise_probe", bool(kw.get("noise_probe"))),
+                                  ("partial", kw.get("only") is not None)) if on]
 
 
 def make_job(mode: str, scene, settings, *, adaptive=None, **kw) -> Job:
@@ -29,11 +39,14 @@ def make_job(mode: str, scene, settings, *, adaptive=None, **kw) -> Job:
     panel's modal render).  ``adaptive`` (``AdaptiveSettings``) exists only in mode 'shift';
     ``denoise`` ('oidn', or None) denoises the result (``blender/denoise.DenoisedRender``)."""
     check_mode(mode)
+    refused = capabilities.refusal(mode, requested_features(adaptive, **kw))
+    if refused:
+        raise RenderError(refused)
     denoiser = kw.pop("denoise", None)
     if denoiser is not None:
-        from ..denoise import DenoisedRender, check_denoise_mode
+        from ..denoise import DenoisedRender, check_available
 
-        check_denoise_mode(mode, adaptive)
+        check_available()
         on_subpass = kw.pop("on_subpass", None)
         return DenoisedRender(lambda **extra: make_job(mode, scene, settings, adaptive=adaptive, **kw, **extra),
                               scene, settings, denoiser, on_subpass=on_subpass)
@@ -43,13 +56,7 @@ def make_job(mode: str, scene, settings, *, adaptive=None, **kw) -> Job:
         from .adaptive_job import AdaptiveRender
 
         return AdaptiveRender(scene, settings, adaptive, **kw)
-    if adaptive is not None:
-        raise ValueError(f"adaptive={adaptive!r}: adaptive subpasses exist only in mode 'shift'")
-    for key in _SHIFT_ONLY:
-        if kw.get(key):
-            raise ValueError(f"{key}={kw[key]!r} is not supported in mode {mode!r}")
-        kw.pop(key, None)
-    for key in _SHIFT_EXTRAS:
+    for key in _SHIFT_ONLY + _SHIFT_EXTRAS:  # unset: the table refused every one that was set
         kw.pop(key, None)
     from .per_pixel_job import make_per_pixel_job
 

@@ -23,7 +23,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from ...core import exr_io, patterns
+from ...core import capabilities, exr_io, patterns
 from ...core.adaptive import (RENDER_OVERHEAD_SECONDS, AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings,
                              ReplaySampler, filter_reach, overhead_pixels, pixel_kernel, rect_area)
 from .cache_key import CacheKey
@@ -57,7 +57,7 @@ class AdaptiveRender(SubpassRender):
     def __init__(self, scene, settings, adaptive: AdaptiveSettings, **kwargs):
         super().__init__(scene, settings, **kwargs)
         # Adaptive tiles add partial subpasses over regions; the passes are not carried there.
-        self.pass_info.refuse("adaptive subpasses", "render uniform subpasses (without --adaptive)")
+        self.pass_info.refuse(*capabilities.passes_refusal("adaptive"))
         if not isinstance(adaptive, AdaptiveSettings):
             raise RenderError(f"adaptive={adaptive!r} must be AdaptiveSettings")
         if kwargs.get("offsets") is None:

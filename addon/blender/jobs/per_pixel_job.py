@@ -33,7 +33,7 @@ import numpy as np
 import bpy
 
 from ... import __version__
-from ...core import exr_io
+from ...core import capabilities, exr_io
 from ...core import image_plane_patterns as ipp
 from ...core.camera_shift import effective_resolution
 from ...core.filters import inverse_cdf
@@ -122,7 +122,7 @@ class PerPixelRender(Job):
                  mode: str = "camera"):
         _check(scene)
         # One render holds many slots' samples per pixel; the passes are not carried there.
-        PassInfo(scene).refuse(f"mode {mode!r}", "render in mode 'shift'")
+        PassInfo(scene).refuse(*capabilities.passes_refusal(mode))
         r = scene.render
         W, H = effective_resolution(r.resolution_x, r.resolution_y, r.resolution_percentage)
         K = settings.subpasses

@@ -37,7 +37,7 @@ import numpy as np
 import bpy
 
 from ... import __version__
-from ...core import exr_io, interrupts
+from ...core import capabilities, exr_io, interrupts
 from ...core import passes as core_passes
 from ...core.film import Film, FilmError, SubpassSample
 from ...core.reconstruct import Accumulator
@@ -219,7 +219,7 @@ class SubpassRender(Job):
         if not self.pass_info:
             return
         if self.only is not None:
-            self.pass_info.refuse("a farm task's partial render (only=...)", "render the frame whole (without --partial)")
+            self.pass_info.refuse(*capabilities.passes_refusal("partial"))
         bad = self.pass_info.unsupported()
         if bad:
             raise RenderError("; ".join(f"pass {name!r} of view layer {self.pass_info.layer_name!r} "
@@ -586,8 +586,7 @@ class SubpassRender(Job):
         own adding step, so the sums equal a serial render's when added in subpass order;
         ``noise_free`` is the noise probe's verdict that came with it, applied as the probe does."""
         if self.pass_info:
-            self.pass_info.refuse("a render farm (subpass images sent from other processes)",
-                                  "render on one machine")
+            self.pass_info.refuse(*capabilities.passes_refusal("farm"))
         self._drain()  # after any subpass still being added here
         if noise_free is not None and self.noise_free is None:
             self._set_noise_free(noise_free)

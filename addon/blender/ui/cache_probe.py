@@ -7,6 +7,7 @@ depsgraph update (any scene edit) bumps.
 """
 import bpy
 
+from ...core import capabilities
 from ..jobs.cache_queries import cache_report, effective_settings, missing_subpasses
 from .request import RenderRequest, is_per_pixel
 
@@ -32,9 +33,9 @@ class _CacheProbe:
     def status(self, context):
         """(True, "") when every subpass of the current settings is cached, else (False, why)."""
         cs = context.scene.custom_sampling
-        if is_per_pixel(cs):
-            return False, (f"Re-filter needs mode 'shift': mode {cs.mode!r} keeps no subpass cache "
-                           "(render again to change the filter)")
+        refused = capabilities.mode_refusal("refilter", cs.mode, panel=True)
+        if refused:
+            return False, f"{refused} (render again to change the filter)"
         if not cs.use_cache:
             return False, "Turn on Use Cache and render once: re-filtering reuses cached subpasses"
         try:

@@ -9,6 +9,7 @@ import time
 
 import bpy
 
+from ...core import capabilities
 from ..jobs import RenderError, render_frame
 from ..jobs.cache_queries import refilter_cached
 from .. import writes
@@ -25,8 +26,9 @@ def refilter_now(context) -> str:
     """Reconstruct from the cache with the current filter, deliver, and return the summary."""
     t0 = time.perf_counter()
     req = RenderRequest.from_scene(context.scene)
-    if req.per_pixel:
-        raise RenderError(f"re-filtering needs mode 'shift'; mode {req.mode!r} keeps no subpass cache")
+    refused = capabilities.mode_refusal("refilter", req.mode, panel=True)
+    if refused:
+        raise RenderError(refused)
     if req.cache is None:
         raise RenderError("re-filtering needs Use Cache (the subpasses to re-filter)")
     if req.adaptive is None and req.denoise is None:

@@ -11,6 +11,7 @@ out with a line saying why.
 """
 from bpy.types import Panel
 
+from ...core import capabilities
 from ...core.patterns import PATTERNS
 from . import previews
 from .cache_probe import PROBE
@@ -66,18 +67,20 @@ def _draw_preview(layout, icon_id, error, caption):
     col.label(text=caption)
 
 
-def _not_in_mode(layout, cs, what):
-    """Grey out ``layout`` and say why when the mode is per-pixel; True when it did."""
-    if not is_per_pixel(cs):
+def _not_in_mode(layout, cs, feature):
+    """Grey out ``layout`` and say why (the capabilities table's words) when ``cs.mode`` lacks
+    ``feature``; True when it did."""
+    text = capabilities.mode_refusal(feature, cs.mode, panel=True)
+    if text is None:
         return False
     layout.active = False
-    layout.label(text=f"{what} works in mode 'shift' only, not {cs.mode!r}", icon="INFO")
+    layout.label(text=capabilities.short(text), icon="INFO")
     return True
 
 
 def _draw_adaptive(layout, cs):
     box = layout.box()
-    per_pixel = _not_in_mode(box, cs, "Adaptive")
+    per_pixel = _not_in_mode(box, cs, "adaptive")
     box.prop(cs, "use_adaptive")
     col = box.column()
     col.active = cs.use_adaptive and not per_pixel
@@ -152,7 +155,7 @@ class CUSTOMSAMPLING_PT_pattern(_SubPanel, Panel):
             params.active = False  # the image-plane patterns have no parameters
         _draw_param_props(params, cs, PATTERN_PARAMS.get(cs.pattern, []))
         probe = col.column()
-        _not_in_mode(probe, cs, "Noise Probe")
+        _not_in_mode(probe, cs, "noise_probe")
         probe.prop(cs, "noise_probe")
         icon_id, error = previews.pattern_icon(cs)
         _draw_preview(layout, icon_id, error, f"{cs.subpasses} offsets in one pixel")
@@ -173,7 +176,7 @@ class CUSTOMSAMPLING_PT_reconstruction(_SubPanel, Panel):
         _draw_param_props(col, cs, FILTER_PARAMS.get(cs.filter, []))
         col.prop(cs, "negative")
         live = col.column()
-        _not_in_mode(live, cs, "Re-filter")
+        _not_in_mode(live, cs, "refilter")
         live.prop(cs, "live_refilter")
         icon_id, error = previews.filter_icon(cs)
         _draw_preview(layout, icon_id, error, "Profile; ticks at the pixel edges")
@@ -188,7 +191,7 @@ class CUSTOMSAMPLING_PT_output(_SubPanel, Panel):
         col.prop(cs, "output_path")
         col.prop(cs, "denoise")
         cache = col.column()
-        per_pixel = _not_in_mode(cache, cs, "The subpass cache")
+        per_pixel = _not_in_mode(cache, cs, "cache")
         cache.prop(cs, "use_cache")
         sub = cache.column()
         sub.active = cs.use_cache and not per_pixel
