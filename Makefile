@@ -8,8 +8,8 @@ STAMP  := $(VENV)/.installed
 
 # The other supported Blender versions: each has its own venv (.venv-bpy4.2, ...) pinned by
 # requirements-bpy<version>.txt, and `make test` runs the compatibility subset (the tests marked
-# `compat`, listed in tests/conftest.py) on each after the whole suite on 5.0.1.  bpy 5.2 needs
-# Python 3.13: python3.13 if it runs, else the newest 3.13 that pyenv has.
+# `compat` in their own files; tests/conftest.py says which) on each after the whole suite on
+# 5.0.1.  bpy 5.2 needs Python 3.13: python3.13 if it runs, else the newest 3.13 that pyenv has.
 COMPAT_VERSIONS := 4.2 4.5 5.2
 PYTHON313 ?= $(shell python3.13 -c 'import sys; print(sys.executable)' 2>/dev/null || \
 	PYENV_VERSION=$$(pyenv versions --bare 2>/dev/null | grep -E '^3\.13(\.[0-9]+)?$$' | sort -t. -k3,3n | tail -1) \

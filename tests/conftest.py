@@ -9,9 +9,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 # -- the version matrix (README "Supported Blender versions") --------------------------------
 # `make test` runs the whole suite on bpy 5.0.1, then `pytest -m compat` on 4.2, 4.5 and 5.2.
-# The subset is every test that touches a Blender API which differs between versions: rendering
-# (camera shift, sample subsets or 4.2's sample_offset, borders, persistent data), the subpass
-# cache, the CLI (scripts/render.py and the extension's `-c custom_sampling` command), animations
+# The subset is marked where the tests are: `pytestmark = pytest.mark.compat` in a file, or
+# `@pytest.mark.compat` on one test.  It is every test that touches a Blender API which differs
+# between versions: rendering (camera shift, sample subsets or 4.2's sample_offset, borders,
+# persistent data), the subpass cache, the CLI (scripts/render.py and the extension's `-c custom_sampling` command), animations
 # from the panel (Blender's frame range and Output options), render passes (those reconstructed
 # and those the jobs turn off), the add-on's register/unregister, panel and operators, the scene
 # checks and refusals, the shipped .blend files, and the built extension zip installed with that
@@ -21,26 +22,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 # modes' quality tests (one OSL camera on 4.5+, the same code on every version).  The render log
 # (Blender's output captured per render) is in it: each version prints its own lines (4.2's
 # "Fra:" statistics, 5.x's CLOG prefix, 5.2's OCIO line at import).
-COMPAT = (
-    "tests/test_renderer.py",
-    "tests/test_native_render.py",
-    "tests/test_exr_and_cache.py",
-    "tests/test_render_cache_and_cli.py",
-    "tests/test_command_line.py",
-    "tests/test_render_log.py",
-    "tests/test_render_animation.py",
-    "tests/test_render_passes.py",
-    "tests/test_addon.py",
-    "tests/test_scenes.py",
-    "tests/test_scene_refusals.py",
-    "tests/test_extension_build.py",
-    "tests/test_versions.py",
-    "tests/test_adaptive_render.py::test_unused_passes_denoising_and_compositing_are_off_while_motion_blur_and_dof_stay",
-    # The profile reads each version's Cycles status lines.
-    "tests/test_profile.py::test_the_stage_clock_splits_a_cycles_render_into_stages_that_sum_to_its_time",
-    "tests/test_profile.py::test_a_job_profiles_every_task_and_its_stages_add_up_to_its_timings",
-    "tests/test_profile.py::test_render_py_profile_writes_the_process_stages_and_every_subpass",
-)
 
 # Tests of a feature some supported versions lack: skipped there, with the version named (a
 # parametrized test: only its cases whose parameter is listed).  The feature's own refusal on
@@ -71,20 +52,18 @@ def _matches(nodeid: str, prefix: str) -> bool:
 
 
 def pytest_ignore_collect(collection_path, config):
-    """Under ``-m compat`` the other test files are not even imported: the version venvs hold only
-    what the subset needs (requirements-bpy*.txt, no hypothesis, scipy or Dask)."""
+    """Under ``-m compat`` a test file without the mark is not even imported: the version venvs
+    hold only what the subset needs (requirements-bpy*.txt, no hypothesis, scipy or Dask).  The
+    file's text says whether it has the mark, so deciding imports nothing."""
     if config.option.markexpr != "compat" or collection_path.suffix != ".py" \
             or not collection_path.name.startswith("test_"):
         return None
-    rel = collection_path.resolve().relative_to(Path(__file__).resolve().parents[1]).as_posix()
-    return None if any(p.split("::")[0] == rel for p in COMPAT) else True
+    return None if "pytest.mark.compat" in collection_path.read_text() else True
 
 
 def pytest_collection_modifyitems(config, items):
     version = _blender_version()
     for item in items:
-        if any(_matches(item.nodeid, p) for p in COMPAT):
-            item.add_marker(pytest.mark.compat)
         for prefix, (needed, why, *only) in NEEDS.items():
             if version is not None and version < needed and _matches(item.nodeid, prefix) \
                     and _has_params(item, only[0] if only else {}):

@@ -259,6 +259,7 @@ def test_noise_probe_with_adaptive_on_the_flat_and_detail_scene():
 
 
 # -- no wasted Cycles work per subpass -----------------------------------------------------------------
+@pytest.mark.compat
 def test_unused_passes_denoising_and_compositing_are_off_while_motion_blur_and_dof_stay():
     scene = scenes.lit_scene(32, 24)
     layer = scene.view_layers[0]

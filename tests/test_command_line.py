@@ -100,6 +100,8 @@ import pytest  # noqa: E402
 
 bpy = pytest.importorskip("bpy")
 
+pytestmark = pytest.mark.compat  # also run on Blender 4.2, 4.5 and 5.2 (tests/conftest.py)
+
 import scenes  # noqa: E402
 from render_cli import run_cli  # noqa: E402
 from addon.core import exr_io  # noqa: E402

@@ -8,6 +8,8 @@ import os
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.compat  # also run on Blender 4.2, 4.5 and 5.2 (tests/conftest.py)
+
 from addon.core import exr_io, subpass_cache
 from addon.core.camera_shift import effective_resolution, fit_size, offset_to_shift, pixel_shift
 from addon.core.subpass_cache import CacheError, SubpassCache

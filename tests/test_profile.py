@@ -25,6 +25,7 @@ from addon.core.settings import SamplingSettings  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.compat
 def test_the_stage_clock_splits_a_cycles_render_into_stages_that_sum_to_its_time():
     scene = scenes.lit_scene(32, 24)
     scene.cycles.samples = 4
@@ -48,6 +49,7 @@ def test_the_stage_clock_splits_a_cycles_render_into_stages_that_sum_to_its_time
     assert not any(getattr(h, "__qualname__", "").startswith("StageClock") for h in bpy.app.handlers.render_stats)
 
 
+@pytest.mark.compat
 def test_a_job_profiles_every_task_and_its_stages_add_up_to_its_timings():
     scene = scenes.lit_scene(32, 24)
     out = jobs.render_frame("shift", scene, SamplingSettings(subpasses=3, samples=2), noise_probe=True)
@@ -63,6 +65,7 @@ def test_a_job_profiles_every_task_and_its_stages_add_up_to_its_timings():
     assert all(t["trace"] > 0 for t in tasks)
 
 
+@pytest.mark.compat
 def test_render_py_profile_writes_the_process_stages_and_every_subpass(tmp_path):
     blend = ROOT / "blend" / "interior.blend"
     prof = tmp_path / "profile.json"

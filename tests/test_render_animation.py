@@ -15,6 +15,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+pytestmark = pytest.mark.compat  # also run on Blender 4.2, 4.5 and 5.2 (tests/conftest.py)
+
 import scenes  # noqa: E402
 import addon  # noqa: E402
 from addon.blender.animation import FramePlan  # noqa: E402

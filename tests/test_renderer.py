@@ -10,6 +10,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+pytestmark = pytest.mark.compat  # also run on Blender 4.2, 4.5 and 5.2 (tests/conftest.py)
+
 import scenes  # noqa: E402
 from addon.blender import jobs  # noqa: E402
 from addon.blender.jobs import subpass_job  # noqa: E402
