@@ -18,6 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from addon.core import exr_io, partial  # noqa: E402
 from addon.core.srgb_png import write_srgb_png  # noqa: E402
+from kit.cli import user_errors  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,27 +37,24 @@ def _check_folder(path: str, what: str) -> None:
         raise ValueError(f"{what} folder {str(folder)!r} does not exist")
 
 
+@user_errors("merge.py")  # a ValueError (PartialError, WriteError, ExrError): one line, exit 2
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        _check_folder(args.out, "output")
-        if args.png:
-            _check_folder(args.png, "PNG preview")
-        merged = partial.merge_partials(args.partials, allow_missing=args.allow_missing)
-        pixels = merged.pixels()
-        meta = merged.metadata()
-        exr_io.write_exr(args.out, pixels, ("R", "G", "B", "A"), meta, what="the output EXR")
-        msg = f"wrote {args.out}"
-        if args.png:
-            msg += f" and {write_srgb_png(args.png, pixels)}"
-        k = merged.header["settings"]["subpasses"]
-        if merged.missing:
-            print(f"merge.py: warning: merged without subpasses {partial.subpass_ranges(merged.missing)} of K = {k}",
-                  file=sys.stderr)
-        print(f"{msg} ({len(merged.parts)} partials, {k - len(merged.missing)} of {k} subpasses)", flush=True)
-    except ValueError as exc:  # every user error is a ValueError (PartialError, WriteError, ExrError)
-        print(f"merge.py: error: {exc}", file=sys.stderr)
-        return 2
+    _check_folder(args.out, "output")
+    if args.png:
+        _check_folder(args.png, "PNG preview")
+    merged = partial.merge_partials(args.partials, allow_missing=args.allow_missing)
+    pixels = merged.pixels()
+    meta = merged.metadata()
+    exr_io.write_exr(args.out, pixels, ("R", "G", "B", "A"), meta, what="the output EXR")
+    msg = f"wrote {args.out}"
+    if args.png:
+        msg += f" and {write_srgb_png(args.png, pixels)}"
+    k = merged.header["settings"]["subpasses"]
+    if merged.missing:
+        print(f"merge.py: warning: merged without subpasses {partial.subpass_ranges(merged.missing)} of K = {k}",
+              file=sys.stderr)
+    print(f"{msg} ({len(merged.parts)} partials, {k - len(merged.missing)} of {k} subpasses)", flush=True)
     return 0
 
 

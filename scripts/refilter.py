@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from addon.core import cli, exr_io, refilter  # noqa: E402
 from addon.core.srgb_png import write_srgb_png  # noqa: E402
+from kit.cli import user_errors  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,32 +51,29 @@ def _check_out(path: str, flag: str, suffix: str) -> None:
         raise ValueError(f"{flag} {path!r}: folder {str(out.parent)!r} does not exist")
 
 
+@user_errors("refilter.py")  # a ValueError (RefilterError, CacheError, WriteError): one line, exit 2
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        _check_out(args.out, "--out", ".exr")
-        if args.png:
-            _check_out(args.png, "--png", ".png")
-        name, radius, params = cli.filter_from_args(args)
-        entry = refilter.pick_entry(args.cache, frame=args.frame, key=args.entry)
-        k = refilter.subpass_count(entry, args.subpasses)
-        settings = refilter.settings_for(entry, k, name, radius, params, args.negative)
-        done = refilter.refilter(entry, settings)
-        if done.result.passes:
-            exr_io.write_multilayer_exr(args.out, done.planes(), done.metadata, header=done.result.header,
-                                        what="the output EXR")
-        else:
-            exr_io.write_exr(args.out, done.result.pixels, ("R", "G", "B", "A"), done.metadata,
-                             what="the output EXR")
-        msg = f"wrote {args.out}"
-        if args.png:
-            msg += f" and {write_srgb_png(args.png, done.result.pixels)}"
-        h, w = done.result.pixels.shape[:2]
-        print(f"{msg} (frame {entry.fields.get('frame')}, {w}x{h}, {k} subpasses, "
-              f"{settings.make_filter().name} filter)", flush=True)
-    except ValueError as exc:  # every user error is a ValueError (RefilterError, CacheError, WriteError)
-        print(f"refilter.py: error: {exc}", file=sys.stderr)
-        return 2
+    _check_out(args.out, "--out", ".exr")
+    if args.png:
+        _check_out(args.png, "--png", ".png")
+    name, radius, params = cli.filter_from_args(args)
+    entry = refilter.pick_entry(args.cache, frame=args.frame, key=args.entry)
+    k = refilter.subpass_count(entry, args.subpasses)
+    settings = refilter.settings_for(entry, k, name, radius, params, args.negative)
+    done = refilter.refilter(entry, settings)
+    if done.result.passes:
+        exr_io.write_multilayer_exr(args.out, done.planes(), done.metadata, header=done.result.header,
+                                    what="the output EXR")
+    else:
+        exr_io.write_exr(args.out, done.result.pixels, ("R", "G", "B", "A"), done.metadata,
+                         what="the output EXR")
+    msg = f"wrote {args.out}"
+    if args.png:
+        msg += f" and {write_srgb_png(args.png, done.result.pixels)}"
+    h, w = done.result.pixels.shape[:2]
+    print(f"{msg} (frame {entry.fields.get('frame')}, {w}x{h}, {k} subpasses, "
+          f"{settings.make_filter().name} filter)", flush=True)
     return 0
 
 
