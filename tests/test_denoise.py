@@ -203,3 +203,20 @@ def test_panel_denoise_checkbox(tmp_path):
         assert "ViewLayer.Noisy Image.R" in planes and "ViewLayer.Denoising Albedo.R" in planes
     finally:
         addon.unregister()
+
+
+def test_a_half_float_cache_denoises_to_the_same_image_rendered_or_cached(tmp_path):
+    """The denoiser's input is a film sensor, so it sees each subpass as the film does: its
+    albedo rounded to half as the cache will give it back, whether rendered now or loaded."""
+    scene = scenes.lit_scene(32, 24)
+    st = SamplingSettings(subpasses=4, samples=2, filter="gaussian")
+    from addon.core.subpass_cache import SubpassCache
+
+    cache = SubpassCache(tmp_path / "cache", half=True)
+    fresh = jobs.render_frame("shift", scene, st, cache_dir=cache, denoise="oidn")
+    again = jobs.render_frame("shift", scene, st, cache_dir=cache, denoise="oidn")
+    assert (fresh.rendered, again.cached) == (4, 4)
+    assert fresh.pixels.tobytes() == again.pixels.tobytes()
+    assert fresh.passes.keys() == again.passes.keys()
+    for name in fresh.passes:
+        assert fresh.passes[name].tobytes() == again.passes[name].tobytes(), name

@@ -226,33 +226,22 @@ def _run_compositor(image, aux, *, prefilter, hdr):
 
 
 # -- a frame's job, denoised ------------------------------------------------------------------
-# What OIDN is given: the box reconstruction of the same subpasses.  OIDN needs noise that is
-# independent from pixel to pixel ("weighted pixel sampling (splatting) introduces correlation
-# between neighboring pixels, which causes the denoising to fail", OIDN's documentation); our
-# filters splat every sample over several pixels, and denoising that removed 6-8 % of the error
-# where the box reconstruction lost 50-51 % (scripts/bench_denoise.py, docs/denoise.md).  With the
-# box of radius 0.5 every sample lands in exactly one pixel, as in Cycles' own film, which
-# importance-samples its filter instead of splatting.
-DENOISE_INPUT_FILTER = "box"
-
-
 class DenoisedRender(Job):
     """A camera-shift job whose result is denoised (``jobs.make_job(..., denoise='oidn')`` builds
     it; the modal render and ``run_blocking`` drive it like any job).
 
     Entering turns on the rendered view layer's Denoising Data (``denoising_store_passes``) and
-    only then builds the inner job (``make_inner(on_subpass=...)``), which reads the enabled passes
-    when it is built (its cache key and ``PassInfo``); leaving restores the user's setting after
-    the inner job has restored its own.  Every subpass the inner job adds (rendered or cached) is
-    also added, Combined with its albedo and normal, to a box-filter accumulator
-    (``DENOISE_INPUT_FILTER``), which is what OIDN denoises.  ``finish`` lays the result out as
-    Cycles does (``core/denoising.py``): Combined denoised, Noisy Image the reconstruction with the
-    chosen filter; every other pass (Denoising Albedo and Normal too) is the chosen filter's.
+    only then builds the inner job (``make_inner()``), which reads the enabled passes when it is
+    built (its cache key and ``PassInfo``); leaving restores the user's setting after the inner job
+    has restored its own.  The inner job's film gets a ``core.denoising.DenoiseInput`` sensor:
+    every subpass it adds (rendered or cached) also goes, Combined with its albedo and normal,
+    into a box-filter accumulator, which is what OIDN denoises.  ``finish`` lays the result out
+    as Cycles does (``core/denoising.py``): Combined denoised, Noisy Image the reconstruction with
+    the chosen filter; every other pass (Denoising Albedo and Normal too) is the chosen filter's.
     """
 
     def __init__(self, make_inner: Callable[..., Job], scene, settings,
-                 denoiser: str = denoising.DEFAULT_DENOISER, prefilter: str = denoising.DEFAULT_PREFILTER,
-                 on_subpass: Optional[Callable] = None):
+                 denoiser: str = denoising.DEFAULT_DENOISER, prefilter: str = denoising.DEFAULT_PREFILTER):
         self.make_inner = make_inner
         self.scene = scene
         self.settings = settings
@@ -260,15 +249,15 @@ class DenoisedRender(Job):
         if self.denoiser is None:
             raise ValueError("DenoisedRender needs a denoiser")
         self.prefilter = denoising.check_prefilter(prefilter)
-        self.user_on_subpass = on_subpass
         self.inner: Optional[Job] = None
+        self.input: Optional[denoising.DenoiseInput] = None
         self._guard = None
-        self._box = None  # Accumulator of RGBA + albedo RGB + normal XYZ, box filter
-        self._box_seconds = 0.0
 
     def __repr__(self):
         return f"DenoisedRender({self.inner!r}, denoiser={self.denoiser!r}, prefilter={self.prefilter!r})"
 
+    # What the drivers read of a job (interface.run_blocking, the modal render, the status line)
+    # is the inner job's.
     @property
     def refilter_only(self):
         return self.inner.refilter_only if self.inner is not None else False
@@ -277,19 +266,20 @@ class DenoisedRender(Job):
     def done(self):
         return self.inner.done if self.inner is not None else []
 
-    def __getattr__(self, name):  # progress, timings, rendered, ... of the inner job
-        inner = self.__dict__.get("inner")
-        if inner is None:
-            raise AttributeError(name)
-        return getattr(inner, name)
+    @property
+    def stage_clock(self):
+        return getattr(self.inner, "stage_clock", None)
 
     def __enter__(self):
         check_available()
         guard = SceneStateGuard(self.scene)
         guard.__enter__()
         try:
-            render_layer(self.scene).cycles.denoising_store_passes = True
-            self.inner = self.make_inner(on_subpass=self._on_subpass)
+            layer = render_layer(self.scene)
+            layer.cycles.denoising_store_passes = True
+            self.inner = self.make_inner()
+            self.input = denoising.DenoiseInput(layer.name)
+            self.inner.film.attach(self.input)
             self.inner.__enter__()
         except BaseException:
             self.inner = None
@@ -305,31 +295,6 @@ class DenoisedRender(Job):
         finally:
             if guard is not None:
                 guard.__exit__(exc_type, exc, tb)
-
-    def _on_subpass(self, k: int, image: np.ndarray) -> None:
-        """Subpass k, as the inner job adds it: into the box accumulator with its aux planes."""
-        if self.user_on_subpass is not None:
-            self.user_on_subpass(k, image)
-        t = time.perf_counter()
-        inner = self.inner
-        # The job holds subpass k's pass planes (view layer stripped) until it adds them, right
-        # after this callback (SubpassRender._add).
-        planes = inner._pass_planes.get(k)
-        names = ([f"{denoising.ALBEDO_PASS}.{c}" for c in denoising.ALBEDO_CHANNELS]
-                 + [f"{denoising.NORMAL_PASS}.{c}" for c in denoising.NORMAL_CHANNELS])
-        missing = [n for n in names if planes is None or n not in planes]
-        if missing:
-            raise RenderError(f"subpass {k} has no {missing}: Cycles wrote no Denoising Data for view layer "
-                              f"{render_layer(self.scene).name!r}")
-        stack = np.concatenate([image[..., :4], np.stack([planes[n] for n in names], axis=-1)], axis=-1)
-        if self._box is None:
-            from ..core.reconstruct import Accumulator
-            from ..core.settings import SamplingSettings
-
-            box = SamplingSettings(filter=DENOISE_INPUT_FILTER).make_filter()
-            self._box = Accumulator(stack.shape[0], stack.shape[1], stack.shape[2], box, alpha_channel=3)
-        self._box.add(stack, tuple(inner.offsets[k]))
-        self._box_seconds += time.perf_counter() - t
 
     def next_task(self):
         return self.inner.next_task()
@@ -353,12 +318,13 @@ class DenoisedRender(Job):
         out = self.inner.finish()
         if self.inner.cancel():  # asked to stop while the last subpass rendered: before OIDN runs
             raise RenderCancelled(f"cancelled before denoising (all {self.settings.subpasses} subpasses rendered)")
-        if self._box is None:
+        full = self.input.result()
+        if full is None:
             raise RenderError("no subpass reached the denoiser")
-        # Cropped exactly as the job crops its own image (render border, crop or not).
-        box = self.inner.film.geometry.crop(self._box.result())
+        # Cropped exactly as the film crops its own image (render border, crop or not).
+        box = self.inner.film.geometry.crop(full)
         return denoise_output(out, box[..., :4], box[..., 4:7], box[..., 7:10], self.prefilter, self.denoiser,
-                              accumulate_seconds=self._box_seconds)
+                              accumulate_seconds=self.input.seconds)
 
 
 def denoise_output(out: RenderOutput, image: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
@@ -373,7 +339,7 @@ def denoise_output(out: RenderOutput, image: np.ndarray, albedo: np.ndarray, nor
     den = denoise(image, albedo, normal, prefilter=prefilter)
     metadata = dict(out.metadata)
     metadata["denoise"] = {"denoiser": denoiser, "prefilter": prefilter, "hdr": True, "quality": QUALITY,
-                           "via": "Blender compositor Denoise node", "input_filter": DENOISE_INPUT_FILTER,
+                           "via": "Blender compositor Denoise node", "input_filter": denoising.DENOISE_INPUT_FILTER,
                            "noisy_pass": denoising.NOISY_PASS}
     timings = dict(out.timings)
     timings["denoise"] = time.perf_counter() - t + accumulate_seconds

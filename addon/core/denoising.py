@@ -11,6 +11,7 @@ Albedo`` / ``<layer>.Denoising Normal`` the auxiliary images the denoiser used.
 """
 from __future__ import annotations
 
+import time
 from typing import Dict, Mapping, Optional, Tuple
 
 import numpy as np
@@ -33,6 +34,52 @@ NOISY_PASS = "Noisy Image"
 ALBEDO_CHANNELS = ("R", "G", "B")
 NORMAL_CHANNELS = ("X", "Y", "Z")
 COMBINED_CHANNELS = ("R", "G", "B", "A")
+
+
+# What OIDN is given: the box reconstruction of the same subpasses.  OIDN needs noise that is
+# independent from pixel to pixel ("weighted pixel sampling (splatting) introduces correlation
+# between neighboring pixels, which causes the denoising to fail", OIDN's documentation); our
+# filters splat every sample over several pixels, and denoising that removed 6-8 % of the error
+# where the box reconstruction lost 50-51 % (scripts/bench_denoise.py, docs/denoise.md).  With the
+# box of radius 0.5 every sample lands in exactly one pixel, as in Cycles' own film, which
+# importance-samples its filter instead of splatting.
+DENOISE_INPUT_FILTER = "box"
+
+
+class DenoiseInput:
+    """A film sensor (``Film.attach``): every subpass's Combined RGBA with its Denoising Albedo
+    and Normal, into one accumulator of the box filter (``DENOISE_INPUT_FILTER``); what OIDN
+    denoises.  ``layer`` names the view layer in the error for a subpass without those passes."""
+
+    NAMES = ([f"{ALBEDO_PASS}.{c}" for c in ALBEDO_CHANNELS] + [f"{NORMAL_PASS}.{c}" for c in NORMAL_CHANNELS])
+
+    def __init__(self, layer: str):
+        self.layer = layer
+        self.accumulator = None  # sized by the first sample
+        self.seconds = 0.0
+
+    def add(self, sample) -> None:
+        from .film import FilmError
+        from .reconstruct import Accumulator
+        from .settings import SamplingSettings
+
+        t = time.perf_counter()
+        planes = sample.planes
+        missing = [n for n in self.NAMES if planes is None or n not in planes]
+        if missing:
+            raise FilmError(f"subpass {sample.k} has no {missing}: Cycles wrote no Denoising Data for view layer "
+                            f"{self.layer!r}")
+        stack = np.concatenate([sample.image[..., :4], np.stack([planes[n] for n in self.NAMES], axis=-1)], axis=-1)
+        if self.accumulator is None:
+            box = SamplingSettings(filter=DENOISE_INPUT_FILTER).make_filter()
+            self.accumulator = Accumulator(stack.shape[0], stack.shape[1], stack.shape[2], box, alpha_channel=3)
+        self.accumulator.add(stack, (float(sample.offset[0]), float(sample.offset[1])))
+        self.seconds += time.perf_counter() - t
+
+    def result(self) -> Optional[np.ndarray]:
+        """(h, w, 10) over the film's rendered rectangle: RGBA, albedo RGB, normal XYZ; None when
+        no subpass came."""
+        return None if self.accumulator is None else self.accumulator.result()
 
 
 def check_denoiser(value) -> Optional[str]:

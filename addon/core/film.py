@@ -10,7 +10,7 @@ The ``Film`` takes the samples in any order and from any source, and owns everyt
 them into pixels: the Combined ``Accumulator``, the ``PassSet`` of the other render passes
 (Cryptomatte included), the frame's geometry (the rendered rectangle, the user's border) and the
 per-pixel statistics.  Its ``result`` goes to the *sinks*: the EXR/PNG writers, the denoiser, the
-panel's preview.
+panel's preview.  Sensors attached to the film (``attach``) see every sample too.
 
 Contract for a source (in the style of pbrt-v4's ``Film::AddSample`` and Mitsuba's
 ``ImageBlock``): a sample covers the film's whole rendered rectangle (``FilmGeometry.rect``), its
@@ -180,6 +180,7 @@ class Film:
         self.layout = passes
         self.combined = self._sensors()
         self.passes: Optional[core_passes.PassSet] = None
+        self.sensors: List = []  # more accumulators of every sample (``attach``)
         self.added: List[int] = []
 
     def __repr__(self):
@@ -189,6 +190,12 @@ class Film:
     def _sensors(self) -> Accumulator:
         h, w = self.geometry.shape
         return Accumulator(h, w, 4, self.filter, negative=self.negative, alpha_channel=3)
+
+    def attach(self, sensor) -> None:
+        """Give every later sample to ``sensor`` too: an object whose ``add(sample)`` accumulates
+        it its own way (the denoiser's input, ``core/denoising.DenoiseInput``).  A sensor may
+        raise FilmError naming what the sample lacks."""
+        self.sensors.append(sensor)
 
     # -- taking samples -------------------------------------------------------------------
     def describe_file(self, plane_names: Sequence[str], header: Mapping[str, object]) -> None:
@@ -230,6 +237,8 @@ class Film:
                 self.passes.add(sample.planes, offset, first_sample=sample.k == 0)
             except core_passes.PassError as exc:
                 raise FilmError(f"subpass {sample.k}: {exc}") from exc
+        for sensor in self.sensors:
+            sensor.add(sample)
         self.added.append(int(sample.k))
 
     # -- the result -------------------------------------------------------------------------

@@ -47,9 +47,8 @@ def make_job(mode: str, scene, settings, *, adaptive=None, **kw) -> Job:
         from ..denoise import DenoisedRender, check_available
 
         check_available()
-        on_subpass = kw.pop("on_subpass", None)
-        return DenoisedRender(lambda **extra: make_job(mode, scene, settings, adaptive=adaptive, **kw, **extra),
-                              scene, settings, denoiser, on_subpass=on_subpass)
+        return DenoisedRender(lambda: make_job(mode, scene, settings, adaptive=adaptive, **kw), scene, settings,
+                              denoiser)
     if mode == "shift":
         if adaptive is None:
             return SubpassRender(scene, settings, **kw)
