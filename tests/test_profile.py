@@ -128,7 +128,7 @@ def test_overlapped_adds_give_the_serial_image_bit_for_bit(tmp_path):
     st = SamplingSettings(subpasses=6, samples=2, filter="mitchell", radius=2.0)
     serial, _ = _render(scene, st, overlap=False)
     overlapped, job = _render(scene, st, overlap=True, cache_dir=tmp_path)
-    assert job._overlapping() and job._worker is None  # used, and shut down on leaving
+    assert job._overlapping() and not job._adds.started  # used, and shut down on leaving
     assert not _render(scene, st, overlap=False)[1]._overlapping()
     # By default only a GPU render overlaps: on the CPU the worker would take Cycles' cores.
     assert scene.cycles.device == "CPU" and not _render(scene, st, overlap=None)[1]._overlapping()

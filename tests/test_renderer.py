@@ -14,7 +14,7 @@ pytestmark = pytest.mark.compat  # also run on Blender 4.2, 4.5 and 5.2 (tests/c
 
 import scenes  # noqa: E402
 from addon.blender import jobs  # noqa: E402
-from addon.blender.jobs import subpass_job  # noqa: E402
+from addon.blender.jobs import subpass_files, subpass_job  # noqa: E402
 from addon.blender.scene_state import snapshot  # noqa: E402
 from addon.core import exr_io  # noqa: E402
 from addon.core.camera_shift import fit_size  # noqa: E402
@@ -138,7 +138,7 @@ def test_every_touched_setting_is_restored_after_a_failure(stage, monkeypatch):
     elif stage == "cancel":
         kwargs["cancel"] = iter([False, False, True, True]).__next__
     elif stage == "read_exr":
-        monkeypatch.setattr(subpass_job.exr_io, "read_exr", _raise)
+        monkeypatch.setattr(subpass_files.exr_io, "read_exr", _raise)
     elif stage == "accumulate":
         monkeypatch.setattr(subpass_job.Accumulator, "add", _raise)
     else:

@@ -165,6 +165,21 @@ class FilmResult:
     view_layer: Optional[str] = None
 
 
+def frame_metadata(settings, result: FilmResult, geometry: FilmGeometry, *, frame, rendered: int, cached: int,
+                   **extra) -> Dict[str, object]:
+    """The output EXR's metadata of a frame: the settings, what came from where, the output border
+    (None without a user border), the film's pixel counts and written passes; ``extra`` (Blender's
+    version, the seconds, the noise probe's verdict) goes in after them."""
+    from .. import __version__
+
+    meta = {**settings.to_metadata(), "addon_version": __version__, "frame": frame,
+            "subpasses_rendered": rendered, "subpasses_cached": cached,
+            "border": list(geometry.border) if geometry.user_border else None, **result.stats, **extra}
+    if result.pass_names:
+        meta["passes"] = list(result.pass_names)
+    return meta
+
+
 class Film:
     """The accumulators of one frame.  ``add`` a ``SubpassSample`` at a time; ``result`` at the end.
 

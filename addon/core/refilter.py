@@ -17,7 +17,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from .film import Film, FilmError, FilmGeometry, FilmResult, PassLayout, SubpassSample
+from .film import Film, FilmError, FilmGeometry, FilmResult, PassLayout, SubpassSample, frame_metadata
 from .settings import SamplingSettings
 from .subpass_cache import CacheEntry, CacheError, CorruptCacheFile, SubpassCache
 
@@ -183,18 +183,6 @@ def refilter(entry: CacheEntry, settings: SamplingSettings, geometry: Optional[F
         result = film.result()
     except FilmError as exc:
         raise RefilterError(f"cache entry {str(entry.path)!r}: {exc}") from exc
-    from .. import __version__
-
-    metadata = {
-        **settings.to_metadata(),
-        "addon_version": __version__,
-        "frame": entry.fields.get("frame"),
-        "subpasses_rendered": 0,
-        "subpasses_cached": settings.subpasses,
-        "border": list(geometry.border) if geometry.user_border else None,
-        **result.stats,
-        "refiltered_from": str(entry.path),
-    }
-    if result.pass_names:
-        metadata["passes"] = result.pass_names
+    metadata = frame_metadata(settings, result, geometry, frame=entry.fields.get("frame"), rendered=0,
+                              cached=settings.subpasses, refiltered_from=str(entry.path))
     return Refiltered(result, metadata, entry)

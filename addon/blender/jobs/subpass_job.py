@@ -36,10 +36,9 @@ import numpy as np
 
 import bpy
 
-from ... import __version__
-from ...core import capabilities, exr_io, interrupts
+from ...core import capabilities, interrupts
 from ...core import passes as core_passes
-from ...core.film import Film, FilmError, SubpassSample
+from ...core.film import Film, FilmError, SubpassSample, frame_metadata
 from ...core.reconstruct import Accumulator
 from ...core.settings import SamplingSettings
 from ...core.subpass_cache import CorruptCacheFile, SubpassCache
@@ -48,7 +47,9 @@ from .cache_key import CacheKey
 from .cycles_setup import FrameGeometry, SubpassSetup, check_scene, fast_temp_dir
 from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput, Task
 from .noise_probe import GIFT_PROBE, NOISE_FREE_NOTE, NoiseProbe, ProbeMemo
+from .overlap import BackgroundAdds
 from .render_stages import StageClock
+from .subpass_files import SubpassFiles
 
 
 class SubpassRender(Job):
@@ -97,12 +98,12 @@ class SubpassRender(Job):
         self.pass_info = self.key.passes  # read before any override, like the key
         self._check_passes()
         self._pass_planes: dict = {}  # subpass index -> its pass planes, until _add takes them
-        self._last_planes = None
         self._probe_first_planes = None
         self.setup = SubpassSetup(scene, settings, g)
         # Everything that turns subpasses into pixels; this job is its Cycles source.
         self.film = Film(g.film, self.filter, settings.negative,
                          passes=self.pass_info.layout() if self.pass_info else None)
+        self.files = SubpassFiles(self.film, self.pass_info.layer_name if self.pass_info else None)
         self.cache_dir = cache_dir
         self.cache_entry = None
         self.refilter_only = refilter_only
@@ -126,8 +127,7 @@ class SubpassRender(Job):
         # on a worker thread while Cycles renders k + 1 (_overlapping says where).  The modal
         # render never does.
         self.overlap = False
-        self._worker = None
-        self._in_flight = None
+        self._adds = BackgroundAdds()
         self._render_seconds: List[float] = []
         self._guard = SceneStateGuard(scene)
         self._t0 = None
@@ -184,11 +184,9 @@ class SubpassRender(Job):
 
     def __exit__(self, exc_type, exc, tb):
         try:
-            self._drain(raise_errors=exc_type is None)
+            self._adds.drain(raise_errors=exc_type is None)
         finally:
-            if self._worker is not None:
-                self._worker.shutdown(wait=True)
-                self._worker = None
+            self._adds.close()
             self._remove_temp()
             self._temps.__exit__(None, None, None)
         return self._guard.__exit__(exc_type, exc, tb)
@@ -275,15 +273,14 @@ class SubpassRender(Job):
     def _collect_probe(self, task: Task) -> None:
         stages = self.stage_clock.split()
         path = self._probe_path(task.probe)
-        image = self._read(path, task, count_read=False)  # the probe's time is its render and its read
+        image, planes = self._read(path, task, count_read=False)  # the probe's time is its render and read
         self.timings["probe"] += time.perf_counter() - self._render_started
         self.profile.append({"task": str(task), "rect": list(task.rect), **stages})
         if task.probe == GIFT_PROBE:
             self._probe_first = image  # subpass 0 itself, should the scene be noise-free
-            self._probe_first_planes = self._take_planes()
+            self._probe_first_planes = planes
         else:
-            self._take_planes()  # the other probes' passes are never used
-            path.unlink()
+            path.unlink()  # the other probes' images (and passes) are never used
         noise_free = self.probe.collect(task.probe, image)
         if noise_free is None:
             return
@@ -339,12 +336,10 @@ class SubpassRender(Job):
         k = task.subpass
         if not self.is_cached(k):
             return None
-        if self.pass_info:
-            planes, header = self.cache_entry.load_planes(k, self.offsets[k])
-            image = self._split_planes(planes, header, task, f"cached subpass {k}")
-            self._pass_planes[k] = self._take_planes()
-            return image
-        return self.cache_entry.load(k, self.offsets[k])[:, :, :4]
+        image, planes = self.files.load(self.cache_entry, k, self.offsets[k], task)
+        if planes is not None:
+            self._pass_planes[k] = planes
+        return image
 
     def _task_damage(self, task: Task) -> Optional[str]:
         return self.cache_entry.damage(task.subpass)
@@ -369,7 +364,7 @@ class SubpassRender(Job):
         return image
 
     def load_task(self, task: Task) -> None:
-        self._drain()  # cached subpasses are added after the one on the worker thread
+        self._adds.drain()  # cached subpasses are added after the one on the worker thread
         if self._is_gift(task):
             path, image = self._probe_gift
             self._probe_gift = None
@@ -428,55 +423,14 @@ class SubpassRender(Job):
         self._render_started = time.perf_counter()
         return path
 
-    def _read(self, path: Path, task: Task, count_read: bool = True) -> np.ndarray:
-        """The image Cycles wrote for ``task``; its read time goes to ``timings["exr_read"]``
-        unless ``count_read`` is False (the probe counts its reads in its own time)."""
-        if not path.exists():
-            raise RenderError(f"Cycles wrote no image for {task} (expected {str(path)!r})")
+    def _read(self, path: Path, task: Task, count_read: bool = True):
+        """(image, pass planes or None) Cycles wrote for ``task``; the read goes to
+        ``timings["exr_read"]`` unless ``count_read`` is False (the probe counts its own)."""
         t = time.perf_counter()
-        if self.pass_info:
-            planes, header = exr_io.read_planes(path)
-            if count_read:
-                self.timings["exr_read"] += time.perf_counter() - t
-            return self._split_planes(planes, header, task, f"the image Cycles wrote for {task}")
-        image, _, _ = exr_io.read_exr(path)
+        out = self.files.read(path, task)
         if count_read:
             self.timings["exr_read"] += time.perf_counter() - t
-        x0, y0, x1, y1 = task.rect
-        if image.shape[:2] != (y1 - y0, x1 - x0) or image.shape[2] < 4:
-            raise RenderError(
-                f"{task} came back {image.shape[1]}x{image.shape[0]}x{image.shape[2]}, "
-                f"expected {x1 - x0}x{y1 - y0} RGBA"
-            )
-        return image[:, :, :4]
-
-    def _split_planes(self, planes: dict, header: dict, task: Task, what: str) -> np.ndarray:
-        """A multilayer subpass -> its Combined RGBA image; the other planes of the rendered layer
-        (layer prefix stripped) wait in ``_last_planes``.  The first one builds ``passes``."""
-        prefix = self.pass_info.layer_name + "."
-        combined = [f"{prefix}Combined.{c}" for c in "RGBA"]
-        missing = [c for c in combined if c not in planes]
-        if missing:
-            raise RenderError(f"{what} has no {missing} (channels: {sorted(planes)[:8]}...)")
-        image = np.stack([planes[c] for c in combined], axis=-1)
-        x0, y0, x1, y1 = task.rect
-        if image.shape[:2] != (y1 - y0, x1 - x0):
-            raise RenderError(f"{what} is {image.shape[1]}x{image.shape[0]}, expected "
-                              f"{x1 - x0}x{y1 - y0}")
-        rest = {n[len(prefix):]: p for n, p in planes.items()
-                if n.startswith(prefix) and not n.startswith(prefix + "Combined.")}
-        try:
-            self.film.describe_file(list(rest), header)
-        except FilmError as exc:
-            raise RenderError(f"{what}: {exc}") from exc
-        self._last_planes = rest
-        return image
-
-    def _take_planes(self):
-        """The planes ``_split_planes`` left, handed over once (a 1080p subpass with 8 passes
-        holds 160 MiB of them: not to be kept a subpass longer than needed)."""
-        planes, self._last_planes = self._last_planes, None
-        return planes
+        return out
 
     def _collect_subpass(self, k: int, rect) -> None:
         """Read the EXR Cycles just wrote for subpass k, cache it, and add it."""
@@ -497,9 +451,9 @@ class SubpassRender(Job):
         overlapped = self._overlapping()
         measured = ("exr_read", "cache") if overlapped else ("exr_read", "cache", "reconstruct")
         before = {name: self.timings[name] for name in measured}
-        image = self._read(path, task)
-        if self.pass_info:
-            self._pass_planes[k] = self._take_planes()
+        image, planes = self._read(path, task)
+        if planes is not None:
+            self._pass_planes[k] = planes
         deliver = (lambda t, img: self._add_later(t.subpass, img, entry)) if overlapped else None
         self._keep_rendered(task, path, image, deliver=deliver)
         entry.update({name: self.timings[name] - t for name, t in before.items()})
@@ -514,34 +468,18 @@ class SubpassRender(Job):
                 and type(self)._deliver is SubpassRender._deliver)
 
     def _add_later(self, k: int, image: np.ndarray, entry: dict) -> None:
-        self._drain()  # one add at a time, in subpass order: the sums are the serial ones, bit for bit
-        if self._worker is None:
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="custom_sampling_add")
+        self._adds.drain()
         self.done.append(k)
-        self._in_flight = self._worker.submit(self._add_in_background, k, image, entry)
+        self._adds.submit(self._add_in_background, k, image, entry)
 
     def _add_in_background(self, k: int, image: np.ndarray, entry: dict) -> None:
         """On the worker thread: NumPy only, while Cycles (which releases the GIL) traces the
-        next subpass.  The main thread reads ``timings["reconstruct"]`` only after ``_drain``."""
+        next subpass.  The main thread reads ``timings["reconstruct"]`` only after a drain."""
         t = time.perf_counter()
         self.film.add(self._sample(k, image))
         seconds = time.perf_counter() - t
         self.timings["reconstruct"] += seconds
         entry["reconstruct"] = seconds
-
-    def _drain(self, raise_errors: bool = True) -> None:
-        """Wait for the add on the worker thread, re-raising what it raised (one subpass later
-        than the serial loop would)."""
-        future, self._in_flight = self._in_flight, None
-        if future is None:
-            return
-        try:
-            future.result()
-        except BaseException:
-            if raise_errors:
-                raise
 
     def _keep_rendered(self, task: Task, path: Path, image: np.ndarray, deliver=None) -> None:
         """A rendered subpass's EXR at ``path`` goes to the cache (then away), and its image, as
@@ -587,7 +525,7 @@ class SubpassRender(Job):
         ``noise_free`` is the noise probe's verdict that came with it, applied as the probe does."""
         if self.pass_info:
             self.pass_info.refuse(*capabilities.passes_refusal("farm"))
-        self._drain()  # after any subpass still being added here
+        self._adds.drain()  # after any subpass still being added here
         if noise_free is not None and self.noise_free is None:
             self._set_noise_free(noise_free)
         self._deliver(Task(k, self.rect), image)
@@ -635,7 +573,7 @@ class SubpassRender(Job):
         return {}
 
     def finish(self) -> RenderOutput:
-        self._drain()
+        self._adds.drain()
         t = time.perf_counter()
         film = self.film.result(self._final_image())
         self.timings["reconstruct"] += time.perf_counter() - t
@@ -643,29 +581,19 @@ class SubpassRender(Job):
         counts = self._subpass_counts()
         if counts is not None:
             counts = self.film.geometry.crop(counts)
-        stats = film.stats
-        metadata = {
-            **self.settings.to_metadata(),
-            "addon_version": __version__,
-            "blender_version": bpy.app.version_string,
-            "frame": self.frame,
-            "render_seconds": round(time.perf_counter() - self._t0, 4),
-            "subpasses_rendered": self.rendered,
-            "subpasses_cached": self.cached,
-            "border": list(self.border) if self.user_border else None,
-            **stats,
-        }
+        metadata = frame_metadata(self.settings, film, self.film.geometry, frame=self.frame,
+                                  rendered=self.rendered, cached=self.cached,
+                                  blender_version=bpy.app.version_string,
+                                  render_seconds=round(time.perf_counter() - self._t0, 4))
         if self.noise_probe:
             metadata["noise_free"] = self.noise_free
             metadata["requested_samples_per_subpass"] = self.requested_samples
         if self.cache_eviction is not None and self.cache_eviction.evicted:
             metadata["cache_evicted"] = self.cache_eviction.to_json()
-        if self.passes is not None:
-            metadata["passes"] = film.pass_names
         metadata.update(self._extra_metadata())
         if self.notes:
             metadata["notes"] = list(self.notes)
         return RenderOutput(film.pixels, metadata, self.rendered, self.cached,
-                            dict(self.timings), stats, list(self.notes), counts,
+                            dict(self.timings), film.stats, list(self.notes), counts,
                             passes=film.passes, header=film.header, view_layer=film.view_layer,
                             profile=list(self.profile))

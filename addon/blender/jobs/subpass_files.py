@@ -1,0 +1,72 @@
+"""The subpass files a job reads: the EXR Cycles wrote, and what the cache gives back.
+
+Each becomes the Combined RGBA image and, when the frame renders passes, the other planes of the
+rendered view layer (layer prefix stripped).  Every file's plane names and header are described to
+the film (``Film.describe_file``), which builds its pass reconstructors from the first and merges
+every Cryptomatte manifest.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional, Tuple
+
+import numpy as np
+
+from ...core import exr_io
+from ...core.film import Film, FilmError
+from .interface import RenderError, Task
+
+Planes = Optional[dict]
+
+
+class SubpassFiles:
+    """Reads a frame's subpass files for ``film``; ``layer`` is the rendered view layer's name
+    when the frame has passes (multilayer files), None for Combined-only RGBA files."""
+
+    def __init__(self, film: Film, layer: Optional[str]):
+        self.film = film
+        self.layer = layer
+
+    def read(self, path: Path, task: Task) -> Tuple[np.ndarray, Planes]:
+        """The image and planes Cycles wrote for ``task`` at ``path``; RenderError naming what is
+        missing or the wrong size."""
+        if not path.exists():
+            raise RenderError(f"Cycles wrote no image for {task} (expected {str(path)!r})")
+        if self.layer is not None:
+            planes, header = exr_io.read_planes(path)
+            return self.split(planes, header, task, f"the image Cycles wrote for {task}")
+        image, _, _ = exr_io.read_exr(path)
+        x0, y0, x1, y1 = task.rect
+        if image.shape[:2] != (y1 - y0, x1 - x0) or image.shape[2] < 4:
+            raise RenderError(
+                f"{task} came back {image.shape[1]}x{image.shape[0]}x{image.shape[2]}, "
+                f"expected {x1 - x0}x{y1 - y0} RGBA"
+            )
+        return image[:, :, :4], None
+
+    def load(self, entry, k: int, offset, task: Task) -> Tuple[np.ndarray, Planes]:
+        """Cached subpass ``k`` (CorruptCacheFile when its files are damaged)."""
+        if self.layer is None:
+            return entry.load(k, offset)[:, :, :4], None
+        planes, header = entry.load_planes(k, offset)
+        return self.split(planes, header, task, f"cached subpass {k}")
+
+    def split(self, planes: dict, header: dict, task: Task, what: str) -> Tuple[np.ndarray, dict]:
+        """A multilayer file's planes -> (Combined RGBA, the layer's other planes)."""
+        prefix = self.layer + "."
+        combined = [f"{prefix}Combined.{c}" for c in "RGBA"]
+        missing = [c for c in combined if c not in planes]
+        if missing:
+            raise RenderError(f"{what} has no {missing} (channels: {sorted(planes)[:8]}...)")
+        image = np.stack([planes[c] for c in combined], axis=-1)
+        x0, y0, x1, y1 = task.rect
+        if image.shape[:2] != (y1 - y0, x1 - x0):
+            raise RenderError(f"{what} is {image.shape[1]}x{image.shape[0]}, expected "
+                              f"{x1 - x0}x{y1 - y0}")
+        rest = {n[len(prefix):]: p for n, p in planes.items()
+                if n.startswith(prefix) and not n.startswith(prefix + "Combined.")}
+        try:
+            self.film.describe_file(list(rest), header)
+        except FilmError as exc:
+            raise RenderError(f"{what}: {exc}") from exc
+        return image, rest
