@@ -2,7 +2,7 @@
 
     python scripts/panel_screenshots.py [--out docs/images]
 
-Runs the window test (tests/test_gui.py: tests/gui/drive.py clicks through the panel inside
+Runs the window test (tests/gui/test_gui.py: tests/gui/drive.py clicks through the panel inside
 Blender, which must be installed with Xvfb and ImageMagick: apt-get install blender xvfb xdotool
 imagemagick) and copies the screenshots it takes: the panel, and the panel after a render with
 the status bar's summary.  Exit status 2 when the test did not pass or took no picture.
@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default=str(ROOT / "docs" / "images"))
     args = p.parse_args(argv)
-    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/test_gui.py",
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/gui/test_gui.py",
                           "-k", "screenshots or result_image"], cwd=ROOT)
     artifacts = ROOT / "tests" / "artifacts" / "gui"
     missing = [name for name in SHOTS if not (artifacts / name).is_file()]

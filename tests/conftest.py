@@ -25,24 +25,24 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 # Tests of a feature some supported versions lack: skipped there, with the version named (a
 # parametrized test: only its cases whose parameter is listed).  The feature's own refusal on
-# those versions is tested in tests/test_versions.py.
+# those versions is tested in tests/blender/test_versions.py.
 PER_PIXEL_MODES = {"mode": ("camera", "atlas", "mapped")}
 SUBSETS = "sample subsets (cycles.use_sample_subset) are new in Blender 4.5"
 CUSTOM_CAMERAS = "the per-pixel modes need custom (OSL) cameras, new in Blender 4.5"
 NEEDS = {
-    "tests/test_profile.py::test_a_job_profiles_every_task_and_its_stages_add_up_to_its_timings":
+    "tests/blender/test_profile.py::test_a_job_profiles_every_task_and_its_stages_add_up_to_its_timings":
         ((4, 5, 0), SUBSETS + " (the noise probe's two renders open the task list)"),
-    "tests/test_renderer.py::test_every_persistent_data_subpass_equals_a_fresh_render_of_its_subset":
+    "tests/blender/test_renderer.py::test_every_persistent_data_subpass_equals_a_fresh_render_of_its_subset":
         ((4, 5, 0), SUBSETS),
-    "tests/test_addon.py::test_noise_probe_from_the_panel_reports_one_sample_per_subpass":
+    "tests/blender/test_addon.py::test_noise_probe_from_the_panel_reports_one_sample_per_subpass":
         ((4, 5, 0), SUBSETS + " (the noise probe re-renders subpass 0's subset)"),
-    "tests/test_addon.py::test_the_panel_says_why_mapped_cannot_use_the_filter_or_counts":
+    "tests/blender/test_addon.py::test_the_panel_says_why_mapped_cannot_use_the_filter_or_counts":
         ((4, 5, 0), CUSTOM_CAMERAS),
-    "tests/test_addon.py::test_the_panel_greys_render_out_and_says_why": ((4, 5, 0), CUSTOM_CAMERAS),
-    "tests/test_addon.py::test_per_pixel_mode_errors_are_reported": ((4, 5, 0), CUSTOM_CAMERAS),
-    "tests/test_render_cache_and_cli.py::test_cli_per_pixel_modes_render_and_refuse_what_they_cannot_do":
+    "tests/blender/test_addon.py::test_the_panel_greys_render_out_and_says_why": ((4, 5, 0), CUSTOM_CAMERAS),
+    "tests/blender/test_addon.py::test_per_pixel_mode_errors_are_reported": ((4, 5, 0), CUSTOM_CAMERAS),
+    "tests/blender/test_render_cache_and_cli.py::test_cli_per_pixel_modes_render_and_refuse_what_they_cannot_do":
         ((4, 5, 0), CUSTOM_CAMERAS),
-    "tests/test_scene_refusals.py::test_a_scene_the_mode_cannot_render_is_refused":
+    "tests/blender/test_scene_refusals.py::test_a_scene_the_mode_cannot_render_is_refused":
         ((4, 5, 0), CUSTOM_CAMERAS + " (there they are refused for that first)", PER_PIXEL_MODES),
 }
 

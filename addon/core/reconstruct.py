@@ -312,7 +312,7 @@ class Accumulator:
     n = (K + 2)(2m + 1).  A value then differs by at most merge's bound with that n,
     2 gamma(n) (wabs / wsum) (Lmax + |r|) + 2 u |r| (under 'compress' times the expansion's
     slope); box-fallback sums and sample ranges are unchanged bit for bit.
-    ``tests/test_reconstruct_previous.py`` asserts it; on its cases (HDR values, regions,
+    ``tests/core/test_reconstruct_previous.py`` asserts it; on its cases (HDR values, regions,
     rejected samples) the largest difference is 1.3 % of the bound, and on the benchmark's
     1920 x 1080 images the float32 result is bit-identical.
     """

@@ -6,7 +6,7 @@ with the same stability policy written out independently.  O(K * (H W)^2): small
 ``PreviousAccumulator``: the streaming accumulator as it was before its passes became sums over
 strided views (commit 1bb3efa): element-wise multiply and add per tap, the column pass scattered
 into the frame tap by tap, and ``result`` with masked divides and a mask of changed values.
-``tests/test_reconstruct_previous.py`` bounds the difference of the two (and checks that the
+``tests/core/test_reconstruct_previous.py`` bounds the difference of the two (and checks that the
 results of the same sums are the same bits), ``scripts/bench_reconstruct.py --previous`` times
 both side by side.
 """

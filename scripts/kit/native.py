@@ -8,7 +8,7 @@ Persistent data is on, as in the subpass renderer, so that neither side pays for
 the other skips (a native render right after a settings change pays a one-off re-sync either
 way; the benchmark absorbs it with an untimed render).  Persistent data once returned the
 previous image for a render that changed only the sample count, so it is watched:
-tests/test_native_render.py checks that a render changing only the samples, the seed, the
+tests/blender/test_native_render.py checks that a render changing only the samples, the seed, the
 camera shift or following a subpass job equals a fresh non-persistent one, and ``render``
 itself re-renders without persistent data (and says so on stderr) when an image comes back
 bit-identical to the previous native render's although samples, seed, filter, camera, frame or
@@ -87,7 +87,7 @@ def reset_session(scene, filter_type: str, width: float, *, sampling_pattern: Op
     subsets reach past 64 (17 x 4 and more; 16 x 4 did not), differed from a fresh 64-sample
     render by up to 9.8 in a pixel, and 62 after 67 by 6.5; Tabulated Sobol was unaffected.
     After this pair, the next persistent render is the fresh image bit for bit and costs what a
-    repeated render costs (tests/test_equal_time.py checks the image)."""
+    repeated render costs (tests/scripts/test_equal_time.py checks the image)."""
     _render(scene, filter_type, width, 1, None, persistent=False,
             **({} if sampling_pattern is None else {"pattern": sampling_pattern}))
     render(scene, filter_type, width, 1, sampling_pattern=sampling_pattern)

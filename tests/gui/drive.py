@@ -1,4 +1,4 @@
-"""Runs inside a real Blender window (Debian's 3.4 under Xvfb), started by tests/test_gui.py.
+"""Runs inside a real Blender window (Debian's 3.4 under Xvfb), started by tests/gui/test_gui.py.
 
 A timer-driven script: it shows Properties > Render with the Custom Sampling panel, starts the
 modal render the way the Render button does (INVOKE_DEFAULT in the window's context), presses Esc

@@ -25,7 +25,7 @@ from addon.blender.ui.result_image import RESULT_IMAGE  # noqa: E402
 from addon.blender.ui.status import STATUS  # noqa: E402
 from addon.core import exr_io  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ import scenes  # noqa: E402
 from render_cli import run_cli  # noqa: E402
 from addon.core import exr_io  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 JOB_TYPE = ROOT / "farm" / "flamenco" / "custom_sampling.js"
 HARNESS = ROOT / "tests" / "farm" / "flamenco_harness.js"
 TEMPLATE = ROOT / "farm" / "openjd" / "custom_sampling.yaml"

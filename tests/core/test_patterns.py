@@ -23,7 +23,7 @@ from addon.core.patterns import best_candidate
 from addon.core.patterns import PATTERNS, generate, make, most_square_factors, poisson_disk
 from addon.core.registry import Parameter
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def torus_distances(p: np.ndarray) -> np.ndarray:

@@ -98,7 +98,7 @@ def test_the_package_root_imports_without_bpy():
     code = ("import sys; sys.modules['bpy'] = None; import addon; "
             "assert addon.bl_info['name'] == 'Custom Sampling'; "
             "assert addon.bl_info['blender'] <= (3, 4, 0); print('ok')")
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
 

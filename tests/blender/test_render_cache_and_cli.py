@@ -18,7 +18,7 @@ from addon.core import exr_io  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 from addon.core.subpass_cache import CacheError, SubpassCache  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def settings(**kw):

@@ -24,7 +24,7 @@ from addon.core import exr_io  # noqa: E402
 from addon.core.adaptive import AdaptiveSettings  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts"))
 import make_adaptive_scene  # noqa: E402
 
@@ -264,7 +264,7 @@ def test_unused_passes_denoising_and_compositing_are_off_while_motion_blur_and_d
     scene = scenes.lit_scene(32, 24)
     layer = scene.view_layers[0]
     # EEVEE's passes, which Cycles never renders; the user's Cycles passes are rendered and
-    # reconstructed (tests/test_render_passes.py).
+    # reconstructed (tests/blender/test_render_passes.py).
     for attr in ("use_pass_shadow", "use_pass_subsurface_direct", "use_pass_subsurface_color"):
         setattr(layer, attr, True)
     scene.render.use_motion_blur = True

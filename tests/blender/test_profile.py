@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
 
 import scenes  # noqa: E402
 from render_cli import assert_refused, run_cli  # noqa: E402
@@ -22,7 +22,7 @@ from addon.blender import jobs  # noqa: E402
 from addon.blender.jobs.render_stages import STAGES, StageClock  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.compat

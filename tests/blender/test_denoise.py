@@ -18,7 +18,7 @@ from addon.core.settings import SamplingSettings
 
 import scenes
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DATA = ("scenes", "images", "node_groups", "objects", "meshes", "materials", "worlds", "cameras", "lights", "texts")
 
 

@@ -10,7 +10,7 @@ from addon.core.filters import make
 from addon.core.reconstruct import _B, _C, NEGATIVE_POLICIES, Accumulator, rangecompress
 from addon.core.reconstruct_per_pixel import PerPixelAccumulator
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from accumulator_cases import random_subpasses  # noqa: E402
 
 # Larger than the borders, so that full frames take the structured (strips + constant) weight

@@ -19,7 +19,7 @@ from addon.core import exr_io, filters, partial  # noqa: E402
 from addon.core.reconstruct import GUARD_RATIO, Accumulator  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MERGE = ROOT / "scripts" / "merge.py"
 K = 6
 GROUPINGS = {"one": [(0, 6)], "two": [(0, 3), (3, 6)], "three-uneven": [(0, 1), (1, 4), (4, 6)]}

@@ -21,7 +21,7 @@ import pytest
 
 pytestmark = pytest.mark.compat  # also run on Blender 4.2, 4.5 and 5.2 (tests/conftest.py)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MANIFEST = ROOT / "addon" / "blender_manifest.toml"
 BUILD = ROOT / "scripts" / "build_extension.py"
 

@@ -23,7 +23,7 @@ from addon.core.settings import SamplingSettings
 from addon.core.subpass_cache import (CorruptCacheFile, EvictedEntry, SubpassCache, half_channels,
                                       parse_size, read_parts, write_parts)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 OpenEXR = _import_openexr()
 T0 = 1_700_000_000.0  # stamp times: explicit, far from now
 

@@ -20,7 +20,7 @@ from addon.blender import jobs  # noqa: E402
 from addon.blender.scene_state import snapshot  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = sorted((ROOT / "blend").glob("*.blend"))
 
 def test_blender_is_a_supported_version():

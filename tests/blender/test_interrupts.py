@@ -222,7 +222,7 @@ def test_handlers_are_put_back_after_a_run():
                            "    import time; t = time.time()\n"
                            "    while not interrupts.requested() and time.time() - t < 10: time.sleep(0.01)\n"
                            "    sys.exit(interrupts.exit_status(interrupts.signum()) if interrupts.requested() else 1)"],
-                          cwd=Path(__file__).resolve().parents[1], timeout=60).returncode
+                          cwd=Path(__file__).resolve().parents[2], timeout=60).returncode
     assert code == 143
 
 

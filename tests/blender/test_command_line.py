@@ -20,7 +20,7 @@ import sys
 import traceback
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FLAGS = ["--pattern", "poisson-disk", "--subpasses", "4", "--samples", "2", "--filter", "lanczos",
          "--lanczos-tau", "2", "--resolution", "40x30"]
 
