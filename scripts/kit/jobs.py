@@ -14,22 +14,15 @@ def render_job(scene, settings, offsets=None, on_image: Optional[Callable[[int, 
     engine's own accumulator runs with ``settings.filter``; callers reconstruct with their own
     from the copies ``on_image(k, image)`` receives.
     """
-    import bpy
-
-    from addon.blender.jobs import SubpassRender
+    from addon.blender.jobs import SubpassRender, run_blocking
 
     def keep(k, image):
         if on_image is not None:
             on_image(k, np.array(image, dtype=np.float32))  # the engine's buffer is not ours to keep
 
-    times = []
+    # The job's own loop, serial (no overlap: ``on_image`` sees every subpass as it is added);
+    # no cache and no probe, so every profile entry is one subpass's render.
     with SubpassRender(scene, settings, offsets=offsets, on_subpass=keep, cancel=cancel) as job:
-        while (task := job.next_task()) is not None:  # no cache, no probe: one task per subpass
-            job.check_cancel()
-            c0, r0 = job.timings["cycles"], job.timings["exr_read"]
-            job.prepare_task(task)
-            bpy.ops.render.render(write_still=True)
-            job.collect_task(task)
-            times.append((job.timings["cycles"] - c0, job.timings["exr_read"] - r0))
-        out = job.finish()
+        out = run_blocking(job, overlap=False)
+        times = [(t["cycles"], t["exr_read"]) for t in out.profile]
         return out, times, job.accumulator

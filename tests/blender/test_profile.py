@@ -58,7 +58,7 @@ def test_a_job_profiles_every_task_and_its_stages_add_up_to_its_timings():
                                           "subpass 0 over (0, 0, 32, 24)", "subpass 1 over (0, 0, 32, 24)",
                                           "subpass 2 over (0, 0, 32, 24)"]
     subpasses = tasks[2:]
-    for stage in STAGES + ("exr_read",):
+    for stage in STAGES + ("exr_read", "cycles"):
         assert sum(t[stage] for t in subpasses) == pytest.approx(out.timings[stage], abs=1e-9)
     # The frame's reconstruction is the subpasses' adds and the final result().
     assert 0 < sum(t["reconstruct"] for t in subpasses) < out.timings["reconstruct"]

@@ -442,7 +442,7 @@ class SubpassRender(Job):
             self.timings[name] += seconds
         task = Task(k, tuple(rect))
         path = self._temp_path(k)
-        entry = {"task": str(task), "rect": list(task.rect), **stages}
+        entry = {"task": str(task), "rect": list(task.rect), **stages, "cycles": now - self._render_started}
         self.profile.append(entry)
         # Read, check and cache here in either case (an unreadable image is never cached; a
         # progress line means the subpass is in the cache).  Overlapped, the add then runs on
