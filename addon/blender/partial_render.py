@@ -34,11 +34,7 @@ def render_partial(path, scene, settings, only: Sequence[int], *, frame=None, **
             # job.settings: N after the noise probe, the value the subpasses were rendered with.
             "settings": job.settings.to_metadata(),
             "subpasses": sorted(job.done),
-            "size": [g.width, g.height],
-            "rect": list(g.rect),
-            "border": list(g.border),
-            "user_border": bool(g.user_border),
-            "user_crop": bool(g.user_crop),
+            **g.film.to_json(),  # size, rect, border, user_border, user_crop
             "metadata": out.metadata,
         }
         partial.save_partial(Path(path), job.accumulator, header)

@@ -64,7 +64,7 @@ class AdaptiveRender(SubpassRender):
             check_adaptive_pattern(settings.pattern)
         self.adaptive = adaptive
         x0, y0, x1, y1 = self.rect
-        bx0, by0, bx1, by1 = self.border
+        bx0, by0, bx1, by1 = self.geometry.border
         self.region = (bx0 - x0, by0 - y0, bx1 - x0, by1 - y0)  # the output, in accumulator pixels
         self.reach = filter_reach(self.filter.radius)
         self.adaptive_margin = max(MIN_ADAPTIVE_MARGIN, self.reach)

@@ -97,6 +97,7 @@ class NoiseProbe:
         self.band = band_rect(self.rect)
         self.todo: List[int] = []
         self._images: List[np.ndarray] = []
+        self._first = (None, None)  # GIFT_PROBE's (image, pass planes): subpass 0 at N = 1
 
     def start(self, refilter_only: bool) -> Optional[bool]:
         """The remembered verdict, or None: then the renders are to do (never when re-filtering,
@@ -106,6 +107,12 @@ class NoiseProbe:
             self.todo = list(BAND_PROBES if self.band is not None else FRAME_PROBES)
         return known
 
+    def take_first(self):
+        """(image, pass planes) of GIFT_PROBE, which is subpass 0 itself should the scene be
+        noise-free, handed over once; (None, None) when it was not rendered."""
+        first, self._first = self._first, (None, None)
+        return first
+
     def task_rect(self, probe: int) -> Tuple[int, int, int, int]:
         return self.band if probe in BAND_PROBES else self.rect
 
@@ -113,9 +120,12 @@ class NoiseProbe:
         # Sample 0 sits at the pixel centre under every seed: only the random numbers differ.
         return user_seed if probe % 2 == 0 else (user_seed + 1) % (2**31 - 1)
 
-    def collect(self, probe: int, image: np.ndarray) -> Optional[bool]:
-        """Take probe render ``probe``; the verdict once it is known (remembered), else None."""
+    def collect(self, probe: int, image: np.ndarray, planes=None) -> Optional[bool]:
+        """Take probe render ``probe`` (and its pass planes); the verdict once it is known
+        (remembered), else None."""
         self.todo.remove(probe)
+        if probe == GIFT_PROBE:
+            self._first = (image, planes)
         self._images.append(image)
         if self.todo:
             return None

@@ -91,14 +91,11 @@ class SubpassRender(Job):
         self.temp_dir = Path(temp_dir or fast_temp_dir())
         self.frame = scene.frame_current if frame is None else int(frame)
         g = self.geometry = FrameGeometry(scene, self.filter.radius)
-        # The user's own border choices; the renderer overrides both while subpasses render.
-        self.user_border, self.user_crop = g.user_border, g.user_crop
-        self.width, self.height, self.border, self.margin, self.rect = g.width, g.height, g.border, g.margin, g.rect
+        self.rect = g.rect  # the rectangle the subpasses render (the border grown by the filter's reach)
         self.key = CacheKey(scene, settings, self.frame, g)
         self.pass_info = self.key.passes  # read before any override, like the key
         self._check_passes()
         self._pass_planes: dict = {}  # subpass index -> its pass planes, until _add takes them
-        self._probe_first_planes = None
         self.setup = SubpassSetup(scene, settings, g)
         # Everything that turns subpasses into pixels; this job is its Cycles source.
         self.film = Film(g.film, self.filter, settings.negative,
@@ -133,7 +130,6 @@ class SubpassRender(Job):
         self._t0 = None
         self._tag = f"cs_{os.getpid()}_{id(self):x}"
         self._probe_gift = None  # (path, image): probe render 1, which is subpass 0 at N = 1
-        self._probe_first = None
         self._fetched = None  # (task, image): what task_cached read, for load_task to add
         self.cache_eviction = None  # the size cap's EvictionReport after finish
 
@@ -149,7 +145,7 @@ class SubpassRender(Job):
 
     def __repr__(self):
         return (f"{type(self).__name__}({self.scene.name!r}, frame={self.frame}, "
-                f"{self.width}x{self.height}, K={self.settings.subpasses}, N={self.settings.samples}, "
+                f"{self.geometry.width}x{self.geometry.height}, K={self.settings.subpasses}, N={self.settings.samples}, "
                 f"done={len(self.done)})")
 
     # -- set-up and tear-down -------------------------------------------------------------
@@ -276,26 +272,23 @@ class SubpassRender(Job):
         image, planes = self._read(path, task, count_read=False)  # the probe's time is its render and read
         self.timings["probe"] += time.perf_counter() - self._render_started
         self.profile.append({"task": str(task), "rect": list(task.rect), **stages})
-        if task.probe == GIFT_PROBE:
-            self._probe_first = image  # subpass 0 itself, should the scene be noise-free
-            self._probe_first_planes = planes
-        else:
+        if task.probe != GIFT_PROBE:
             path.unlink()  # the other probes' images (and passes) are never used
-        noise_free = self.probe.collect(task.probe, image)
+        noise_free = self.probe.collect(task.probe, image, planes)
         if noise_free is None:
             return
         self.scene.cycles.seed = self.setup.user_seed
         self._set_noise_free(noise_free)
         gift = self._probe_path(GIFT_PROBE)
+        first, first_planes = self.probe.take_first()
         if not noise_free:
             self.setup.apply_samples()
             if gift.exists():
                 gift.unlink()
         else:
-            self._probe_gift = (gift, self._probe_first)
-            if self._probe_first_planes is not None:
-                self._pass_planes[0] = self._probe_first_planes
-        self._probe_first = self._probe_first_planes = None
+            self._probe_gift = (gift, first)
+            if first_planes is not None:
+                self._pass_planes[0] = first_planes
         self._open_cache()
 
     # -- tasks ----------------------------------------------------------------------------
