@@ -15,7 +15,8 @@ from ...core.modes import DEFAULT_MODE, MODE_NAMES, PER_PIXEL_MODES, check_mode,
 from .cache_key import CacheKey  # noqa: F401
 from .cache_queries import CacheReport, cache_report, effective_settings, missing_subpasses  # noqa: F401
 from .cycles_setup import border_rect, check_scene, fast_temp_dir  # noqa: F401
-from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput, Task, run_blocking  # noqa: F401
+from .interface import (PAUSE, Job, Progress, RenderCancelled, RenderError, RenderOutput, Task,  # noqa: F401
+                        next_render, run_blocking)
 from .noise_probe import NOISE_FREE_NOTE  # noqa: F401
 from .subpass_job import SubpassRender  # noqa: F401
 

@@ -1,6 +1,7 @@
 """The job interface every render engine implements, and the loop that drives one with blocking
 renders.  The panel's modal operator (``ui.modal_render``) drives the same interface one Cycles
-render per timer tick, so a new engine works in both once it implements ``Job``.
+render per timer tick, so a new engine works in both once it implements ``Job``.  Both take
+their steps through ``next_render``, which holds the cancel check and the cached loads.
 
 A job renders one frame as a sequence of ``Task``s, each one Cycles render (a subpass over a
 rectangle, a noise-probe render, or a group of per-pixel slots)::
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import abc
 import contextlib
+import time
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
 
@@ -164,18 +166,35 @@ def run_blocking(job: Job, overlap: Optional[bool] = None) -> RenderOutput:
         return _run_tasks(job, captured, bpy)
 
 
-def _run_tasks(job: Job, captured, bpy) -> RenderOutput:
+# What ``next_render`` returns when its deadline passed while it loaded cached subpasses.
+PAUSE = Task(-1, (0, 0, 0, 0), probe=-2)
+
+
+def next_render(job: Job, deadline: Optional[float] = None, call=None):
+    """The one step every driver takes: load cached tasks until one needs a Cycles render, then
+    prepare it and return it; None when the job is ready to ``finish``; ``PAUSE`` when
+    ``deadline`` (a ``time.perf_counter()``) passed after a load (a window stays responsive
+    while a big cache loads).  ``call(fn, task)`` runs ``prepare_task`` (the modal render's write
+    gate); the cancel check and the re-filter guard are here, for every driver."""
     while True:
         task = job.next_task()
         if task is None:
-            return job.finish()
+            return None
         job.check_cancel()
         if job.task_cached(task):
             job.load_task(task)
+            if deadline is not None and time.perf_counter() > deadline:
+                return PAUSE
             continue
         if job.refilter_only:
             raise RenderError(f"{task} is not cached")
-        job.prepare_task(task)
+        (call or (lambda fn, t: fn(t)))(job.prepare_task, task)
+        return task
+
+
+def _run_tasks(job: Job, captured, bpy) -> RenderOutput:
+    while (task := next_render(job)) is not None:
         with captured():
             bpy.ops.render.render(write_still=True)
         job.collect_task(task)
+    return job.finish()

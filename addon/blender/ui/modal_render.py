@@ -263,18 +263,12 @@ class ModalRender:
                 self._set_status(context, STATUS.text)
         if self.cancel_requested:
             return self.close(context, self._cancelled_text(), cancelled=True)
-        deadline = time.perf_counter() + TIMER_STEP
-        while True:
-            task = job.next_task()
-            if task is None:
-                return self._finish(context)
-            if not job.task_cached(task):
-                break
-            job.load_task(task)
-            if time.perf_counter() > deadline:  # stay responsive while a big cache loads
-                self._set_status(context, STATUS.text)
-                return {"PASS_THROUGH"}
-        writes.call(job.prepare_task, task)
+        task = jobs.next_render(job, deadline=time.perf_counter() + TIMER_STEP, call=writes.call)
+        if task is None:
+            return self._finish(context)
+        if task is jobs.PAUSE:  # stay responsive while a big cache loads
+            self._set_status(context, STATUS.text)
+            return {"PASS_THROUGH"}
         FLAGS.reset()
         self._stopped_at = None
         started = writes.call(bpy.ops.render.render, "INVOKE_DEFAULT", write_still=True, scene=job.scene.name)
