@@ -229,7 +229,7 @@ def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> Non
             check_writable(frame_path(args.subpass_map, frame, many))
 
     # In the per-pixel modes a step is one Cycles render of one (camera) or G (atlas) slots.
-    unit = "Subpass" if args.mode == "shift" else "Render"
+    unit = capabilities.step_unit(args.mode)
 
     def progress(p):
         say(progress_line(p, unit), "progress")
@@ -271,8 +271,7 @@ def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> Non
             say(f"cache: {report.message()}", "info")
         out = render_frame(args.mode, scene, settings, adaptive=adaptive, cache_dir=cache,
                            refilter_only=args.refilter, progress=progress, frame=frame,
-                           # The probe picks N for camera-shift subpasses only.
-                           noise_probe=args.noise_probe and args.mode == "shift",
+                           noise_probe=args.noise_probe and capabilities.has(args.mode, "noise_probe"),
                            cancel=interrupts.requested, **extra)
         interrupts.check("before the output was written")
         t_write = time.perf_counter()

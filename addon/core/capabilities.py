@@ -45,6 +45,9 @@ MODES: Dict[str, Tuple[Tuple[str, ...], str]] = {
     "atlas": ((), PER_PIXEL_WHY),
     "mapped": ((), PER_PIXEL_WHY),
 }
+# What one step of a mode's progress counts: a subpass, or a Cycles render of per-pixel slots
+# (one slot in camera, G in atlas, all of them in mapped).
+STEP_UNITS = {"shift": "Subpass", "camera": "Render", "atlas": "Render", "mapped": "Render"}
 
 
 @dataclass(frozen=True)
@@ -106,6 +109,17 @@ def mode_refusal(name: str, mode: str, panel: bool = False) -> Optional[str]:
 def short(text: str) -> str:
     """A refusal's first clause, for a panel label ("mode 'atlas' has no denoising (Denoise)")."""
     return text.split(": ", 1)[0]
+
+
+def has(mode: str, name: str) -> bool:
+    """Whether ``mode`` has feature ``name``."""
+    feature(name)
+    return name in _mode(mode)[0]
+
+
+def step_unit(mode: str) -> str:
+    _mode(mode)
+    return STEP_UNITS[mode]
 
 
 def conflict(a: str, b: str) -> Optional[Conflict]:

@@ -72,3 +72,11 @@ def test_the_dask_flags_refuse_through_the_table():
     with pytest.raises(ValueError) as err:
         dask_cli.check_combination(args)
     assert str(err.value) == cap.refusal("camera", ["farm"])
+
+
+def test_what_a_mode_has_and_counts_comes_from_the_table():
+    assert all(cap.has("shift", name) for name in cap.FEATURES)
+    assert not any(cap.has("atlas", name) for name in cap.FEATURES)
+    assert [cap.step_unit(m) for m in modes.MODE_NAMES] == ["Subpass", "Render", "Render", "Render"]
+    with pytest.raises(cap.CapabilityError, match="'tiles' is not a render mode"):
+        cap.step_unit("tiles")

@@ -13,6 +13,7 @@ from typing import Optional
 
 import bpy
 
+from ...core import capabilities
 from ...core.adaptive import AdaptiveSettings
 from ...core.denoising import DEFAULT_DENOISER
 from ...core.image_plane_patterns import IMAGE_PLANE_PATTERNS
@@ -53,13 +54,12 @@ class RenderRequest:
             problem = mode_problem(scene)
             if problem:
                 raise RenderError(problem)
-        per_pixel = is_per_pixel(cs)
         adaptive = to_adaptive(cs)
         out = str(check_writable(resolve_output(scene))) if check else None
         return cls(scene=scene, mode=mode, settings=settings, adaptive=adaptive,
-                   # Greyed out in the panel for the per-pixel modes: they do not apply there.
-                   noise_probe=bool(cs.noise_probe) and not per_pixel,
-                   cache=None if per_pixel else resolve_cache_dir(cs), out=out,
+                   # Greyed out in the panel where the mode lacks them (the capabilities table).
+                   noise_probe=bool(cs.noise_probe) and capabilities.has(mode, "noise_probe"),
+                   cache=resolve_cache_dir(cs) if capabilities.has(mode, "cache") else None, out=out,
                    denoise=DEFAULT_DENOISER if cs.denoise else None)
 
     @property
@@ -156,7 +156,7 @@ def mode_problem(scene):
 
 def to_adaptive(cs):
     """The validated ``AdaptiveSettings``, or None when Adaptive is off or the mode has no adaptivity."""
-    if not cs.use_adaptive or is_per_pixel(cs):
+    if not cs.use_adaptive or not capabilities.has(to_mode(cs), "adaptive"):
         return None
     mode = cs.adaptive_mode
     return AdaptiveSettings(

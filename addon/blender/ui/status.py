@@ -6,6 +6,7 @@ set by whichever path rendered (the modal driver, the blocking render, re-filter
 and error texts are here too so that every path words them the same way (the summary of a
 finished render is ``result_image.summary``, beside the images it names).
 """
+from ...core import capabilities
 
 
 class RenderStatus:
@@ -55,7 +56,7 @@ def progress_text(p, mode: str = "shift", eta=None) -> str:
     """``eta``: seconds left, when not the frame's own ``p.eta`` (Render Animation: the whole
     animation's)."""
     eta = p.eta if eta is None else eta
-    if mode != "shift":  # Progress counts Cycles renders here (a render holds G slots in atlas)
+    if capabilities.step_unit(mode) == "Render":  # Progress counts Cycles renders of per-pixel slots
         return f"Render {p.subpass} of {p.total} ({mode}), ETA {format_eta(eta)}"
     src = " (cached)" if p.from_cache else ""
     return f"Subpass {p.subpass} of {p.total}{src}, ETA {format_eta(eta)}"
