@@ -193,7 +193,7 @@ def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> Non
     cache = cli.cache_from_args(args)
     only = cli.partial_range_from_args(args, settings, adaptive)
     from . import jobs
-    from .output import check_writable, frame_path, write_image, write_png_preview, write_render
+    from .output import check_writable, frame_path, write_output, write_png_preview
 
     if adaptive is not None:
         from .jobs.adaptive_job import check_adaptive_pattern, write_count_map
@@ -277,15 +277,10 @@ def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> Non
         t_write = time.perf_counter()
         for note in out.notes:
             say(note, "note")
-        if outputs.fmt.is_exr:
-            exr = write_render(frame_path(args.out, frame, many), out)
-        else:
-            if out.passes:
-                say(f"note: --out {args.out!r} is {outputs.fmt.label}, which holds the image only; the passes "
-                    f"go to an .exr --out", "note")
-            with render_log.captured():  # through Blender's image writer
-                exr = write_image(scene, out.pixels, frame_path(args.out, frame, many), outputs.fmt,
-                                  outputs.depth)
+        if out.passes and not outputs.fmt.is_exr:
+            say(f"note: --out {args.out!r} is {outputs.fmt.label}, which holds the image only; the passes "
+                f"go to an .exr --out", "note")
+        exr = write_output(scene, out, frame_path(args.out, frame, many), outputs.fmt, outputs.depth)
         if profile is not None:
             profile.frame(frame, out, t_write - t, time.perf_counter() - t_write)
         # One Saved: line per frame, naming the output (the first quoted path: what farm tools read).

@@ -14,7 +14,7 @@ import numpy as np
 
 import bpy
 
-from ..core import exr_io
+from ..core import exr_io, render_log
 from ..core.output_formats import FORMATS, JPEG_QUALITY, ImageFormat
 from .scene_state import SceneStateGuard
 
@@ -69,6 +69,17 @@ def write_render(path, out) -> Path:
         return write_exr(path, out.pixels, out.metadata)
     return exr_io.write_multilayer_exr(check_writable(path), multilayer_planes(out), out.metadata,
                                        header=out.header, what="the output EXR")
+
+
+def write_output(scene, out, path, fmt: ImageFormat, depth: Optional[str] = None) -> Path:
+    """The sink of a frame's result (a ``RenderOutput``): the format its path's extension picked
+    (``core/output_formats.FORMATS``).  EXR is written by the add-on, linear and with every pass;
+    a display format goes through Blender's image writer (its lines captured), the image only.
+    A new format is a row there and a branch here."""
+    if fmt.is_exr:
+        return write_render(path, out)
+    with render_log.captured():
+        return write_image(scene, out.pixels, path, fmt, depth)
 
 
 def write_image(scene, pixels: np.ndarray, path, fmt: ImageFormat, depth: Optional[str] = None,
