@@ -81,11 +81,12 @@ def _param_help(users) -> str:
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
-    """Every flag's help ends with its default, unless the help already says it."""
+    """Every optional flag's help ends with its default, unless the help already says it."""
 
     def _get_help_string(self, action):
         text = action.help or ""
-        if action.default is argparse.SUPPRESS or not action.option_strings or "default" in text:
+        if (action.default is argparse.SUPPRESS or not action.option_strings or action.required
+                or "default" in text):
             return text
         if action.default is None:
             shown = "none"
