@@ -14,7 +14,7 @@ import numpy as np
 
 import bpy
 
-from ..core import exr_io, render_log
+from ..core import exr_io, film, render_log
 from ..core.output_formats import FORMATS, JPEG_QUALITY, ImageFormat
 from .scene_state import SceneStateGuard
 
@@ -57,10 +57,7 @@ def write_exr(path, pixels: np.ndarray, metadata: dict) -> Path:
 
 def multilayer_planes(out) -> dict:
     """Every plane of a ``RenderOutput`` with passes, by full name, Combined first."""
-    layer = out.view_layer or "ViewLayer"
-    planes = {f"{layer}.Combined.{c}": np.ascontiguousarray(out.pixels[:, :, i]) for i, c in enumerate("RGBA")}
-    planes.update(out.passes)
-    return planes
+    return film.multilayer_planes(out.pixels, out.passes, out.view_layer)
 
 
 def write_render(path, out) -> Path:

@@ -16,6 +16,10 @@ from typing import Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
+from .film import FilmError
+from .reconstruct import Accumulator
+from .settings import SamplingSettings
+
 # name -> what it is (CLI help and the panel's tooltip); one denoiser today.
 DENOISERS: Dict[str, str] = {
     "oidn": "Intel Open Image Denoise, through the Denoise node of Blender's own compositor",
@@ -59,10 +63,6 @@ class DenoiseInput:
         self.seconds = 0.0
 
     def add(self, sample) -> None:
-        from .film import FilmError
-        from .reconstruct import Accumulator
-        from .settings import SamplingSettings
-
         t = time.perf_counter()
         planes = sample.planes
         missing = [n for n in self.NAMES if planes is None or n not in planes]

@@ -180,6 +180,29 @@ def frame_metadata(settings, result: FilmResult, geometry: FilmGeometry, *, fram
     return meta
 
 
+def split_layer_planes(planes: Mapping[str, np.ndarray], layer: str):
+    """A multilayer file's planes -> (Combined RGBA (h, w, 4), the layer's other planes with the
+    layer prefix stripped).  FilmError naming the missing Combined channels."""
+    prefix = layer + "."
+    combined = [f"{prefix}Combined.{c}" for c in "RGBA"]
+    missing = [c for c in combined if c not in planes]
+    if missing:
+        raise FilmError(f"has no {missing} (channels: {sorted(planes)[:8]}...)")
+    rest = {n[len(prefix):]: p for n, p in planes.items()
+            if n.startswith(prefix) and not n.startswith(prefix + "Combined.")}
+    return np.stack([planes[c] for c in combined], axis=-1), rest
+
+
+def multilayer_planes(pixels: np.ndarray, passes: Mapping[str, np.ndarray],
+                      view_layer: Optional[str]) -> Dict[str, np.ndarray]:
+    """Every plane of a frame by its full multilayer name, Combined first: what the EXR writer
+    takes for a frame with passes."""
+    layer = view_layer or "ViewLayer"
+    out = {f"{layer}.Combined.{c}": np.ascontiguousarray(pixels[:, :, i]) for i, c in enumerate("RGBA")}
+    out.update(passes)
+    return out
+
+
 class Film:
     """The accumulators of one frame.  ``add`` a ``SubpassSample`` at a time; ``result`` at the end.
 

@@ -17,7 +17,8 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from .film import Film, FilmError, FilmGeometry, FilmResult, PassLayout, SubpassSample, frame_metadata
+from .film import (Film, FilmError, FilmGeometry, FilmResult, PassLayout, SubpassSample, frame_metadata,
+                   multilayer_planes, split_layer_planes)
 from .settings import SamplingSettings
 from .subpass_cache import CacheEntry, CacheError, CorruptCacheFile, SubpassCache
 
@@ -102,11 +103,8 @@ class Refiltered:
 
     def planes(self) -> Dict[str, np.ndarray]:
         """Every plane by its multilayer name, Combined first (for a render with passes)."""
-        layer = self.result.view_layer or "ViewLayer"
-        out = {f"{layer}.Combined.{c}": np.ascontiguousarray(self.result.pixels[:, :, i])
-               for i, c in enumerate("RGBA")}
-        out.update(self.result.passes)
-        return out
+        r = self.result
+        return multilayer_planes(r.pixels, r.passes, r.view_layer)
 
 
 def settings_for(entry: CacheEntry, subpasses: int, filter: str, radius: Optional[float] = None,
@@ -153,14 +151,10 @@ def samples_of(entry: CacheEntry, subpasses: int, layout: Optional[PassLayout]):
             planes, header = entry.load_planes(k, offset)
         except CorruptCacheFile as exc:
             raise RefilterError(f"cannot re-filter: cached subpass {k}: {exc}") from exc
-        prefix = layout.layer + "."
-        combined = [f"{prefix}Combined.{c}" for c in "RGBA"]
-        if any(c not in planes for c in combined):
-            raise RefilterError(f"cached subpass {k} of {str(entry.path)!r} has no {combined} "
-                                f"(channels: {sorted(planes)[:8]}...)")
-        rest = {n[len(prefix):]: p for n, p in planes.items()
-                if n.startswith(prefix) and not n.startswith(prefix + "Combined.")}
-        image = np.stack([planes[c] for c in combined], axis=-1)
+        try:
+            image, rest = split_layer_planes(planes, layout.layer)
+        except FilmError as exc:
+            raise RefilterError(f"cached subpass {k} of {str(entry.path)!r} {exc}") from None
         yield SubpassSample(k, offset, geometry_rect, image, rest), header
 
 

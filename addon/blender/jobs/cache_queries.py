@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
-from typing import List
+from typing import List, Optional
 
 from ...core import refilter
 from ...core.settings import SamplingSettings
@@ -15,12 +15,14 @@ from .interface import RenderError, RenderOutput
 from .noise_probe import NOISE_FREE_NOTE, ProbeMemo
 
 
-def effective_settings(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False):
-    """The settings a render would really use: N = 1 where a cached noise probe said so."""
+def effective_settings(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False,
+                       key: Optional[CacheKey] = None):
+    """The settings a render would really use: N = 1 where a cached noise probe said so.  ``key``
+    (``CacheKey(scene, settings)``) spares a second scene fingerprint to a caller that has one."""
     check_scene(scene)
     if not noise_probe or settings.samples == 1 or cache_dir is None:
         return settings
-    if ProbeMemo(CacheKey(scene, settings), cache_dir).read():
+    if ProbeMemo(key or CacheKey(scene, settings), cache_dir).read():
         return dataclasses.replace(settings, samples=1)
     return settings
 
@@ -87,9 +89,11 @@ def refilter_cached(scene, settings: SamplingSettings, cache_dir, noise_probe: b
     t0 = time.perf_counter()
     if cache_dir is None:
         raise RenderError("cannot re-filter without rendering: no cache folder was given")
-    used = effective_settings(scene, settings, cache_dir, noise_probe)
-    key = CacheKey(scene, used)
-    entry = key.entry(cache_dir)
+    # One key, so the scene is fingerprinted once (0.09 s each on the interior scene); N only changes
+    # the entry's fields, not the rendered rectangle.
+    key = CacheKey(scene, settings)
+    used = effective_settings(scene, settings, cache_dir, noise_probe, key=key)
+    entry = key.entry(cache_dir, used)
     offsets = used.offsets()
     missing = [k for k in range(used.subpasses) if not entry.has(k, offsets[k])]
     if missing:

@@ -13,7 +13,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from ...core import exr_io
-from ...core.film import Film, FilmError
+from ...core.film import Film, FilmError, split_layer_planes
 from .interface import RenderError, Task
 
 Planes = Optional[dict]
@@ -53,18 +53,14 @@ class SubpassFiles:
 
     def split(self, planes: dict, header: dict, task: Task, what: str) -> Tuple[np.ndarray, dict]:
         """A multilayer file's planes -> (Combined RGBA, the layer's other planes)."""
-        prefix = self.layer + "."
-        combined = [f"{prefix}Combined.{c}" for c in "RGBA"]
-        missing = [c for c in combined if c not in planes]
-        if missing:
-            raise RenderError(f"{what} has no {missing} (channels: {sorted(planes)[:8]}...)")
-        image = np.stack([planes[c] for c in combined], axis=-1)
+        try:
+            image, rest = split_layer_planes(planes, self.layer)
+        except FilmError as exc:
+            raise RenderError(f"{what} {exc}") from exc
         x0, y0, x1, y1 = task.rect
         if image.shape[:2] != (y1 - y0, x1 - x0):
             raise RenderError(f"{what} is {image.shape[1]}x{image.shape[0]}, expected "
                               f"{x1 - x0}x{y1 - y0}")
-        rest = {n[len(prefix):]: p for n, p in planes.items()
-                if n.startswith(prefix) and not n.startswith(prefix + "Combined.")}
         try:
             self.film.describe_file(list(rest), header)
         except FilmError as exc:
