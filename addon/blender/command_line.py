@@ -81,24 +81,23 @@ class _Written:
         self.paths: List[str] = []
 
 
+def _kept_in_cache(args) -> Optional[str]:
+    """What a stop keeps with --cache, and the command that resumes; None without a cache."""
+    if not getattr(args, "cache", None):
+        return None
+    return (f"finished subpasses are kept in the cache {os.path.abspath(args.cache)!r}; to resume, run the "
+            f"same command: {interrupts.resume_command()}")
+
+
 def _kept_hint(args) -> str:
-    if getattr(args, "cache", None):
-        return (f"the finished subpasses are in the cache {os.path.abspath(args.cache)!r}; to resume, run the "
-                f"same command: {interrupts.resume_command()}")
-    return "nothing is kept without --cache DIR (give one to make a render resumable)"
+    return _kept_in_cache(args) or "nothing is kept without --cache DIR (give one to make a render resumable)"
 
 
 def _frames_text(frames: Sequence[int]) -> str:
-    """1-3, 7, 9-10"""
-    runs, out = [], []
-    for f in sorted(frames):
-        if runs and f == runs[-1][1] + 1:
-            runs[-1][1] = f
-        else:
-            runs.append([f, f])
-    for a, b in runs:
-        out.append(str(a) if a == b else f"{a}-{b}")
-    return ", ".join(out)
+    """1-3, 7, 9-10 (--frames notation)"""
+    from ..core.partial import index_runs
+
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in index_runs(frames))
 
 
 def stop_line(prog: str, exc: Exception, args, done: _Written) -> str:
@@ -115,9 +114,9 @@ def stop_line(prog: str, exc: Exception, args, done: _Written) -> str:
                      f"{_frames_text(missing) or 'none'}")
     elif done.frames:
         parts.append(f"the output {done.paths[-1]!r} was written complete")
-    if getattr(args, "cache", None):
-        parts.append(f"finished subpasses are kept in the cache {os.path.abspath(args.cache)!r}; to resume, "
-                     f"run the same command: {interrupts.resume_command()}")
+    kept = _kept_in_cache(args)
+    if kept:
+        parts.append(kept)
     elif not done.frames or len(done.wanted) > 1:
         parts.append("no subpass was kept (no --cache DIR; give one to make a render resumable)")
     return "; ".join(parts)

@@ -28,7 +28,7 @@ import io
 import json
 import zipfile
 from pathlib import Path
-from typing import Tuple
+from typing import List, Tuple
 
 import numpy as np
 
@@ -135,17 +135,20 @@ def load_partial(path, header_only: bool = False) -> Tuple[Accumulator, dict]:
     return acc, header
 
 
+def index_runs(indices) -> List[Tuple[int, int]]:
+    """Sorted indices (subpasses, frames) as runs of consecutive ones: [0, 1, 2, 5] -> [(0, 2), (5, 5)]."""
+    runs: List[Tuple[int, int]] = []
+    for k in sorted(set(int(k) for k in indices)):
+        if runs and k == runs[-1][1] + 1:
+            runs[-1] = (runs[-1][0], k)
+        else:
+            runs.append((k, k))
+    return runs
+
+
 def subpass_ranges(indices) -> str:
     """Sorted indices as half-open ranges in the flag's notation: [0, 1, 2, 5] -> '0:3, 5:6'."""
-    ks = sorted(set(int(k) for k in indices))
-    parts, i = [], 0
-    while i < len(ks):
-        j = i
-        while j + 1 < len(ks) and ks[j + 1] == ks[j] + 1:
-            j += 1
-        parts.append(f"{ks[i]}:{ks[j] + 1}")
-        i = j + 1
-    return ", ".join(parts)
+    return ", ".join(f"{a}:{b + 1}" for a, b in index_runs(indices))
 
 
 def parse_subpass_range(text: str, subpasses: int) -> range:
