@@ -30,7 +30,10 @@ def effective_settings(scene, settings: SamplingSettings, cache_dir, noise_probe
 def missing_subpasses(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False) -> List[int]:
     """Indices of the subpasses a re-filter would still have to render (the scene is untouched)."""
     settings = effective_settings(scene, settings, cache_dir, noise_probe)
-    entry = CacheKey(scene, settings).entry(cache_dir)
+    return _missing(CacheKey(scene, settings).entry(cache_dir), settings)
+
+
+def _missing(entry, settings: SamplingSettings) -> List[int]:
     offsets = settings.offsets()
     return [k for k in range(settings.subpasses) if not entry.has(k, offsets[k])]
 
@@ -94,8 +97,7 @@ def refilter_cached(scene, settings: SamplingSettings, cache_dir, noise_probe: b
     key = CacheKey(scene, settings)
     used = effective_settings(scene, settings, cache_dir, noise_probe, key=key)
     entry = key.entry(cache_dir, used)
-    offsets = used.offsets()
-    missing = [k for k in range(used.subpasses) if not entry.has(k, offsets[k])]
+    missing = _missing(entry, used)
     if missing:
         raise RenderError(f"cannot re-filter without rendering: cache {str(entry.path)!r} lacks subpasses "
                           f"{missing[:8]}{'...' if len(missing) > 8 else ''} for this scene and settings")
