@@ -139,10 +139,6 @@ class PassInfo:
         """Switches the subpasses need on besides the user's (``core.passes.division_helpers``)."""
         return passes.division_helpers(self.switches)
 
-    def hidden_passes(self):
-        """The passes of ``helper_switches``: rendered, used, not written."""
-        return [PASS_NAMES[a] for a in self.helper_switches()]
-
     def __bool__(self):
         return bool(self.switches or self.aovs or self.lightgroups)
 
