@@ -27,10 +27,18 @@ def effective_settings(scene, settings: SamplingSettings, cache_dir, noise_probe
     return settings
 
 
+def keyed(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False):
+    """(the settings a render would really use, their ``CacheKey``): one key, so the scene is
+    fingerprinted once (0.09 s each on the interior scene, measured); N only changes the entry's
+    fields (``key.entry(cache_dir, used)``), not the rendered rectangle."""
+    key = CacheKey(scene, settings)
+    return effective_settings(scene, settings, cache_dir, noise_probe, key=key), key
+
+
 def missing_subpasses(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False) -> List[int]:
     """Indices of the subpasses a re-filter would still have to render (the scene is untouched)."""
-    settings = effective_settings(scene, settings, cache_dir, noise_probe)
-    return _missing(CacheKey(scene, settings).entry(cache_dir), settings)
+    used, key = keyed(scene, settings, cache_dir, noise_probe)
+    return _missing(key.entry(cache_dir, used), used)
 
 
 def _missing(entry, settings: SamplingSettings) -> List[int]:
@@ -71,9 +79,9 @@ def cache_report(scene, settings: SamplingSettings, cache_dir, noise_probe: bool
     """Which subpasses of ``settings`` are cached (the scene is untouched)."""
     from ...core import patterns
 
-    settings = effective_settings(scene, settings, cache_dir, noise_probe)
+    settings, key = keyed(scene, settings, cache_dir, noise_probe)
     offsets = settings.offsets()
-    entry = CacheKey(scene, settings).entry(cache_dir) if cache_dir is not None else None
+    entry = key.entry(cache_dir, settings) if cache_dir is not None else None
     cached = [k for k in range(settings.subpasses) if entry is not None and entry.has(k, offsets[k])]
     stale = 0
     if entry is not None:
@@ -92,10 +100,7 @@ def refilter_cached(scene, settings: SamplingSettings, cache_dir, noise_probe: b
     t0 = time.perf_counter()
     if cache_dir is None:
         raise RenderError("cannot re-filter without rendering: no cache folder was given")
-    # One key, so the scene is fingerprinted once (0.09 s each on the interior scene); N only changes
-    # the entry's fields, not the rendered rectangle.
-    key = CacheKey(scene, settings)
-    used = effective_settings(scene, settings, cache_dir, noise_probe, key=key)
+    used, key = keyed(scene, settings, cache_dir, noise_probe)
     entry = key.entry(cache_dir, used)
     missing = _missing(entry, used)
     if missing:
