@@ -19,8 +19,10 @@ position (x right, y down) inside every pixel's square.  Samples added in one or
 sums bit for bit whatever the source; ``describe_file`` is called once per file a source reads
 (the Cryptomatte manifests in its header are merged in that order).
 
-The film's accumulators are made by ``_sensors``: a film that also keeps two independent halves of
-the subpasses (for an error estimate) adds them there, without any change to a source.
+A film asked for an error estimate or a per-pixel support (``support``, ``error_pass``) keeps two
+independent halves of the subpasses (``core/error.HalfImages``, attached like any sensor): the
+halves are a function of k, so no source changes.  ``result`` then applies the selection and
+adds the Error pass (``core/error.py`` says how both are estimated).
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from . import error as core_error
 from . import passes as core_passes
 from .filters import Filter
 from .reconstruct import Accumulator
@@ -163,6 +166,8 @@ class FilmResult:
     stats: Dict[str, int]
     pass_names: List[str]  # the written passes, in the order of their specs
     view_layer: Optional[str] = None
+    estimated_rmse: Optional[float] = None  # the Error pass's RMS over the output window
+    support_share: Optional[float] = None  # --support auto: the share of pixels widened
 
 
 def frame_metadata(settings, result: FilmResult, geometry: FilmGeometry, *, frame, rendered: int, cached: int,
@@ -177,6 +182,10 @@ def frame_metadata(settings, result: FilmResult, geometry: FilmGeometry, *, fram
             "border": list(geometry.border) if geometry.user_border else None, **result.stats, **extra}
     if result.pass_names:
         meta["passes"] = list(result.pass_names)
+    if result.estimated_rmse is not None:
+        meta["estimated_rmse"] = result.estimated_rmse
+    if result.support_share is not None:
+        meta["support_widened"] = result.support_share
     return meta
 
 
@@ -211,7 +220,7 @@ class Film:
     file says which planes Cycles wrote (light groups, Cryptomatte levels)."""
 
     def __init__(self, geometry: FilmGeometry, filter: Filter, negative: str = "keep",
-                 passes: Optional[PassLayout] = None):
+                 passes: Optional[PassLayout] = None, *, support: str = "fixed", error_pass: bool = False):
         self.geometry = geometry
         self.filter = filter
         self.negative = negative
@@ -220,6 +229,16 @@ class Film:
         self.passes: Optional[core_passes.PassSet] = None
         self.sensors: List = []  # more accumulators of every sample (``attach``)
         self.added: List[int] = []
+        try:
+            core_error.check(support, error_pass, core_error.MIN_SUBPASSES)
+        except core_error.ErrorSetupError as exc:
+            raise FilmError(str(exc)) from None
+        self.support, self.error_pass = support, error_pass
+        self.halves: Optional[core_error.HalfImages] = None
+        self.bank = core_error.SupportBank(filter) if support == "auto" else None
+        if support == "auto" or error_pass:
+            self.halves = core_error.HalfImages(self.combined)
+            self.attach(self.halves)
 
     def __repr__(self):
         return (f"Film({self.geometry.width}x{self.geometry.height}, rect={self.geometry.rect}, "
@@ -295,19 +314,54 @@ class Film:
         hidden = set(self.layout.hidden)
         return [s.name for s in self.passes.specs if core_passes.canonical(s.name) not in hidden]
 
-    def pass_planes(self) -> Dict[str, np.ndarray]:
-        """Every written pass plane by its full EXR name, cropped to the output window."""
+    def pass_planes(self, selection: Optional[np.ndarray] = None) -> Dict[str, np.ndarray]:
+        """Every written pass plane by its full EXR name, cropped to the output window; with a
+        support ``selection``, colour passes take it too (data passes keep the user's filter)."""
         if self.passes is None:
             return {}
         hidden = set(self.layout.hidden)
-        return {f"{self.layout.layer}.{name}": self.geometry.crop(plane)
-                for name, plane in sorted(self.passes.result().items())
-                if core_passes.canonical(core_passes.split_plane(name)[0]) not in hidden}
+        planes = {name: plane for name, plane in sorted(self.passes.result().items())
+                  if core_passes.canonical(core_passes.split_plane(name)[0]) not in hidden}
+        if selection is not None:
+            colour = {f"{s.name}.{c}" for s in self.passes.specs if s.kind == "colour" for c in "RGB"}
+            planes.update(core_error.apply_to_planes({n: planes[n] for n in planes if n in colour},
+                                                     selection, self.bank))
+        return {f"{self.layout.layer}.{name}": self.geometry.crop(plane) for name, plane in planes.items()}
+
+    def error_maps(self) -> Optional[core_error.ErrorMaps]:
+        """The halves' selection and error over the rendered rectangle (None without halves)."""
+        if self.halves is None:
+            return None
+        if min(self.halves.counts) < 2:
+            raise FilmError(f"the error estimate needs two subpasses in each half; the film has "
+                            f"{self.halves.counts[0]} and {self.halves.counts[1]}")
+        return core_error.estimate(*self.halves.images(), self.bank)
 
     def result(self, combined: Optional[np.ndarray] = None) -> FilmResult:
         """The output window's image; ``combined`` replaces the Combined accumulator's own result
         (over the rendered rectangle) where a planner reconstructs it another way."""
         full = self.combined.result() if combined is None else combined
-        return FilmResult(self.geometry.crop(full), self.pass_planes(),
+        maps = self.error_maps()
+        selection = None
+        if maps is not None and self.bank is not None:
+            selection = maps.selection
+            full = core_error.apply_selection(full, selection, self.bank)
+        passes = self.pass_planes(selection)
+        names = self.pass_names()
+        layer = self.layout.layer if self.layout is not None else None
+        rmse = share = None
+        if maps is not None:
+            x0, y0, _, _ = self.geometry.rect
+            bx0, by0, bx1, by1 = self.geometry.border
+            window = (slice(by0 - y0, by1 - y0), slice(bx0 - x0, bx1 - x0))
+            rmse = maps.rmse(window)
+            share = float(np.count_nonzero(maps.selection[window])) / max(1, maps.selection[window].size) \
+                if self.bank is not None else None
+        if maps is not None and self.error_pass:
+            layer = layer or "ViewLayer"
+            error = self.geometry.crop(maps.error)
+            passes.update({f"{layer}.Error.{c}": np.ascontiguousarray(error[:, :, i]) for i, c in enumerate("RGB")})
+            names.append("Error")
+        return FilmResult(self.geometry.crop(full), passes,
                           self.passes.header() if self.passes is not None else {}, self.stats(),
-                          self.pass_names(), self.layout.layer if self.layout is not None else None)
+                          names, layer, rmse, share)

@@ -332,14 +332,20 @@ class Accumulator:
         filter,
         negative: str = "keep",
         alpha_channel: Optional[int] = None,
+        *,
+        sums_dtype=np.float64,
+        box_fallback: bool = True,
     ) -> None:
+        # ``sums_dtype=float32`` and ``box_fallback=False`` make the light accumulator of an
+        # estimate (``core/error.HalfImages``): half the memory, and no box sums for the few
+        # pixels whose weights cancel (they read as uncovered, 0).
         # Outputs up to `margin` pixels outside the frame are accumulated and dropped: every
         # shifted slice then stays in bounds and the row pass runs on contiguous memory.
         shape = setup_frame(self, height, width, channels, filter, negative, alpha_channel)
         filter, m = self.filter, self._margin
-        self._num = np.zeros(shape + (self.channels,))
+        self._num = np.zeros(shape + (self.channels,), dtype=sums_dtype)
         self._wsum = _WeightSum(shape, 2 * m + 1)
-        self._fallback = bool(filter.negative_lobes)
+        self._fallback = bool(filter.negative_lobes) and box_fallback
         if self._fallback:
             self._wabs = _WeightSum(shape, 2 * m + 1)
             self._box = np.zeros((self.height, self.width, self.channels))
@@ -457,6 +463,12 @@ class Accumulator:
             np.fmax(self._hi, other._hi, out=self._hi)
         self.subpasses += other.subpasses
         self.nonfinite_count += other.nonfinite_count
+
+    def raw_sums(self, channels: slice = slice(None)):
+        """(numerator, weight sum) over the frame, before any division or policy: a view of the
+        numerator's ``channels`` (H, W, c) and a fresh (H, W) float64 weight sum.  Under
+        'compress' the numerator sums range-compressed values."""
+        return self._interior(self._num)[:, :, channels], self._interior(self._wsum.total())
 
     def weight_sum(self) -> np.ndarray:
         """A copy of the per-pixel weight sum (float64, (H, W)), e.g. to find thin coverage."""

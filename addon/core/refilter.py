@@ -108,14 +108,15 @@ class Refiltered:
 
 
 def settings_for(entry: CacheEntry, subpasses: int, filter: str, radius: Optional[float] = None,
-                 filter_params: Optional[dict] = None, negative: Optional[str] = None) -> SamplingSettings:
+                 filter_params: Optional[dict] = None, negative: Optional[str] = None,
+                 support: str = "fixed", error_pass: bool = False) -> SamplingSettings:
     """The settings of a re-filter of ``entry``: its pattern, seed and N, the new filter."""
     f = entry.fields
     return SamplingSettings(
         pattern=f["pattern"], pattern_params=dict(f.get("pattern_params", {})), seed=f["seed"],
         samples=f["samples"], subpasses=subpasses, adaptive_sampling=bool(f.get("adaptive", False)),
         filter=filter, radius=radius, filter_params=dict(filter_params or {}),
-        negative=negative or SamplingSettings().negative)
+        negative=negative or SamplingSettings().negative, support=support, error_pass=error_pass)
 
 
 def subpass_count(entry: CacheEntry, subpasses: Optional[int]) -> int:
@@ -168,7 +169,8 @@ def refilter(entry: CacheEntry, settings: SamplingSettings, geometry: Optional[F
     filt = settings.make_filter()
     check_reach(geometry, filt.radius)
     layout = PassLayout.from_key(entry.fields["passes"]) if "passes" in entry.fields else None
-    film = Film(geometry, filt, settings.negative, passes=layout)
+    film = Film(geometry, filt, settings.negative, passes=layout, support=settings.support,
+                error_pass=settings.error_pass)
     try:
         for sample, header in samples_of(entry, settings.subpasses, layout):
             if layout is not None:

@@ -38,6 +38,8 @@ class SamplingSettings:
     pattern_params: Dict[str, float] = field(default_factory=dict)
     negative: str = "range"  # de-ring: no black holes next to highlights (docs/negative_lobes.md)
     adaptive_sampling: bool = False  # Cycles' own adaptive sampling inside each subpass
+    support: str = "fixed"  # "auto": a wider filter support per pixel where the halves say so
+    error_pass: bool = False  # write the estimated error as a pass named Error
 
     def __post_init__(self):
         object.__setattr__(self, "subpasses", _positive_int("subpasses", self.subpasses, MAX_SUBPASSES))
@@ -48,6 +50,9 @@ class SamplingSettings:
             raise ValueError(
                 f"negative={self.negative!r} is not a policy; choose one of {list(NEGATIVE_POLICIES)}"
             )
+        from .error import check as check_error  # here: core/error imports the adaptive package
+
+        check_error(self.support, self.error_pass, self.subpasses)  # ValueError naming the value
         # Building both once validates names and parameters with the registries' own messages.
         self.make_filter()
         patterns.generate(self.pattern, 1, seed=0, **self.pattern_params)
@@ -75,4 +80,7 @@ class SamplingSettings:
             "filter_params": {k: float(v) for k, v in f.params.items()},
             "negative": self.negative,
             "adaptive_sampling": self.adaptive_sampling,
+            # Only when asked for: the metadata (and the digests of every other render) stay.
+            **({"support": self.support} if self.support != "fixed" else {}),
+            **({"error_pass": True} if self.error_pass else {}),
         }

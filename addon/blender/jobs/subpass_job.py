@@ -99,7 +99,8 @@ class SubpassRender(Job):
         self.setup = SubpassSetup(scene, settings, g)
         # Everything that turns subpasses into pixels; this job is its Cycles source.
         self.film = Film(g.film, self.filter, settings.negative,
-                         passes=self.pass_info.layout() if self.pass_info else None)
+                         passes=self.pass_info.layout() if self.pass_info else None,
+                         support=settings.support, error_pass=settings.error_pass)
         self.files = SubpassFiles(self.film, self.pass_info.layer_name if self.pass_info else None)
         self.cache_dir = cache_dir
         self.cache_entry = None

@@ -1,0 +1,242 @@
+"""The error-aware film: two independent halves of the subpasses, an Error pass, and a filter
+support chosen per pixel from them.  Pure NumPy; no bpy.
+
+The K subpasses are independent renders.  Split by k (even and odd: both halves spread over the
+progressive pattern, as ``core/adaptive/estimate.py`` splits them), they give two images F_u(A)
+and F_u(B) of the user's filter u.  For any reconstruction j of a half (here: the user's image
+widened by a blur, one member of ``SupportBank``) and independent halves,
+
+    E|F_j(A) - F_u(B)|^2 = MSE(F_j(A)) + Var(F_u(B))        (E F_u(B) is the converged image)
+    E|F_j(A) - F_j(B)|^2 = 2 Var(F_j(half))
+
+so D_j - Delta_j / 2 + kappa Delta_j / 4, with D_j the first and Delta_j the second difference,
+estimates MSE_j(full image) + Var_u(half), where a half's variance becomes the full image's as
+Var(full) = kappa Var(half) / 2.  The last term is the same for every j: the per-pixel argmin
+(after smoothing: one pixel's differences are one draw) picks the support with the least error
+against the *user's filter's* converged image, with no model of the noise.  kappa corrects for
+the halves being less well stratified than the whole (``STRATIFICATION``); 1 would be iid
+subpasses.
+
+Scores and the Error pass are taken on values clipped to [0, CLIP]: the error a viewer can see
+(beyond 4 a display transform shows white) and the error the benchmarks measure.  Unclipped, one
+firefly's square dominates its neighbourhood's score, and the selection chose wide supports
+that raised the RMSE (docs/error.md).  Clipping also keeps an HDR emitter sharp: inside it every
+member clips to the same value (a tie keeps the user's filter), and outside it a widened member
+leaks the emitter into dark pixels, which scores badly.
+
+Where no member scores better than the user's filter by more than the float32 resolution of the
+half sums (``FLOOR``), the pixel keeps the user's filter: the output there is the plain
+reconstruction bit for bit (flat areas, noise-free renders).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Dict, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .adaptive.estimate import smooth
+from .reconstruct import Accumulator
+
+SUPPORTS = ("fixed", "auto")
+SUPPORT_HELP = {
+    "fixed": "the chosen filter everywhere (the plain reconstruction)",
+    "auto": "per pixel, the chosen filter or a wider one, whichever the two halves of the subpasses "
+            "say has the least error",
+}
+MIN_SUBPASSES = 4  # two halves of at least two subpasses each
+CLIP = 4.0
+SMOOTH_SIGMA = 2.0  # px: measured against 1 and 3 px in docs/error.md
+# The bank's widths relative to the user's filter: Cycles' 1.5 px becomes 1.5, 2, 2.75, 3.75, 5.
+BANK_SCALES = (1.0, 4.0 / 3.0, 11.0 / 6.0, 2.5, 10.0 / 3.0)
+# kappa: Var(full) = kappa Var(half) / 2.  Measured on the shipped path-traced scenes (K = 16,
+# N = 4, 320x240, scripts/bench_error.py): the halves' difference overstates the full image's
+# error; see docs/error.md for the per-scene values.
+STRATIFICATION = 0.7
+# A member must beat the user's filter by more than this share of the pixel's value, squared:
+# far above the float32 rounding of the half sums (~1e-7), far below any visible error.
+FLOOR = 1e-4
+
+
+class ErrorSetupError(ValueError):
+    """An error pass or support selection that cannot be made; the message names the value."""
+
+
+def check(support: str, error_pass: bool, subpasses: int) -> None:
+    """ErrorSetupError naming the value when ``support``/``error_pass`` cannot be honoured."""
+    if support not in SUPPORTS:
+        raise ErrorSetupError(f"support={support!r} is not a support; choose one of {list(SUPPORTS)}")
+    if not isinstance(error_pass, bool):
+        raise ErrorSetupError(f"error_pass={error_pass!r} must be True or False")
+    wants = [n for n, on in (("--error-pass", error_pass), ("--support auto", support == "auto")) if on]
+    if wants and subpasses < MIN_SUBPASSES:
+        raise ErrorSetupError(
+            f"{' and '.join(wants)} need at least {MIN_SUBPASSES} subpasses (two halves of two to compare); "
+            f"subpasses={subpasses}")
+
+
+def half_of(k: int) -> int:
+    """0 for half A, 1 for half B."""
+    return int(k) % 2
+
+
+class HalfImages:
+    """A film sensor (``Film.attach``) that keeps half A's RGB sums of the user's filter, light:
+    float32 sums, no box fallback, no sample ranges.  Half B is the film's own sums minus A's
+    (``Accumulator.raw_sums``), except under 'compress', whose sums are of compressed values:
+    there B keeps its own."""
+
+    def __init__(self, combined: Accumulator):
+        self.combined = combined
+        h, w = combined.height, combined.width
+
+        def light():
+            return Accumulator(h, w, 3, combined.filter, "keep", sums_dtype=np.float32, box_fallback=False)
+
+        self.a = light()
+        self.b = light() if combined.negative == "compress" else None
+        self.counts = [0, 0]
+
+    def __repr__(self):
+        return f"HalfImages(A={self.counts[0]}, B={self.counts[1]}, own B={self.b is not None})"
+
+    def add(self, sample) -> None:
+        half = half_of(sample.k)
+        offset = (float(sample.offset[0]), float(sample.offset[1]))
+        self.counts[half] += 1
+        if half == 0:
+            self.a.add(sample.image[:, :, :3], offset)
+        elif self.b is not None:
+            self.b.add(sample.image[:, :, :3], offset)
+
+    def nbytes(self) -> int:
+        return sum(acc._num.nbytes for acc in (self.a, self.b) if acc is not None)
+
+    def images(self) -> Tuple[np.ndarray, np.ndarray]:
+        """F_u(A), F_u(B): (h, w, 3) float64, NaN where a half's weights vanish."""
+        num_a, w_a = self.a.raw_sums()
+        if self.b is not None:
+            num_b, w_b = self.b.raw_sums()
+        else:
+            num, w = self.combined.raw_sums(slice(0, 3))
+            num_b, w_b = num - num_a, w - w_a
+        out = []
+        for n, wt in ((num_a, w_a), (num_b, w_b)):
+            ok = np.abs(wt) > 1e-9 * max(1, self.counts[0] + self.counts[1])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out.append(np.where(ok[..., None], n / wt[..., None], np.nan))
+        return out[0], out[1]
+
+
+def gaussian_taps(sigma: float) -> np.ndarray:
+    r = max(1, int(math.ceil(3.0 * sigma)))
+    x = np.arange(-r, r + 1, dtype=np.float64)
+    g = np.exp(-0.5 * (x / sigma) ** 2)
+    return g / g.sum()
+
+
+def filter_variance(filter_) -> float:
+    """The 1-D second moment of the normalised filter (negative lobes count with their sign)."""
+    x = np.linspace(-filter_.radius, filter_.radius, 8001)
+    f = np.asarray(filter_.evaluate(x), dtype=np.float64)
+    return float((f * x * x).sum() / f.sum())
+
+
+class SupportBank:
+    """Wider supports of the user's filter: member 0 is the filter itself, member j its image
+    blurred by a Gaussian whose variance widens the filter's by ``scales[j]`` (variances add
+    under convolution).  A blur of the reconstructed image, not a new accumulation: the bank
+    costs no memory per subpass, and measured against accumulating each width (docs/error.md) it
+    chose as well."""
+
+    def __init__(self, filter_, scales: Sequence[float] = BANK_SCALES):
+        if not scales or scales[0] != 1.0 or any(b <= a for a, b in zip(scales, scales[1:])):
+            raise ErrorSetupError(f"bank scales {list(scales)!r} must start at 1.0 and increase")
+        v = filter_variance(filter_)
+        self.scales = tuple(float(s) for s in scales)
+        self.taps = [None] + [gaussian_taps(math.sqrt(v * (s * s - 1.0))) for s in self.scales[1:]]
+
+    def __len__(self):
+        return len(self.scales)
+
+    def __repr__(self):
+        return f"SupportBank(scales={[round(s, 3) for s in self.scales]})"
+
+    def member(self, image: np.ndarray, j: int) -> np.ndarray:
+        return image if j == 0 else smooth(image, self.taps[j])
+
+
+@dataclass
+class ErrorMaps:
+    """Over the film's rendered rectangle: the bank member each pixel takes (0: the user's filter)
+    and the estimated RMS error of the written image per RGB channel (clipped values)."""
+
+    selection: np.ndarray  # (h, w) uint8
+    error: np.ndarray  # (h, w, 3) float32
+
+    def rmse(self, window: Optional[Tuple[slice, slice]] = None) -> float:
+        e = self.error if window is None else self.error[window]
+        return float(np.sqrt(np.mean(np.square(e, dtype=np.float64)))) if e.size else 0.0
+
+    def share(self) -> float:
+        """The fraction of pixels that took a wider support."""
+        return float(np.count_nonzero(self.selection)) / max(1, self.selection.size)
+
+
+def estimate(half_a: np.ndarray, half_b: np.ndarray, bank: Optional[SupportBank],
+             kappa: float = STRATIFICATION, sigma: float = SMOOTH_SIGMA) -> ErrorMaps:
+    """The per-pixel selection (with ``bank``; None: the user's filter everywhere) and the error
+    of the image that selection writes.  Pixels a half does not cover score as agreeing."""
+    unknown = ~(np.isfinite(half_a).all(axis=2) & np.isfinite(half_b).all(axis=2))
+    fa = np.where(unknown[..., None], 0.0, half_a)
+    fb = np.where(unknown[..., None], 0.0, half_b)
+    taps = gaussian_taps(sigma)
+
+    def clip(x):
+        return np.clip(x, 0.0, CLIP)
+
+    au, bu = clip(fa), clip(fb)
+    du = np.square(au - bu)
+    var_half = smooth(du, taps) * 0.5  # Var_u(half), per channel
+    # Member 0: D_0 = Delta_0 = du.
+    best = var_half * (1.0 + 0.5 * kappa)
+    selection = np.zeros(du.shape[:2], dtype=np.uint8)
+    if bank is not None and len(bank) > 1:
+        best_score = best.mean(axis=2)
+        scale = smooth(0.5 * (au + bu).mean(axis=2), taps)
+        floor = np.square(FLOOR * scale)
+        for j in range(1, len(bank)):
+            aj, bj = clip(bank.member(fa, j)), clip(bank.member(fb, j))
+            dj = np.square(aj - bj)
+            score = smooth(0.5 * (np.square(aj - bu) + np.square(bj - au)) - (0.5 - 0.25 * kappa) * dj, taps)
+            mean = score.mean(axis=2)
+            better = mean < best_score - floor
+            if np.any(better):
+                selection[better] = j
+                best_score = np.where(better, mean, best_score)
+                best = np.where(better[..., None], score, best)
+    err2 = np.maximum(best - var_half, 0.0)
+    return ErrorMaps(selection, np.sqrt(err2).astype(np.float32))
+
+
+def apply_selection(image: np.ndarray, selection: np.ndarray, bank: SupportBank,
+                    channels: int = 3) -> np.ndarray:
+    """``image`` (h, w, C) with each pixel's first ``channels`` channels from its bank member;
+    pixels of member 0 are ``image``'s own values, bit for bit."""
+    out = image.copy()
+    for j in range(1, len(bank)):
+        where = selection == j
+        if np.any(where):
+            wide = bank.member(image[:, :, :channels].astype(np.float64), j)
+            out[where, :channels] = wide[where]
+    return out
+
+
+def apply_to_planes(planes: Dict[str, np.ndarray], selection: np.ndarray, bank: SupportBank) -> Dict[str, np.ndarray]:
+    """The same selection for single-channel planes (colour passes' R, G, B): each its own
+    member blur, member 0 untouched."""
+    out = {}
+    for name, plane in planes.items():
+        out[name] = apply_selection(plane[:, :, None], selection, bank, channels=1)[:, :, 0]
+    return out
