@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from addon.core import cli, exr_io, refilter  # noqa: E402
+from addon.core import cli, error, exr_io, refilter  # noqa: E402
 from addon.core.srgb_png import write_srgb_png  # noqa: E402
 from kit.cli import user_errors  # noqa: E402
 
@@ -60,7 +60,8 @@ def main(argv=None) -> int:
     name, radius, params = cli.filter_from_args(args)
     entry = refilter.pick_entry(args.cache, frame=args.frame, key=args.entry)
     k = refilter.subpass_count(entry, args.subpasses)
-    settings = refilter.settings_for(entry, k, name, radius, params, args.negative)
+    settings = refilter.settings_for(entry, k, name, radius, params, args.negative,
+                                     **cli.reconstruction_options(args))
     done = refilter.refilter(entry, settings)
     if done.result.passes:
         exr_io.write_multilayer_exr(args.out, done.planes(), done.metadata, header=done.result.header,
@@ -73,7 +74,7 @@ def main(argv=None) -> int:
         msg += f" and {write_srgb_png(args.png, done.result.pixels)}"
     h, w = done.result.pixels.shape[:2]
     print(f"{msg} (frame {entry.fields.get('frame')}, {w}x{h}, {k} subpasses, "
-          f"{settings.make_filter().name} filter)", flush=True)
+          f"{settings.make_filter().name} filter{error.summary(done.metadata)})", flush=True)
     return 0
 
 

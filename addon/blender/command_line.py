@@ -27,6 +27,7 @@ import time
 from typing import List, Optional, Sequence
 
 from ..core import capabilities, cli, interrupts
+from ..core import error as core_error
 from ..core import render_log
 from ..core.render_log import say
 
@@ -297,7 +298,8 @@ def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> Non
             if args.subpass_map:
                 msg += ", subpass map '" + str(write_count_map(frame_path(args.subpass_map, frame, many),
                                                                 out.subpass_counts, settings.subpasses)) + "'"
-        say(f"{msg} ({out.rendered} rendered, {out.cached} from cache, {time.perf_counter() - t:.2f} s)", "final")
+        say(f"{msg} ({out.rendered} rendered, {out.cached} from cache, {time.perf_counter() - t:.2f} s"
+            f"{core_error.summary(out.metadata)})", "final")
         done.frames.append(frame)
         done.paths.append(os.path.abspath(exr))
     if profile is not None:

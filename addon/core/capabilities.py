@@ -34,6 +34,7 @@ FEATURES: Dict[str, Feature] = {f.name: f for f in (
     Feature("noise_probe", "noise probe", "--noise-probe", "Noise Probe"),
     Feature("partial", "farm partial render", "--partial", "--partial"),
     Feature("farm", "Dask farm", "--dask/--workers", "--dask"),
+    Feature("error", "error estimate", "--error-pass/--support auto", "Error Pass/Support"),
 )}
 
 # The features of each mode, and why a mode lacks the others.
@@ -74,6 +75,14 @@ CONFLICTS = (
     Conflict("cache", "farm", "the Dask workers keep no shared subpass cache", "render without --dask/--workers"),
     Conflict("refilter", "farm", "re-filtering renders nothing, so it needs no farm", "drop --dask/--workers"),
     Conflict("partial", "farm", "a Dask farm splits the frame itself", "use one or the other"),
+    Conflict("error", "adaptive", "adaptive tiles give pixels different numbers of subpasses, and their halves "
+             "no longer match", "estimate the error of a uniform render (without --adaptive)"),
+    Conflict("error", "denoise", "the estimate is of the filtered image, not of the denoiser's output",
+             "drop --denoise, or the error estimate"),
+    Conflict("error", "partial", "a partial holds the sums of the whole subpasses, not of their two halves",
+             "render the frame whole (without --partial), or re-filter its cache"),
+    Conflict("error", "farm", "the farm sends back the sums of all subpasses, not of their two halves",
+             "render on one machine"),
 )
 _CONFLICTS = {frozenset((c.a, c.b)): c for c in CONFLICTS}
 

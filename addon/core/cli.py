@@ -19,7 +19,7 @@ import sys
 from dataclasses import dataclass
 from typing import Callable, ContextManager, Dict, List, Optional, Sequence, Tuple
 
-from . import capabilities, filters, patterns
+from . import capabilities, error, filters, patterns
 from .adaptive import (DEFAULT_MIN_SUBPASSES, DEFAULT_NOISE_THRESHOLD, DEFAULT_PATIENCE, DEFAULT_PATIENCE_NEAR, DEFAULT_TARGET_ERROR,
                        DEFAULT_TILE_SIZE, MERGE_STRATEGIES, AdaptiveSettings)
 from .reconstruct import NEGATIVE_POLICIES
@@ -123,6 +123,18 @@ def add_reconstruction_arguments(parser: argparse.ArgumentParser) -> None:
                    help="what to do with negative lobes' output: keep, clamp to >= 0, compress (range-compress "
                         "HDR samples), or range (a pixel pushed outside its samples' range takes their mean: no black "
                         "holes next to highlights)")
+    g.add_argument("--support", default=DEFAULTS.support, choices=list(error.SUPPORTS),
+                   help="; ".join(f"{k}: {v}" for k, v in error.SUPPORT_HELP.items())
+                        + f" (both need --subpasses >= {error.MIN_SUBPASSES}; docs/error.md)")
+    g.add_argument("--error-pass", action="store_true", default=DEFAULTS.error_pass,
+                   help="write the estimated RMS error of the image (values clipped to [0, 4]) as a pass "
+                        "named Error, from two halves of the subpasses; its RMS is printed with the result")
+
+
+def reconstruction_options(args) -> Dict[str, object]:
+    """The --support and --error-pass of ``args``, as SamplingSettings fields."""
+    return {"support": getattr(args, "support", DEFAULTS.support),
+            "error_pass": bool(getattr(args, "error_pass", DEFAULTS.error_pass))}
 
 
 def _collect(args, registry, chosen: str) -> Dict[str, float]:
@@ -156,7 +168,7 @@ def settings_from_args(args, filter_name: Optional[str] = None, pattern: Optiona
         pattern=pattern, subpasses=args.subpasses, samples=args.samples, seed=args.seed,
         filter=filter_name, radius=radius, filter_params=filter_params,
         pattern_params=_collect(args, patterns.PATTERNS, pattern),
-        negative=args.negative,
+        negative=args.negative, **reconstruction_options(args),
     )
 
 
@@ -380,7 +392,8 @@ def partial_range_from_args(args, settings, adaptive):
 
     only = parse_subpass_range(args.only_subpasses, settings.subpasses)
     capabilities.check(args.mode, ["partial"] + (["adaptive"] if adaptive is not None else [])
-                       + (["denoise"] if getattr(args, "denoise", None) is not None else []))
+                       + (["denoise"] if getattr(args, "denoise", None) is not None else [])
+                       + (["error"] if settings.support != "fixed" or settings.error_pass else []))
     for flag in ("png", "subpass_map"):
         if getattr(args, flag, None) is not None:
             raise ValueError(f"--{flag.replace('_', '-')} does not apply to --partial (a partial has no image; "

@@ -72,7 +72,7 @@ def check(support: str, error_pass: bool, subpasses: int) -> None:
     wants = [n for n, on in (("--error-pass", error_pass), ("--support auto", support == "auto")) if on]
     if wants and subpasses < MIN_SUBPASSES:
         raise ErrorSetupError(
-            f"{' and '.join(wants)} need at least {MIN_SUBPASSES} subpasses (two halves of two to compare); "
+            f"{' and '.join(wants)} {'need' if len(wants) > 1 else 'needs'} at least {MIN_SUBPASSES} subpasses (two halves of two to compare); "
             f"subpasses={subpasses}")
 
 
@@ -137,9 +137,10 @@ def gaussian_taps(sigma: float) -> np.ndarray:
 
 
 def filter_variance(filter_) -> float:
-    """The 1-D second moment of the normalised filter (negative lobes count with their sign)."""
+    """The 1-D second moment of the filter's magnitude, normalised: a width that stays positive
+    for strong negative lobes (Lanczos' signed second moment is negative)."""
     x = np.linspace(-filter_.radius, filter_.radius, 8001)
-    f = np.asarray(filter_.evaluate(x), dtype=np.float64)
+    f = np.abs(np.asarray(filter_.evaluate(x), dtype=np.float64))
     return float((f * x * x).sum() / f.sum())
 
 
@@ -240,3 +241,14 @@ def apply_to_planes(planes: Dict[str, np.ndarray], selection: np.ndarray, bank: 
     for name, plane in planes.items():
         out[name] = apply_selection(plane[:, :, None], selection, bank, channels=1)[:, :, 0]
     return out
+
+
+def summary(metadata: dict) -> str:
+    """', estimated RMSE 0.0123' (and the share of widened pixels) for a result line; '' when the
+    film made no estimate."""
+    text = ""
+    if metadata.get("estimated_rmse") is not None:
+        text += f", estimated RMSE {metadata['estimated_rmse']:.4g}"
+    if metadata.get("support_widened") is not None:
+        text += f", wider support in {metadata['support_widened']:.0%} of pixels"
+    return text

@@ -168,6 +168,7 @@ class FilmResult:
     view_layer: Optional[str] = None
     estimated_rmse: Optional[float] = None  # the Error pass's RMS over the output window
     support_share: Optional[float] = None  # --support auto: the share of pixels widened
+    selection: Optional[np.ndarray] = None  # --support auto: (H, W) uint8 bank member, 0 = the filter's
 
 
 def frame_metadata(settings, result: FilmResult, geometry: FilmGeometry, *, frame, rendered: int, cached: int,
@@ -364,4 +365,5 @@ class Film:
             names.append("Error")
         return FilmResult(self.geometry.crop(full), passes,
                           self.passes.header() if self.passes is not None else {}, self.stats(),
-                          names, layer, rmse, share)
+                          names, layer, rmse, share,
+                          self.geometry.crop(selection) if selection is not None else None)

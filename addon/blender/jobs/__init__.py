@@ -26,9 +26,11 @@ _SHIFT_ONLY = ("cache_dir", "refilter_only", "noise_probe", "only")
 _SHIFT_EXTRAS = ("pattern_cache_dir", "on_subpass")
 
 
-def requested_features(adaptive=None, **kw):
+def requested_features(adaptive=None, settings=None, **kw):
     """The features of ``capabilities`` a ``make_job`` call asks for."""
     return [name for name, on in (("adaptive", adaptive is not None), ("denoise", kw.get("denoise") is not None),
+                                  ("error", settings is not None and (settings.support != "fixed"
+                                                                      or settings.error_pass)),
                                   ("cache", kw.get("cache_dir") is not None),
                                   ("refilter", bool(kw.get("refilter_only"))),
                                   ("noise_probe", bool(kw.get("noise_probe"))),
@@ -40,7 +42,7 @@ def make_job(mode: str, scene, settings, *, adaptive=None, **kw) -> Job:
     panel's modal render).  ``adaptive`` (``AdaptiveSettings``) exists only in mode 'shift';
     ``denoise`` ('oidn', or None) denoises the result (``blender/denoise.DenoisedRender``)."""
     check_mode(mode)
-    refused = capabilities.refusal(mode, requested_features(adaptive, **kw))
+    refused = capabilities.refusal(mode, requested_features(adaptive, settings, **kw))
     if refused:
         raise RenderError(refused)
     denoiser = kw.pop("denoise", None)

@@ -20,7 +20,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy.types import PropertyGroup
 
-from ...core import adaptive, filters, patterns
+from ...core import adaptive, error, filters, patterns
 from ...core.reconstruct import NEGATIVE_POLICIES
 from ...core.settings import MAX_SAMPLES, MAX_SUBPASSES, SamplingSettings
 from ...core import modes
@@ -106,6 +106,7 @@ PATTERN_ITEMS = _items(patterns.PATTERNS)
 MODE_ITEMS = _mode_items()
 FILTER_ITEMS = _items(filters.FILTERS)
 NEGATIVE_ITEMS = _negative_items()
+SUPPORT_ITEMS = [(name, name.title(), error.SUPPORT_HELP[name].capitalize()) for name in error.SUPPORTS]
 
 
 def _default(name, items):
@@ -218,6 +219,17 @@ class CustomSamplingSettings(PropertyGroup):
         name="Negative Lobes", items=NEGATIVE_ITEMS, default=_default("negative", NEGATIVE_ITEMS),
         update=_on_reconstruction_changed,
         description="What to do with negative values that sharpening filters (Mitchell, Lanczos) produce",
+    )
+    support: EnumProperty(
+        name="Support", items=SUPPORT_ITEMS, default=_default("support", SUPPORT_ITEMS),
+        update=_on_reconstruction_changed,
+        description="The filter's support: fixed, or chosen per pixel from two halves of the subpasses "
+                    f"(at least {error.MIN_SUBPASSES} subpasses)",
+    )
+    error_pass: BoolProperty(
+        name="Error Pass", default=_CORE_DEFAULTS["error_pass"], update=_on_reconstruction_changed,
+        description="Estimate each pixel's RMS error from two halves of the subpasses: an Error pass in "
+                    "the EXR, the image 'Custom Sampling Error' and the estimated RMSE in the report",
     )
     live_refilter: BoolProperty(
         name="Live Re-filter", default=True,

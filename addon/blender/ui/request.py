@@ -97,6 +97,7 @@ def to_settings(cs) -> SamplingSettings:
         pattern=cs.pattern, subpasses=cs.subpasses, samples=cs.samples, seed=cs.seed,
         filter=cs.filter, radius=cs.radius if uses_radius(cs.filter) else None,
         filter_params=filter_params(cs), pattern_params=pattern_params(cs), negative=cs.negative,
+        support=cs.support, error_pass=bool(cs.error_pass),
     )
 
 
@@ -116,6 +117,8 @@ def from_settings(cs, settings: SamplingSettings) -> None:
         if name in settings.pattern_params:
             setattr(cs, prop, settings.pattern_params[name])
     cs.negative = settings.negative
+    cs.support = settings.support
+    cs.error_pass = settings.error_pass
 
 
 def is_per_pixel(cs) -> bool:

@@ -8,21 +8,23 @@ import numpy as np
 
 import bpy
 
+from ...core import error as core_error
 from ..output import write_render
 
 RESULT_IMAGE = "Custom Sampling Result"
 COUNTS_IMAGE = "Custom Sampling Subpasses"  # adaptive renders: subpasses per pixel, as colours
+ERROR_IMAGE = "Custom Sampling Error"  # the Error pass (RGB), where one was asked for
 
 
-def store_result(pixels: np.ndarray):
+def store_result(pixels: np.ndarray, name: str = RESULT_IMAGE):
     """Put the reconstruction into the float image "Custom Sampling Result" (created or reused)."""
     h, w = pixels.shape[:2]
-    img = bpy.data.images.get(RESULT_IMAGE)
+    img = bpy.data.images.get(name)
     if img is not None and (img.source != "GENERATED" or not img.is_float):
         bpy.data.images.remove(img)
         img = None
     if img is None:
-        img = bpy.data.images.new(RESULT_IMAGE, w, h, alpha=True, float_buffer=True)
+        img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True)
     elif tuple(img.size) != (w, h):
         # Scaling keeps the same datablock, so Image Editors already showing it stay on it.
         img.scale(w, h)
@@ -80,8 +82,21 @@ def deliver(context, result, out_path: str):
     img = store_result(result.pixels)
     if result.subpass_counts is not None:
         store_counts(result.subpass_counts, int(result.metadata.get("subpasses", 1)))
+    error = error_planes(result)
+    if error is not None:
+        store_result(error, ERROR_IMAGE)
     show_result(context, img)
     return img
+
+
+def error_planes(result):
+    """The Error pass of ``result`` as (H, W, 4) RGBA (alpha 1), or None without one."""
+    layer = result.view_layer or "ViewLayer"
+    names = [f"{layer}.Error.{c}" for c in "RGB"]
+    if not all(n in (result.passes or {}) for n in names):
+        return None
+    rgb = np.stack([result.passes[n] for n in names], axis=-1)
+    return np.concatenate([rgb, np.ones(rgb.shape[:2] + (1,), rgb.dtype)], axis=-1)
 
 
 def summary(result, out_path: str, seconds: float) -> str:
@@ -98,6 +113,9 @@ def summary(result, out_path: str, seconds: float) -> str:
     if ad:
         text += (f"; adaptive: {ad['mean_subpasses']:.1f} subpasses per pixel on average "
                  f"({ad['min_subpasses_got']}-{ad['max_subpasses_got']}, image {COUNTS_IMAGE!r})")
+    text += core_error.summary(result.metadata).replace(", ", "; ", 1)
+    if error_planes(result) is not None:
+        text += f" (image {ERROR_IMAGE!r})"
     for note in result.notes:
         text += f"; {note}"
     return text
