@@ -57,6 +57,9 @@ STRATIFICATION = 0.7
 # A member must beat the user's filter by more than this share of the pixel's value, squared:
 # far above the float32 rounding of the half sums (~1e-7), far below any visible error.
 FLOOR = 1e-4
+# A member may move a pixel by this many of its own standard deviations at most (linear): noise
+# moves that far; an emitter spread into its dark neighbours moves them by thousands.
+VETO = 16.0
 
 
 class ErrorSetupError(ValueError):
@@ -114,7 +117,10 @@ class HalfImages:
         return sum(acc._num.nbytes for acc in (self.a, self.b) if acc is not None)
 
     def images(self) -> Tuple[np.ndarray, np.ndarray]:
-        """F_u(A), F_u(B): (h, w, 3) float64, NaN where a half's weights vanish."""
+        """F_u(A), F_u(B): (h, w, 3) float64, NaN where a half's weights vanish.  Under the
+        film's 'range' and 'compress' policies each is clamped to the range of the samples that
+        reached the pixel, as the film's own image is: without it, a filter's ringing next to an
+        HDR emitter is in both halves and not in the image the selection applies to."""
         num_a, w_a = self.a.raw_sums()
         if self.b is not None:
             num_b, w_b = self.b.raw_sums()
@@ -126,6 +132,10 @@ class HalfImages:
             ok = np.abs(wt) > 1e-9 * max(1, self.counts[0] + self.counts[1])
             with np.errstate(divide="ignore", invalid="ignore"):
                 out.append(np.where(ok[..., None], n / wt[..., None], np.nan))
+        bounds = self.combined.sample_range(slice(0, 3))
+        if bounds is not None:
+            lo, hi = bounds
+            out = [np.fmin(np.fmax(image, lo), hi) for image in out]  # NaN bounds: no samples, left
         return out[0], out[1]
 
 
@@ -186,9 +196,24 @@ class ErrorMaps:
 
 
 def estimate(half_a: np.ndarray, half_b: np.ndarray, bank: Optional[SupportBank],
-             kappa: float = STRATIFICATION, sigma: float = SMOOTH_SIGMA) -> ErrorMaps:
+             kappa: float = STRATIFICATION, sigma: float = SMOOTH_SIGMA,
+             full: Optional[np.ndarray] = None) -> ErrorMaps:
     """The per-pixel selection (with ``bank``; None: the user's filter everywhere) and the error
-    of the image that selection writes.  Pixels a half does not cover score as agreeing."""
+    of the image that selection writes.  Pixels a half does not cover score as agreeing.
+
+    ``full`` is the image the selection applies to (the film's result, RGB): a member may move a
+    pixel of it by at most VETO times that pixel's own noise (its halves' difference, not
+    smoothed).  Smoothed scores are dominated by their largest terms: beside an HDR emitter, the
+    edge pixels' clipped scores decide for the dark pixels next to them, and a wide member would
+    spread the emitter into pixels whose halves agree.
+
+    The error of the written image is its variance, kappa |F_j(A) - F_j(B)|^2 / 4, plus its
+    bias against the user's filter, estimated as the product (F_j(A) - F_u(A)) . (F_j(B) - F_u(B))
+    of two independent estimates of it (its expectation is the bias squared, with no noise term
+    to subtract), smoothed and kept >= 0.  Not the selection's own score minus Var_u: that is a
+    difference of two large noisy numbers, and the selection picks the members whose score is
+    low by chance, so it read 0.79 of the measured error on room_corner where this reads 1.02
+    (docs/error.md)."""
     unknown = ~(np.isfinite(half_a).all(axis=2) & np.isfinite(half_b).all(axis=2))
     fa = np.where(unknown[..., None], 0.0, half_a)
     fb = np.where(unknown[..., None], 0.0, half_b)
@@ -199,26 +224,31 @@ def estimate(half_a: np.ndarray, half_b: np.ndarray, bank: Optional[SupportBank]
 
     au, bu = clip(fa), clip(fb)
     du = np.square(au - bu)
-    var_half = smooth(du, taps) * 0.5  # Var_u(half), per channel
-    # Member 0: D_0 = Delta_0 = du.
-    best = var_half * (1.0 + 0.5 * kappa)
+    variance = 0.25 * kappa * du  # of the chosen member, per pixel and channel (member 0 so far)
+    bias = np.zeros_like(du)
     selection = np.zeros(du.shape[:2], dtype=np.uint8)
     if bank is not None and len(bank) > 1:
-        best_score = best.mean(axis=2)
+        var_half = smooth(du, taps) * 0.5  # Var_u(half); member 0's score is D_0 = Delta_0 = du
+        best_score = (var_half * (1.0 + 0.5 * kappa)).mean(axis=2)
         scale = smooth(0.5 * (au + bu).mean(axis=2), taps)
         floor = np.square(FLOOR * scale)
+        noise = np.square(fa - fb).mean(axis=2)  # unclipped, per pixel: for the veto
         for j in range(1, len(bank)):
             aj, bj = clip(bank.member(fa, j)), clip(bank.member(fb, j))
             dj = np.square(aj - bj)
-            score = smooth(0.5 * (np.square(aj - bu) + np.square(bj - au)) - (0.5 - 0.25 * kappa) * dj, taps)
-            mean = score.mean(axis=2)
-            better = mean < best_score - floor
+            score = smooth(0.5 * (np.square(aj - bu) + np.square(bj - au)) - (0.5 - 0.25 * kappa) * dj,
+                           taps).mean(axis=2)
+            better = score < best_score - floor
+            if full is not None and np.any(better):
+                moved = np.square(bank.member(full, j) - full).mean(axis=2)
+                better &= moved <= VETO * VETO * (0.25 * kappa * noise + floor)
             if np.any(better):
                 selection[better] = j
-                best_score = np.where(better, mean, best_score)
-                best = np.where(better[..., None], score, best)
-    err2 = np.maximum(best - var_half, 0.0)
-    return ErrorMaps(selection, np.sqrt(err2).astype(np.float32))
+                best_score = np.where(better, score, best_score)
+                variance = np.where(better[..., None], 0.25 * kappa * dj, variance)
+                bias = np.where(better[..., None], (aj - au) * (bj - bu), bias)
+    err2 = smooth(variance, taps) + np.maximum(smooth(bias, taps), 0.0)
+    return ErrorMaps(selection, np.sqrt(np.maximum(err2, 0.0)).astype(np.float32))
 
 
 def apply_selection(image: np.ndarray, selection: np.ndarray, bank: SupportBank,

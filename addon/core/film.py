@@ -329,20 +329,22 @@ class Film:
                                                      selection, self.bank))
         return {f"{self.layout.layer}.{name}": self.geometry.crop(plane) for name, plane in planes.items()}
 
-    def error_maps(self) -> Optional[core_error.ErrorMaps]:
-        """The halves' selection and error over the rendered rectangle (None without halves)."""
+    def error_maps(self, full: Optional[np.ndarray] = None) -> Optional[core_error.ErrorMaps]:
+        """The halves' selection and error over the rendered rectangle (None without halves);
+        ``full``: the Combined image the selection will apply to."""
         if self.halves is None:
             return None
         if min(self.halves.counts) < 2:
             raise FilmError(f"the error estimate needs two subpasses in each half; the film has "
                             f"{self.halves.counts[0]} and {self.halves.counts[1]}")
-        return core_error.estimate(*self.halves.images(), self.bank)
+        return core_error.estimate(*self.halves.images(), self.bank,
+                                   full=None if full is None else full[:, :, :3].astype(np.float64))
 
     def result(self, combined: Optional[np.ndarray] = None) -> FilmResult:
         """The output window's image; ``combined`` replaces the Combined accumulator's own result
         (over the rendered rectangle) where a planner reconstructs it another way."""
         full = self.combined.result() if combined is None else combined
-        maps = self.error_maps()
+        maps = self.error_maps(full)
         selection = None
         if maps is not None and self.bank is not None:
             selection = maps.selection

@@ -470,6 +470,13 @@ class Accumulator:
         'compress' the numerator sums range-compressed values."""
         return self._interior(self._num)[:, :, channels], self._interior(self._wsum.total())
 
+    def sample_range(self, channels: slice = slice(None)):
+        """(lowest, highest) sample that reached each pixel with non-zero weight, (H, W, c) views
+        (NaN: none), under the policies that keep them ('range', 'compress'); else None."""
+        if not self._range:
+            return None
+        return self._interior(self._lo)[:, :, channels], self._interior(self._hi)[:, :, channels]
+
     def weight_sum(self) -> np.ndarray:
         """A copy of the per-pixel weight sum (float64, (H, W)), e.g. to find thin coverage."""
         return self._interior(self._wsum.total()).copy()

@@ -162,3 +162,26 @@ def test_the_result_line_names_the_estimate():
     assert error.summary({"estimated_rmse": 0.0123, "support_widened": 0.5}) == \
         ", estimated RMSE 0.0123, wider support in 50% of pixels"
     assert error.summary({}) == ""
+
+
+@pytest.mark.parametrize("filter_name", sorted(filters.FILTERS))
+def test_stress_every_filter_with_hdr_edges_and_rejected_samples(filter_name):
+    """Every filter, a 1e6 emitter beside a 1e-2 floor, NaN and Inf samples, floating-point
+    errors raised: finite output, the emitter's dark neighbours stay dark and its footprint keeps
+    its size (its edge pixels, whose halves disagree several times over, may move within that)."""
+    rng = np.random.default_rng(sorted(filters.FILTERS).index(filter_name))
+    images = []
+    for k in range(K):
+        rgb = 1e-2 * (1 + 0.5 * rng.standard_normal((H, W, 3)))
+        rgb[16:24, 20:28] = 1e6
+        rgb[rng.integers(H), rng.integers(W), rng.integers(3)] = (np.nan, np.inf, -np.inf)[k % 3]
+        images.append(rgba(rgb))
+    with np.errstate(over="raise", divide="raise", invalid="raise"):
+        plain = film_of(images, "fixed", False, filter_name).result()
+        auto = film_of(images, "auto", True, filter_name).result()
+    assert np.isfinite(auto.pixels).all() and np.isfinite(auto.passes["ViewLayer.Error.G"]).all()
+    dark = plain.pixels[..., :3] < 1.0
+    leaked = dark & (auto.pixels[..., :3] > 2 * np.maximum(plain.pixels[..., :3], 0) + 0.05)
+    assert not leaked.any(), int(leaked.sum())
+    for level in (1e2, 1e4):
+        assert np.count_nonzero(auto.pixels[..., 0] > level) == np.count_nonzero(plain.pixels[..., 0] > level)
