@@ -7,8 +7,10 @@
 Per scene, in one process and in this order, so that both sides see the same machine load:
 
 * Native Cycles, Blackman-Harris 1.5 (the same filter as ours), at K x N samples, after an
-  untimed 1-sample render; timed: the render call and its EXR read back.
-* Ours: K subpasses of N samples (best candidate), Blackman-Harris 1.5, through the film:
+  untimed 1-sample render; timed: the render call and its EXR read back.  Native and ours
+  alternate over --rounds rounds, and the times are each side's median.
+* Ours: K subpasses of N samples (best candidate, the noise probe on as render.py runs it),
+  Blackman-Harris 1.5, through the film:
   ``--support fixed`` (plain) and ``--support auto``, both from the same subpasses, with the
   Error pass.  Timed: the job (K Cycles renders, their EXRs, the reconstruction), plus the
   selection's own time (the auto result's time over the plain result's), which is also reported
@@ -32,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import time
 from pathlib import Path
 
@@ -73,9 +76,10 @@ def scores(image, ref, noise2):
     return math.sqrt(max(0.0, float(e2.mean()))), e2
 
 
-def film_result(geometry, images, offsets, support):
+def film_result(geometry, images, offsets, support, noise_free=None):
     film = Film(geometry, SamplingSettings(filter=FILTER).make_filter(), "range", support=support,
                 error_pass=True)
+    film.noise_free = noise_free  # the probe's verdict, as the renderer hands it to its film
     for k, image in enumerate(images):
         film.add(SubpassSample(k, tuple(offsets[k]), geometry.rect, image))
     t = time.perf_counter()
@@ -87,28 +91,45 @@ def flip_of(image, ref):
     return metrics.flip(srgb_encode(np.clip(image[..., :3], 0, 1)), srgb_encode(np.clip(ref, 0, 1)))
 
 
-def render_scene(name, size, k, n, ref_spp):
-    """The renders of one scene: native at K x N, our K subpasses, the two reference halves, the
-    times.  A dict of arrays (saved by ``--keep`` so that the analysis can be re-run alone)."""
+def open_scene(name, size):
     bpy.ops.wm.open_mainfile(filepath=str(ROOT / "blend" / f"{name}.blend"))
     scene = bpy.context.scene
     r = scene.render
     r.resolution_x, r.resolution_y, r.resolution_percentage = size[0], size[1], 100
-    # Native at K x N, then ours, each after an untimed 1-sample render of its kind.
-    native.reset_session(scene, "BLACKMAN_HARRIS", 1.5)
-    t = time.perf_counter()
-    nat = native.render(scene, "BLACKMAN_HARRIS", 1.5, k * n).pixels
-    t_native = time.perf_counter() - t
+    return scene
+
+
+def timed_renders(scene, k, n, rounds):
+    """Native at K x N and our K subpasses, alternated over ``rounds`` rounds (each side after
+    an untimed 1-sample render of its kind): the images and the median times."""
     settings = SamplingSettings(subpasses=k, samples=n, filter=FILTER)
-    render_job(scene, SamplingSettings(subpasses=1, samples=1, filter=FILTER))
-    images = {}
-    t = time.perf_counter()
-    out, times, _ = render_job(scene, settings, on_image=lambda i, im: images.__setitem__(i, im))
-    t_ours = time.perf_counter() - t
-    t_cycles = sum(c for c, _ in times)
-    refs = [native.render(scene, "BLACKMAN_HARRIS", 1.5, ref_spp // 2, seed=s).pixels for s in REF_SEEDS]
+    t_native, t_ours, t_cycles = [], [], []
+    for _ in range(rounds):
+        native.reset_session(scene, "BLACKMAN_HARRIS", 1.5)
+        t = time.perf_counter()
+        nat = native.render(scene, "BLACKMAN_HARRIS", 1.5, k * n).pixels
+        t_native.append(time.perf_counter() - t)
+        render_job(scene, SamplingSettings(subpasses=1, samples=1, filter=FILTER))
+        images = {}
+        t = time.perf_counter()
+        out, times, _ = render_job(scene, settings, on_image=lambda i, im: images.__setitem__(i, im),
+                                   noise_probe=True)
+        t_ours.append(time.perf_counter() - t)
+        t_cycles.append(sum(c for c, _ in times))
+    med = statistics.median
     return {"native": nat, "subpasses": np.stack([images[i] for i in range(k)]), "offsets": np.asarray(settings.offsets()),
-            "ref_a": refs[0], "ref_b": refs[1], "t_native": t_native, "t_ours": t_ours, "t_cycles": t_cycles}
+            "t_native": med(t_native), "t_ours": med(t_ours), "t_cycles": med(t_cycles),
+            "t_native_all": np.asarray(t_native), "t_ours_all": np.asarray(t_ours),
+            "noise_free": bool(out.metadata.get("noise_free"))}
+
+
+def render_scene(name, size, k, n, ref_spp, rounds):
+    """The renders of one scene: native at K x N, our K subpasses, the two reference halves, the
+    times.  A dict of arrays (saved by ``--keep`` so that the analysis can be re-run alone)."""
+    scene = open_scene(name, size)
+    out = timed_renders(scene, k, n, rounds)
+    refs = [native.render(scene, "BLACKMAN_HARRIS", 1.5, ref_spp // 2, seed=s).pixels for s in REF_SEEDS]
+    return {**out, "ref_a": refs[0], "ref_b": refs[1]}
 
 
 def oracle(auto_film_bank, full, ref, sigma=core_error.SMOOTH_SIGMA):
@@ -136,11 +157,12 @@ def run_scene(name, renders):
     geometry = FilmGeometry.whole_frame(nat.shape[1], nat.shape[0])
     stack = list(renders["subpasses"])
     plain, t_plain = film_result(geometry, stack, offsets, "fixed")
-    auto, t_auto = film_result(geometry, stack, offsets, "auto")
+    noise_free = bool(renders.get("noise_free", False))
+    auto, t_auto = film_result(geometry, stack, offsets, "auto", noise_free)
     t_select = max(0.0, t_auto - t_plain)
     row = {"scene": name, "t_native": t_native, "t_ours": t_ours, "t_cycles": t_cycles, "t_select": t_select,
            "select_share_of_render": t_select / t_cycles, "ref_noise": math.sqrt(float(noise2.mean())),
-           "widened": auto.support_share}
+           "widened": auto.support_share, "noise_free": noise_free}
     maps = {}
     for label, res in (("plain", plain), ("auto", auto)):
         rm, e2 = scores(res.pixels, ref, noise2)
@@ -210,6 +232,9 @@ def main(argv=None) -> int:
     p.add_argument("--keep", action="store_true",
                    help="keep each scene's renders in OUT/renders/ and reuse them when they are there "
                         "(for re-running the analysis; the times are the kept run's)")
+    p.add_argument("--rounds", type=int, default=3, help="alternated native/ours rounds; the times are medians")
+    p.add_argument("--retime", action="store_true",
+                   help="with --keep: render and time native and ours again (not the references), on a quiet machine")
     a = p.parse_args(argv)
     from addon.core.cli import parse_resolution
 
@@ -225,8 +250,11 @@ def main(argv=None) -> int:
         if a.keep and kept.is_file():
             with np.load(kept) as f:
                 renders = dict(f)
+            if a.retime:
+                renders.update(timed_renders(open_scene(name, size), a.k, a.n, a.rounds))
+                np.savez(kept, **renders)
         else:
-            renders = render_scene(name, size, a.k, a.n, a.ref_spp)
+            renders = render_scene(name, size, a.k, a.n, a.ref_spp, a.rounds)
             if a.keep:
                 kept.parent.mkdir(parents=True, exist_ok=True)
                 np.savez(kept, **renders)

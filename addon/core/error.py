@@ -50,16 +50,23 @@ CLIP = 4.0
 SMOOTH_SIGMA = 2.0  # px: measured against 1 and 3 px in docs/error.md
 # The bank's widths relative to the user's filter: Cycles' 1.5 px becomes 1.5, 2, 2.75, 3.75, 5.
 BANK_SCALES = (1.0, 4.0 / 3.0, 11.0 / 6.0, 2.5, 10.0 / 3.0)
-# kappa: Var(full) = kappa Var(half) / 2.  Measured on the shipped path-traced scenes (K = 16,
-# N = 4, 320x240, scripts/bench_error.py): the halves' difference overstates the full image's
-# error; see docs/error.md for the per-scene values.
-STRATIFICATION = 0.7
+# kappa: Var(full) = kappa Var(half) / 2, by K.  The halves of one stratified set err in
+# opposite directions more often than independent renders would (the pattern's offsets, and
+# Cycles' samples kN..kN+N-1 of one sequence), so their difference overstates the whole's error,
+# more so as K grows.  Measured (docs/error.md) on room_corner, dof_subject and interior at 64
+# samples a pixel (K x N = 64) against 4096-spp references; interpolated in log2 K, held beyond.
+STRATIFICATION = ((4, 0.65), (16, 0.65), (32, 0.48), (64, 0.48))
 # A member must beat the user's filter by more than this share of the pixel's value, squared:
 # far above the float32 rounding of the half sums (~1e-7), far below any visible error.
 FLOOR = 1e-4
 # A member may move a pixel by this many of its own standard deviations at most (linear): noise
 # moves that far; an emitter spread into its dark neighbours moves them by thousands.
 VETO = 16.0
+
+
+NOISE_FREE_SUPPORT_NOTE = (
+    "support 'auto' kept the filter: the noise probe found the scene noise-free, and there the halves "
+    "differ only by where their offsets fall, which overstates the error (docs/error.md)")
 
 
 class ErrorSetupError(ValueError):
@@ -72,11 +79,18 @@ def check(support: str, error_pass: bool, subpasses: int) -> None:
         raise ErrorSetupError(f"support={support!r} is not a support; choose one of {list(SUPPORTS)}")
     if not isinstance(error_pass, bool):
         raise ErrorSetupError(f"error_pass={error_pass!r} must be True or False")
-    wants = [n for n, on in (("--error-pass", error_pass), ("--support auto", support == "auto")) if on]
+    wants = [n for n, on in (("the Error pass (--error-pass)", error_pass),
+                             ("support 'auto' (--support auto)", support == "auto")) if on]
     if wants and subpasses < MIN_SUBPASSES:
         raise ErrorSetupError(
             f"{' and '.join(wants)} {'need' if len(wants) > 1 else 'needs'} at least {MIN_SUBPASSES} subpasses (two halves of two to compare); "
             f"subpasses={subpasses}")
+
+
+def stratification(subpasses: int) -> float:
+    """kappa for K subpasses (``STRATIFICATION``)."""
+    ks = [math.log2(k) for k, _ in STRATIFICATION]
+    return float(np.interp(math.log2(max(1, subpasses)), ks, [v for _, v in STRATIFICATION]))
 
 
 def half_of(k: int) -> int:
@@ -195,11 +209,11 @@ class ErrorMaps:
         return float(np.count_nonzero(self.selection)) / max(1, self.selection.size)
 
 
-def estimate(half_a: np.ndarray, half_b: np.ndarray, bank: Optional[SupportBank],
-             kappa: float = STRATIFICATION, sigma: float = SMOOTH_SIGMA,
-             full: Optional[np.ndarray] = None) -> ErrorMaps:
+def estimate(half_a: np.ndarray, half_b: np.ndarray, bank: Optional[SupportBank], kappa: float,
+             sigma: float = SMOOTH_SIGMA, full: Optional[np.ndarray] = None) -> ErrorMaps:
     """The per-pixel selection (with ``bank``; None: the user's filter everywhere) and the error
-    of the image that selection writes.  Pixels a half does not cover score as agreeing.
+    of the image that selection writes, for halves of a K-subpass film (``kappa`` =
+    ``stratification(K)``).  Pixels a half does not cover score as agreeing.
 
     ``full`` is the image the selection applies to (the film's result, RGB): a member may move a
     pixel of it by at most VETO times that pixel's own noise (its halves' difference, not

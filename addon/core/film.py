@@ -235,6 +235,10 @@ class Film:
         except core_error.ErrorSetupError as exc:
             raise FilmError(str(exc)) from None
         self.support, self.error_pass = support, error_pass
+        # The noise probe's verdict, from the source: on a noise-free scene the halves differ only
+        # by where their offsets fall (3 to 66 times the whole's squared error, docs/error.md), so
+        # support 'auto' keeps the filter there.
+        self.noise_free: Optional[bool] = None
         self.halves: Optional[core_error.HalfImages] = None
         self.bank = core_error.SupportBank(filter) if support == "auto" else None
         if support == "auto" or error_pass:
@@ -329,6 +333,10 @@ class Film:
                                                      selection, self.bank))
         return {f"{self.layout.layer}.{name}": self.geometry.crop(plane) for name, plane in planes.items()}
 
+    def support_bank(self) -> Optional[core_error.SupportBank]:
+        """The bank the selection chooses from: None for a fixed support or a noise-free scene."""
+        return None if self.noise_free else self.bank
+
     def error_maps(self, full: Optional[np.ndarray] = None) -> Optional[core_error.ErrorMaps]:
         """The halves' selection and error over the rendered rectangle (None without halves);
         ``full``: the Combined image the selection will apply to."""
@@ -337,7 +345,8 @@ class Film:
         if min(self.halves.counts) < 2:
             raise FilmError(f"the error estimate needs two subpasses in each half; the film has "
                             f"{self.halves.counts[0]} and {self.halves.counts[1]}")
-        return core_error.estimate(*self.halves.images(), self.bank,
+        kappa = core_error.stratification(sum(self.halves.counts))
+        return core_error.estimate(*self.halves.images(), self.support_bank(), kappa,
                                    full=None if full is None else full[:, :, :3].astype(np.float64))
 
     def result(self, combined: Optional[np.ndarray] = None) -> FilmResult:
@@ -346,7 +355,7 @@ class Film:
         full = self.combined.result() if combined is None else combined
         maps = self.error_maps(full)
         selection = None
-        if maps is not None and self.bank is not None:
+        if maps is not None and self.support_bank() is not None:
             selection = maps.selection
             full = core_error.apply_selection(full, selection, self.bank)
         passes = self.pass_planes(selection)
@@ -359,7 +368,7 @@ class Film:
             window = (slice(by0 - y0, by1 - y0), slice(bx0 - x0, bx1 - x0))
             rmse = maps.rmse(window)
             share = float(np.count_nonzero(maps.selection[window])) / max(1, maps.selection[window].size) \
-                if self.bank is not None else None
+                if self.bank is not None else None  # 0 for a noise-free scene: auto kept the filter
         if maps is not None and self.error_pass:
             layer = layer or "ViewLayer"
             error = self.geometry.crop(maps.error)

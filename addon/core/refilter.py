@@ -171,6 +171,7 @@ def refilter(entry: CacheEntry, settings: SamplingSettings, geometry: Optional[F
     layout = PassLayout.from_key(entry.fields["passes"]) if "passes" in entry.fields else None
     film = Film(geometry, filt, settings.negative, passes=layout, support=settings.support,
                 error_pass=settings.error_pass)
+    film.noise_free = (entry.description() or {}).get("noise_free")
     try:
         for sample, header in samples_of(entry, settings.subpasses, layout):
             if layout is not None:

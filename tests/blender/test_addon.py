@@ -309,6 +309,24 @@ def test_render_operator_exec_renders_the_image_and_the_exr(scene, tmp_path):
     assert status.STATUS.text.startswith("Done") and not status.STATUS.running
 
 
+def test_the_panels_error_pass_and_support_reach_the_exr_the_image_and_the_status(scene, tmp_path):
+    cs = scene.custom_sampling
+    cs.support, cs.error_pass = "auto", True
+    settings = request.to_settings(cs)
+    assert (settings.support, settings.error_pass) == ("auto", True)
+    assert bpy.ops.custom_sampling.render() == {"FINISHED"}
+    planes = exr_io.read_planes(tmp_path / "result.exr")[0]
+    error = np.stack([planes[f"ViewLayer.Error.{c}"] for c in "RGB"], axis=-1)
+    img = bpy.data.images[result_image.ERROR_IMAGE]
+    flat = np.empty(32 * 24 * 4, np.float32)
+    img.pixels.foreach_get(flat)
+    np.testing.assert_array_equal(flat.reshape(24, 32, 4)[::-1, :, :3], error)
+    assert "; estimated RMSE " in status.STATUS.text and result_image.ERROR_IMAGE in status.STATUS.text
+    cs.subpasses = 3  # no two halves of two: refused with the count, nothing rendered
+    with pytest.raises(RuntimeError, match="need at least 4 subpasses .*; subpasses=3"):
+        bpy.ops.custom_sampling.render()
+
+
 def test_refilter_is_greyed_out_without_a_cache_and_instant_with_one(scene, tmp_path):
     cs = scene.custom_sampling
     assert not bpy.ops.custom_sampling.refilter.poll()

@@ -77,7 +77,7 @@ def test_refilter_py_gives_what_render_py_refilter_gives(rendered, no_bpy, tmp_p
 
 
 @pytest.mark.parametrize("extra,message", [
-    (("--subpasses", 3, "--error-pass"), "--error-pass needs at least 4 subpasses"),
+    (("--subpasses", 3, "--error-pass"), "the Error pass (--error-pass) needs at least 4 subpasses"),
     (("--subpasses", 8, "--support", "auto", "--adaptive"), "do not combine: adaptive tiles give pixels"),
     (("--subpasses", 8, "--error-pass", "--mode", "atlas"), "mode 'atlas' has no error estimate"),
 ])
@@ -85,3 +85,20 @@ def test_refused_requests_say_why_and_write_nothing(rendered, tmp_path, extra, m
     blend = rendered[0]
     out = tmp_path / "x.exr"
     assert_refused(run_cli(blend, "--samples", 1, *extra, "--out", out), message, out)
+
+
+def test_a_noise_free_scene_keeps_the_filter_from_the_render_and_from_the_cache(no_bpy, tmp_path):  # noqa: F811
+    blend = scenes.saved_scene(tmp_path / "checker.blend", scenes.checker_scene, 40, 30)
+    args = ("--subpasses", 8, "--samples", 2, "--filter", "cycles-blackman-harris")
+    fixed, auto, cached = tmp_path / "fixed.exr", tmp_path / "auto.exr", tmp_path / "cached.exr"
+    p = run_cli(blend, *args, "--out", fixed)
+    assert p.returncode == 0, p.stderr
+    p = run_cli(blend, *args, "--support", "auto", "--cache", tmp_path / "cache", "--out", auto)
+    assert p.returncode == 0, p.stderr
+    assert "support 'auto' kept the filter: the noise probe found the scene noise-free" in p.stdout + p.stderr
+    assert exr_io.read_exr(auto)[0].tobytes() == exr_io.read_exr(fixed)[0].tobytes()
+    q = run_refilter(no_bpy, tmp_path / "cache", "--filter", "cycles-blackman-harris", "--support", "auto",
+                     "--out", cached)
+    assert q.returncode == 0, q.stderr
+    assert "wider support in 0% of pixels" in q.stdout
+    assert exr_io.read_exr(cached)[0].tobytes() == exr_io.read_exr(fixed)[0].tobytes()

@@ -61,7 +61,7 @@ def test_the_error_pass_predicts_the_error_of_iid_noise():
     truth = film_of([rgba(np.full((H, W, 3), 0.3))] * K, "fixed", False).result().pixels
     measured = float(np.sqrt(np.mean((res.pixels[..., :3].astype(float) - truth[..., :3]) ** 2)))
     ratio = res.estimated_rmse / measured
-    assert ratio == pytest.approx(np.sqrt(error.STRATIFICATION), rel=0.15), (res.estimated_rmse, measured)
+    assert ratio == pytest.approx(np.sqrt(error.stratification(K)), rel=0.15), (res.estimated_rmse, measured)
     e = np.stack([res.passes[f"ViewLayer.Error.{c}"] for c in "RGB"], axis=-1)
     assert e.shape == (H, W, 3) and e.dtype == np.float32 and np.isfinite(e).all()
     assert "Error" in res.pass_names
@@ -129,8 +129,8 @@ def test_the_halves_cost_little_memory_beside_the_film():
 
 
 @pytest.mark.parametrize("kw,message", [
-    (dict(subpasses=3, error_pass=True), "--error-pass needs at least 4 subpasses"),
-    (dict(subpasses=2, support="auto"), "--support auto needs at least 4 subpasses"),
+    (dict(subpasses=3, error_pass=True), "Error pass \\(--error-pass\\) needs at least 4 subpasses"),
+    (dict(subpasses=2, support="auto"), "support 'auto' \\(--support auto\\) needs at least 4 subpasses"),
     (dict(subpasses=2, support="auto", error_pass=True), "subpasses=2"),
     (dict(support="wide"), "support='wide' is not a support"),
 ])
@@ -156,6 +156,14 @@ def test_the_bank_widens_the_filter_and_starts_with_it():
     assert bank.member(image, 0) is image
     with pytest.raises(error.ErrorSetupError, match="must start at 1.0"):
         error.SupportBank(filters.make("box"), (1.5, 2.0))
+
+
+def test_the_stratification_correction_follows_the_measured_table():
+    table = dict(error.STRATIFICATION)
+    for k, v in table.items():
+        assert error.stratification(k) == pytest.approx(v)
+    assert error.stratification(2) == table[4] and error.stratification(4096) == table[64]
+    assert table[16] >= error.stratification(24) >= table[32]
 
 
 def test_the_result_line_names_the_estimate():
@@ -185,3 +193,13 @@ def test_stress_every_filter_with_hdr_edges_and_rejected_samples(filter_name):
     assert not leaked.any(), int(leaked.sum())
     for level in (1e2, 1e4):
         assert np.count_nonzero(auto.pixels[..., 0] > level) == np.count_nonzero(plain.pixels[..., 0] > level)
+
+
+def test_a_noise_free_film_keeps_the_filter_under_auto():
+    """The noise probe's verdict: there the halves differ only by where their offsets fall."""
+    plain = film_of(noisy(0.05), "fixed").result()
+    film = film_of(noisy(0.05), "auto")
+    film.noise_free = True
+    auto = film.result()
+    assert auto.pixels.tobytes() == plain.pixels.tobytes() and auto.support_share == 0.0
+    assert auto.estimated_rmse == pytest.approx(plain.estimated_rmse)

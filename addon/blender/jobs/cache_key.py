@@ -53,5 +53,11 @@ class CacheKey:
             **({"passes": self.passes.key()} if self.passes else {}),
         }
 
-    def entry(self, cache_dir, settings: Optional[SamplingSettings] = None, **extra):
-        return SubpassCache(cache_dir).entry({**self.fields(settings), **extra}, film=self.geometry.film.to_json())
+    def entry(self, cache_dir, settings: Optional[SamplingSettings] = None, noise_free: Optional[bool] = None,
+              **extra):
+        """The cache entry; ``noise_free`` (the probe's verdict, when known) is recorded beside the
+        frame geometry, outside the key, for re-filters that have no scene (``--support auto``)."""
+        film = self.geometry.film.to_json()
+        if noise_free is not None:
+            film["noise_free"] = bool(noise_free)
+        return SubpassCache(cache_dir).entry({**self.fields(settings), **extra}, film=film)

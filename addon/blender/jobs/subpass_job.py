@@ -37,6 +37,7 @@ import numpy as np
 import bpy
 
 from ...core import capabilities, interrupts
+from ...core import error as core_error
 from ...core import passes as core_passes
 from ...core.film import Film, FilmError, SubpassSample, frame_metadata
 from ...core.reconstruct import Accumulator
@@ -190,7 +191,7 @@ class SubpassRender(Job):
 
     def _open_cache(self) -> None:
         if self.cache_dir is not None:
-            self.cache_entry = self.key.entry(self.cache_dir, self.settings)
+            self.cache_entry = self.key.entry(self.cache_dir, self.settings, noise_free=self.noise_free)
             self.cache_entry.touch()
         if self.refilter_only:
             self._check_refilter()
@@ -246,7 +247,9 @@ class SubpassRender(Job):
             self._set_noise_free(known)
 
     def _set_noise_free(self, noise_free: bool) -> None:
-        self.noise_free = noise_free
+        self.noise_free = self.film.noise_free = noise_free
+        if noise_free and self.settings.support == "auto" and core_error.NOISE_FREE_SUPPORT_NOTE not in self.notes:
+            self.notes.append(core_error.NOISE_FREE_SUPPORT_NOTE)
         if noise_free:
             self.settings = dataclasses.replace(self.settings, samples=1)
             self.setup.settings = self.settings
