@@ -194,7 +194,8 @@ def write_maps(path, panels):
             ax.imshow(img, vmin=0, vmax=top, cmap="magma")
             ax.set_title(f"{name}: {title}", fontsize=8)
         ax_row[3].set_title(f"{name}: support chosen (0 = the filter's)", fontsize=8)
-        ax_row[3].imshow(auto.selection, vmin=0, vmax=len(core_error.BANK_SCALES) - 1,
+        chosen = auto.selection if auto.selection is not None else np.zeros(e_auto.shape, np.uint8)  # kept the filter
+        ax_row[3].imshow(chosen, vmin=0, vmax=len(core_error.BANK_SCALES) - 1,
                          cmap="viridis")
         for ax in ax_row:
             ax.axis("off")
