@@ -45,6 +45,14 @@ def main_exit(main: Callable[[], int]) -> None:
 
     verbose = "--verbose" in sys.argv or os.environ.get("CUSTOM_SAMPLING_VERBOSE") == "1"
     with render_log.blender_lines_hidden(verbose=verbose):
-        code = main()
+        try:
+            code = main()
+        except Exception:  # noqa: BLE001
+            # Printed here, through the filter: once it is left, descriptors 1 and 2 point at
+            # /dev/null, and the interpreter's own report of the exception would be lost.
+            import traceback
+
+            traceback.print_exc()
+            code = 1
     if code:
         sys.exit(code)

@@ -209,3 +209,17 @@ def test_a_scripts_whole_process_hides_blenders_lines_but_its_errors(tmp_path):
     loud = subprocess.run([sys.executable, "-c", code, "verbose"], capture_output=True, text=True, timeout=120,
                           cwd=ROOT)
     assert "Read blend" in loud.stdout and "CUEW" in loud.stderr and "Not freed" in loud.stderr
+
+
+def test_a_scripts_unexpected_exception_still_reaches_the_terminal():
+    """After blender_lines_hidden, descriptors 1 and 2 point at /dev/null (Blender's exit report
+    comes then): main_exit prints the traceback of a bug inside the filter, and exits 1."""
+    code = ("import sys; sys.path.insert(0, 'scripts')\n"
+            "import kit.bootstrap\n"
+            "from kit.cli import main_exit\n"
+            "def main():\n"
+            "    raise TypeError('a bug, not a user error')\n"
+            "main_exit(main)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert p.returncode == 1
+    assert "Traceback" in p.stderr and "TypeError: a bug, not a user error" in p.stderr, p.stderr
