@@ -153,6 +153,17 @@ class HalfImages:
         return out[0], out[1]
 
 
+def median3(a: np.ndarray) -> np.ndarray:
+    """The median of each pixel's 3x3 neighbourhood (edges repeated).  A pixel's own squared
+    difference is one draw (in a grey scene its three channels move together), small by chance
+    in a few per cent of pixels; the median of nine is not, and, unlike a mean, it does not take
+    an emitter's edge pixels (three of the nine at most) into the noise of their dark
+    neighbours."""
+    h, w = a.shape
+    padded = np.pad(a, 1, mode="edge")
+    return np.median(np.stack([padded[y:y + h, x:x + w] for y in range(3) for x in range(3)]), axis=0)
+
+
 def gaussian_taps(sigma: float) -> np.ndarray:
     r = max(1, int(math.ceil(3.0 * sigma)))
     x = np.arange(-r, r + 1, dtype=np.float64)
@@ -216,8 +227,10 @@ def estimate(half_a: np.ndarray, half_b: np.ndarray, bank: Optional[SupportBank]
     ``stratification(K)``).  Pixels a half does not cover score as agreeing.
 
     ``full`` is the image the selection applies to (the film's result, RGB): a member may move a
-    pixel of it by at most VETO times that pixel's own noise (its halves' difference, not
-    smoothed).  Smoothed scores are dominated by their largest terms: beside an HDR emitter, the
+    pixel of it by at most VETO times that pixel's own noise: its halves' squared difference, or
+    where more the median of its 3x3 neighbourhood's (``median3``), so that a firefly (its own
+    difference is large) may be blurred and a pixel whose difference is small by chance is not
+    held.  Smoothed scores are dominated by their largest terms: beside an HDR emitter, the
     edge pixels' clipped scores decide for the dark pixels next to them, and a wide member would
     spread the emitter into pixels whose halves agree.
 
@@ -246,7 +259,8 @@ def estimate(half_a: np.ndarray, half_b: np.ndarray, bank: Optional[SupportBank]
         best_score = (var_half * (1.0 + 0.5 * kappa)).mean(axis=2)
         scale = smooth(0.5 * (au + bu).mean(axis=2), taps)
         floor = np.square(FLOOR * scale)
-        noise = np.square(fa - fb).mean(axis=2)  # unclipped, per pixel: for the veto
+        own = np.square(fa - fb).mean(axis=2)  # unclipped, for the move limit
+        noise = np.maximum(own, median3(own))
         for j in range(1, len(bank)):
             aj, bj = clip(bank.member(fa, j)), clip(bank.member(fb, j))
             dj = np.square(aj - bj)
