@@ -54,10 +54,12 @@ def test_where_the_halves_agree_auto_is_the_plain_reconstruction_bit_for_bit(nam
         assert 0 < auto.estimated_rmse < 0.1
 
 
-def test_the_error_pass_predicts_the_error_of_iid_noise():
-    """For independent subpasses, Var(full) = Var(half) / 2; the estimate applies kappa on top."""
+@pytest.mark.parametrize("negative", ["keep", "clamp", "compress", "range"])
+def test_the_error_pass_predicts_the_error_of_iid_noise(negative):
+    """For independent subpasses, Var(full) = Var(half) / 2; the estimate applies kappa on top.
+    Under every negative policy: 'compress' keeps half B's own sums, the others derive them."""
     sigma = 0.05
-    res = film_of(noisy(sigma), "fixed").result()
+    res = film_of(noisy(sigma), "fixed", negative=negative).result()
     truth = film_of([rgba(np.full((H, W, 3), 0.3))] * K, "fixed", False).result().pixels
     measured = float(np.sqrt(np.mean((res.pixels[..., :3].astype(float) - truth[..., :3]) ** 2)))
     ratio = res.estimated_rmse / measured
