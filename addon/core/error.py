@@ -20,13 +20,17 @@ subpasses.
 Scores and the Error pass are taken on values clipped to [0, CLIP]: the error a viewer can see
 (beyond 4 a display transform shows white) and the error the benchmarks measure.  Unclipped, one
 firefly's square dominates its neighbourhood's score, and the selection chose wide supports
-that raised the RMSE (docs/error.md).  Clipping also keeps an HDR emitter sharp: inside it every
-member clips to the same value (a tie keeps the user's filter), and outside it a widened member
-leaks the emitter into dark pixels, which scores badly.
+that raised the RMSE (docs/error.md).
+
+HDR emitters stay sharp by two rules the stress test asked for: the halves are clamped to the
+film's per-pixel sample range, as its image is (``HalfImages.images``), and a member may move a
+pixel by at most VETO of its own standard deviations (``estimate``).  A scene the noise probe
+finds noise-free keeps the filter (``Film.noise_free``): there the halves differ only by where
+their offsets fall.
 
 Where no member scores better than the user's filter by more than the float32 resolution of the
 half sums (``FLOOR``), the pixel keeps the user's filter: the output there is the plain
-reconstruction bit for bit (flat areas, noise-free renders).
+reconstruction bit for bit (flat areas, the halves agreeing).
 """
 from __future__ import annotations
 
