@@ -92,11 +92,11 @@ def options_from_args(args) -> Optional[FarmOptions]:
 
 def check_combination(args) -> None:
     """What the Dask backend does not do (yet), refused before anything starts."""
-    from addon.core import capabilities
+    from addon.core import capabilities, cli, error
 
     capabilities.check(args.mode, ["farm"] + [name for name, on in (
         ("cache", args.cache), ("refilter", args.refilter), ("adaptive", args.adaptive),
         ("partial", getattr(args, "partial", None)),
-        ("error", getattr(args, "support", "fixed") != "fixed" or getattr(args, "error_pass", False))) if on])
+        ("error", error.requested(**cli.reconstruction_options(args)))) if on])
     if args.subpass_map:  # an output of adaptive renders, which the table refused already
         raise ValueError("--subpass-map is not supported with --dask/--workers (render without them)")

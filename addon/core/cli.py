@@ -393,7 +393,7 @@ def partial_range_from_args(args, settings, adaptive):
     only = parse_subpass_range(args.only_subpasses, settings.subpasses)
     capabilities.check(args.mode, ["partial"] + (["adaptive"] if adaptive is not None else [])
                        + (["denoise"] if getattr(args, "denoise", None) is not None else [])
-                       + (["error"] if settings.support != "fixed" or settings.error_pass else []))
+                       + (["error"] if settings.estimates_error else []))
     for flag in ("png", "subpass_map"):
         if getattr(args, flag, None) is not None:
             raise ValueError(f"--{flag.replace('_', '-')} does not apply to --partial (a partial has no image; "

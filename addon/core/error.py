@@ -91,6 +91,11 @@ def check(support: str, error_pass: bool, subpasses: int) -> None:
             f"subpasses={subpasses}")
 
 
+def requested(support: str, error_pass: bool) -> bool:
+    """Whether a render asks for the halves: an Error pass or the per-pixel support."""
+    return support != "fixed" or bool(error_pass)
+
+
 def stratification(subpasses: int) -> float:
     """kappa for K subpasses (``STRATIFICATION``)."""
     ks = [math.log2(k) for k, _ in STRATIFICATION]
@@ -214,14 +219,16 @@ class ErrorMaps:
 
     selection: np.ndarray  # (h, w) uint8
     error: np.ndarray  # (h, w, 3) float32
+    image: Optional[np.ndarray] = None  # (h, w, 3) float64: ``full`` with the selection applied
 
     def rmse(self, window: Optional[Tuple[slice, slice]] = None) -> float:
         e = self.error if window is None else self.error[window]
         return float(np.sqrt(np.mean(np.square(e, dtype=np.float64)))) if e.size else 0.0
 
-    def share(self) -> float:
-        """The fraction of pixels that took a wider support."""
-        return float(np.count_nonzero(self.selection)) / max(1, self.selection.size)
+    def share(self, window: Optional[Tuple[slice, slice]] = None) -> float:
+        """The fraction of pixels (of ``window``) that took a wider support."""
+        s = self.selection if window is None else self.selection[window]
+        return float(np.count_nonzero(s)) / max(1, s.size)
 
 
 def estimate(half_a: np.ndarray, half_b: np.ndarray, bank: Optional[SupportBank], kappa: float,
@@ -230,7 +237,8 @@ def estimate(half_a: np.ndarray, half_b: np.ndarray, bank: Optional[SupportBank]
     of the image that selection writes, for halves of a K-subpass film (``kappa`` =
     ``stratification(K)``).  Pixels a half does not cover score as agreeing.
 
-    ``full`` is the image the selection applies to (the film's result, RGB): a member may move a
+    ``full`` is the image the selection applies to (the film's result, RGB), returned with it
+    applied as ``ErrorMaps.image`` (each member's blur of it is made once, here): a member may move a
     pixel of it by at most VETO times that pixel's own noise: its halves' squared difference, or
     where more the median of its 3x3 neighbourhood's (``median3``), so that a firefly (its own
     difference is large) may be blurred and a pixel whose difference is small by chance is not
@@ -258,6 +266,7 @@ def estimate(half_a: np.ndarray, half_b: np.ndarray, bank: Optional[SupportBank]
     variance = 0.25 * kappa * du  # of the chosen member, per pixel and channel (member 0 so far)
     bias = np.zeros_like(du)
     selection = np.zeros(du.shape[:2], dtype=np.uint8)
+    image = None if full is None else full.copy()
     if bank is not None and len(bank) > 1:
         var_half = smooth(du, taps) * 0.5  # Var_u(half); member 0's score is D_0 = Delta_0 = du
         best_score = (var_half * (1.0 + 0.5 * kappa)).mean(axis=2)
@@ -272,15 +281,17 @@ def estimate(half_a: np.ndarray, half_b: np.ndarray, bank: Optional[SupportBank]
                            taps).mean(axis=2)
             better = score < best_score - floor
             if full is not None and np.any(better):
-                moved = np.square(bank.member(full, j) - full).mean(axis=2)
+                wide = bank.member(full, j)
+                moved = np.square(wide - full).mean(axis=2)
                 better &= moved <= VETO * VETO * (0.25 * kappa * noise + floor)
+                image[better] = wide[better]
             if np.any(better):
                 selection[better] = j
                 best_score = np.where(better, score, best_score)
                 variance = np.where(better[..., None], 0.25 * kappa * dj, variance)
                 bias = np.where(better[..., None], (aj - au) * (bj - bu), bias)
     err2 = smooth(variance, taps) + np.maximum(smooth(bias, taps), 0.0)
-    return ErrorMaps(selection, np.sqrt(np.maximum(err2, 0.0)).astype(np.float32))
+    return ErrorMaps(selection, np.sqrt(np.maximum(err2, 0.0)).astype(np.float32), image)
 
 
 def apply_selection(image: np.ndarray, selection: np.ndarray, bank: SupportBank,

@@ -87,12 +87,17 @@ class FilmGeometry:
         x0, y0, x1, y1 = self.rect
         return y1 - y0, x1 - x0
 
+    def window(self) -> Tuple[slice, slice]:
+        """(rows, columns) of the border window in an array over the rendered rectangle."""
+        x0, y0, _, _ = self.rect
+        bx0, by0, bx1, by1 = self.border
+        return slice(by0 - y0, by1 - y0), slice(bx0 - x0, bx1 - x0)
+
     def crop(self, full: np.ndarray, fill=0) -> np.ndarray:
         """The output image from an array over the rendered rectangle: the border window, on a
         full-size canvas (``fill`` outside it) when the user's border does not crop."""
-        x0, y0, _, _ = self.rect
         bx0, by0, bx1, by1 = self.border
-        pixels = full[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0]
+        pixels = full[self.window()]
         if self.user_border and not self.user_crop:
             canvas = np.full((self.height, self.width) + full.shape[2:], fill, full.dtype)
             canvas[by0:by1, bx0:bx1] = pixels
@@ -241,7 +246,7 @@ class Film:
         self.noise_free: Optional[bool] = None
         self.halves: Optional[core_error.HalfImages] = None
         self.bank = core_error.SupportBank(filter) if support == "auto" else None
-        if support == "auto" or error_pass:
+        if core_error.requested(support, error_pass):
             self.halves = core_error.HalfImages(self.combined)
             self.attach(self.halves)
 
@@ -357,18 +362,17 @@ class Film:
         selection = None
         if maps is not None and self.support_bank() is not None:
             selection = maps.selection
-            full = core_error.apply_selection(full, selection, self.bank)
+            full = full.copy()
+            full[:, :, :3] = maps.image  # the widened pixels the estimate already blurred; the rest as they were
         passes = self.pass_planes(selection)
         names = self.pass_names()
         layer = self.layout.layer if self.layout is not None else None
         rmse = share = None
         if maps is not None:
-            x0, y0, _, _ = self.geometry.rect
-            bx0, by0, bx1, by1 = self.geometry.border
-            window = (slice(by0 - y0, by1 - y0), slice(bx0 - x0, bx1 - x0))
+            window = self.geometry.window()
             rmse = maps.rmse(window)
-            share = float(np.count_nonzero(maps.selection[window])) / max(1, maps.selection[window].size) \
-                if self.bank is not None else None  # 0 for a noise-free scene: auto kept the filter
+            # 0 for a noise-free scene: auto kept the filter there.
+            share = maps.share(window) if self.bank is not None else None
         if maps is not None and self.error_pass:
             layer = layer or "ViewLayer"
             error = self.geometry.crop(maps.error)

@@ -57,6 +57,13 @@ class SamplingSettings:
         self.make_filter()
         patterns.generate(self.pattern, 1, seed=0, **self.pattern_params)
 
+    @property
+    def estimates_error(self) -> bool:
+        """Whether the film keeps the two halves (--error-pass, --support auto)."""
+        from .error import requested
+
+        return requested(self.support, self.error_pass)
+
     def make_filter(self):
         return filters.make(self.filter, radius=self.radius, **self.filter_params)
 

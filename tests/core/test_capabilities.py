@@ -58,6 +58,10 @@ def test_the_command_line_refusals_are_the_tables():
     with pytest.raises(ValueError) as err:
         cli.partial_range_from_args(args, cli.settings_from_args(args), None)
     assert str(err.value) == cap.refusal("shift", ["partial", "denoise"])
+    args = parser.parse_args(["x.blend", "--only-subpasses", "0:4", "--partial", "p.npz", "--error-pass"])
+    with pytest.raises(ValueError) as err:
+        cli.partial_range_from_args(args, cli.settings_from_args(args), None)
+    assert str(err.value) == cap.refusal("shift", ["partial", "error"])
 
 
 def test_the_dask_flags_refuse_through_the_table():
@@ -68,6 +72,11 @@ def test_the_dask_flags_refuse_through_the_table():
     with pytest.raises(ValueError) as err:
         dask_cli.check_combination(args)
     assert str(err.value) == cap.refusal("shift", ["farm", "adaptive"])
+    for flag in (["--error-pass"], ["--support", "auto"]):
+        args = parser.parse_args(["x.blend", "--workers", "2", *flag])
+        with pytest.raises(ValueError) as err:
+            dask_cli.check_combination(args)
+        assert str(err.value) == cap.refusal("shift", ["farm", "error"])
     args = parser.parse_args(["x.blend", "--workers", "2", "--mode", "camera"])
     with pytest.raises(ValueError) as err:
         dask_cli.check_combination(args)

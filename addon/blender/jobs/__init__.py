@@ -29,8 +29,7 @@ _SHIFT_EXTRAS = ("pattern_cache_dir", "on_subpass")
 def requested_features(adaptive=None, settings=None, **kw):
     """The features of ``capabilities`` a ``make_job`` call asks for."""
     return [name for name, on in (("adaptive", adaptive is not None), ("denoise", kw.get("denoise") is not None),
-                                  ("error", settings is not None and (settings.support != "fixed"
-                                                                      or settings.error_pass)),
+                                  ("error", settings is not None and settings.estimates_error),
                                   ("cache", kw.get("cache_dir") is not None),
                                   ("refilter", bool(kw.get("refilter_only"))),
                                   ("noise_probe", bool(kw.get("noise_probe"))),
