@@ -305,9 +305,9 @@ def bench_seeds(args, seeds=range(5)):
             u = jobs.render_frame("shift", scene, s)
             meta = out.metadata["adaptive"]
             per_seed.append({"seed": seed, "work_fraction": meta["work_fraction"],
-                             "patience": job.sampler.retirement.patience_now(),
-                             "woke_after": job.sampler.retirement.woke_after,
-                             "woke_near_after": job.sampler.retirement.woke_near_after,
+                             "patience": job.planner.sampler.retirement.patience_now(),
+                             "woke_after": job.planner.sampler.retirement.woke_after,
+                             "woke_near_after": job.planner.sampler.retirement.woke_near_after,
                              "identical_to_uniform": bool(np.array_equal(out.pixels, u.pixels))})
         rows[name] = per_seed
         works = [r["work_fraction"] for r in per_seed]

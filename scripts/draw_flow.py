@@ -15,13 +15,13 @@ from matplotlib.patches import FancyArrowPatch, FancyBboxPatch  # noqa: E402
 
 SOURCES = [
     ("Cycles renderer", "blender/jobs/subpass_job.py\n(the only bpy source)"),
-    ("Subpass cache", "core/refilter.py\n(scripts/refilter.py, panel)"),
+    ("Subpass cache", "blender/jobs/cache_source.py\ncore/refilter.py (no bpy)"),
     ("Farm partials", "core/partial.py\n(scripts/merge.py)"),
     ("Dask workers", "farm/dask_render.py"),
 ]
 SINKS = [
     ("EXR / PNG writers", "blender/output.py, core/exr_io.py"),
-    ("Denoiser", "blender/denoise.py"),
+    ("Denoiser", "blender/denoise.DenoiseSink"),
     ("Panel preview", "blender/ui/result_image.py"),
     ("Progress, stop line", "core/render_log.py\ncore/interrupts.py"),
 ]
@@ -52,13 +52,17 @@ def draw(out: Path) -> Path:
         box(ax, 0.2, y, w, h, title, text, "#dbe9f6")
         arrow(ax, (0.2 + w, y + h / 2), (4.5, 3.0), "SubpassSample" if i == 0 else None)
     box(ax, 4.5, 1.6, 3.0, 2.8, "Film", "core/film.py  (pure NumPy)\n\nFilmGeometry: rect, border, crop\n"
-        "Combined Accumulator\nPassSet: passes, Cryptomatte\nstats: guard, clamp, uncovered", "#fde9c9")
+        "Combined Accumulator\nPassSet: passes, Cryptomatte\nsensors: HalfImages, DenoiseInput\n"
+        "stats: guard, clamp, uncovered", "#fde9c9")
+    box(ax, 4.5, 4.75, 3.0, 0.95, "Planner", "blender/jobs/planners.py: uniform\nadaptive_job.AdaptivePlanner"
+        "\n(noise probe first: probe_step.py)", "#f3e0f0")
+    arrow(ax, (4.5, 5.2), (3.2, 5.45), "Task")
     for i, (title, text) in enumerate(SINKS):
         y = top - i * (h + gap)
         box(ax, 8.8, y, w, h, title, text, "#e2f3df")
         arrow(ax, (7.5, 3.0), (8.8, y + h / 2), "FilmResult" if i == 0 else None)
     box(ax, 4.5, 0.15, 3.0, 0.95, "Capabilities", "core/capabilities.py\nwhat combines with what", "#eeeeee")
-    ax.text(6.0, 6.0, "sources  \u2192  Film  \u2192  sinks", ha="center", fontsize=14, weight="bold")
+    ax.text(6.0, 6.05, "sources  \u2192  Film  \u2192  sinks", ha="center", fontsize=14, weight="bold")
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=90, bbox_inches="tight")
     plt.close(fig)

@@ -23,7 +23,7 @@ import dataclasses
 import itertools
 import os
 import time
-from typing import Callable, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -31,8 +31,7 @@ import bpy
 
 from ..core import denoising, exr_io, interrupts, render_log
 from .jobs.cycles_setup import fast_temp_dir, render_layer
-from .jobs.interface import Job, RenderCancelled, RenderError, RenderOutput
-from .scene_state import SceneStateGuard
+from .jobs.interface import RenderCancelled, RenderError, RenderOutput
 
 TEMP_NAME = "Custom Sampling denoise"
 # The Denoise node's 'Quality' (4.5+): HIGH is Cycles' own default, and OIDN's.
@@ -225,104 +224,49 @@ def _run_compositor(image, aux, *, prefilter, hdr):
             bpy.data.images.remove(img)
 
 
-# -- a frame's job, denoised ------------------------------------------------------------------
-class DenoisedRender(Job):
-    """A camera-shift job whose result is denoised (``jobs.make_job(..., denoise='oidn')`` builds
-    it; the modal render and ``run_blocking`` drive it like any job).
+# -- a frame's sink: the denoiser ------------------------------------------------------------------
+class DenoiseSink:
+    """Denoises a camera-shift job's result (``jobs.make_job(..., denoise='oidn')`` gives the job
+    one; the modal render and ``run_blocking`` drive the job as any other).
 
-    Entering turns on the rendered view layer's Denoising Data (``denoising_store_passes``) and
-    only then builds the inner job (``make_inner()``), which reads the enabled passes when it is
-    built (its cache key and ``PassInfo``); leaving restores the user's setting after the inner job
-    has restored its own.  The inner job's film gets a ``core.denoising.DenoiseInput`` sensor:
-    every subpass it adds (rendered or cached) also goes, Combined with its albedo and normal,
-    into a box-filter accumulator, which is what OIDN denoises.  ``finish`` lays the result out
-    as Cycles does (``core/denoising.py``): Combined denoised, Noisy Image the reconstruction with
-    the chosen filter; every other pass (Denoising Albedo and Normal too) is the chosen filter's.
+    It needs the rendered view layer's Denoising Data (``switches``): the job's cache key and
+    ``PassInfo`` count it as on, and ``enable`` turns it on inside the job's scene guard, which
+    restores the user's setting.  ``attach`` gives the film a ``core.denoising.DenoiseInput``
+    sensor: every subpass it adds (rendered or cached) also goes, Combined with its albedo and
+    normal, into a box-filter accumulator, which is what OIDN denoises.  ``finish`` lays the
+    result out as Cycles does (``core/denoising.py``): Combined denoised, Noisy Image the
+    reconstruction with the chosen filter; every other pass (Denoising Albedo and Normal too) is
+    the chosen filter's.
     """
 
-    def __init__(self, make_inner: Callable[..., Job], scene, settings,
-                 denoiser: str = denoising.DEFAULT_DENOISER, prefilter: str = denoising.DEFAULT_PREFILTER):
-        self.make_inner = make_inner
-        self.scene = scene
-        self.settings = settings
+    switches = ("denoising_store_passes",)
+
+    def __init__(self, denoiser: str = denoising.DEFAULT_DENOISER, prefilter: str = denoising.DEFAULT_PREFILTER):
         self.denoiser = denoising.check_denoiser(denoiser)
         if self.denoiser is None:
-            raise ValueError("DenoisedRender needs a denoiser")
+            raise ValueError("DenoiseSink needs a denoiser")
         self.prefilter = denoising.check_prefilter(prefilter)
-        self.inner: Optional[Job] = None
         self.input: Optional[denoising.DenoiseInput] = None
-        self._guard = None
 
     def __repr__(self):
-        return f"DenoisedRender({self.inner!r}, denoiser={self.denoiser!r}, prefilter={self.prefilter!r})"
+        return f"DenoiseSink(denoiser={self.denoiser!r}, prefilter={self.prefilter!r})"
 
-    # What the drivers read of a job (interface.run_blocking, the modal render, the status line)
-    # is the inner job's.
-    @property
-    def refilter_only(self):
-        return self.inner.refilter_only if self.inner is not None else False
+    def attach(self, film, layer_name: str) -> None:
+        self.input = denoising.DenoiseInput(layer_name)
+        film.attach(self.input)
 
-    @property
-    def done(self):
-        return self.inner.done if self.inner is not None else []
-
-    @property
-    def stage_clock(self):
-        return getattr(self.inner, "stage_clock", None)
-
-    def __enter__(self):
+    def enable(self, scene) -> None:
         check_available()
-        guard = SceneStateGuard(self.scene)
-        guard.__enter__()
-        try:
-            layer = render_layer(self.scene)
-            layer.cycles.denoising_store_passes = True
-            self.inner = self.make_inner()
-            self.input = denoising.DenoiseInput(layer.name)
-            self.inner.film.attach(self.input)
-            self.inner.__enter__()
-        except BaseException:
-            self.inner = None
-            guard.__exit__(None, None, None)
-            raise
-        self._guard = guard
-        return self
+        render_layer(scene).cycles.denoising_store_passes = True
 
-    def __exit__(self, exc_type, exc, tb):
-        guard, self._guard = self._guard, None
-        try:
-            return self.inner.__exit__(exc_type, exc, tb) if self.inner is not None else False
-        finally:
-            if guard is not None:
-                guard.__exit__(exc_type, exc, tb)
-
-    def next_task(self):
-        return self.inner.next_task()
-
-    def task_cached(self, task):
-        return self.inner.task_cached(task)
-
-    def load_task(self, task):
-        return self.inner.load_task(task)
-
-    def prepare_task(self, task):
-        return self.inner.prepare_task(task)
-
-    def collect_task(self, task):
-        return self.inner.collect_task(task)
-
-    def check_cancel(self):
-        return self.inner.check_cancel()
-
-    def finish(self) -> RenderOutput:
-        out = self.inner.finish()
-        if self.inner.cancel():  # asked to stop while the last subpass rendered: before OIDN runs
-            raise RenderCancelled(f"cancelled before denoising (all {self.settings.subpasses} subpasses rendered)")
+    def finish(self, out: RenderOutput, job) -> RenderOutput:
+        if job.cancel():  # asked to stop while the last subpass rendered: before OIDN runs
+            raise RenderCancelled(f"cancelled before denoising (all {job.settings.subpasses} subpasses rendered)")
         full = self.input.result()
         if full is None:
             raise RenderError("no subpass reached the denoiser")
         # Cropped exactly as the film crops its own image (render border, crop or not).
-        box = self.inner.film.geometry.crop(full)
+        box = job.film.geometry.crop(full)
         return denoise_output(out, box[..., :4], box[..., 4:7], box[..., 7:10], self.prefilter, self.denoiser,
                               accumulate_seconds=self.input.seconds)
 

@@ -101,14 +101,14 @@ def test_tiles_marked_done_get_no_further_samples_and_keep_their_prefix():
     s = settings(samples=2)
     ad = adaptive(target_error=0.02, merge="regions")
     job_log = []
-    with ar.AdaptiveRender(scene, s, ad) as job:
+    with ar.adaptive_render(scene, s, ad) as job:
         while (task := job.next_task()) is not None:
-            job_log.append((task, job.sampler.active.copy()))
+            job_log.append((task, job.planner.sampler.active.copy()))
             job.prepare_task(task)
             bpy.ops.render.render(write_still=True)
             job.collect_task(task)
         out = job.finish()
-        sampler = job.sampler
+        sampler = job.planner.sampler
     final = sampler.counts
     assert len(np.unique(final)) >= 2, np.unique(final)
     for task, active in job_log:

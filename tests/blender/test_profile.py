@@ -148,12 +148,12 @@ def test_a_failed_read_while_overlapping_ends_the_render_and_leaves_nothing_behi
         with jobs.make_job("shift", scene, st) as job:
             read = job._read
 
-            def failing_read(path, task, count_read=True):
+            def failing_read(path, task):
                 if task.subpass == 1:
                     raise jobs.RenderError("subpass 1 could not be read")
-                return read(path, task, count_read)
+                return read(path, task)
 
             job._read = failing_read
             jobs.run_blocking(job, overlap=True)
     assert (scene.camera.data.shift_x, scene.cycles.samples, scene.render.filepath) == before
-    assert not list(Path(jobs.fast_temp_dir()).glob(f"{job._tag}_*"))
+    assert not list(Path(jobs.fast_temp_dir()).glob(f"{job.temps.tag}_*"))

@@ -2,8 +2,8 @@
 
 In the order a frame travels: ``cycles_setup`` (checks and point-sampling settings) ->
 ``cache_key`` (the subpass cache entry; ``cache_queries``: what it holds) -> ``noise_probe`` -> the task loop
-of ``subpass_job.SubpassRender`` (mode ``shift``), ``adaptive_job.AdaptiveRender`` (shift with
-adaptive tiles) or ``per_pixel_job.PerPixelRender`` (modes ``camera``, ``atlas``, ``mapped``) ->
+of ``subpass_job.SubpassRender`` (mode ``shift``; its planner ``planners.UniformPlanner`` or
+``adaptive_job.AdaptivePlanner``) or ``per_pixel_job.PerPixelRender`` (modes ``camera``, ``atlas``, ``mapped``) ->
 ``interface.RenderOutput``.  ``interface`` holds the contract every job keeps.
 """
 from __future__ import annotations
@@ -39,24 +39,23 @@ def requested_features(adaptive=None, settings=None, **kw):
 def make_job(mode: str, scene, settings, *, adaptive=None, **kw) -> Job:
     """The job that renders ``scene`` in ``mode``; enter it, then drive it (``run_blocking`` or the
     panel's modal render).  ``adaptive`` (``AdaptiveSettings``) exists only in mode 'shift';
-    ``denoise`` ('oidn', or None) denoises the result (``blender/denoise.DenoisedRender``)."""
+    ``denoise`` ('oidn', or None) denoises the result (the sink ``blender/denoise.DenoiseSink``)."""
     check_mode(mode)
     refused = capabilities.refusal(mode, requested_features(adaptive, settings, **kw))
     if refused:
         raise RenderError(refused)
     denoiser = kw.pop("denoise", None)
-    if denoiser is not None:
-        from ..denoise import DenoisedRender, check_available
+    if denoiser is not None:  # only mode 'shift' has it (the table refused the others)
+        from ..denoise import DenoiseSink, check_available
 
         check_available()
-        return DenoisedRender(lambda: make_job(mode, scene, settings, adaptive=adaptive, **kw), scene, settings,
-                              denoiser)
+        kw["sinks"] = [DenoiseSink(denoiser)]
     if mode == "shift":
         if adaptive is None:
             return SubpassRender(scene, settings, **kw)
-        from .adaptive_job import AdaptiveRender
+        from .adaptive_job import adaptive_render
 
-        return AdaptiveRender(scene, settings, adaptive, **kw)
+        return adaptive_render(scene, settings, adaptive, **kw)
     for key in _SHIFT_ONLY + _SHIFT_EXTRAS:  # unset: the table refused every one that was set
         kw.pop(key, None)
     from .per_pixel_job import make_per_pixel_job

@@ -1,8 +1,8 @@
 """Adaptive subpasses in Cycles: after K0 full subpasses, render the rest only where tiles need them.
 
 The decisions are ``core.adaptive``'s (tile error estimates, retirement, rectangle planning);
-this module renders the rectangles it asks for with a render border and crop, through the same
-task protocol as ``SubpassRender``, so ``render_blocking`` and the modal operator drive both.
+this module renders the rectangles it asks for with a render border and crop, as the planner of a
+``SubpassRender`` (``planners``), so ``run_blocking`` and the modal operator drive it like any job.
 
 Cache.  A subpass over the whole frame goes into the same cache entry as a uniform render's, so
 uniform and adaptive renders of a scene share them.  A partial subpass is keyed by its rectangle
@@ -19,7 +19,7 @@ import hashlib
 import json
 import time
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import List, Optional
 
 import numpy as np
 
@@ -27,7 +27,8 @@ from ...core import capabilities, exr_io, patterns
 from ...core.adaptive import (RENDER_OVERHEAD_SECONDS, AdaptiveAccumulation, AdaptiveSampler, AdaptiveSettings,
                              ReplaySampler, filter_reach, overhead_pixels, pixel_kernel, rect_area)
 from .cache_key import CacheKey
-from .interface import Progress, RenderError, Task
+from .interface import RenderError, Task
+from .planners import Planner
 from .subpass_job import SubpassRender
 
 SCHEDULE_DIR = "adaptive_schedules"
@@ -47,44 +48,50 @@ def check_adaptive_pattern(pattern: str) -> None:
                           f"pattern of n), so adaptive sampling cannot stop tiles early; choose one of {good}")
 
 
-class AdaptiveRender(SubpassRender):
-    """``SubpassRender`` whose rounds after the first K0 cover only the tiles that still need samples.
+class AdaptivePlanner(Planner):
+    """After the first K0 full subpasses, rounds that cover only the tiles that still need samples.
 
-    ``sampler`` holds the decisions (``counts``, ``history``); ``finish()`` adds the per-pixel
+    ``sampler`` holds the decisions (``counts``, ``history``); the result has the per-pixel
     subpass counts (``RenderOutput.subpass_counts``) and an ``adaptive`` metadata block.
+    ``check_pattern`` is False where the job's offsets are given explicitly (tests).
     """
 
-    def __init__(self, scene, settings, adaptive: AdaptiveSettings, **kwargs):
-        super().__init__(scene, settings, **kwargs)
-        # Adaptive tiles add partial subpasses over regions; the passes are not carried there.
-        self.pass_info.refuse(*capabilities.passes_refusal("adaptive"))
+    def __init__(self, adaptive: AdaptiveSettings, check_pattern: bool = True):
         if not isinstance(adaptive, AdaptiveSettings):
             raise RenderError(f"adaptive={adaptive!r} must be AdaptiveSettings")
-        if kwargs.get("offsets") is None:
-            check_adaptive_pattern(settings.pattern)
         self.adaptive = adaptive
-        x0, y0, x1, y1 = self.rect
-        bx0, by0, bx1, by1 = self.geometry.border
-        self.region = (bx0 - x0, by0 - y0, bx1 - x0, by1 - y0)  # the output, in accumulator pixels
-        self.reach = filter_reach(self.filter.radius)
-        self.adaptive_margin = max(MIN_ADAPTIVE_MARGIN, self.reach)
-        self.sampler: AdaptiveSampler = self._new_sampler()
-        self.adaptive_acc = AdaptiveAccumulation(self.accumulator, self.sampler, self.offsets)
+        self.check_pattern = check_pattern
         self.replayed = False
         self.renders = 0  # tasks rendered or loaded
         self.pixel_subpasses = 0
         self._queue: List[Task] = []
         self._rounds: List[List[tuple]] = []
-        self._region_entries: Dict[tuple, object] = {}
         self._round_started = None
         self._full_rounds: List[float] = []
         self._partial_rounds: List[tuple] = []  # (modelled share of a full round, seconds)
         self._render_log: List[tuple] = []  # (pixels, seconds) of each Cycles render, set-up to added
 
+    def bind(self, job) -> None:
+        super().bind(job)
+        # Adaptive tiles add partial subpasses over regions; the passes are not carried there.
+        job.pass_info.refuse(*capabilities.passes_refusal("adaptive"))
+        if self.check_pattern:
+            check_adaptive_pattern(job.settings.pattern)
+        x0, y0, x1, y1 = job.rect
+        bx0, by0, bx1, by1 = job.geometry.border
+        self.region = (bx0 - x0, by0 - y0, bx1 - x0, by1 - y0)  # the output, in film pixels
+        self.reach = filter_reach(job.filter.radius)
+        self.margin = max(MIN_ADAPTIVE_MARGIN, self.reach)
+        self._use(self._new_sampler())
+
+    def _use(self, sampler: AdaptiveSampler) -> None:
+        self.sampler = sampler
+        self.acc = AdaptiveAccumulation(self.job.accumulator, sampler, self.job.offsets)
+
     def _new_sampler(self, schedule=None) -> AdaptiveSampler:
-        x0, y0, x1, y1 = self.rect
-        args = (y1 - y0, x1 - x0, self.settings.subpasses, self.adaptive, self.adaptive_margin, self.region)
-        kernel = pixel_kernel(self.filter, self.reach)
+        x0, y0, x1, y1 = self.job.rect
+        args = (y1 - y0, x1 - x0, self.job.settings.subpasses, self.adaptive, self.margin, self.region)
+        kernel = pixel_kernel(self.job.filter, self.reach)
         if schedule is None:
             return AdaptiveSampler(*args, support=self.reach, kernel=kernel)
         return ReplaySampler(*args, schedule["rounds"], np.array(schedule["counts"]), support=self.reach,
@@ -92,20 +99,22 @@ class AdaptiveRender(SubpassRender):
 
     # -- cache and schedule ---------------------------------------------------------------
     def _schedule_path(self) -> Optional[Path]:
-        return schedule_path(self.key, self.settings, self.adaptive, self.cache_dir)
+        return schedule_path(self.job.key, self.job.settings, self.adaptive, self.job.cache.cache_dir)
 
-    def _load_schedule(self) -> Optional[dict]:
+    def opened(self, cache) -> None:
+        """A schedule saved by an earlier render of these settings is replayed."""
         path = self._schedule_path()
         if path is None or not path.is_file():
-            return None
+            return
         try:
             schedule = json.loads(path.read_text())
             sampler = self._new_sampler(schedule)
         except (OSError, ValueError, KeyError, TypeError):
-            return None  # a damaged or foreign schedule: decide afresh
+            return  # a damaged or foreign schedule: decide afresh
         if schedule.get("margin", -1) < self.reach:
-            return None
-        return {"schedule": schedule, "sampler": sampler}
+            return
+        self._use(sampler)
+        self.replayed = True
 
     def _save_schedule(self) -> None:
         path = self._schedule_path()
@@ -113,135 +122,77 @@ class AdaptiveRender(SubpassRender):
             return
         exr_io.make_dirs(path.parent, "the adaptive schedule folder")
         data = {"rounds": [[list(r) for r in plan] for plan in self._rounds],
-                "counts": self.sampler.counts.tolist(), "margin": self.adaptive_margin,
+                "counts": self.sampler.counts.tolist(), "margin": self.margin,
                 "tile_size": self.adaptive.tile_size, "region": list(self.region)}
         exr_io.write_atomic(path, json.dumps(data), what="the adaptive schedule")
 
-    def _open_cache(self) -> None:
-        if self.cache_dir is not None:
-            self.cache_entry = self.key.entry(self.cache_dir, self.settings)
-            found = self._load_schedule()
-            if found is not None:
-                self.sampler = found["sampler"]
-                self.adaptive_acc = AdaptiveAccumulation(self.accumulator, self.sampler, self.offsets)
-                self.replayed = True
-        if self.refilter_only:
-            self._check_refilter()
-
-    def _check_refilter(self) -> None:
+    def check_refilter(self, cache) -> None:
         if not self.replayed:
-            where = ("no cache folder was given" if self.cache_entry is None else
+            where = ("no cache folder was given" if cache.entry is None else
                      "no adaptive render with these scene, sampling and adaptive settings is cached")
             raise RenderError(f"cannot re-filter without rendering: {where}")
-        x0, y0 = self.rect[:2]
+        x0, y0 = self.job.rect[:2]
         missing = [(k, r) for k, plan in enumerate(self.sampler.rounds) for r in plan
-                   if not self._task_in_cache(Task(k, (r[0] + x0, r[1] + y0, r[2] + x0, r[3] + y0)))]
+                   if not cache.has_task(Task(k, (r[0] + x0, r[1] + y0, r[2] + x0, r[3] + y0)))]
         if missing:
             raise RenderError(f"cannot re-filter without rendering: {len(missing)} partial subpasses of "
-                              f"the cached adaptive render are gone from {str(self.cache_entry.path)!r}")
-
-    def _region_entry(self, rect):
-        rect = tuple(rect)
-        if rect not in self._region_entries:
-            self._region_entries[rect] = self.key.entry(self.cache_dir, self.settings, region=list(rect))
-        return self._region_entries[rect]
-
-    def _is_full(self, task: Task) -> bool:
-        return tuple(task.rect) == tuple(self.rect)
-
-    def _task_in_cache(self, task: Task) -> bool:
-        if self.cache_entry is None:
-            return False
-        k = task.subpass
-        if self.is_cached(k):
-            return True
-        return not self._is_full(task) and self._region_entry(task.rect).has(k, self.offsets[k])
-
-    def _cached_image(self, task: Task) -> Optional[np.ndarray]:
-        k = task.subpass
-        if self.is_cached(k):
-            image = self.cache_entry.load(k, self.offsets[k])
-            x0, y0 = self.rect[:2]
-            a, b, c, d = task.rect
-            return image[b - y0:d - y0, a - x0:c - x0, :4]
-        if self._is_full(task):
-            return None
-        entry = self._region_entry(task.rect)
-        return entry.load(k, self.offsets[k])[:, :, :4] if entry.has(k, self.offsets[k]) else None
-
-    def _task_damage(self, task: Task) -> Optional[str]:
-        entry = self.cache_entry if self._is_full(task) else self._region_entry(task.rect)
-        return entry.damage(task.subpass)
-
-    def _add_cached(self, task: Task, image: np.ndarray) -> None:
-        self.cached += 1
-        self._deliver(task, image)
-        self._report(from_cache=True)
-
-    def _cache_entries(self) -> list:
-        return super()._cache_entries() + list(self._region_entries.values())
-
-    def _store(self, task: Task, path: Path) -> None:
-        if self.cache_entry is None:
-            return
-        t = time.perf_counter()
-        entry = self.cache_entry if self._is_full(task) else self._region_entry(task.rect)
-        entry.store_file(task.subpass, self.offsets[task.subpass], path)
-        self.timings["cache"] += time.perf_counter() - t
+                              f"the cached adaptive render are gone from {str(cache.entry.path)!r}")
 
     # -- tasks ----------------------------------------------------------------------------
     def pending(self) -> List[int]:
         if self.sampler.done and not self._queue:
             return []
-        return list(range(self.sampler.round, self.settings.subpasses))
+        return list(range(self.sampler.round, self.job.settings.subpasses))
 
     def next_task(self) -> Optional[Task]:
-        if self.probe.todo:
-            return super().next_task()
         if not self._queue:
             if self.sampler.done:
                 return None
             k = self.sampler.round
-            x0, y0 = self.rect[:2]
+            x0, y0 = self.job.rect[:2]
             plan = self.sampler.plan()
             self._rounds.append(plan)
             self._queue = [Task(k, (a + x0, b + y0, c + x0, d + y0)) for a, b, c, d in plan]
             self._round_started = time.perf_counter()
         return self._queue[0]
 
-    def _deliver(self, task: Task, image: np.ndarray) -> None:
+    def deliver(self, task: Task, image: np.ndarray) -> None:
+        job = self.job
         if not self._queue or task != self._queue[0]:
             raise RenderError(f"{task} delivered out of order (expected "
                               f"{self._queue[0] if self._queue else 'nothing'})")
-        if self.on_subpass is not None:
-            self.on_subpass(task.subpass, image)
-        x0, y0 = self.rect[:2]
+        if job.on_subpass is not None:
+            job.on_subpass(task.subpass, image)
+        x0, y0 = job.rect[:2]
         a, b, c, d = task.rect
-        t = time.perf_counter()
-        self.adaptive_acc.add(task.subpass, (a - x0, b - y0, c - x0, d - y0), image)
-        self.timings["reconstruct"] += time.perf_counter() - t
+        with job.ledger.timed("reconstruct"):
+            self.acc.add(task.subpass, (a - x0, b - y0, c - x0, d - y0), image)
         self._queue.pop(0)
         self.renders += 1
         self.pixel_subpasses += rect_area(task.rect)
-        started = getattr(self, "_render_started", None)
+        started = job.ledger.started
         if started is not None and not self.replayed:
             # Set-up, Cycles, EXR read and adding: what one more render costs (not the decisions).
             self._render_log.append((rect_area(task.rect), time.perf_counter() - started))
-            self._render_started = None
+            job.ledger.started = None
         if not self._queue:
-            t = time.perf_counter()
-            full_round = self.sampler.plan_fraction >= 1.0
-            fraction = self.sampler.plan_fraction
-            self.adaptive_acc.end_round(elapsed=time.perf_counter() - self._t0)
-            self.timings["reconstruct"] += time.perf_counter() - t
-            self.done.append(task.subpass)
-            if not self.replayed and not full_round:
-                self._partial_rounds.append((fraction, time.perf_counter() - self._round_started))
-                self._measure_partial_worth()
-            if full_round and not self.replayed:
-                self._full_rounds.append(t - self._round_started)
-            if not self.replayed and self.adaptive.overhead_pixels is None and self._full_rounds:
-                self.sampler.overhead_pixels = self._measured_overhead_pixels()
+            self._end_round(task)
+
+    def _end_round(self, task: Task) -> None:
+        job = self.job
+        t = time.perf_counter()
+        full_round = self.sampler.plan_fraction >= 1.0
+        fraction = self.sampler.plan_fraction
+        self.acc.end_round(elapsed=time.perf_counter() - job.ledger.t0)
+        job.timings["reconstruct"] += time.perf_counter() - t
+        job.done.append(task.subpass)
+        if not self.replayed and not full_round:
+            self._partial_rounds.append((fraction, time.perf_counter() - self._round_started))
+            self._measure_partial_worth()
+        if full_round and not self.replayed:
+            self._full_rounds.append(t - self._round_started)
+        if not self.replayed and self.adaptive.overhead_pixels is None and self._full_rounds:
+            self.sampler.overhead_pixels = self._measured_overhead_pixels()
 
     def _measured_overhead_pixels(self) -> float:
         """One render's fixed cost in pixel-equivalents, from this frame's own renders.
@@ -251,7 +202,7 @@ class AdaptiveRender(SubpassRender):
         Before any partial render, c is the default RENDER_OVERHEAD_SECONDS.  The fixed cost
         is Blender's and Cycles' per-render set-up, the EXR write and read and the Python per
         render - measured 3 to 4 ms on the 2-core machine, against 0.2 to 0.4 us per pixel."""
-        area = rect_area(self.rect)
+        area = rect_area(self.job.rect)
         full = float(np.median(self._full_rounds))
         fixed = []
         for a, sec in self._render_log[-24:]:
@@ -273,35 +224,36 @@ class AdaptiveRender(SubpassRender):
         extra = float(np.median([(sec - f * full) / full for f, sec in self._partial_rounds[-4:]]))
         self.sampler.partial_worth = min(0.95, max(0.2, 1.0 - extra))
 
-    def _report(self, from_cache: bool) -> None:
-        if self.progress is None or self._queue:
+    def report(self, from_cache: bool) -> None:
+        job = self.job
+        if job.ledger.progress is None or self._queue:
             return  # one line per finished round, not per rectangle
-        elapsed = time.perf_counter() - self._t0
-        s, k = self.adaptive, self.sampler.round
+        s, k, K = self.adaptive, self.sampler.round, job.settings.subpasses
         if self.sampler.done:
             eta = 0.0
         elif s.mode == "budget":
-            eta = max(0.0, s.time_budget - elapsed)
+            eta = max(0.0, s.time_budget - job.ledger.elapsed())
         else:
             last = self.sampler.history[-1].seconds if self.sampler.history else 0.0
-            eta = last * (self.settings.subpasses - k)  # an upper bound: tiles keep retiring
-        self.progress(Progress(k, self.settings.subpasses, elapsed, eta, self.frame, from_cache))
+            eta = last * (K - k)  # an upper bound: tiles keep retiring
+        job.ledger.report(k, K, eta, job.frame, from_cache)
 
     # -- result ---------------------------------------------------------------------------
-    def _final_image(self) -> np.ndarray:
+    def final_image(self) -> np.ndarray:
         if not self.sampler.done or self._queue:
             raise RenderError(f"adaptive render stopped in round {self.sampler.round}")
         self._save_schedule()
-        return self.adaptive_acc.result()
+        return self.acc.result()
 
-    def _subpass_counts(self) -> np.ndarray:
-        return self.adaptive_acc.subpass_counts()
+    def subpass_counts(self) -> np.ndarray:
+        return self.acc.subpass_counts()
 
-    def _extra_metadata(self) -> dict:
+    def metadata(self) -> dict:
         g = self.sampler.grid
         counts = self.sampler.counts
         px = g.pixels
-        full = float(px.sum()) * self.settings.subpasses
+        K = self.job.settings.subpasses
+        full = float(px.sum()) * K
         hist = self.sampler.history
         return {"adaptive": {
             **self.adaptive.to_metadata(),
@@ -314,15 +266,18 @@ class AdaptiveRender(SubpassRender):
             "max_subpasses_got": int(counts.max()),
             # Pixel-subpasses of the output the adaptive render computed, against a uniform one.
             "work_fraction": round(float((counts * px).sum()) / full, 4),
-            "rendered_pixel_fraction": round(self.pixel_subpasses / (self.rect_pixels() * self.settings.subpasses), 4),
+            "rendered_pixel_fraction": round(self.pixel_subpasses / (rect_area(self.job.rect) * K), 4),
             "active_tiles_per_round": [h.active_tiles for h in hist],
             "overhead_pixels_used": self.sampler.overhead_pixels,
             "partial_worth_used": round(self.sampler.partial_worth, 3),
             "final_threshold": None if not hist or hist[-1].threshold is None else float(hist[-1].threshold),
         }}
 
-    def rect_pixels(self) -> int:
-        return rect_area(self.rect)
+
+def adaptive_render(scene, settings, adaptive: AdaptiveSettings, **kw) -> SubpassRender:
+    """A camera-shift job whose planner is ``AdaptivePlanner(adaptive)``."""
+    planner = AdaptivePlanner(adaptive, check_pattern=kw.get("offsets") is None)
+    return SubpassRender(scene, settings, planner=planner, **kw)
 
 
 def schedule_path(key: CacheKey, settings, adaptive: AdaptiveSettings, cache_dir) -> Optional[Path]:

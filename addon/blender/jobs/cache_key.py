@@ -6,7 +6,7 @@ reads, never a job or a full-frame accumulator.  The subpass job keys its cache 
 """
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Sequence
 
 from ...core.render_log import captured
 from ...core.settings import SamplingSettings
@@ -19,7 +19,7 @@ class CacheKey:
     """The cache fields of (scene, frame, rendered rectangle, pattern, seed, N)."""
 
     def __init__(self, scene, settings: SamplingSettings, frame: Optional[int] = None,
-                 geometry: Optional[FrameGeometry] = None):
+                 geometry: Optional[FrameGeometry] = None, switches: Sequence[str] = ()):
         self.scene = scene
         self.settings = settings
         self.frame = scene.frame_current if frame is None else int(frame)
@@ -27,7 +27,8 @@ class CacheKey:
         # Read now, before a job overrides settings: the passes are in each cached file, so a
         # change of them is a different entry.  No field without passes, so that entries cached
         # before passes existed are found again.
-        self.passes = PassInfo(scene)
+        # ``switches``: passes a sink turns on when the job starts (the denoiser's Denoising Data).
+        self.passes = PassInfo(scene, switches=switches)
         self._fingerprint: Optional[str] = None
 
     def fingerprint(self) -> str:

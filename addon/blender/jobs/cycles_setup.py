@@ -12,7 +12,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from ...core import passes
+from ...core import capabilities, passes
 from ...core.camera_shift import effective_resolution, offset_to_shift
 from ...core.film import FilmGeometry, PassLayout
 from ..scene_state import view_layer_cycles_pass_attrs, view_layer_pass_attrs
@@ -114,9 +114,10 @@ def render_layer(scene):
 
 class PassInfo:
     """The passes the user enabled on the rendered view layer besides Combined, read from the
-    scene before any setting is overridden: switches, shader AOVs, light groups."""
+    scene before any setting is overridden: switches, shader AOVs, light groups.  ``switches``
+    are read as on whatever the scene says: a sink turns them on when the job starts."""
 
-    def __init__(self, scene, layer=None):
+    def __init__(self, scene, layer=None, switches=()):
         layer = self.layer = layer or render_layer(scene)
         self.layer_name = layer.name
         self.switches = []
@@ -129,6 +130,7 @@ class PassInfo:
             owner = layer.cycles if attr == "use_pass_shadow_catcher" else layer
             if getattr(owner, attr, False) and attr not in self.switches:
                 self.switches.append(attr)
+        self.switches.extend(a for a in switches if a not in self.switches)
         self.switches.sort()
         self.aovs = [(a.name, a.type) for a in getattr(layer, "aovs", ())]
         self.lightgroups = [g.name for g in getattr(layer, "lightgroups", ())]
@@ -173,6 +175,18 @@ class PassInfo:
             elif passes.missing_reason(kind):
                 out.append((name, passes.missing_reason(kind)))
         return out
+
+    def check(self, partial: bool = False) -> None:
+        """RenderError naming the enabled passes a camera-shift job cannot reconstruct; a share of
+        a frame's subpasses (``partial``: a farm task's) reconstructs none."""
+        if not self:
+            return
+        if partial:
+            self.refuse(*capabilities.passes_refusal("partial"))
+        bad = self.unsupported()
+        if bad:
+            raise RenderError("; ".join(f"pass {name!r} of view layer {self.layer_name!r} "
+                                        f"cannot be reconstructed: {why}" for name, why in bad))
 
     def refuse(self, where: str, instead: str) -> None:
         """RenderError naming every enabled pass: ``where`` ("mode 'camera'") renders Combined

@@ -6,6 +6,7 @@ only when Cycles renders on a GPU (``interface.run_blocking``).
 """
 from __future__ import annotations
 
+import time
 from typing import Callable
 
 
@@ -44,3 +45,13 @@ class BackgroundAdds:
         if self._worker is not None:
             self._worker.shutdown(wait=True)
             self._worker = None
+
+
+def add_timed(film, sample, timings: dict, entry: dict) -> None:
+    """On the worker thread: NumPy only, while Cycles (which releases the GIL) traces the next
+    subpass.  The main thread reads ``timings["reconstruct"]`` only after a drain."""
+    t = time.perf_counter()
+    film.add(sample)
+    seconds = time.perf_counter() - t
+    timings["reconstruct"] += seconds
+    entry["reconstruct"] = seconds

@@ -46,6 +46,7 @@ from ..osl_camera import (MAX_SHADER_CONSTANTS, SHADER_SOURCE, OffsetCamera,
 from ..scene_state import SceneStateGuard
 from .cycles_setup import PassInfo, apply_point_sampling, check_engine, check_render_size, fast_temp_dir
 from .interface import Job, Progress, RenderCancelled, RenderError, RenderOutput, Task
+from .subpass_files import TempImages
 
 # Bounds the atlas render: G·W·H·4 floats for Cycles' film plus our copy, ~64 MB at this size.
 DEFAULT_ATLAS_PIXELS = 1 << 22
@@ -132,7 +133,7 @@ class PerPixelRender(Job):
             offsets = np.asarray(offsets, dtype=np.float64)
         if tuple(offsets.shape) != (K, H, W, 2):
             raise ValueError(f"offsets shape {tuple(offsets.shape)} must be {(K, H, W, 2)}")
-        self.mapped = mode == "mapped"
+        self.mode = mode
         self.warp = None  # mapped: the filter's inverse CDF, None for the plain box
         if self.mapped:
             problem = mapped_problem(settings)
@@ -149,14 +150,13 @@ class PerPixelRender(Job):
         self.renders = -(-K // G)
         # Balance the groups (16 slots at a limit of 13: 2 x 8, not 13 + 3 padded to 13).
         self.group = -(-K // self.renders)
-        self.scene, self.settings, self.offsets, self.mode = scene, settings, offsets, mode
-        self.width, self.height = W, H
+        self.scene, self.settings, self.offsets = scene, settings, offsets
+        self.size = (W, H)
         # The atlas puts its G slots side by side; mapped keeps them all in each pixel.
         self.render_width = W if self.mapped else self.group * W
         # Tiled offsets are reconstructed from their table (the filter once per distinct
         # offset) and compiled into the shader (no texture lookup per ray, see osl_camera)
         # unless that makes too big a shader; any other offset map goes through an EXR texture.
-        self.tiled = isinstance(offsets, ipp.TiledOffsets)
         self.compiled = self.tiled and (tiled_shader_constants(self.group, offsets)
                                         <= MAX_SHADER_CONSTANTS)
         if self.mapped and not self.compiled:
@@ -167,8 +167,7 @@ class PerPixelRender(Job):
                 + "; use mode 'atlas'")
         self.progress, self.on_slot, self.frame = progress, on_slot, frame
         self.cancel = cancel or (lambda: False)
-        self.tmp = Path(temp_dir or fast_temp_dir())
-        self.tag = f"cs_pp_{os.getpid()}_{uuid.uuid4().hex[:8]}"
+        self.temps = TempImages(temp_dir or fast_temp_dir(), f"cs_pp_{os.getpid()}_{uuid.uuid4().hex[:8]}")
         self.acc = None if self.mapped else PerPixelAccumulator(
             H, W, 4, settings.make_filter(), settings.negative, alpha_channel=3)
         self._image = None  # mapped: the render is the result
@@ -178,6 +177,11 @@ class PerPixelRender(Job):
         self._next = 0
         self._started = None
         self._stack = []
+
+    mapped = property(lambda self: self.mode == "mapped")
+    tiled = property(lambda self: isinstance(self.offsets, ipp.TiledOffsets))
+    width = property(lambda self: self.size[0])
+    height = property(lambda self: self.size[1])
 
     def __repr__(self):
         return (f"PerPixelRender({self.scene.name!r}, mode={self.mode!r}, {self.settings!r}, "
@@ -194,7 +198,7 @@ class PerPixelRender(Job):
 
     def _enter(self):
         scene, r, N = self.scene, self.scene.render, self.settings.samples
-        for guard in (SceneStateGuard(scene), _AtlasGuard(scene)):
+        for guard in (SceneStateGuard(scene), _AtlasGuard(scene), self.temps):
             guard.__enter__()
             self._stack.append(guard)
         if self.frame is not None and int(self.frame) != scene.frame_current:
@@ -238,8 +242,6 @@ class PerPixelRender(Job):
                 guard.__exit__(None, None, None)
             except Exception as e:  # noqa: BLE001 - restore the rest, then report the first
                 error = error or e
-        for p in self.tmp.glob(f"{self.tag}_*.exr"):
-            p.unlink()
         if error is not None and exc_type is None:
             raise error
         return False
@@ -260,10 +262,10 @@ class PerPixelRender(Job):
 
     def _offsets_path(self, j: int) -> Path:
         """The offsets texture of render j - 1 (0: the placeholder the camera starts with)."""
-        return self.tmp / f"{self.tag}_off_{j}.exr"
+        return self.temps.named(f"off_{j}")
 
     def _image_path(self, j: int) -> Path:
-        return self.tmp / f"{self.tag}_img_{j}.exr"
+        return self.temps.named(f"img_{j}")
 
     def _tiled_source(self, j: int) -> str:
         bank = self.offsets.bank[:, self._slots(j)].transpose(1, 0, 2, 3, 4)  # (G, tiles, T, T, 2)

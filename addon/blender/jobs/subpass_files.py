@@ -7,6 +7,7 @@ every Cryptomatte manifest.
 """
 from __future__ import annotations
 
+import glob
 from pathlib import Path
 from typing import Optional, Tuple
 
@@ -66,3 +67,41 @@ class SubpassFiles:
         except FilmError as exc:
             raise RenderError(f"{what}: {exc}") from exc
         return image, rest
+
+
+class TempImages:
+    """The EXRs Cycles writes for one job, in a fast temporary folder, named by the job's tag.
+    Entered, a hard stop (a second Ctrl-C) removes them; leaving removes them too."""
+
+    def __init__(self, temp_dir, tag: str):
+        self.dir = Path(temp_dir)
+        self.tag = tag
+        self._flight = None
+
+    def named(self, name: str) -> Path:
+        return self.dir / f"{self.tag}_{name}.exr"
+
+    def path(self, k: int) -> Path:
+        return self.named(f"{k:05d}")
+
+    def probe_path(self, i: int) -> Path:
+        return self.named(f"probe{i}")
+
+    def __enter__(self) -> "TempImages":
+        from ...core import interrupts
+
+        self._flight = interrupts.in_flight(self.dir / self.tag, prefix=True)
+        self._flight.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self.remove()
+        finally:
+            flight, self._flight = self._flight, None
+            if flight is not None:
+                flight.__exit__(None, None, None)
+
+    def remove(self) -> None:
+        for p in self.dir.glob(f"{glob.escape(self.tag)}_*.exr"):
+            p.unlink(missing_ok=True)

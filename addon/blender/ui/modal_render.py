@@ -1,8 +1,8 @@
 """The modal render: steps a render job's tasks one Cycles render at a time, the UI staying live.
 
 The Render button's operator (``operators/render.py``) hands its request to ``ModalRender``,
-which enters the job of the chosen mode (``jobs.make_job``: ``SubpassRender``,
-``AdaptiveRender`` or ``PerPixelRender``, all with the same task interface) and, on a timer,
+which enters the job of the chosen mode (``jobs.make_job``: ``SubpassRender``
+with its planner, or ``PerPixelRender``, both with the same task interface) and, on a timer,
 renders one task (a subpass, a partial subpass, a noise-probe render or a per-pixel slot render)
 per step with ``render.render('INVOKE_DEFAULT')``; cached tasks are loaded in between.  Esc in any
 window, ``custom_sampling.cancel`` and disabling the add-on stop it after the current Cycles
