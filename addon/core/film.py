@@ -35,6 +35,7 @@ from . import error as core_error
 from . import passes as core_passes
 from .filters import Filter
 from .reconstruct import Accumulator
+from .reconstruct_per_pixel import PerPixelAccumulator
 
 Rect = Tuple[int, int, int, int]
 
@@ -151,6 +152,9 @@ class SubpassSample:
 
     ``image``: (h, w, 4) float32 Combined RGBA, rows top-down.  ``planes``: the other passes'
     planes by "<pass>.<channel>" (view layer stripped), None when the frame renders Combined only.
+    ``offset``: where in every pixel the sample lies; for a per-pixel film (the OSL camera's
+    slots) an (h, w, 2) map of each pixel's own offset, or with ``index`` an (n, 2) table of
+    offsets and each pixel's row in it (``PerPixelAccumulator.add``).
     """
 
     k: int
@@ -158,6 +162,7 @@ class SubpassSample:
     rect: Rect
     image: np.ndarray
     planes: Optional[Mapping[str, np.ndarray]] = None
+    index: Optional[np.ndarray] = None
 
 
 @dataclass
@@ -226,11 +231,17 @@ class Film:
     file says which planes Cycles wrote (light groups, Cryptomatte levels)."""
 
     def __init__(self, geometry: FilmGeometry, filter: Filter, negative: str = "keep",
-                 passes: Optional[PassLayout] = None, *, support: str = "fixed", error_pass: bool = False):
+                 passes: Optional[PassLayout] = None, *, support: str = "fixed", error_pass: bool = False,
+                 per_pixel: bool = False):
         self.geometry = geometry
         self.filter = filter
         self.negative = negative
         self.layout = passes
+        # A per-pixel film takes samples whose offset differs from pixel to pixel (the OSL
+        # camera's slots); it has no passes and no halves (the capabilities table says why).
+        self.per_pixel = per_pixel
+        if per_pixel and (passes is not None or core_error.requested(support, error_pass)):
+            raise FilmError("a per-pixel film reconstructs Combined only, with the filter's fixed support")
         self.combined = self._sensors()
         self.passes: Optional[core_passes.PassSet] = None
         self.sensors: List = []  # more accumulators of every sample (``attach``)
@@ -256,6 +267,8 @@ class Film:
 
     def _sensors(self) -> Accumulator:
         h, w = self.geometry.shape
+        if self.per_pixel:
+            return PerPixelAccumulator(h, w, 4, self.filter, negative=self.negative, alpha_channel=3)
         return Accumulator(h, w, 4, self.filter, negative=self.negative, alpha_channel=3)
 
     def attach(self, sensor) -> None:
@@ -297,8 +310,11 @@ class Film:
         """Add one subpass to every accumulator.  Subpass 0 holds Cycles' sample 0, the only one
         that Depth and the other first-sample passes read."""
         self.check(sample)
-        offset = (float(sample.offset[0]), float(sample.offset[1]))
-        self.combined.add(sample.image[:, :, :4], offset)
+        if self.per_pixel:
+            self.combined.add(sample.image[:, :, :4], sample.offset, index=sample.index)
+        else:
+            offset = (float(sample.offset[0]), float(sample.offset[1]))
+            self.combined.add(sample.image[:, :, :4], offset)
         if self.layout is not None:
             try:
                 self.passes.add(sample.planes, offset, first_sample=sample.k == 0)

@@ -1,8 +1,9 @@
 """Renders whose offsets vary from pixel to pixel, through the OSL offset camera (osl_camera.py).
 
 ``PerPixelRender`` is the job (the task interface of ``SubpassRender``: blocking through
-``run_blocking``, or stepped by the panel's modal operator); two ways to use it, both ending in
-``PerPixelAccumulator``:
+``run_blocking``, or stepped by the panel's modal operator); three ways to use it, the first two
+ending in a per-pixel ``core.film.Film`` (its ``PerPixelAccumulator`` takes each slot as a
+``SubpassSample`` whose offset differs from pixel to pixel):
 
 * ``render_camera_mode``: one Cycles render per slot k (K renders), each reading slot k's
   (H, W, 2) offsets (compiled into the shader for tiled offsets, else from an EXR).  Sample subsets (``samples = K·N``, ``sample_offset = k·N``)
@@ -37,7 +38,7 @@ from ...core import capabilities, exr_io
 from ...core import image_plane_patterns as ipp
 from ...core.camera_shift import effective_resolution
 from ...core.filters import inverse_cdf
-from ...core.reconstruct_per_pixel import PerPixelAccumulator
+from ...core.film import Film, FilmGeometry, SubpassSample
 from ...core.settings import SamplingSettings
 from ...core.modes import mapped_problem
 from ..osl_camera import (MAX_SHADER_CONSTANTS, SHADER_SOURCE, OffsetCamera,
@@ -168,8 +169,9 @@ class PerPixelRender(Job):
         self.progress, self.on_slot, self.frame = progress, on_slot, frame
         self.cancel = cancel or (lambda: False)
         self.temps = TempImages(temp_dir or fast_temp_dir(), f"cs_pp_{os.getpid()}_{uuid.uuid4().hex[:8]}")
-        self.acc = None if self.mapped else PerPixelAccumulator(
-            H, W, 4, settings.make_filter(), settings.negative, alpha_channel=3)
+        # The film of the slots (mapped: none, Cycles' own film averages them in each pixel).
+        self.film = None if self.mapped else Film(FilmGeometry.whole_frame(W, H), settings.make_filter(),
+                                                  settings.negative, per_pixel=True)
         self._image = None  # mapped: the render is the result
         self.notes: list = []  # for the user, as RenderOutput.notes
         self.timings = {"cycles": 0.0, "reconstruct": 0.0, "offsets": 0.0}
@@ -315,14 +317,16 @@ class PerPixelRender(Job):
             self._image = image
             self.done.extend(self._slots(j))
         else:
+            rect = (0, 0, W, self.height)
             for g, k in enumerate(self._slots(j)):
                 slot = image[:, g * W:(g + 1) * W]
                 if self.on_slot is not None:
                     self.on_slot(k, slot)
                 if self.tiled:
-                    self.acc.add(slot, self.offsets.table(k), index=self.offsets.index_map())
+                    sample = SubpassSample(k, self.offsets.table(k), rect, slot, index=self.offsets.index_map())
                 else:
-                    self.acc.add(slot, self.offsets[k])
+                    sample = SubpassSample(k, self.offsets[k], rect, slot)
+                self.film.add(sample)
                 self.done.append(k)
         self.timings["reconstruct"] += time.perf_counter() - t
         self._next = j + 1
@@ -339,10 +343,8 @@ class PerPixelRender(Job):
         if self.mapped:
             pixels, stats = self._mapped_result()
         else:
-            acc = self.acc
-            pixels = acc.result()
-            stats = {"nonfinite_samples": int(acc.nonfinite_count), "guard_pixels": int(acc.guard_count),
-                     "clamped": int(acc.clamp_count), "uncovered_pixels": int(acc.uncovered_count)}
+            result = self.film.result()
+            pixels, stats = result.pixels, result.stats
         self.timings["reconstruct"] += time.perf_counter() - t
         self.timings["total"] = time.perf_counter() - self._started
         metadata = {**self.settings.to_metadata(), "addon_version": __version__,
