@@ -104,8 +104,11 @@ def parse_args(argv=None):
     p.add_argument("--path-traced", action="store_true",
                    help=f"instead: the noise-threshold table on path-traced scenes {sorted(PT_SCENES)} against "
                         "uniform and native Cycles (adaptive off and on); writes into --out/path_traced")
+    p.add_argument("--budget", action="store_true",
+                   help=f"instead: the budget mode (--adaptive --budget) on {sorted(PT_SCENES)} against uniform and "
+                        "Cycles' adaptive sampling, with each scene's oracle bounds; writes into --out/budget")
     args = p.parse_args(argv)
-    known = PT_SCENES if args.path_traced else SCENES
+    known = PT_SCENES if args.path_traced or args.budget else SCENES
     names = [n.strip() for n in (args.scenes or ",".join(known)).split(",") if n.strip()]
     for n in names:
         if n not in known:
@@ -706,8 +709,31 @@ def main_path_traced(args) -> int:
     return 0
 
 
+def main_budget(args) -> int:
+    from kit import budget_bench, native
+
+    out = Path(args.out) / "budget"
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    report = {"blender": bpy.app.version_string, "scale": args.scale, "scenes": {}}
+    for name in args.names:
+        res = tuple(max(8, round(v * args.scale)) for v in PT_SCENES[name])
+        print(f"[{name}] {res[0]}x{res[1]}", flush=True)
+        row = budget_bench.bench_scene(name, open_scene(name, res), args.subpasses, PT_N, time_to, _bracket, out, native)
+        report["scenes"][name] = {"resolution": list(res), **row}
+        (out / "results.json").write_text(json.dumps(report, indent=1))
+    report["total_seconds"] = round(time.perf_counter() - t0, 1)
+    (out / "results.json").write_text(json.dumps(report, indent=1))
+    (out / "results.md").write_text(budget_bench.markdown(report["scenes"]))
+    print(budget_bench.markdown(report["scenes"]))
+    print(f"wrote {out / 'results.json'}, results.md, <scene>_budget.png ({report['total_seconds']:.0f} s)")
+    return 0
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.budget:
+        return main_budget(args)
     if args.path_traced:
         return main_path_traced(args)
     out = Path(args.out)

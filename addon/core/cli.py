@@ -14,13 +14,15 @@ does not ship).  This module imports no bpy, so a bad flag is refused before Ble
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import sys
 from dataclasses import dataclass
 from typing import Callable, ContextManager, Dict, List, Optional, Sequence, Tuple
 
 from . import capabilities, error, filters, patterns
-from .adaptive import (DEFAULT_MIN_SUBPASSES, DEFAULT_NOISE_THRESHOLD, DEFAULT_PATIENCE, DEFAULT_PATIENCE_NEAR, DEFAULT_TARGET_ERROR,
+from .adaptive import (BUDGET_MAX_FACTOR, BUDGET_METRICS, DEFAULT_BUDGET_METRIC, DEFAULT_BUDGET_PILOT,
+                       DEFAULT_MIN_SUBPASSES, DEFAULT_NOISE_THRESHOLD, DEFAULT_PATIENCE, DEFAULT_PATIENCE_NEAR, DEFAULT_TARGET_ERROR,
                        DEFAULT_TILE_SIZE, MERGE_STRATEGIES, AdaptiveSettings)
 from .reconstruct import NEGATIVE_POLICIES
 from .settings import SamplingSettings
@@ -99,12 +101,19 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         return f"{text} (default: {shown})".replace("%", "%%")
 
 
-def add_sampling_arguments(parser: argparse.ArgumentParser) -> None:
+def add_sampling_arguments(parser: argparse.ArgumentParser, budget: bool = False) -> None:
+    """The sampling flags; with ``budget`` (the render command, which has --budget) --subpasses
+    defaults to None, resolved by ``subpasses_from_args``."""
     g = parser.add_argument_group("sampling")
     g.add_argument("--pattern", default=DEFAULTS.pattern,
                    help=f"subpixel pattern, one of {sorted(patterns.PATTERNS)}")
-    g.add_argument("--subpasses", type=int, default=DEFAULTS.subpasses, metavar="K",
-                   help="number of subpasses (pattern offsets)")
+    if budget:
+        g.add_argument("--subpasses", type=int, default=None, metavar="K",
+                       help=f"number of subpasses, the pattern's offsets (default: {DEFAULTS.subpasses}); under a "
+                            f"budget (--budget B) the most any pixel gets, {BUDGET_MAX_FACTOR} B unless given")
+    else:
+        g.add_argument("--subpasses", type=int, default=DEFAULTS.subpasses, metavar="K",
+                       help="number of subpasses (pattern offsets)")
     g.add_argument("--samples", type=int, default=DEFAULTS.samples, metavar="N", help="Cycles samples per subpass")
     g.add_argument("--seed", type=int, default=DEFAULTS.seed, help="pattern seed (Cycles' own seed is the scene's)")
     for flag, users in _param_flags(patterns.PATTERNS).items():
@@ -165,11 +174,22 @@ def settings_from_args(args, filter_name: Optional[str] = None, pattern: Optiona
     if pattern not in patterns.PATTERNS:
         raise ValueError(f"{pattern!r} is not a pattern; choose one of {sorted(patterns.PATTERNS)}")
     return SamplingSettings(
-        pattern=pattern, subpasses=args.subpasses, samples=args.samples, seed=args.seed,
+        pattern=pattern, subpasses=subpasses_from_args(args), samples=args.samples, seed=args.seed,
         filter=filter_name, radius=radius, filter_params=filter_params,
         pattern_params=_collect(args, patterns.PATTERNS, pattern),
         negative=args.negative, **reconstruction_options(args),
     )
+
+
+def subpasses_from_args(args) -> int:
+    """--subpasses, or without it the default: 4x the budget under --budget (the most a pixel
+    gets), else ``SamplingSettings``'s."""
+    if getattr(args, "subpasses", None) is not None:
+        return args.subpasses
+    budget = getattr(args, "budget", None)
+    if getattr(args, "adaptive", False) and isinstance(budget, (int, float)) and math.isfinite(budget) and budget >= 1:
+        return BUDGET_MAX_FACTOR * math.ceil(budget)
+    return DEFAULTS.subpasses
 
 
 def parse_resolution(text: str) -> Tuple[int, int]:
@@ -224,7 +244,7 @@ class CommandExtension:
 def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[CommandExtension] = ()) -> None:
     """The render command's flags on ``p`` (an own parser or a ``render`` subcommand's)."""
     p.add_argument("blend", nargs="?", help="scene to open (omit when Blender already opened one)")
-    add_sampling_arguments(p)
+    add_sampling_arguments(p, budget=True)
     for ext in extensions:
         ext.add_arguments(p)
     from .modes import DEFAULT_MODE, MODE_NAMES
@@ -297,12 +317,20 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
                       help=f"instead: stop a tile when its estimated RMS error is below E (absolute, linear "
                            f"colour, e.g. {DEFAULT_TARGET_ERROR}); 0 is the exact test for noise-free scenes: "
                            f"a tile stops only where no pixel has changed")
+    stop.add_argument("--budget", type=float, metavar="B",
+                      help=f"instead of a threshold: B subpasses a pixel on average, shared between the tiles "
+                           f"as the frame's error wants after a pilot of --min-subpasses; --subpasses is then "
+                           f"the most any pixel gets (default {BUDGET_MAX_FACTOR} B)")
     stop.add_argument("--time-budget", type=float, metavar="SECONDS",
-                      help="instead of a target: spend this long on the frame, worst tiles first")
+                      help="instead of a threshold: spend this long on the frame, shared the same way")
+    a.add_argument("--budget-metric", default=DEFAULT_BUDGET_METRIC, metavar="M",
+                   help=f"the error a budget minimises, one of {sorted(BUDGET_METRICS)} (default "
+                        f"{DEFAULT_BUDGET_METRIC}: x / (1 + x), so that emitters do not take it all)")
     a.add_argument("--tile-size", type=int, default=DEFAULT_TILE_SIZE, metavar="PX",
                    help=f"tile side in pixels (default {DEFAULT_TILE_SIZE})")
-    a.add_argument("--min-subpasses", type=int, default=DEFAULT_MIN_SUBPASSES, metavar="K0",
-                   help=f"subpasses every pixel gets first (default {DEFAULT_MIN_SUBPASSES})")
+    a.add_argument("--min-subpasses", type=int, default=None, metavar="K0",
+                   help=f"subpasses every pixel gets first (default {DEFAULT_MIN_SUBPASSES}; a budget's pilot, "
+                        f"default {DEFAULT_BUDGET_PILOT})")
     a.add_argument("--patience", type=int, default=DEFAULT_PATIENCE, metavar="R",
                    help=f"rounds in a row a tile must look done before it stops (default "
                         f"{DEFAULT_PATIENCE}; 2 is faster, and risks missing sub-pixel detail)")
@@ -346,8 +374,10 @@ def cache_from_args(args):
 
 def adaptive_from_args(args):
     """``AdaptiveSettings`` from the flags, None without --adaptive; ValueError naming a bad value."""
-    given = [f for f in ("noise_threshold", "target_error", "time_budget", "subpass_map")
+    given = [f for f in ("noise_threshold", "target_error", "time_budget", "budget", "subpass_map")
              if getattr(args, f, None) is not None]
+    if getattr(args, "budget_metric", DEFAULT_BUDGET_METRIC) != DEFAULT_BUDGET_METRIC:
+        given.append("budget_metric")
     if not args.adaptive:
         if given:
             flag = "--" + given[0].replace("_", "-")
@@ -358,14 +388,16 @@ def adaptive_from_args(args):
     try:
         return AdaptiveSettings(noise_threshold=getattr(args, "noise_threshold", None),
                                 target_error=args.target_error, time_budget=args.time_budget,
+                                budget=args.budget, metric=args.budget_metric,
                                 tile_size=args.tile_size, min_subpasses=args.min_subpasses,
                                 patience=args.patience, patience_near=args.patience_near,
                                 merge=args.merge)
     except ValueError as exc:
         text = str(exc)
-        for field in ("noise_threshold", "target_error", "time_budget", "tile_size", "min_subpasses", "patience_near", "patience",
-                      "merge"):
+        for field in ("noise_threshold", "target_error", "time_budget", "budget", "tile_size", "min_subpasses",
+                      "patience_near", "patience", "merge"):
             text = text.replace(f"{field}=", f"--{field.replace('_', '-')} ")
+        text = text.replace("metric=", "--budget-metric ").replace("a smaller min_subpasses", "a smaller --min-subpasses")
         raise ValueError(text) from None
 
 

@@ -333,6 +333,13 @@ def test_cli_adaptive_writes_the_subpass_map_and_refilters_from_the_cache(flat_b
     (["--adaptive", "--min-subpasses", "1"], "--min-subpasses 1"),
     (["--adaptive", "--patience", "0"], "--patience 0"),
     (["--adaptive", "--pattern", "jittered"], "'jittered' is not progressive"),
+    (["--budget", "8"], "--budget needs --adaptive"),
+    (["--adaptive", "--budget", "0.5"], "--budget 0.5 is below one subpass a pixel; the smallest valid budget is 4"),
+    (["--adaptive", "--budget", "3"], "--budget 3.0 is below the pilot of 4 subpasses every pixel gets first; the smallest valid budget is 4"),
+    (["--adaptive", "--budget", "3", "--min-subpasses", "1"], "--min-subpasses 1"),
+    (["--adaptive", "--budget", "8", "--subpasses", "4"], "a budget of 8 mean subpasses exceeds the 4 subpasses a pixel may get"),
+    (["--adaptive", "--budget", "8", "--budget-metric", "psnr"], "--budget-metric 'psnr' is not a budget metric"),
+    (["--adaptive", "--budget", "8", "--time-budget", "3"], "not allowed with"),
 ])
 def test_cli_bad_adaptive_input_exits_2_with_one_line(flat_blend, tmp_path, args, message):
     p = run_cli(flat_blend, "--out", tmp_path / "x.exr", *args)
@@ -466,3 +473,24 @@ def test_a_thin_bright_sub_pixel_emitter_in_a_flat_tile_is_not_lost():
     assert np.median(counts[wire]) == 16, counts[wire]
     got, want = out.pixels[wire][:, :3].sum(), uniform.pixels[wire][:, :3].sum()
     assert abs(got / want - 1) < 0.03, (got, want)
+
+
+def test_a_budget_renders_its_mean_subpasses_where_the_error_is_and_replays_from_the_cache(tmp_path):
+    scene = scenes.lit_scene(64, 48)
+    path = tmp_path / "lit.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    common = [path, "--samples", 2, "--adaptive", "--budget", 6, "--tile-size", 8, "--cache", tmp_path / "c"]
+    p = run_cli(*common, "--out", tmp_path / "a.exr", "--subpass-map", tmp_path / "n.exr")
+    assert p.returncode == 0, p.stderr
+    image, _, meta = exr_io.read_exr(tmp_path / "a.exr")
+    ad = meta["adaptive"]
+    # Without --subpasses the most a pixel gets is 4x the budget; the pilot is 4.
+    assert meta["subpasses"] == 24 and ad["mode"] == "budget" and ad["budget"] == 6.0 and ad["min_subpasses_got"] >= 4
+    # What it rendered (margins included) is the budget, give or take the last round.
+    assert 5.0 <= ad["rendered_pixel_fraction"] * 24 <= 7.0, ad
+    counts = exr_io.read_exr(tmp_path / "n.exr")[0][..., 0]
+    assert counts.max() > counts.min()  # not a uniform render
+    # The schedule is kept: a re-filter replays it, renders nothing, and gives the same image.
+    p = run_cli(*common, "--refilter", "--out", tmp_path / "b.exr")
+    assert p.returncode == 0, p.stderr
+    assert "0 rendered" in p.stdout and np.array_equal(exr_io.read_exr(tmp_path / "b.exr")[0], image)

@@ -441,6 +441,16 @@ def test_adaptive_render_from_the_panel_makes_the_subpass_image_and_refilters(sc
     assert meta["filter"] == "gaussian" and meta["adaptive"]["replayed"] and meta["subpasses_rendered"] == 0
     cs.adaptive_mode = "BUDGET"
     assert request.to_adaptive(cs).time_budget == pytest.approx(cs.time_budget)
+    # Budget: mean subpasses; First Subpasses left at its default gives the budget's own pilot.
+    cs.adaptive_mode, cs.budget, cs.budget_metric = "SUBPASS_BUDGET", 6.0, "RELATIVE"
+    ad = request.to_adaptive(cs)
+    assert (ad.budget, ad.metric, ad.min_subpasses, ad.time_budget) == (6.0, "relative", 4, None)
+    cs.min_subpasses = 3
+    assert request.to_adaptive(cs).min_subpasses == 3
+    cs.budget = 2.0
+    with pytest.raises(ValueError, match="Budget 2.0 is below the pilot of 3 .* a smaller First Subpasses"):
+        request.to_adaptive(cs)
+    cs.budget, cs.min_subpasses = 6.0, 2
     cs.pattern = "jittered"
     with pytest.raises(RuntimeError, match="not progressive"):
         bpy.ops.custom_sampling.render()

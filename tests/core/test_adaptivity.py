@@ -13,7 +13,7 @@ from hypothesis import given, settings as hsettings, strategies as st
 from addon.core import adaptive as ad
 from addon.core.adaptive.estimate import smooth
 from addon.core.adaptive.rects import mask_to_rects, merge_rects, plan_cost, plan_rects, split_pieces
-from addon.core.adaptive.retirement import budget_threshold, rounds_needed
+from addon.core.adaptive import allocation
 from addon.core.adaptive.tiles import PixelStats, TileGrid, VariationMask, dilate
 from addon.core import patterns
 from addon.core.reconstruct import Accumulator
@@ -241,6 +241,12 @@ def test_filter_reach():
     (dict(patience_near=0), "patience_near=0"),
     (dict(merge="union"), "merge='union'"),
     (dict(overhead_pixels=-3.0), "overhead_pixels=-3.0"),
+    (dict(budget=8.0, time_budget=5.0), "not several"),
+    (dict(budget=0.5), "budget=0.5 is below one subpass a pixel; the smallest valid budget is 4"),
+    (dict(budget=3.0), "budget=3.0 is below the pilot of 4 subpasses .* the smallest valid budget is 4"),
+    (dict(budget=3.0, min_subpasses=6), "below the pilot of 6 subpasses .* smallest valid budget is 6"),
+    (dict(budget=float("nan")), "budget=nan"),
+    (dict(budget=8.0, metric="psnr"), "metric='psnr' is not a budget metric"),
 ])
 def test_bad_settings_name_the_value(kwargs, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(")):
@@ -253,6 +259,12 @@ def test_default_is_cycles_noise_threshold():
     assert s.target_error is None and s.stop_value == 0.01
     assert ad.AdaptiveSettings(target_error=0.0).mode == "target"
     assert ad.AdaptiveSettings(**FAST, time_budget=3).mode == "budget"
+    # A budget's pilot is larger than the thresholds' first subpasses; the others keep theirs.
+    assert ad.AdaptiveSettings(budget=8).min_subpasses == ad.DEFAULT_BUDGET_PILOT == 4
+    assert ad.AdaptiveSettings(budget=8, min_subpasses=2).min_subpasses == 2
+    assert ad.AdaptiveSettings().min_subpasses == ad.DEFAULT_MIN_SUBPASSES == 2
+    assert "budget" not in ad.AdaptiveSettings().to_metadata()  # the other modes' schedule keys stay
+    assert ad.AdaptiveSettings(budget=8).to_metadata()["metric"] == "compressed"
     assert ad.overhead_pixels(1e-6) == 2.0 ** round(math.log2(ad.RENDER_OVERHEAD_SECONDS / 1e-6)) and ad.overhead_pixels(0.0) == ad.DEFAULT_OVERHEAD_PIXELS
 
 
@@ -353,28 +365,77 @@ def test_time_budget_stops_in_time_and_spends_it_where_the_error_is():
         return 0.001 + per_pixel * ad.rect_area(rect)
 
     full_round = clock((0, 0, W, H))
-    budget = 5.5 * full_round
-    aa = run_adaptive(ad.AdaptiveSettings(**FAST, time_budget=budget, tile_size=8), noise=0.05, clock=clock)
+    budget = 7.5 * full_round
+    noisy = np.zeros((H, W), bool)
+    noisy[:, W // 2:] = True
+    aa = run_adaptive(ad.AdaptiveSettings(time_budget=budget, tile_size=8), noise=0.05, noisy_rows=noisy,
+                      clock=clock)
     spent = sum(h.seconds for h in aa.sampler.history)
     assert spent <= budget + full_round
     counts = aa.subpass_counts()
-    assert counts.max() > 6 and counts.min() >= ad.DEFAULT_MIN_SUBPASSES
-    # The detailed disc got more subpasses than the flat corner.
-    assert counts[14, 46] > counts[40, 5]
-    # A budget too short for the first rounds still gives every pixel at least one subpass.
-    tiny = run_adaptive(ad.AdaptiveSettings(**FAST, time_budget=0.5 * full_round, tile_size=8), clock=clock)
-    assert tiny.subpass_counts().min() >= 1 and tiny.sampler.round <= 2
+    assert counts.min() >= ad.DEFAULT_BUDGET_PILOT and counts.max() > 8
+    # The noisy half got more subpasses than the clean one, whose disc is the same.
+    assert counts[:, W // 2:].mean() > 1.5 * counts[:, :W // 2].mean()
+    # A budget the pilot alone spends: the pilot still completes (a valid image), then it stops.
+    tiny = run_adaptive(ad.AdaptiveSettings(time_budget=0.5 * full_round, tile_size=8), clock=clock)
+    assert tiny.subpass_counts().min() == tiny.subpass_counts().max() == ad.DEFAULT_BUDGET_PILOT
+    assert tiny.sampler.retirement.pilot_over_budget
 
 
-def test_budget_threshold_fits_the_budget():
-    errors = np.array([0.1, 0.05, 0.01])
-    counts = np.array([4, 4, 4])
-    pixels = np.array([64, 64, 64])
-    t = budget_threshold(errors, counts, pixels, 64, 1.0, seconds_left=500.0)
-    cost = (rounds_needed(errors, counts, t, 64) * pixels).sum()
-    assert cost <= 500.0
-    assert (rounds_needed(errors, counts, t * 0.9, 64) * pixels).sum() > 500.0
-    assert budget_threshold(errors, counts, pixels, 64, 1.0, seconds_left=1e9) == 0.0
+def _noisy_half():
+    noisy = np.zeros((H, W), bool)
+    noisy[:, :W // 4] = True  # a quarter of the frame: where the error is
+    return noisy
+
+
+def test_a_subpass_budget_is_spent_and_spent_where_the_error_is():
+    noisy = _noisy_half()
+    s = ad.AdaptiveSettings(budget=6.0, tile_size=8, overhead_pixels=0.0)
+    aa = run_adaptive(s, noise=0.2, noisy_rows=noisy, k_max=K)
+    counts = aa.subpass_counts()
+    rendered = sum(h.rendered_pixels for h in aa.sampler.history) / (H * W)
+    # Rendered pixel-subpasses (margins included) are the budget, within one round's worth.
+    assert 5.0 <= rendered <= 6.0 + 1.0, rendered
+    assert counts.min() >= 4 and counts[noisy].mean() > 1.5 * counts[~noisy].mean()
+    # Each pixel is still its uniform prefix, and the frame's error is below the uniform render's
+    # at the same work (here: noise in a quarter of the frame).
+    assert_each_pixel_is_its_uniform_prefix(aa, noise=0.2, noisy_rows=noisy)
+    clean = uniform(K)
+    mse = float(((aa.result() - clean) ** 2)[..., :3].mean())
+    mse_u = float(((uniform(6, noise=0.2, noisy_rows=noisy) - clean) ** 2)[..., :3].mean())
+    assert mse < 0.8 * mse_u, (mse, mse_u)
+
+
+def test_a_budget_above_the_subpasses_is_refused_naming_both():
+    with pytest.raises(ValueError, match=r"a budget of 20 mean subpasses exceeds the 16 subpasses a pixel may get \(Subpasses, --subpasses\); give at least 20"):
+        ad.AdaptiveSampler(H, W, 16, ad.AdaptiveSettings(budget=20), margin=3)
+
+
+def test_neyman_allocation_is_sqrt_a_within_the_bounds():
+    a = np.array([1.0, 4.0, 16.0, 0.0])
+    p = np.full(4, 10.0)
+    n = allocation.neyman(a, p, np.array([2.0, 2.0, 2.0, 2.0]), cap=100.0, budget=10.0 * 30)
+    assert n[3] == 2.0 and (p * n).sum() == pytest.approx(300.0)
+    assert n[1] / n[0] == pytest.approx(2.0, rel=1e-6) and n[2] / n[1] == pytest.approx(2.0, rel=1e-6)
+    capped = allocation.neyman(a, p, np.full(4, 2.0), cap=10.0, budget=10.0 * 30)
+    assert capped.max() == 10.0 and (p * capped).sum() <= 300.0 + 1e-9
+    assert allocation.neyman(a, p, np.full(4, 8.0), cap=10.0, budget=10.0) is None  # 'have' already over
+
+
+def test_allocate_pays_a_round_only_where_it_is_worth_it_and_shares_unknown_tiles():
+    p = np.full(100, 64.0)
+    a = np.full(100, 1.0)
+    a[0] = 400.0  # one tile with 400 times the others' error
+    have = np.full(100, 4.0)
+    free, cap_free = allocation.allocate(a, p, have, budget=64 * 100 * 8, k_max=256, round_now=4, round_cost=0)
+    dear, cap_dear = allocation.allocate(a, p, have, budget=64 * 100 * 8, k_max=256, round_now=4,
+                                         round_cost=64 * 50)
+    assert cap_dear < cap_free and free[0] > 4 * dear[0] and dear[0] <= cap_dear and free.max() <= cap_free
+    err = lambda n: float((p * a / n).sum())  # noqa: E731
+    assert err(free) < err(np.full(100, 8.0)) and err(dear) < err(np.full(100, 8.0))
+    a[5] = np.nan
+    n, _ = allocation.allocate(a, p, have, budget=64 * 100 * 8, k_max=256, round_now=4, round_cost=0)
+    assert n[5] == pytest.approx(8.0)  # the uniform share
 
 
 def test_replaying_a_schedule_gives_the_same_image_bit_for_bit():

@@ -231,7 +231,7 @@ class AdaptivePlanner(Planner):
         s, k, K = self.adaptive, self.sampler.round, job.settings.subpasses
         if self.sampler.done:
             eta = 0.0
-        elif s.mode == "budget":
+        elif s.time_budget is not None:
             eta = max(0.0, s.time_budget - job.ledger.elapsed())
         else:
             last = self.sampler.history[-1].seconds if self.sampler.history else 0.0
@@ -243,6 +243,13 @@ class AdaptivePlanner(Planner):
         if not self.sampler.done or self._queue:
             raise RenderError(f"adaptive render stopped in round {self.sampler.round}")
         self._save_schedule()
+        retirement = self.sampler.retirement
+        if getattr(retirement, "pilot_over_budget", False):
+            self.job.notes.append(f"the pilot of {self.adaptive.min_subpasses} subpasses alone took the time budget "
+                                  f"of {self.adaptive.time_budget:g} s: the image has the pilot's subpasses only")
+        if getattr(retirement, "unestimated", 0):
+            self.job.notes.append(f"{retirement.unestimated} tiles had no finite error estimate and were sampled "
+                                  f"as in a uniform render")
         return self.acc.result()
 
     def subpass_counts(self) -> np.ndarray:
@@ -271,7 +278,16 @@ class AdaptivePlanner(Planner):
             "overhead_pixels_used": self.sampler.overhead_pixels,
             "partial_worth_used": round(self.sampler.partial_worth, 3),
             "final_threshold": None if not hist or hist[-1].threshold is None else float(hist[-1].threshold),
+            **self._budget_metadata(),
         }}
+
+    def _budget_metadata(self) -> dict:
+        """Under a budget: the most any tile was allotted, and the tiles without an estimate."""
+        r = self.sampler.retirement
+        if self.adaptive.mode != "budget" or self.replayed:
+            return {}
+        return {"allotted_max": r.cap, "unestimated_tiles": r.unestimated,
+                "pilot_over_budget": r.pilot_over_budget}
 
 
 def adaptive_render(scene, settings, adaptive: AdaptiveSettings, **kw) -> SubpassRender:

@@ -87,7 +87,10 @@ def _draw_adaptive(layout, cs):
     if cs.use_adaptive and not PATTERNS[cs.pattern].progressive:
         col.label(text=f"{cs.pattern!r} is not progressive: choose another pattern", icon="ERROR")
     col.prop(cs, "adaptive_mode")
-    col.prop(cs, {"NOISE": "noise_threshold", "TARGET": "target_error"}.get(cs.adaptive_mode, "time_budget"))
+    col.prop(cs, {"NOISE": "noise_threshold", "TARGET": "target_error",
+                  "SUBPASS_BUDGET": "budget"}.get(cs.adaptive_mode, "time_budget"))
+    if cs.adaptive_mode in ("BUDGET", "SUBPASS_BUDGET"):
+        col.prop(cs, "budget_metric")
     col.prop(cs, "min_subpasses")
     col.prop(cs, "patience")
     col.prop(cs, "patience_near")

@@ -173,8 +173,12 @@ ADAPTIVE_MODE_ITEMS = [
                                  "threshold, as Cycles' adaptive sampling does"),
     ("TARGET", "Error Target", "Stop each tile once its estimated absolute RMS error is below the target "
                                "(0: only where no pixel has changed, for noise-free scenes)"),
-    ("BUDGET", "Time Budget", "Spend a fixed time on the frame, on the tiles with the largest errors first"),
+    ("SUBPASS_BUDGET", "Budget", "Spend a mean number of subpasses a pixel, shared between the tiles "
+                                 "as the frame's error wants (Neyman allocation after a pilot)"),
+    ("BUDGET", "Time Budget", "Spend a fixed time on the frame, shared between the tiles as the frame's "
+                              "error wants"),
 ]
+BUDGET_METRIC_ITEMS = [(name.upper(), name.title(), text) for name, text in adaptive.BUDGET_METRICS.items()]
 MERGE_ITEMS = [(name.upper(), name.title(), text) for name, text in adaptive.MERGE_STRATEGIES.items()]
 
 
@@ -262,7 +266,15 @@ class CustomSamplingSettings(PropertyGroup):
     )
     time_budget: FloatProperty(
         name="Time Budget", default=60.0, min=0.1, max=1e6, soft_max=3600.0, precision=1, unit="TIME_ABSOLUTE",
-        description="Seconds for the whole frame; tiles with the largest errors get the time first",
+        description="Seconds for the whole frame, shared between the tiles as the frame's error wants",
+    )
+    budget: FloatProperty(
+        name="Budget", default=16.0, min=1.0, max=MAX_SUBPASSES, soft_max=256.0, precision=1,
+        description="Mean subpasses a pixel; Subpasses is then the most any pixel gets",
+    )
+    budget_metric: EnumProperty(
+        name="Metric", items=BUDGET_METRIC_ITEMS, default=adaptive.DEFAULT_BUDGET_METRIC.upper(),
+        description="The error a budget minimises",
     )
     tile_size: IntProperty(
         name="Tile Size", default=adaptive.DEFAULT_TILE_SIZE, min=4, max=adaptive.MAX_TILE_SIZE, soft_max=64,
@@ -270,7 +282,9 @@ class CustomSamplingSettings(PropertyGroup):
     )
     min_subpasses: IntProperty(
         name="First Subpasses", default=adaptive.DEFAULT_MIN_SUBPASSES, min=2, max=MAX_SUBPASSES,
-        soft_max=16, description="Subpasses every pixel gets before any tile may stop",
+        soft_max=16, description="Subpasses every pixel gets before any tile may stop (a budget's pilot; "
+                                 f"left at {adaptive.DEFAULT_MIN_SUBPASSES}, a budget uses "
+                                 f"{adaptive.DEFAULT_BUDGET_PILOT})",
     )
     patience: IntProperty(
         name="Patience", default=adaptive.DEFAULT_PATIENCE, min=1, max=64, soft_max=16,

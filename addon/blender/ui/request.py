@@ -14,7 +14,7 @@ from typing import Optional
 import bpy
 
 from ...core import capabilities
-from ...core.adaptive import AdaptiveSettings
+from ...core.adaptive import DEFAULT_MIN_SUBPASSES, AdaptiveSettings
 from ...core.denoising import DEFAULT_DENOISER
 from ...core.image_plane_patterns import IMAGE_PLANE_PATTERNS
 from ...core.settings import SamplingSettings
@@ -162,11 +162,22 @@ def to_adaptive(cs):
     if not cs.use_adaptive or not capabilities.has(to_mode(cs), "adaptive"):
         return None
     mode = cs.adaptive_mode
+    budget = mode in ("BUDGET", "SUBPASS_BUDGET")
+    # Left at its default, First Subpasses is the mode's own (a budget's pilot is larger).
+    pilot = None if budget and cs.min_subpasses == DEFAULT_MIN_SUBPASSES else cs.min_subpasses
+    try:
+        return _adaptive_settings(cs, mode, pilot)
+    except ValueError as exc:  # in the panel's words
+        raise ValueError(str(exc).replace("budget=", "Budget ").replace("min_subpasses", "First Subpasses")) from None
+
+
+def _adaptive_settings(cs, mode: str, pilot) -> AdaptiveSettings:
     return AdaptiveSettings(
         noise_threshold=cs.noise_threshold if mode == "NOISE" else None,
         target_error=cs.target_error if mode == "TARGET" else None,
         time_budget=cs.time_budget if mode == "BUDGET" else None,
-        tile_size=cs.tile_size, min_subpasses=cs.min_subpasses, patience=cs.patience,
+        budget=cs.budget if mode == "SUBPASS_BUDGET" else None, metric=cs.budget_metric.lower(),
+        tile_size=cs.tile_size, min_subpasses=pilot, patience=cs.patience,
         patience_near=cs.patience_near, merge=cs.merge.lower(),
     )
 

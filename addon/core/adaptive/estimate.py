@@ -94,6 +94,21 @@ def filter_reach(radius: float) -> int:
 
 
 
+# Relative errors are taken against at least this value, so that black pixels do not take a
+# relative budget whole (linear colour units; Cycles' noise threshold uses sqrt(I) below 1).
+RELATIVE_FLOOR = 0.01
+
+
+def metric_slope(mean: np.ndarray, metric: str) -> np.ndarray:
+    """Per value, how much an error there counts in ``metric`` (``BUDGET_METRICS``)."""
+    m = np.maximum(mean, 0.0)
+    if metric == "compressed":
+        return (1.0 / (1.0 + m) ** 2).astype(np.float32)
+    if metric == "relative":
+        return (1.0 / np.maximum(m, RELATIVE_FLOOR)).astype(np.float32)
+    return np.ones_like(m, dtype=np.float32)
+
+
 class ErrorEstimate:
     """Each tile's estimated RMS error, from the per-pixel record ``stats`` of its subpasses.
 
@@ -213,6 +228,11 @@ class ErrorEstimate:
         # the part of the edge's error its filter reads.  Var(mean of n) = Var(A - B) na nb / n^2,
         # 1/4 for even n and just below for odd n; 1/4 is used (slightly cautious).
         d = smooth(diff, self.estimate_kernel)
+        if self.settings.mode == "budget" and self.settings.metric != "linear":
+            # The error a budget minimises: each value's difference times the metric's slope at
+            # the pixel's filtered value (x / (1 + x): 1 / (1 + x)^2; relative: 1 / x).
+            d *= metric_slope(smooth(self.stats.mean((wx0, wy0, wx1, wy1)), self.estimate_kernel),
+                              self.settings.metric)
         if self.settings.mode == "noise":
             block = errors[ty0:ty1, tx0:tx1]
             block[sel] = self.noise_errors(d, (x0 - wx0, y0 - wy0, x1 - wx0, y1 - wy0),

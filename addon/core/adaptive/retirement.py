@@ -8,10 +8,9 @@ tile that looked done and later wakes up is the failure patience guards against,
 hundreds of tiles in which none ever woke up needs only ``patience_min`` quiet rounds
 (``TargetRetirement.patience_now``).
 
-Under a time budget (``BudgetRetirement``): the threshold is re-chosen every round.  Assume each
-tile's error falls as 1/sqrt(n), estimate the cost of one more round per active pixel from the
-round just rendered, and pick the smallest threshold whose predicted remaining cost fits what is
-left of the budget.  Tiles already below it retire now.
+Under a budget (``BudgetRetirement``), in mean subpasses or seconds: the allocation that
+minimises the frame's MSE (``allocation``), re-made every round from the tiles' estimates.  A
+threshold spends n in proportion to a tile's variance, where the MSE wants its square root.
 
 Both answer ``decide(errors, counts, active, elapsed, seconds_per_pixel)`` with the tiles that
 may stop, and keep the round's ``threshold`` for the report.  When a tile allowed to stop
@@ -20,9 +19,11 @@ actually stops is the sampler's choice (deferred retirement, see ``sampler``).
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import numpy as np
 
+from .allocation import allocate
 from .settings import WAKE_EVIDENCE, AdaptiveSettings
 from .tiles import dilate
 
@@ -86,7 +87,7 @@ class TargetRetirement:
         return min(longest, max(prior, self.woke_near_after + 2))
 
     def decide(self, errors: np.ndarray, counts: np.ndarray, active: np.ndarray,
-               elapsed: float, seconds_per_pixel: float) -> np.ndarray:
+               elapsed: float, seconds_per_pixel: float, **_budget) -> np.ndarray:
         """Tiles below the target for as many rounds running as they need (``elapsed`` and
         ``seconds_per_pixel`` are the budget's, unused here)."""
         s = self.settings
@@ -113,66 +114,54 @@ class TargetRetirement:
 
 
 class BudgetRetirement:
-    """The threshold a time budget affords, re-chosen every round."""
+    """A budget - mean subpasses a pixel, or seconds - shared as the MSE wants (``allocation``).
+
+    After the pilot (``min_subpasses`` uniform rounds) each round re-estimates every active
+    tile's error at one subpass, a_t = error_t^2 n_t, and re-allocates what is left; a tile stops
+    once it has its share.  The budget is counted in rendered pixel-subpasses (margins and
+    merged rectangles included), or in seconds: then what is left is turned into
+    pixel-subpasses at the last round's cost a pixel.  ``unestimated`` counts the tiles whose
+    estimate was not finite; they get the uniform share.
+    """
 
     def __init__(self, settings: AdaptiveSettings, pixels: np.ndarray, subpasses: int):
         self.settings = settings
-        self.pixels = pixels  # per tile
+        self.pixels = np.asarray(pixels, dtype=np.float64)  # per tile
         self.subpasses = subpasses
-        self.threshold = settings.target_error  # None until the first decision
+        self.threshold = None  # no threshold: RoundReport's is None
+        self.targets: Optional[np.ndarray] = None  # per tile, the subpasses allotted
+        self.cap: Optional[int] = None  # the most any tile is allotted
+        self.unestimated = 0
+        self.pilot_over_budget = False  # a time budget the pilot alone spent
+
+    def total(self, rendered: float, elapsed: float, seconds_per_pixel: float) -> float:
+        """The pixel-subpasses this frame may render in all."""
+        s = self.settings
+        if s.budget is not None:
+            return s.budget * float(self.pixels.sum())
+        if seconds_per_pixel <= 0:
+            return rendered
+        return rendered + max(0.0, s.time_budget - elapsed) / seconds_per_pixel
 
     def decide(self, errors: np.ndarray, counts: np.ndarray, active: np.ndarray,
-               elapsed: float, seconds_per_pixel: float) -> np.ndarray:
-        """Tiles at or below this round's threshold; every tile once the budget is spent.
-        ``elapsed`` is the wall time since the frame started, ``seconds_per_pixel`` the cost
-        of one active pixel in the round just rendered."""
+               elapsed: float, seconds_per_pixel: float, rendered: float = 0.0,
+               round_cost: float = 0.0) -> np.ndarray:
+        """The tiles that have their share after this round.  ``rendered``: pixel-subpasses
+        rendered so far; ``round_cost``: one round's fixed cost in pixel-subpasses."""
         s = self.settings
-        n = counts
-        left = s.time_budget - elapsed
-        if left <= 0:
-            self.threshold = math.inf
+        if counts[active].min(initial=s.min_subpasses) < s.min_subpasses:
+            return np.zeros_like(active)  # the pilot: every tile
+        if s.time_budget is not None and elapsed >= s.time_budget:
+            self.pilot_over_budget = self.pilot_over_budget or self.targets is None
             return np.ones_like(active)
-        if n[active].min(initial=s.min_subpasses) < s.min_subpasses:
-            # Still in the first K0 rounds: all or nothing, as long as a full round still fits.
-            round_cost = seconds_per_pixel * float(self.pixels[active].sum())
-            self.threshold = math.inf if round_cost > left else None
-            return np.full_like(active, round_cost > left)
-        act = active
-        self.threshold = budget_threshold(errors[act], n[act], self.pixels[act], self.subpasses,
-                                          seconds_per_pixel, left)
-        return (n >= s.min_subpasses) & ~(errors > self.threshold)
-
-
-def rounds_needed(errors: np.ndarray, counts: np.ndarray, threshold: float, k_max: int) -> np.ndarray:
-    """More subpasses each tile needs to reach ``threshold`` if its error falls as 1/sqrt(n)."""
-    counts = np.asarray(counts, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        want = np.ceil(counts * (np.asarray(errors) / threshold) ** 2)
-    want = np.where(np.asarray(errors) <= threshold, counts, want)  # also 0/0 and inf/inf
-    want = np.where(np.isnan(want), k_max, want)
-    return np.clip(want, counts, k_max) - counts
-
-
-def budget_threshold(errors: np.ndarray, counts: np.ndarray, pixels: np.ndarray, k_max: int,
-                     seconds_per_pixel: float, seconds_left: float) -> float:
-    """Smallest error threshold whose predicted remaining cost fits in ``seconds_left``."""
-    errors = np.asarray(errors, dtype=np.float64)
-    pixels = np.asarray(pixels, dtype=np.float64)
-    finite = errors[np.isfinite(errors) & (errors > 0)]
-
-    def cost(t):
-        return float((rounds_needed(errors, counts, t, k_max) * pixels).sum()) * seconds_per_pixel
-
-    if finite.size == 0 or cost(0.0) <= seconds_left:
-        return 0.0
-    lo, hi = math.log(finite.min()) - 8.0, math.log(finite.max()) + 1e-9
-    if cost(math.exp(hi)) > seconds_left:
-        return math.exp(hi)
-    for _ in range(60):  # bisection on log(threshold); cost only falls as the threshold rises
-        mid = 0.5 * (lo + hi)
-        if cost(math.exp(mid)) <= seconds_left:
-            hi = mid
-        else:
-            lo = mid
-    return math.exp(hi)
-
+        a = np.where(active, errors.astype(np.float64) ** 2 * counts, 0.0)
+        unknown = active & ~np.isfinite(a)
+        self.unestimated = max(self.unestimated, int(unknown.sum()))
+        round_now = int(counts[active].max(initial=0))
+        # What each tile will have cost: retired tiles their counts, active ones at least theirs.
+        budget = self.total(rendered, elapsed, seconds_per_pixel)
+        spent_model = float((self.pixels * counts).sum())
+        budget -= max(0.0, rendered - spent_model)  # margins and merging already paid for
+        self.targets, self.cap = allocate(np.where(active, a, 0.0), self.pixels, counts, budget,
+                                          self.subpasses, round_now, round_cost)
+        return counts >= np.round(self.targets)

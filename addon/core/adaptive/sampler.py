@@ -16,6 +16,7 @@ estimate's bookkeeping on top.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence
 
@@ -60,6 +61,10 @@ class AdaptiveSampler:
                  kernel: Optional[np.ndarray] = None):
         self.settings = settings
         self.subpasses = check_integer("subpasses", subpasses, 1, 1 << 20)
+        if settings.budget is not None and settings.budget > self.subpasses:
+            raise ValueError(f"a budget of {settings.budget:g} mean subpasses exceeds the {self.subpasses} subpasses "
+                             f"a pixel may get (Subpasses, --subpasses); give at least "
+                             f"{math.ceil(settings.budget)} subpasses")
         self.margin = check_integer("margin", margin, 0, 1 << 12)
         # A pixel's reconstruction reads its neighbours within the filter support: a flat tile
         # next to an edge is not done while the edge's samples still move its border pixels, so
@@ -85,6 +90,7 @@ class AdaptiveSampler:
         self._observed = 0
         self._round_seconds = 0.0
         self._elapsed = 0.0
+        self._rendered = 0.0  # pixel-subpasses rendered so far (a budget counts them)
         self.last_errors = np.full(self.grid.shape, np.inf)
         self.defer_retirement = True  # see ``plan``; a replayed schedule retires when recorded
         self.plan_fraction = 1.0  # modelled cost of this round's plan over a full round's
@@ -202,6 +208,7 @@ class AdaptiveSampler:
         full_plan = plan == [(0, 0, self.grid.width, self.grid.height)]
         needed = self.grid.width * self.grid.height if full_plan else int(self.needed_mask().sum())
         active_px = float(self.grid.pixels[self.active].sum())
+        self._rendered += float(sum(rect_area(r) for r in plan))
         self.counts[self.active] += 1
         errors = self.tile_errors()
         self.last_errors = errors
@@ -225,7 +232,8 @@ class AdaptiveSampler:
 
     def _decide(self, errors: np.ndarray, elapsed: float, seconds_per_pixel: float) -> np.ndarray:
         """The tiles the retirement policy lets stop after this round."""
-        return self.retirement.decide(errors, self.counts, self.active, elapsed, seconds_per_pixel)
+        return self.retirement.decide(errors, self.counts, self.active, elapsed, seconds_per_pixel,
+                                      rendered=self._rendered, round_cost=self.planner.overhead_pixels)
 
 
 class ReplaySampler(AdaptiveSampler):

@@ -29,6 +29,20 @@ CYCLES_THRESHOLD_SCALE = 5.0
 # 16x16 tile within about this factor of the tile's mean.
 NOISE_DETAIL_FACTOR = 3.0
 DEFAULT_TILE_SIZE = 16
+# What a budget minimises (``BudgetRetirement``): the MSE of x / (1 + x) (bright emitters
+# thousands of times the walls do not take the whole budget; the benchmark's RMSE), of linear
+# values, or relative to each pixel's value.
+BUDGET_METRICS = {
+    "compressed": "MSE of x / (1 + x): linear values, bright ones compressed (the benchmark's RMSE)",
+    "linear": "MSE of the linear values",
+    "relative": "MSE relative to each pixel's value (sigma / mu)",
+}
+DEFAULT_BUDGET_METRIC = "compressed"
+# The pilot of a budget (its first uniform subpasses): the allocation is only as good as the
+# estimate of each tile's error it starts from (see docs/adaptive.md).
+DEFAULT_BUDGET_PILOT = 4
+# Without --subpasses, the most a pixel gets under a budget of B mean subpasses is this times B.
+BUDGET_MAX_FACTOR = 4
 # Two halves need two values.  Measured on flat_and_detail (640x480, K = 16): K0 = 2 rendered 0.25
 # of the uniform work against 0.36 for K0 = 4, at the same RMSE.
 DEFAULT_MIN_SUBPASSES = 2
@@ -74,13 +88,17 @@ def check_integer(name: str, value, lo: int, hi: int) -> int:
 @dataclass(frozen=True)
 class AdaptiveSettings:
     """When a tile stops getting subpasses: a noise threshold (the default), an absolute error
-    target, or a time budget - one of them."""
+    target, or a budget (mean subpasses a pixel, or seconds) - one of them."""
 
     target_error: Optional[float] = None  # estimated RMS error per tile, linear colour units
     noise_threshold: Optional[float] = None  # Cycles' relative noise threshold (the default mode)
     time_budget: Optional[float] = None  # seconds for the whole frame
+    budget: Optional[float] = None  # mean subpasses a pixel
+    metric: str = DEFAULT_BUDGET_METRIC  # what a budget minimises (BUDGET_METRICS)
     tile_size: int = DEFAULT_TILE_SIZE
-    min_subpasses: int = DEFAULT_MIN_SUBPASSES  # K0: every tile gets at least these
+    # K0: every tile gets at least these (a budget's pilot); None: DEFAULT_BUDGET_PILOT under a
+    # budget, else DEFAULT_MIN_SUBPASSES.
+    min_subpasses: Optional[int] = None
     patience: int = DEFAULT_PATIENCE  # rounds running a tile must be below the target to stop
     patience_near: int = DEFAULT_PATIENCE_NEAR  # the same, for a tile next to one still sampling
     patience_min: int = DEFAULT_PATIENCE_MIN  # the least patience this frame's wake-ups can justify
@@ -88,10 +106,10 @@ class AdaptiveSettings:
     overhead_pixels: Optional[float] = None  # None: measured by the renderer (see ``overhead_pixels``)
 
     def __post_init__(self):
-        given = [f"{name}={getattr(self, name)!r}" for name in ("noise_threshold", "target_error", "time_budget")
-                 if getattr(self, name) is not None]
+        given = [f"{name}={getattr(self, name)!r}" for name in ("noise_threshold", "target_error", "time_budget",
+                                                                "budget") if getattr(self, name) is not None]
         if len(given) > 1:
-            raise ValueError(f"{' and '.join(given)}: give a noise threshold, an error target or a time "
+            raise ValueError(f"{' and '.join(given)}: give a noise threshold, an error target or a "
                              "budget, not several (they are different stopping rules)")
         if not given:
             object.__setattr__(self, "noise_threshold", DEFAULT_NOISE_THRESHOLD)
@@ -112,8 +130,23 @@ class AdaptiveSettings:
                 raise ValueError(f"time_budget={self.time_budget!r} must be > 0 seconds")
             object.__setattr__(self, "time_budget", t)
         object.__setattr__(self, "tile_size", check_integer("tile_size", self.tile_size, 1, MAX_TILE_SIZE))
+        if self.min_subpasses is None:
+            object.__setattr__(self, "min_subpasses", DEFAULT_BUDGET_PILOT if self.mode == "budget"
+                               else DEFAULT_MIN_SUBPASSES)
         object.__setattr__(self, "min_subpasses",
                            check_integer("min_subpasses", self.min_subpasses, 2, 1 << 16))
+        if self.budget is not None:
+            b = check_number("budget", self.budget)
+            if b < 1:
+                raise ValueError(f"budget={self.budget!r} is below one subpass a pixel; the smallest valid "
+                                 f"budget is {self.min_subpasses} (the pilot)")
+            if b < self.min_subpasses:
+                raise ValueError(f"budget={self.budget!r} is below the pilot of {self.min_subpasses} subpasses "
+                                 f"every pixel gets first; the smallest valid budget is {self.min_subpasses} "
+                                 f"(or a smaller min_subpasses, at least 2)")
+            object.__setattr__(self, "budget", b)
+        if self.metric not in BUDGET_METRICS:
+            raise ValueError(f"metric={self.metric!r} is not a budget metric; choose one of {sorted(BUDGET_METRICS)}")
         object.__setattr__(self, "patience", check_integer("patience", self.patience, 1, 1 << 16))
         object.__setattr__(self, "patience_near", check_integer("patience_near", self.patience_near, 1, 1 << 16))
         # Capped at patience, so that a small patience asked for is not raised.
@@ -130,8 +163,8 @@ class AdaptiveSettings:
 
     @property
     def mode(self) -> str:
-        """"noise" (relative threshold), "target" (absolute RMS) or "budget"."""
-        if self.time_budget is not None:
+        """"noise" (relative threshold), "target" (absolute RMS) or "budget" (subpasses or seconds)."""
+        if self.time_budget is not None or self.budget is not None:
             return "budget"
         return "noise" if self.noise_threshold is not None else "target"
 
@@ -141,12 +174,15 @@ class AdaptiveSettings:
         return self.noise_threshold if self.noise_threshold is not None else self.target_error
 
     def to_metadata(self) -> Dict[str, object]:
-        return {"mode": self.mode, "noise_threshold": self.noise_threshold,
-                "target_error": self.target_error, "time_budget": self.time_budget,
-                "tile_size": self.tile_size, "min_subpasses": self.min_subpasses, "patience": self.patience,
-                "patience_near": self.patience_near, "patience_min": self.patience_min,
-                "merge": self.merge,
-                "overhead_pixels": self.overhead_pixels}
+        out = {"mode": self.mode, "noise_threshold": self.noise_threshold,
+               "target_error": self.target_error, "time_budget": self.time_budget,
+               "tile_size": self.tile_size, "min_subpasses": self.min_subpasses, "patience": self.patience,
+               "patience_near": self.patience_near, "patience_min": self.patience_min,
+               "merge": self.merge,
+               "overhead_pixels": self.overhead_pixels}
+        if self.mode == "budget":  # only here: the other modes' schedules keep their keys
+            out.update(budget=self.budget, metric=self.metric)
+        return out
 
 
 def overhead_pixels(seconds_per_pixel: float, overhead_seconds: float = RENDER_OVERHEAD_SECONDS) -> float:
