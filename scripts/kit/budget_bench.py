@@ -6,7 +6,9 @@ Per scene, in one run: a reference (jittered, another Cycles seed); one uniform 
 the target); budgets swept (B = K/2, 3K/4, K, each with at most 4 B subpasses a pixel, halved
 or doubled until the target is bracketed); Cycles' adaptive sampling swept by threshold at
 4x the uniform samples at most.  Seconds are in-process render calls (the scene open and the
-process start are the same for every method); errors are RMSE of x / (1 + x).
+process start are the same for every method): each budget run is timed ``rounds`` times, each
+time beside a plain uniform render of K subpasses, and the medians are compared (the machine is
+shared).  Errors are RMSE of x / (1 + x).
 
 Two oracle bounds on the speed-up of any tile allocation at equal RMSE:
 - "variance": issue 19's, from the spread of the K subpass images per 16x16 tile
@@ -91,7 +93,7 @@ def _next_budget(runs, target, limit):
     return []
 
 
-def bench_scene(name, scene, k, n, time_to, bracket, out_dir, native):
+def bench_scene(name, scene, k, n, time_to, bracket, out_dir, native, rounds=3):
     bh = dict(filter="blackman-harris", radius=1.5)
     with cycles_seed(scene, REFERENCE_SEED_OFFSET):
         ref = jobs.render_frame("shift", scene, SamplingSettings(pattern="jittered", subpasses=4 * k, samples=n,
@@ -100,28 +102,44 @@ def bench_scene(name, scene, k, n, time_to, bracket, out_dir, native):
     uni = SamplingSettings(subpasses=2 * k, samples=n, **bh)
     curve, images = uniform_curve(scene, uni, ref)
     target = curve[k - 1]["rmse_c"]
-    t_uniform = time_to(target, [(c["seconds"], c["rmse_c"]) for c in curve])
+    # The uniform time: a plain render of K subpasses, timed as ours are (the curve's render
+    # also copies every subpass out, and its prefixes only give the shape of the curve); timed
+    # again beside every budget run below, and the median taken: the machine is shared.
+    uniform_times = []
+
+    def time_uniform():
+        t = time.perf_counter()
+        plain = jobs.render_frame("shift", scene, SamplingSettings(subpasses=k, samples=n, **bh))
+        uniform_times.append(time.perf_counter() - t)
+        assert rmse_compressed(plain.pixels, ref) == target  # the same samples as the curve's K-th prefix
+
+    time_uniform()
     from bench_adaptive import oracle_speedup
 
-    row = {"K": k, "N": n, "target_rmse_c": target, "uniform_seconds": t_uniform,
+    row = {"K": k, "N": n, "target_rmse_c": target,
            "oracle_variance": round(oracle_speedup(images[:k], ref), 4)}
     row["oracle_measured"], a = measured_oracle(images, uni.offsets(), uni.make_filter(), ref,
                                                 {k // 4, k // 2, k, 2 * k})
     row["oracle_measured"] = round(row["oracle_measured"], 4)
     row["uniform_curve"] = curve
     del images
-    print(f"[{name}] uniform K={k}: {t_uniform:.2f} s to RMSE_c {target:.5g}; oracle bounds: variance "
+    print(f"[{name}] uniform K={k}: {uniform_times[0]:.2f} s to RMSE_c {target:.5g}; oracle bounds: variance "
           f"{row['oracle_variance']:.3f}x, measured error curves {row['oracle_measured']:.3f}x", flush=True)
     ours, sweep, best = [], [k / 2, 3 * k / 4, float(k)], None
     while sweep:
         b = sweep.pop(0)
         kmax = BUDGET_MAX_FACTOR * math.ceil(b)
-        t = time.perf_counter()
-        out = jobs.render_frame("shift", scene, SamplingSettings(subpasses=kmax, samples=n, **bh),
-                                adaptive=AdaptiveSettings(budget=b))
-        sec = time.perf_counter() - t
+        secs = []
+        for _ in range(rounds):  # each beside a uniform render: the medians are compared
+            time_uniform()
+            t = time.perf_counter()
+            out = jobs.render_frame("shift", scene, SamplingSettings(subpasses=kmax, samples=n, **bh),
+                                    adaptive=AdaptiveSettings(budget=b))
+            secs.append(time.perf_counter() - t)
+        sec = float(np.median(secs))
         meta = out.metadata["adaptive"]
-        r = {"budget": round(b, 3), "k_max": kmax, "seconds": round(sec, 3), "rmse_c": rmse_compressed(out.pixels, ref),
+        r = {"budget": round(b, 3), "k_max": kmax, "seconds": round(sec, 3), "seconds_each": [round(v, 3) for v in secs],
+             "rmse_c": rmse_compressed(out.pixels, ref),
              "mean_subpasses": meta["mean_subpasses"], "rendered_pixel_subpasses": round(
                  meta["rendered_pixel_fraction"] * kmax, 3), "renders": meta["renders"], "rounds": meta["rounds"],
              "max_subpasses_got": meta["max_subpasses_got"]}
@@ -146,6 +164,8 @@ def bench_scene(name, scene, k, n, time_to, bracket, out_dir, native):
         if not sweep:
             sweep = bracket(on, "threshold", target, 6)
     row["cycles_adaptive"] = on
+    t_uniform = float(np.median(uniform_times))
+    row["uniform_seconds"] = [round(v, 3) for v in uniform_times]
     t_ours = time_to(target, [(r["seconds"], r["rmse_c"]) for r in ours])
     t_nat = time_to(target, [(r["seconds"], r["rmse_c"]) for r in on])
     row["time_to_target"] = {"uniform": t_uniform, "ours": t_ours, "cycles_adaptive": t_nat}

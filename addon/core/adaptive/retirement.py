@@ -113,6 +113,13 @@ class TargetRetirement:
         return (n >= s.min_subpasses) & (self._streak >= need)
 
 
+# The least predicted gain over the uniform share for which a budget allocates (see ``decide``).
+ALLOCATION_MIN_GAIN = 1.05
+# Settled on the uniform share, a budget re-estimates every this many rounds: the estimate and
+# the allocation cost 4 % of a uniform render on room_corner at 320x240 when made every round.
+UNIFORM_RECHECK_ROUNDS = 4
+
+
 class BudgetRetirement:
     """A budget - mean subpasses a pixel, or seconds - shared as the MSE wants (``allocation``).
 
@@ -133,6 +140,13 @@ class BudgetRetirement:
         self.cap: Optional[int] = None  # the most any tile is allotted
         self.unestimated = 0
         self.pilot_over_budget = False  # a time budget the pilot alone spent
+        self.predicted_gain = 1.0  # the last allocation's predicted MSE gain over the uniform share
+        self._uniform_since: Optional[int] = None  # the round the uniform share was settled on
+
+    def estimate_due(self, round_: int) -> bool:
+        """Whether the tiles' errors are needed after round ``round_`` (the sampler skips them)."""
+        since = self._uniform_since
+        return since is None or (round_ - since) % UNIFORM_RECHECK_ROUNDS == 0
 
     def total(self, rendered: float, elapsed: float, seconds_per_pixel: float) -> float:
         """The pixel-subpasses this frame may render in all."""
@@ -154,14 +168,29 @@ class BudgetRetirement:
         if s.time_budget is not None and elapsed >= s.time_budget:
             self.pilot_over_budget = self.pilot_over_budget or self.targets is None
             return np.ones_like(active)
+        round_now = int(counts[active].max(initial=0))
+        if self.targets is not None and not self.estimate_due(round_now - 1):
+            return counts >= np.round(self.targets)  # the uniform share, settled
         a = np.where(active, errors.astype(np.float64) ** 2 * counts, 0.0)
         unknown = active & ~np.isfinite(a)
         self.unestimated = max(self.unestimated, int(unknown.sum()))
-        round_now = int(counts[active].max(initial=0))
         # What each tile will have cost: retired tiles their counts, active ones at least theirs.
         budget = self.total(rendered, elapsed, seconds_per_pixel)
         spent_model = float((self.pixels * counts).sum())
         budget -= max(0.0, rendered - spent_model)  # margins and merging already paid for
-        self.targets, self.cap = allocate(np.where(active, a, 0.0), self.pixels, counts, budget,
-                                          self.subpasses, round_now, round_cost)
+        self.targets, self.cap = allocate(a, self.pixels, counts, budget, self.subpasses, round_now, round_cost)
+        # Where the allocation predicts little over the uniform share, every tile takes that share:
+        # a round over part of the frame pays its margins and its renders' fixed costs, and the
+        # estimate's noise alone spreads an even scene's tiles (room_corner, docs/adaptive.md).
+        share = np.clip(np.full(a.shape, budget / float(self.pixels.sum())), counts, self.subpasses)
+        known = np.isfinite(a)
+        weighted = self.pixels[known] * a[known]
+        self.predicted_gain = (float((weighted / share[known]).sum()) / float((weighted / self.targets[known]).sum())
+                               if weighted.sum() > 0 else 1.0)
+        if self.predicted_gain < ALLOCATION_MIN_GAIN:
+            self.targets, self.cap = share, int(np.round(share.max()))
+            if self._uniform_since is None:
+                self._uniform_since = round_now - 1
+        else:
+            self._uniform_since = None
         return counts >= np.round(self.targets)

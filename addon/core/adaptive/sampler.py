@@ -210,7 +210,9 @@ class AdaptiveSampler:
         active_px = float(self.grid.pixels[self.active].sum())
         self._rendered += float(sum(rect_area(r) for r in plan))
         self.counts[self.active] += 1
-        errors = self.tile_errors()
+        # A budget that settled on the uniform share re-estimates only every few rounds.
+        due = getattr(self.retirement, "estimate_due", None)
+        errors = self.tile_errors() if due is None or due(self.round) else self.last_errors
         self.last_errors = errors
         quiet = self._decide(errors, self._elapsed, round_wall / active_px if active_px else 0.0) & self.active
         if self.round + 1 >= self.subpasses:
@@ -232,6 +234,9 @@ class AdaptiveSampler:
 
     def _decide(self, errors: np.ndarray, elapsed: float, seconds_per_pixel: float) -> np.ndarray:
         """The tiles the retirement policy lets stop after this round."""
+        # One more round costs at least one render's fixed cost.  Counting each of the round's
+        # renders instead (measured at 320x240: 4 to 6 a round) lowered dof_subject's cap from 32
+        # to 21 subpasses and its speed-up from 1.11x to 0.95x (docs/adaptive.md).
         return self.retirement.decide(errors, self.counts, self.active, elapsed, seconds_per_pixel,
                                       rendered=self._rendered, round_cost=self.planner.overhead_pixels)
 
