@@ -34,8 +34,9 @@ RENDER_DESCRIPTION = ("Render a scene with Custom Sampling: one Cycles subpass p
 RENDER_EPILOG = """\
 --adaptive renders the first subpasses everywhere, then later ones only over the tiles whose noise
 is still above --noise-threshold (Cycles' relative threshold, default 0.01; or an absolute
---target-error, 0 for noise-free scenes; or, with --time-budget, the tiles with the largest errors
-until the time is spent); --subpass-map writes how many subpasses each pixel got.  With --cache,
+--target-error, 0 for noise-free scenes); or, with --budget B (mean subpasses a pixel) or
+--time-budget S, over the tiles whose share of the budget the frame's error wants them to have;
+--subpass-map writes how many subpasses each pixel got.  With --cache,
 changing only the filter re-filters without rendering (add --refilter to make sure nothing renders),
 and a scene found to be noise-free renders one sample per subpass (--no-noise-probe turns that off).
 
