@@ -244,10 +244,10 @@ class AdaptivePlanner(Planner):
             raise RenderError(f"adaptive render stopped in round {self.sampler.round}")
         self._save_schedule()
         retirement = self.sampler.retirement
-        if getattr(retirement, "pilot_over_budget", False):
+        if self.adaptive.mode == "budget" and retirement.pilot_over_budget:
             self.job.notes.append(f"the pilot of {self.adaptive.min_subpasses} subpasses alone took the time budget "
                                   f"of {self.adaptive.time_budget:g} s: the image has the pilot's subpasses only")
-        if getattr(retirement, "unestimated", 0):
+        if self.adaptive.mode == "budget" and retirement.unestimated:
             self.job.notes.append(f"{retirement.unestimated} tiles had no finite error estimate and were sampled "
                                   f"as in a uniform render")
         return self.acc.result()

@@ -46,6 +46,12 @@ def neyman(a: np.ndarray, pixels: np.ndarray, have: np.ndarray, cap: float, budg
     return np.clip(lo * root, have, cap)
 
 
+def uniform_share(budget: float, pixels: np.ndarray, have: np.ndarray, k_max: int) -> np.ndarray:
+    """Every tile's count under the uniform share of ``budget`` (``budget / sum pixels``), no
+    less than it ``have`` and no more than ``k_max``."""
+    return np.clip(np.full(np.shape(have), budget / float(np.sum(pixels))), have, k_max)
+
+
 def allocate(a: np.ndarray, pixels: np.ndarray, have: np.ndarray, budget: float, k_max: int,
              round_now: int, round_cost: float) -> Tuple[np.ndarray, int]:
     """(subpasses per tile, the cap chosen) for ``budget`` pixel-subpasses in all, ``have``
@@ -56,8 +62,7 @@ def allocate(a: np.ndarray, pixels: np.ndarray, have: np.ndarray, budget: float,
     pixels = np.asarray(pixels, dtype=np.float64)
     have = np.asarray(have, dtype=np.float64)
     unknown = ~np.isfinite(a)
-    share = budget / float(pixels.sum())
-    fixed_n = np.clip(np.full(a.shape, share), have, k_max)
+    fixed_n = uniform_share(budget, pixels, have, k_max)
     lo_cap = max(int(have.max(initial=0)), round_now, 1)
     caps = sorted({min(k_max, max(lo_cap, int(round(lo_cap * 2 ** (i / 4))))) for i in range(0, 64)} | {k_max})
     best, best_err = None, math.inf

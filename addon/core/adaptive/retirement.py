@@ -13,7 +13,8 @@ minimises the frame's MSE (``allocation``), re-made every round from the tiles' 
 threshold spends n in proportion to a tile's variance, where the MSE wants its square root.
 
 Both answer ``decide(errors, counts, active, elapsed, seconds_per_pixel)`` with the tiles that
-may stop, and keep the round's ``threshold`` for the report.  When a tile allowed to stop
+may stop, keep the round's ``threshold`` for the report, and say with ``estimate_due(round)``
+whether the sampler must estimate the tiles' errors for that round.  When a tile allowed to stop
 actually stops is the sampler's choice (deferred retirement, see ``sampler``).
 """
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Optional
 
 import numpy as np
 
-from .allocation import allocate
+from .allocation import allocate, uniform_share
 from .settings import WAKE_EVIDENCE, AdaptiveSettings
 from .tiles import dilate
 
@@ -86,6 +87,10 @@ class TargetRetirement:
         prior = max(p, s.patience_near) if p >= s.patience else max(p, math.ceil(longest * p / s.patience))
         return min(longest, max(prior, self.woke_near_after + 2))
 
+    def estimate_due(self, round_: int) -> bool:
+        """The tiles' errors are needed after every round."""
+        return True
+
     def decide(self, errors: np.ndarray, counts: np.ndarray, active: np.ndarray,
                elapsed: float, seconds_per_pixel: float, **_budget) -> np.ndarray:
         """Tiles below the target for as many rounds running as they need (``elapsed`` and
@@ -115,8 +120,9 @@ class TargetRetirement:
 
 # The least predicted gain over the uniform share for which a budget allocates (see ``decide``).
 ALLOCATION_MIN_GAIN = 1.05
-# Settled on the uniform share, a budget re-estimates every this many rounds: the estimate and
-# the allocation cost 4 % of a uniform render on room_corner at 320x240 when made every round.
+# Settled on the uniform share, a budget re-estimates every this many rounds.  Profiled on
+# room_corner at 320x240 (B = 16): an estimate takes about 6 ms (0.044 s for 7), so the skipped
+# ones save about 0.05 s of an 8 s render.
 UNIFORM_RECHECK_ROUNDS = 4
 
 
@@ -182,7 +188,7 @@ class BudgetRetirement:
         # Where the allocation predicts little over the uniform share, every tile takes that share:
         # a round over part of the frame pays its margins and its renders' fixed costs, and the
         # estimate's noise alone spreads an even scene's tiles (room_corner, docs/adaptive.md).
-        share = np.clip(np.full(a.shape, budget / float(self.pixels.sum())), counts, self.subpasses)
+        share = uniform_share(budget, self.pixels, counts, self.subpasses)
         known = np.isfinite(a)
         weighted = self.pixels[known] * a[known]
         self.predicted_gain = (float((weighted / share[known]).sum()) / float((weighted / self.targets[known]).sum())

@@ -211,8 +211,7 @@ class AdaptiveSampler:
         self._rendered += float(sum(rect_area(r) for r in plan))
         self.counts[self.active] += 1
         # A budget that settled on the uniform share re-estimates only every few rounds.
-        due = getattr(self.retirement, "estimate_due", None)
-        errors = self.tile_errors() if due is None or due(self.round) else self.last_errors
+        errors = self.tile_errors() if self.retirement.estimate_due(self.round) else self.last_errors
         self.last_errors = errors
         quiet = self._decide(errors, self._elapsed, round_wall / active_px if active_px else 0.0) & self.active
         if self.round + 1 >= self.subpasses:
