@@ -96,7 +96,6 @@ def check_combination(args) -> None:
 
     capabilities.check(args.mode, ["farm"] + [name for name, on in (
         ("cache", args.cache), ("refilter", args.refilter), ("adaptive", args.adaptive),
-        ("partial", getattr(args, "partial", None)),
-        ("error", error.requested(**cli.reconstruction_options(args)))) if on])
+        ("partial", getattr(args, "partial", None))) if on] + error.features(**cli.reconstruction_options(args)))
     if args.subpass_map:  # an output of adaptive renders, which the table refused already
         raise ValueError("--subpass-map is not supported with --dask/--workers (render without them)")

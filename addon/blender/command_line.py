@@ -193,6 +193,7 @@ def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> Non
     cache = cli.cache_from_args(args)
     only = cli.partial_range_from_args(args, settings, adaptive)
     from . import jobs
+    from .jobs.subpass_job import placed_settings
     from .output import check_writable, frame_path, write_output, write_png_preview
 
     if adaptive is not None:
@@ -236,10 +237,16 @@ def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> Non
 
     render_frame = jobs.render_frame
     extra = {}
+    switches = ()
     if args.denoise is not None:
         if backend is not None:
             capabilities.check(args.mode, ["denoise", "farm"])
         extra["denoise"] = args.denoise
+        from .denoise import DenoiseSink
+
+        # The job's own settings and key: the cache report below must look for the same entry.
+        settings = placed_settings(settings, [DenoiseSink])
+        switches = DenoiseSink.switches
     if backend is not None:  # imported only here: plain renders and the add-on never need it
         ext, options = backend
         render_frame = closing.enter_context(ext.backend(options, args, frames))
@@ -262,7 +269,7 @@ def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> Non
             continue
         if args.cache and adaptive is None and (args.refilter or not args.quiet) and frame == scene.frame_current:
             with render_log.captured():  # Cycles may start its devices here (the CUEW warning)
-                report = jobs.cache_report(scene, settings, cache, args.noise_probe)
+                report = jobs.cache_report(scene, settings, cache, args.noise_probe, switches)
             if args.refilter and report.to_render:
                 raise ValueError(f"--refilter cannot re-filter: only {report.cached} of the {report.total} subpasses are in the "
                                  f"cache {os.path.abspath(args.cache)!r}; drop --refilter to render the other "

@@ -30,6 +30,7 @@ import numpy as np
 import bpy
 
 from ..core import denoising, exr_io, interrupts, render_log
+from ..core import error as core_error
 from .jobs.cycles_setup import fast_temp_dir, render_layer
 from .jobs.interface import RenderCancelled, RenderError, RenderOutput
 
@@ -231,15 +232,19 @@ class DenoiseSink:
 
     It needs the rendered view layer's Denoising Data (``switches``): the job's cache key and
     ``PassInfo`` count it as on, and ``enable`` turns it on inside the job's scene guard, which
-    restores the user's setting.  ``attach`` gives the film a ``core.denoising.DenoiseInput``
-    sensor: every subpass it adds (rendered or cached) also goes, Combined with its albedo and
-    normal, into a box-filter accumulator, which is what OIDN denoises.  ``finish`` lays the
-    result out as Cycles does (``core/denoising.py``): Combined denoised, Noisy Image the
-    reconstruction with the chosen filter; every other pass (Denoising Albedo and Normal too) is
-    the chosen filter's.
+    restores the user's setting.  It needs ``placement`` 'filter' (``core/placement.py``): the job
+    moves its subpasses so that every pixel's own samples cover the filter's support.  ``attach``
+    gives the film a ``core.denoising.DenoiseInput`` sensor (each pixel's own samples, Combined
+    with albedo and normal, weighted to converge to the chosen filter), and asks it to keep its
+    two halves.  ``finish`` denoises the whole input and, for the ensemble (``denoising.ENSEMBLE``),
+    each half too, and blends the denoised image with the film's reconstruction by the halves'
+    cross-validation weights (``denoising.ensemble_weights``; written as the Denoise Weight pass).
+    The layout is Cycles' (``core/denoising.py``): Combined the result, Noisy Image the film's
+    reconstruction with the chosen filter; every other pass is the chosen filter's.
     """
 
     switches = ("denoising_store_passes",)
+    placement = "filter"
 
     def __init__(self, denoiser: str = denoising.DEFAULT_DENOISER, prefilter: str = denoising.DEFAULT_PREFILTER):
         self.denoiser = denoising.check_denoiser(denoiser)
@@ -247,45 +252,81 @@ class DenoiseSink:
             raise ValueError("DenoiseSink needs a denoiser")
         self.prefilter = denoising.check_prefilter(prefilter)
         self.input: Optional[denoising.DenoiseInput] = None
+        self.halves = None
 
     def __repr__(self):
         return f"DenoiseSink(denoiser={self.denoiser!r}, prefilter={self.prefilter!r})"
 
     def attach(self, film, layer_name: str) -> None:
-        self.input = denoising.DenoiseInput(layer_name)
+        self.input = denoising.DenoiseInput(layer_name, film.filter)
         film.attach(self.input)
+        if denoising.ensemble(self.denoiser):
+            self.halves = film.keep_halves()
 
     def enable(self, scene) -> None:
         check_available()
         render_layer(scene).cycles.denoising_store_passes = True
 
     def finish(self, out: RenderOutput, job) -> RenderOutput:
-        if job.cancel():  # asked to stop while the last subpass rendered: before OIDN runs
-            raise RenderCancelled(f"cancelled before denoising (all {job.settings.subpasses} subpasses rendered)")
+        def check_stop(when: str) -> None:
+            if job.cancel():  # each OIDN call takes seconds at 1080p: a stop comes between them
+                raise RenderCancelled(f"cancelled {when} (all {job.settings.subpasses} subpasses rendered)")
+
+        check_stop("before denoising")  # asked to stop while the last subpass rendered
         full = self.input.result()
         if full is None:
             raise RenderError("no subpass reached the denoiser")
-        # Cropped exactly as the film crops its own image (render border, crop or not).
-        box = job.film.geometry.crop(full)
-        return denoise_output(out, box[..., :4], box[..., 4:7], box[..., 7:10], self.prefilter, self.denoiser,
-                              accumulate_seconds=self.input.seconds)
+        t = time.perf_counter()
+        crop = job.film.geometry.crop  # as the film crops its own image (render border, crop or not)
+        den = _denoise_stack(crop(full), self.prefilter)
+        calls, weights, notes = 1, None, []
+        if self.halves is not None and min(self.input.counts) >= 2:
+            den_halves = []
+            for h in (0, 1):
+                check_stop("while denoising")
+                den_halves.append(_denoise_stack(crop(self.input.result(h)), self.prefilter))
+            calls += 2
+            user = [crop(np.nan_to_num(x)) for x in self.halves.images()]
+            rec = user
+            if job.film.selection is not None:  # --support auto: the halves take the film's selection
+                sel = crop(job.film.selection)
+                rec = [core_error.apply_selection(x, sel, job.film.bank) for x in user]
+            weights = denoising.ensemble_weights(den_halves, rec, user)
+            result = denoising.blend(out.pixels, den, weights)
+        else:
+            result = den
+            if self.halves is not None:
+                notes.append(f"the ensemble needs two subpasses in each half ({core_error.MIN_SUBPASSES} in all); "
+                             f"the {sum(self.input.counts)} subpasses were denoised alone")
+        seconds = time.perf_counter() - t + self.input.seconds
+        return denoised_output(out, result, self.prefilter, self.denoiser, seconds, calls, weights, notes)
 
 
-def denoise_output(out: RenderOutput, image: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
-                   prefilter: str = denoising.DEFAULT_PREFILTER, denoiser: str = denoising.DEFAULT_DENOISER,
-                   accumulate_seconds: float = 0.0) -> RenderOutput:
-    """``out`` with ``pixels`` (Combined) replaced by OIDN's denoising of ``image`` with ``albedo``
-    and ``normal`` (each (H, W, C) like ``out.pixels``), and the undenoised ``out.pixels`` kept
-    in ``passes`` as Noisy Image."""
+def _denoise_stack(stack: np.ndarray, prefilter: str) -> np.ndarray:
+    """OIDN on a (h, w, 10) RGBA + albedo + normal stack; (h, w, 4)."""
+    albedo, normal = denoising.condition_aux(stack[..., 4:7], stack[..., 7:10])
+    return denoise(stack[..., :4], albedo, normal, prefilter=prefilter)
+
+
+def denoised_output(out: RenderOutput, result: np.ndarray, prefilter: str, denoiser: str, seconds: float,
+                    calls: int = 1, weights: Optional[np.ndarray] = None, notes=()) -> RenderOutput:
+    """``out`` with ``pixels`` (Combined) replaced by ``result``, the undenoised ``out.pixels``
+    kept in ``passes`` as Noisy Image, and the ensemble's ``weights`` (H, W) as the Denoise
+    Weight pass."""
     layer = out.view_layer or render_layer(bpy.context.scene).name
-    t = time.perf_counter()
-    albedo, normal = denoising.condition_aux(albedo, normal)
-    den = denoise(image, albedo, normal, prefilter=prefilter)
     metadata = dict(out.metadata)
     metadata["denoise"] = {"denoiser": denoiser, "prefilter": prefilter, "hdr": True, "quality": QUALITY,
-                           "via": "Blender compositor Denoise node", "input_filter": denoising.DENOISE_INPUT_FILTER,
-                           "noisy_pass": denoising.NOISY_PASS}
+                           "via": "Blender compositor Denoise node", "input": denoising.DENOISE_INPUT,
+                           "noisy_pass": denoising.NOISY_PASS, "denoiser_calls": calls,
+                           **({"weight_pass": denoising.WEIGHT_PASS,
+                               "mean_weight": round(float(weights.mean()), 4)} if weights is not None else {})}
+    passes = denoising.with_noisy(out.passes, layer, out.pixels)
+    if weights is not None:
+        passes[f"{layer}.{denoising.WEIGHT_PASS}.{denoising.WEIGHT_CHANNELS[0]}"] = np.ascontiguousarray(weights)
     timings = dict(out.timings)
-    timings["denoise"] = time.perf_counter() - t + accumulate_seconds
-    return dataclasses.replace(out, pixels=den, passes=denoising.with_noisy(out.passes, layer, out.pixels),
-                               metadata=metadata, timings=timings)
+    timings["denoise"] = seconds
+    if notes:
+        metadata["notes"] = list(metadata.get("notes", [])) + list(notes)
+    return dataclasses.replace(out, pixels=np.ascontiguousarray(result, np.float32), passes=passes,
+                               metadata=metadata, timings=timings, notes=list(out.notes) + list(notes),
+                               view_layer=out.view_layer or layer)

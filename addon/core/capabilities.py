@@ -34,7 +34,8 @@ FEATURES: Dict[str, Feature] = {f.name: f for f in (
     Feature("noise_probe", "noise probe", "--noise-probe", "Noise Probe"),
     Feature("partial", "farm partial render", "--partial", "--partial"),
     Feature("farm", "Dask farm", "--dask/--workers", "--dask"),
-    Feature("error", "error estimate", "--error-pass/--support auto", "Error Pass/Support"),
+    Feature("error", "error estimate", "--error-pass", "Error Pass"),
+    Feature("support", "per-pixel support", "--support auto", "Support"),
 )}
 
 # The features of each mode, and why a mode lacks the others.
@@ -77,11 +78,17 @@ CONFLICTS = (
     Conflict("partial", "farm", "a Dask farm splits the frame itself", "use one or the other"),
     Conflict("error", "adaptive", "adaptive tiles give pixels different numbers of subpasses, and their halves "
              "no longer match", "estimate the error of a uniform render (without --adaptive)"),
+    Conflict("support", "adaptive", "adaptive tiles give pixels different numbers of subpasses, and their halves "
+             "no longer match", "choose supports for a uniform render (without --adaptive)"),
     Conflict("error", "denoise", "the estimate is of the filtered image, not of the denoiser's output",
              "drop --denoise, or the error estimate"),
     Conflict("error", "partial", "a partial holds the sums of the whole subpasses, not of their two halves",
              "render the frame whole (without --partial), or re-filter its cache"),
+    Conflict("support", "partial", "a partial holds the sums of the whole subpasses, not of their two halves",
+             "render the frame whole (without --partial), or re-filter its cache"),
     Conflict("error", "farm", "the farm sends back the sums of all subpasses, not of their two halves",
+             "render on one machine"),
+    Conflict("support", "farm", "the farm sends back the sums of all subpasses, not of their two halves",
              "render on one machine"),
 )
 _CONFLICTS = {frozenset((c.a, c.b)): c for c in CONFLICTS}

@@ -293,8 +293,10 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
                    metavar="DENOISER",
                    help=f"denoise the result ({', '.join(f'{k}: {v}' for k, v in DENOISERS.items())}; "
                         f"default {DEFAULT_DENOISER}) with albedo and normal from the Denoising Data passes, "
-                        "turned on for the subpasses; the EXR's Combined is the denoised image and "
-                        "Noisy Image the one before denoising (mode shift, no --adaptive; docs/denoise.md)")
+                        "turned on for the subpasses, which move by whole pixels so that each pixel's own "
+                        "samples cover the filter; the EXR's Combined is the result, Noisy Image the "
+                        "filtered image and Denoise Weight the blend's weight (mode shift, no --adaptive; "
+                        "docs/denoise.md)")
     lg = p.add_argument_group("log (Blender's own per-render lines are kept out of the terminal; its errors are not)")
     loud = lg.add_mutually_exclusive_group()
     loud.add_argument("--quiet", action="store_true",
@@ -426,7 +428,7 @@ def partial_range_from_args(args, settings, adaptive):
     only = parse_subpass_range(args.only_subpasses, settings.subpasses)
     capabilities.check(args.mode, ["partial"] + (["adaptive"] if adaptive is not None else [])
                        + (["denoise"] if getattr(args, "denoise", None) is not None else [])
-                       + (["error"] if settings.estimates_error else []))
+                       + error.features(settings.support, settings.error_pass))
     for flag in ("png", "subpass_map"):
         if getattr(args, flag, None) is not None:
             raise ValueError(f"--{flag.replace('_', '-')} does not apply to --partial (a partial has no image; "

@@ -40,6 +40,7 @@ from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
+from . import placement
 from .adaptive.estimate import smooth
 from .reconstruct import Accumulator
 
@@ -91,6 +92,11 @@ def check(support: str, error_pass: bool, subpasses: int) -> None:
             f"subpasses={subpasses}")
 
 
+def features(support: str, error_pass: bool) -> list:
+    """The capabilities table's features a render with these options asks for."""
+    return (["error"] if error_pass else []) + (["support"] if support != "fixed" else [])
+
+
 def requested(support: str, error_pass: bool) -> bool:
     """Whether a render asks for the halves: an Error pass or the per-pixel support."""
     return support != "fixed" or bool(error_pass)
@@ -129,12 +135,12 @@ class HalfImages:
 
     def add(self, sample) -> None:
         half = half_of(sample.k)
-        offset = (float(sample.offset[0]), float(sample.offset[1]))
         self.counts[half] += 1
-        if half == 0:
-            self.a.add(sample.image[:, :, :3], offset)
-        elif self.b is not None:
-            self.b.add(sample.image[:, :, :3], offset)
+        landed = placement.landing(sample.image.shape, sample.offset)  # as the film adds it
+        target = self.a if half == 0 else self.b
+        if landed is not None and target is not None:
+            (rows, cols), region, offset = landed
+            target.add(sample.image[rows, cols, :3], offset, region=region)
 
     def nbytes(self) -> int:
         return sum(acc._num.nbytes for acc in (self.a, self.b) if acc is not None)

@@ -32,6 +32,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from . import error as core_error
+from . import placement
 from . import passes as core_passes
 from .filters import Filter
 from .reconstruct import Accumulator
@@ -256,10 +257,11 @@ class Film:
         # support 'auto' keeps the filter there.
         self.noise_free: Optional[bool] = None
         self.halves: Optional[core_error.HalfImages] = None
+        self.selection: Optional[np.ndarray] = None  # the last result's, over the rendered rectangle
         self.bank = core_error.SupportBank(filter) if support == "auto" else None
-        if core_error.requested(support, error_pass):
-            self.halves = core_error.HalfImages(self.combined)
-            self.attach(self.halves)
+        self.estimates = core_error.requested(support, error_pass)
+        if self.estimates:
+            self.keep_halves()
 
     def __repr__(self):
         return (f"Film({self.geometry.width}x{self.geometry.height}, rect={self.geometry.rect}, "
@@ -270,6 +272,18 @@ class Film:
         if self.per_pixel:
             return PerPixelAccumulator(h, w, 4, self.filter, negative=self.negative, alpha_channel=3)
         return Accumulator(h, w, 4, self.filter, negative=self.negative, alpha_channel=3)
+
+    def keep_halves(self) -> core_error.HalfImages:
+        """The two halves of the user's filter, kept from the next sample on (a sink that
+        cross-validates, the denoiser's ensemble, asks for them before any sample comes)."""
+        if self.per_pixel:
+            raise FilmError("a per-pixel film keeps no halves")
+        if self.halves is None:
+            if self.added:
+                raise FilmError(f"the halves must be kept from the first sample; {len(self.added)} came before")
+            self.halves = core_error.HalfImages(self.combined)
+            self.attach(self.halves)
+        return self.halves
 
     def attach(self, sensor) -> None:
         """Give every later sample to ``sensor`` too: an object whose ``add(sample)`` accumulates
@@ -308,18 +322,23 @@ class Film:
 
     def add(self, sample: SubpassSample) -> None:
         """Add one subpass to every accumulator.  Subpass 0 holds Cycles' sample 0, the only one
-        that Depth and the other first-sample passes read."""
+        that Depth and the other first-sample passes read.  An offset beyond [0, 1) (placement
+        'filter') is a whole-pixel move plus an offset inside the pixel: the subpass lands moved,
+        and what the move pushes off the rendered rectangle is dropped."""
         self.check(sample)
         if self.per_pixel:
             self.combined.add(sample.image[:, :, :4], sample.offset, index=sample.index)
         else:
-            offset = (float(sample.offset[0]), float(sample.offset[1]))
-            self.combined.add(sample.image[:, :, :4], offset)
-        if self.layout is not None:
-            try:
-                self.passes.add(sample.planes, offset, first_sample=sample.k == 0)
-            except core_passes.PassError as exc:
-                raise FilmError(f"subpass {sample.k}: {exc}") from exc
+            landed = placement.landing(sample.image.shape, sample.offset)
+            if landed is not None:
+                (rows, cols), region, offset = landed
+                self.combined.add(sample.image[rows, cols, :4], offset, region=region)
+                if self.layout is not None:
+                    planes = sample.planes if region is None else {n: p[rows, cols] for n, p in sample.planes.items()}
+                    try:
+                        self.passes.add(planes, offset, first_sample=sample.k == 0, region=region)
+                    except core_passes.PassError as exc:
+                        raise FilmError(f"subpass {sample.k}: {exc}") from exc
         for sensor in self.sensors:
             sensor.add(sample)
         self.added.append(int(sample.k))
@@ -361,7 +380,7 @@ class Film:
     def error_maps(self, full: Optional[np.ndarray] = None) -> Optional[core_error.ErrorMaps]:
         """The halves' selection and error over the rendered rectangle (None without halves);
         ``full``: the Combined image the selection will apply to."""
-        if self.halves is None:
+        if self.halves is None or not self.estimates:
             return None
         if min(self.halves.counts) < 2:
             raise FilmError(f"the error estimate needs two subpasses in each half; the film has "
@@ -377,7 +396,7 @@ class Film:
         maps = self.error_maps(full)
         selection = None
         if maps is not None and self.support_bank() is not None:
-            selection = maps.selection
+            selection = self.selection = maps.selection
             full = full.copy()
             full[:, :, :3] = maps.image  # the widened pixels the estimate already blurred; the rest as they were
         passes = self.pass_planes(selection)

@@ -312,8 +312,9 @@ class PassReconstructor(abc.ABC):
         """The "<pass>.<channel>" planes it reads from each subpass (view layer stripped)."""
 
     @abc.abstractmethod
-    def add(self, planes: Mapping[str, np.ndarray], offset: Tuple[float, float]) -> None:
-        """One subpass: each plane (h, w) float32, rows top-down, over the accumulator's rect;
+    def add(self, planes: Mapping[str, np.ndarray], offset: Tuple[float, float], region=None) -> None:
+        """One subpass: each plane (h, w) float32, rows top-down, over the accumulator's rect, or
+        over ``region`` of it (a subpass moved by whole pixels, ``core/placement.py``);
         ``offset`` the subpass's subpixel offset in pixels, as ``Accumulator.add`` takes it."""
 
     @abc.abstractmethod
@@ -363,13 +364,13 @@ class FilteredPasses(PassReconstructor):
     def inputs(self) -> Sequence[str]:
         return self._planes
 
-    def add(self, planes, offset) -> None:
+    def add(self, planes, offset, region=None) -> None:
         if self._ratios:
             planes = dict(planes)
             for a, b in self._ratios:
                 pa, pb = self._planes[a], self._planes[b]
                 planes[pa] = np.asarray(planes[pa], np.float32) * np.asarray(planes[pb], np.float32)
-        self.accumulator.add(_stack(planes, self._planes), tuple(offset))
+        self.accumulator.add(_stack(planes, self._planes), tuple(offset), region)
 
     def result(self) -> Dict[str, np.ndarray]:
         out = self.accumulator.result(np.float64)
@@ -452,8 +453,10 @@ class FirstSample(PassReconstructor):
     def inputs(self) -> Sequence[str]:
         return self._planes
 
-    def add(self, planes, offset, first_sample: bool = False) -> None:
+    def add(self, planes, offset, first_sample: bool = False, region=None) -> None:
         if first_sample:
+            if region is not None:  # core/placement.py never moves subpass 0
+                raise PassError(f"subpass 0 is moved to {region}: the first-sample passes need it where rendered")
             self._value = _stack(planes, self._planes)
 
     def result(self) -> Dict[str, np.ndarray]:
@@ -652,13 +655,14 @@ class PassSet:
     def inputs(self) -> List[str]:
         return [p for r in self.reconstructors for p in r.inputs()]
 
-    def add(self, planes: Mapping[str, np.ndarray], offset, first_sample: bool = False) -> None:
-        """One subpass; ``first_sample``: it renders Cycles' sample 0 (subpass 0)."""
+    def add(self, planes: Mapping[str, np.ndarray], offset, first_sample: bool = False, region=None) -> None:
+        """One subpass; ``first_sample``: it renders Cycles' sample 0 (subpass 0); ``region``:
+        where its planes land (None: the whole rectangle)."""
         for r in self.reconstructors:
             if getattr(r, "wants_first_sample", False):
-                r.add(planes, offset, first_sample=first_sample)
+                r.add(planes, offset, first_sample=first_sample, region=region)
             else:
-                r.add(planes, offset)
+                r.add(planes, offset, region)
         self.subpasses += 1
 
     def add_header(self, header: Mapping[str, object]) -> None:

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, Optional
 
 from . import filters, patterns
+from .placement import check_placement, max_shift, place
 from .reconstruct import NEGATIVE_POLICIES
 
 MAX_SUBPASSES = 4096
@@ -40,6 +41,9 @@ class SamplingSettings:
     adaptive_sampling: bool = False  # Cycles' own adaptive sampling inside each subpass
     support: str = "fixed"  # "auto": a wider filter support per pixel where the halves say so
     error_pass: bool = False  # write the estimated error as a pass named Error
+    # "filter": each subpass also moves by whole pixels, so that every pixel's own samples cover
+    # the filter's support (the denoiser's input, core/placement.py); jobs set it for --denoise.
+    placement: str = "pixel"
 
     def __post_init__(self):
         object.__setattr__(self, "subpasses", _positive_int("subpasses", self.subpasses, MAX_SUBPASSES))
@@ -53,6 +57,7 @@ class SamplingSettings:
         from .error import check as check_error  # here: core/error imports the adaptive package
 
         check_error(self.support, self.error_pass, self.subpasses)  # ValueError naming the value
+        check_placement(self.placement)
         # Building both once validates names and parameters with the registries' own messages.
         self.make_filter()
         patterns.generate(self.pattern, 1, seed=0, **self.pattern_params)
@@ -68,11 +73,19 @@ class SamplingSettings:
         return filters.make(self.filter, radius=self.radius, **self.filter_params)
 
     def offsets(self, cache_dir=None):
-        """The K subpixel offsets, from the on-disk tile cache when the pattern was made before."""
+        """The K subpixel offsets, from the on-disk tile cache when the pattern was made before;
+        under placement 'filter' moved by whole pixels (beyond [0, 1))."""
         from .pattern_cache import generate_cached
 
-        return generate_cached(self.pattern, self.subpasses, self.seed, cache_dir=cache_dir,
-                               **self.pattern_params)
+        offsets = generate_cached(self.pattern, self.subpasses, self.seed, cache_dir=cache_dir,
+                                  **self.pattern_params)
+        return offsets if self.placement == "pixel" else place(self.placement, self.make_filter(), offsets)
+
+    def reach(self) -> float:
+        """How far (pixels) a rendered pixel's sample reaches: the filter's radius, plus the
+        whole-pixel moves of placement 'filter'."""
+        f = self.make_filter()
+        return f.radius + (max_shift(f) if self.placement == "filter" else 0)
 
     def to_metadata(self) -> Dict[str, Any]:
         f = self.make_filter()
@@ -90,4 +103,5 @@ class SamplingSettings:
             # Only when asked for: the metadata (and the digests of every other render) stay.
             **({"support": self.support} if self.support != "fixed" else {}),
             **({"error_pass": True} if self.error_pass else {}),
+            **({"placement": self.placement} if self.placement != "pixel" else {}),
         }

@@ -220,3 +220,69 @@ def test_a_half_float_cache_denoises_to_the_same_image_rendered_or_cached(tmp_pa
     assert fresh.passes.keys() == again.passes.keys()
     for name in fresh.passes:
         assert fresh.passes[name].tobytes() == again.passes[name].tobytes(), name
+
+
+@pytest.fixture(scope="module")
+def checker_box():
+    """The noise-free checker card's box reconstruction (what --denoise fed OIDN before)."""
+    scene = scenes.checker_scene(48, 36, checker_scale=0.4)
+    st = SamplingSettings(pattern="best-candidate", subpasses=64, samples=1, filter="box")
+    return jobs.render_frame("shift", scene, st, noise_probe=False).pixels
+
+
+@pytest.mark.parametrize("filt, margin", [("mitchell", 1.0), ("gaussian", 0.75), ("cycles-blackman-harris", 0.75)])
+def test_denoised_checker_converges_to_its_own_filter(filt, margin, checker_box):
+    """On the noise-free checker card (squares of about 9 px), OIDN's output alone is near the
+    chosen filter's plain reconstruction (the Noisy Image) and farther from the box's, which is
+    what it denoised before.  Measured, to its filter and to the box: Mitchell 0.029 and 0.032
+    (Mitchell is nearly as sharp as the box: the two plain images are 0.024 apart), Gaussian
+    0.023 and 0.040, Blackman-Harris 0.016 and 0.028."""
+    scene = scenes.checker_scene(48, 36, checker_scale=0.4)
+    st = SamplingSettings(pattern="best-candidate", subpasses=64, samples=1, filter=filt)
+    out = jobs.render_frame("shift", scene, st, denoise="oidn-alone", noise_probe=False)
+    noisy = np.stack([out.passes[f"{out.view_layer}.Noisy Image.{c}"] for c in "RGBA"], -1)
+    e_own, e_box = rmse(out.pixels, noisy), rmse(out.pixels, checker_box)
+    plain_to_box = rmse(noisy, checker_box)
+    print(f"{filt}: denoised to its filter {e_own:.4f}, to the box {e_box:.4f} (filter to box {plain_to_box:.4f})")
+    assert e_own < margin * e_box
+    assert out.metadata["placement"] == "filter" and out.metadata["denoise"]["denoiser_calls"] == 1
+
+
+def test_command_line_denoise_refilters_from_its_own_cache(tmp_path):
+    """--denoise renders filter-placed subpasses under their own cache key; --refilter --denoise
+    finds them (the cache report looks for the job's entry) and writes the same EXR, the
+    ensemble's Denoise Weight pass with it."""
+    from render_cli import run_cli
+    from addon.core import exr_io
+
+    blend = scenes.saved_scene(tmp_path / "lit.blend", scenes.lit_scene, 32, 24)
+    cache = tmp_path / "cache"
+    args = ["--subpasses", "4", "--samples", "1", "--no-noise-probe", "--denoise", "--cache", cache]
+    first = run_cli(blend, *args, "--out", tmp_path / "a.exr")
+    assert first.returncode == 0, first.stderr
+    again = run_cli(blend, *args, "--refilter", "--out", tmp_path / "b.exr")
+    assert again.returncode == 0, again.stderr
+    a, header = exr_io.read_planes(tmp_path / "a.exr")
+    b, _ = exr_io.read_planes(tmp_path / "b.exr")
+    assert a.keys() == b.keys() and all(np.array_equal(a[n], b[n]) for n in a)
+    weight = a["ViewLayer.Denoise Weight.V"]
+    assert weight.min() >= 0 and weight.max() <= 1
+    assert header["metadata"]["placement"] == "filter"
+    assert header["metadata"]["denoise"]["denoiser_calls"] == 3
+
+
+def test_support_auto_gives_the_blend_its_filtered_image():
+    """With --support auto the ensemble blends OIDN's image with the error-aware one: the
+    Noisy Image is the film's image with its selection, and the result lies between the two."""
+    scene = scenes.lit_scene(32, 24)
+    st = SamplingSettings(subpasses=8, samples=1, filter="cycles-blackman-harris", support="auto")
+    out = jobs.render_frame("shift", scene, st, denoise="oidn", noise_probe=False)
+    layer = out.view_layer
+    noisy = np.stack([out.passes[f"{layer}.Noisy Image.{c}"] for c in "RGBA"], -1)
+    weight = out.passes[f"{layer}.{denoising.WEIGHT_PASS}.V"]
+    alone = jobs.render_frame("shift", scene, st, denoise="oidn-alone", noise_probe=False)
+    assert np.array_equal(alone.passes[f"{layer}.Noisy Image.R"], noisy[..., 0])  # same subpasses, same film
+    blend = noisy[..., :3] + weight[..., None] * (alone.pixels[..., :3] - noisy[..., :3])
+    assert np.allclose(out.pixels[..., :3], blend, atol=1e-5)
+    assert "support_widened" in out.metadata and out.metadata["denoise"]["denoiser_calls"] == 3
+    assert denoising.WEIGHT_PASS not in " ".join(alone.passes)

@@ -76,7 +76,7 @@ def test_the_dask_flags_refuse_through_the_table():
         args = parser.parse_args(["x.blend", "--workers", "2", *flag])
         with pytest.raises(ValueError) as err:
             dask_cli.check_combination(args)
-        assert str(err.value) == cap.refusal("shift", ["farm", "error"])
+        assert str(err.value) == cap.refusal("shift", ["farm", flag[0].lstrip("-").split("-")[0]])
     args = parser.parse_args(["x.blend", "--workers", "2", "--mode", "camera"])
     with pytest.raises(ValueError) as err:
         dask_cli.check_combination(args)
@@ -89,3 +89,16 @@ def test_what_a_mode_has_and_counts_comes_from_the_table():
     assert [cap.step_unit(m) for m in modes.MODE_NAMES] == ["Subpass", "Render", "Render", "Render"]
     with pytest.raises(cap.CapabilityError, match="'tiles' is not a render mode"):
         cap.step_unit("tiles")
+
+
+def test_the_per_pixel_support_feeds_the_denoiser_and_the_error_pass_does_not():
+    """--support auto gives the denoiser's blend its filtered image; the Error pass estimates the
+    filtered image's error, not the denoised output's, so it is refused with --denoise."""
+    assert cap.refusal("shift", ["support", "denoise"]) is None
+    assert "the estimate is of the filtered image" in cap.refusal("shift", ["error", "denoise"])
+    for other in ("adaptive", "partial", "farm"):
+        assert cap.refusal("shift", ["support", other]) is not None
+    from addon.core import error
+
+    assert error.features("auto", True) == ["error", "support"]
+    assert error.features("fixed", False) == []

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Optional
 
 from ...core import capabilities
+from ...core import error as core_error
 from ...core.modes import DEFAULT_MODE, MODE_NAMES, PER_PIXEL_MODES, check_mode, mapped_problem  # noqa: F401
 from .cache_key import CacheKey  # noqa: F401
 from .cache_queries import CacheReport, cache_report, effective_settings, missing_subpasses  # noqa: F401
@@ -28,8 +29,8 @@ _SHIFT_EXTRAS = ("pattern_cache_dir", "on_subpass")
 
 def requested_features(adaptive=None, settings=None, **kw):
     """The features of ``capabilities`` a ``make_job`` call asks for."""
-    return [name for name, on in (("adaptive", adaptive is not None), ("denoise", kw.get("denoise") is not None),
-                                  ("error", settings is not None and settings.estimates_error),
+    estimate = [] if settings is None else core_error.features(settings.support, settings.error_pass)
+    return estimate + [name for name, on in (("adaptive", adaptive is not None), ("denoise", kw.get("denoise") is not None),
                                   ("cache", kw.get("cache_dir") is not None),
                                   ("refilter", bool(kw.get("refilter_only"))),
                                   ("noise_probe", bool(kw.get("noise_probe"))),

@@ -23,7 +23,7 @@ class CacheKey:
         self.scene = scene
         self.settings = settings
         self.frame = scene.frame_current if frame is None else int(frame)
-        self.geometry = geometry or FrameGeometry(scene, settings.make_filter().radius)
+        self.geometry = geometry or FrameGeometry(scene, settings.reach())
         # Read now, before a job overrides settings: the passes are in each cached file, so a
         # change of them is a different entry.  No field without passes, so that entries cached
         # before passes existed are found again.
@@ -52,6 +52,9 @@ class CacheKey:
             "pattern": s.pattern, "pattern_params": dict(sorted(s.pattern_params.items())),
             "seed": s.seed, "samples": s.samples, "adaptive": s.adaptive_sampling,
             **({"passes": self.passes.key()} if self.passes else {}),
+            # The moves are drawn by the filter, and the denoiser's weights need that filter.
+            **({"placement": {"name": s.placement, "filter": s.make_filter().to_dict()}}
+               if s.placement != "pixel" else {}),
         }
 
     def entry(self, cache_dir, settings: Optional[SamplingSettings] = None, noise_free: Optional[bool] = None,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
-from typing import List, Optional
+from typing import List, Optional, Sequence
 
 from ...core import refilter
 from ...core.settings import SamplingSettings
@@ -27,17 +27,19 @@ def effective_settings(scene, settings: SamplingSettings, cache_dir, noise_probe
     return settings
 
 
-def keyed(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False):
+def keyed(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False, switches: Sequence[str] = ()):
     """(the settings a render would really use, their ``CacheKey``): one key, so the scene is
     fingerprinted once (0.09 s each on the interior scene, measured); N only changes the entry's
-    fields (``key.entry(cache_dir, used)``), not the rendered rectangle."""
-    key = CacheKey(scene, settings)
+    fields (``key.entry(cache_dir, used)``), not the rendered rectangle.  ``switches``: the passes a
+    sink turns on (the denoiser's), which the job's key counts."""
+    key = CacheKey(scene, settings, switches=switches)
     return effective_settings(scene, settings, cache_dir, noise_probe, key=key), key
 
 
-def missing_subpasses(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False) -> List[int]:
+def missing_subpasses(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False,
+                      switches: Sequence[str] = ()) -> List[int]:
     """Indices of the subpasses a re-filter would still have to render (the scene is untouched)."""
-    used, key = keyed(scene, settings, cache_dir, noise_probe)
+    used, key = keyed(scene, settings, cache_dir, noise_probe, switches)
     return _missing(key.entry(cache_dir, used), used)
 
 
@@ -75,11 +77,13 @@ class CacheReport:
         return "nothing cached yet; raising the subpass count later renders only the new subpasses"
 
 
-def cache_report(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False) -> CacheReport:
-    """Which subpasses of ``settings`` are cached (the scene is untouched)."""
+def cache_report(scene, settings: SamplingSettings, cache_dir, noise_probe: bool = False,
+                 switches: Sequence[str] = ()) -> CacheReport:
+    """Which subpasses of ``settings`` are cached (the scene is untouched); ``switches`` as for
+    ``keyed``."""
     from ...core import patterns
 
-    settings, key = keyed(scene, settings, cache_dir, noise_probe)
+    settings, key = keyed(scene, settings, cache_dir, noise_probe, switches)
     offsets = settings.offsets()
     entry = key.entry(cache_dir, settings) if cache_dir is not None else None
     cached = [k for k in range(settings.subpasses) if entry is not None and entry.has(k, offsets[k])]

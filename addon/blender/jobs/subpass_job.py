@@ -41,6 +41,7 @@ from ...core import capabilities
 from ...core import error as core_error
 from ...core import passes as core_passes
 from ...core.film import Film, FilmError, SubpassSample, frame_metadata
+from ...core.placement import place
 from ...core.reconstruct import Accumulator
 from ...core.settings import SamplingSettings
 from ..scene_state import SceneStateGuard
@@ -54,6 +55,25 @@ from .planners import Planner, UniformPlanner
 from .probe_step import ProbeStep
 from .render_ledger import RenderLedger
 from .subpass_files import SubpassFiles, TempImages
+
+
+def placed_settings(settings: SamplingSettings, sinks: Sequence) -> SamplingSettings:
+    """``settings`` with the placement its sinks need (the denoiser's: 'filter')."""
+    wanted = {sink.placement for sink in sinks if getattr(sink, "placement", None)}
+    if len(wanted) > 1:
+        raise RenderError(f"the sinks {list(sinks)!r} need different placements {sorted(wanted)}")
+    if wanted and settings.placement not in wanted:
+        return dataclasses.replace(settings, placement=wanted.pop())
+    return settings
+
+
+def job_offsets(settings: SamplingSettings, offsets, pattern_cache_dir) -> np.ndarray:
+    """The K offsets a job renders: the settings' own, or explicit ones (tests, per-pixel
+    patterns bypass the pattern registry), which placement 'filter' moves like the pattern's."""
+    if offsets is None:
+        return np.asarray(settings.offsets(pattern_cache_dir), dtype=np.float64).reshape(-1, 2)
+    offsets = np.asarray(offsets, dtype=np.float64).reshape(-1, 2)
+    return place(settings.placement, settings.make_filter(), offsets)
 
 
 class SubpassRender(Job):
@@ -75,12 +95,10 @@ class SubpassRender(Job):
                  planner: Optional[Planner] = None, sinks: Sequence = ()):
         check_scene(scene)
         self.scene = scene
-        self.settings = settings
+        self.settings = settings = placed_settings(settings, sinks)
         self.filter = settings.make_filter()
-        # Explicit offsets (tests, per-pixel patterns) bypass the pattern registry.
         t_pattern = time.perf_counter()
-        self.offsets = np.asarray(settings.offsets(pattern_cache_dir) if offsets is None else offsets,
-                                  dtype=np.float64).reshape(-1, 2)
+        self.offsets = job_offsets(settings, offsets, pattern_cache_dir)
         t_pattern = time.perf_counter() - t_pattern
         if len(self.offsets) != settings.subpasses:
             raise RenderError(f"{len(self.offsets)} offsets given for {settings.subpasses} subpasses")
@@ -93,7 +111,7 @@ class SubpassRender(Job):
         self.cancel = cancel or (lambda: False)
         self.frame = scene.frame_current if frame is None else int(frame)
         self.sinks = list(sinks)
-        g = self.geometry = FrameGeometry(scene, self.filter.radius)
+        g = self.geometry = FrameGeometry(scene, settings.reach())
         self.key = CacheKey(scene, settings, self.frame, g,
                             switches=[s for sink in self.sinks for s in sink.switches])
         self.pass_info.check(partial=self.planner.partial)

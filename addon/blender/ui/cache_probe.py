@@ -66,7 +66,7 @@ class _CacheProbe:
                     self._report = ("Adaptive render cached: filter changes re-filter without rendering"
                                     if ok else "Adaptive: the tiles decide; cached subpasses are reused")
                 else:
-                    text = cache_report(req.scene, req.settings, req.cache, req.noise_probe).message()
+                    text = cache_report(req.scene, req.settings, req.cache, req.noise_probe, req.switches).message()
                     self._report = text[0].upper() + text[1:]
             except (ValueError, OSError) as exc:
                 self._report = str(exc)
@@ -87,7 +87,7 @@ class _CacheProbe:
                 if missing:
                     return False, f"No valid cache: {missing} partial subpasses are gone; render first"
                 return True, ""
-            missing = missing_subpasses(scene, settings, cache_dir, req.noise_probe)
+            missing = missing_subpasses(scene, settings, cache_dir, req.noise_probe, req.switches)
         except (ValueError, OSError) as exc:
             return False, str(exc)
         if missing:

@@ -197,6 +197,9 @@ class CUSTOMSAMPLING_PT_output(_SubPanel, Panel):
         col = layout.column()
         col.prop(cs, "output_path")
         col.prop(cs, "denoise")
+        sub = col.column()
+        sub.active = cs.denoise
+        sub.prop(cs, "denoiser")
         cache = col.column()
         per_pixel = _not_in_mode(cache, cs, "cache")
         cache.prop(cs, "use_cache")

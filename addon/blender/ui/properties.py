@@ -20,7 +20,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy.types import PropertyGroup
 
-from ...core import adaptive, error, filters, patterns
+from ...core import adaptive, denoising, error, filters, patterns
 from ...core.reconstruct import NEGATIVE_POLICIES
 from ...core.settings import MAX_SAMPLES, MAX_SUBPASSES, SamplingSettings
 from ...core import modes
@@ -107,6 +107,9 @@ MODE_ITEMS = _mode_items()
 FILTER_ITEMS = _items(filters.FILTERS)
 NEGATIVE_ITEMS = _negative_items()
 SUPPORT_ITEMS = [(name, name.title(), error.SUPPORT_HELP[name].capitalize()) for name in error.SUPPORTS]
+_DENOISER_LABELS = {"oidn": "OIDN + Filtered", "oidn-alone": "OIDN Alone"}
+DENOISER_ITEMS = [(name, _DENOISER_LABELS.get(name, name), text[0].upper() + text[1:])
+                  for name, text in denoising.DENOISERS.items()]
 
 
 def _default(name, items):
@@ -307,7 +310,12 @@ class CustomSamplingSettings(PropertyGroup):
     denoise: BoolProperty(
         name="Denoise", default=False,
         description="Denoise the result with Open Image Denoise (albedo and normal, from the Denoising Data "
-                    "turned on for the subpasses); Combined is the denoised image, Noisy Image the other",
+                    "turned on for the subpasses); Combined is the result, Noisy Image the filtered image",
+    )
+    denoiser: EnumProperty(
+        name="Denoiser", items=DENOISER_ITEMS, default=denoising.DEFAULT_DENOISER,
+        description="What Denoise writes: OIDN's image blended per pixel with the filtered one where the "
+                    "two halves of the subpasses say it errs less (the Denoise Weight pass), or OIDN's alone",
     )
     use_cache: BoolProperty(
         name="Use Cache", default=True,
