@@ -1,37 +1,34 @@
-"""Denoised renders, ours against Cycles' own (issue 17, "what the user compares").
+"""Denoised renders, ours against Cycles' own denoised render (issue 28).
 
-    .venv/bin/python scripts/bench_denoise.py [--size 160x120] [--n 16] [--k 16] [--ref-spp 512]
-                                              [--scenes interior,spheres] [--out bench_out/denoise]
+    .venv/bin/python scripts/bench_denoise.py [--size 160x120] [--spp 64] [--k 64] [--ref-spp 1024]
+        [--scenes interior,dof_subject,room_corner,showroom,detail] [--hd] [--out bench_out/denoise]
 
-Per scene (blend/interior.blend, and "spheres", built here with scripts/make_scenes.py's helpers:
-diffuse, glossy and glass spheres on a checker floor, an area light, depth of field):
+Per scene (blend/<name>.blend), in one process and in this order, so every side sees the same load:
 
-* Cycles' own render at N spp with its own denoiser (OIDN, albedo + normal, prefilter ACCURATE,
-  quality HIGH; the Blackman-Harris 1.5 pixel filter): one render gives both its Noisy Image and
-  its denoised Combined.
-* Ours at K subpasses x N/K samples = N spp, Blackman-Harris 1.5 reconstruction (the same filter),
-  denoised with ``--denoise oidn`` (the same OIDN through Blender's compositor, same options).
-  Mitchell and Lanczos-3 re-filter the same subpasses from the cache, and are denoised too.
-* Equal time: Cycles at the samples it renders in the time ours took (Cycles' time per sample
-  from the N-spp run), denoised the same way.
-* References, never denoised, with a Cycles seed no test render uses: Blackman-Harris: Cycles'
-  own render at --ref-spp as two halves of different seeds; Mitchell and Lanczos: ours at
-  --ref-spp with that filter (K_ref = 64 subpasses).  Each reference's own noise is estimated and
-  reported: for Cycles' one from its two halves, RMSE(a - b) / 2; for ours from the first half of
-  its (progressive) subpasses, RMSE(ref(K/2) - ref(K)), which is the same quantity.  "rmse_c" is
-  the RMSE with that noise taken out, sqrt(max(0, rmse^2 - noise^2)) (the two are independent).
+* Cycles at --spp with its own denoiser (OIDN, albedo + normal, prefilter ACCURATE, quality HIGH,
+  the view layer's Denoising on), Blackman-Harris 1.5: its Noisy Image and its denoised Combined;
+* ours at K = --k subpasses x --spp/K samples, cycles-blackman-harris 1.5 (the same filter),
+  ``--denoise oidn``: the ensemble, whose Noisy Image is the plain reconstruction R.  From the
+  same subpasses (the cache, no Cycles): ``oidn-alone`` (D: OIDN on the filter-placed input),
+  and ``--support auto`` with the ensemble and alone (R_auto);
+* equal time: Cycles + OIDN at the samples that fit ours' whole time (the render call with every
+  subpass, the reconstruction and the three denoiser calls), from Cycles' time per sample at
+  --spp;
+* the reference: Cycles at --ref-spp, Blackman-Harris 1.5, a seed no compared render uses (last:
+  see ``run_scene``);
+* the oracle bounds, with knowledge of the reference: per pixel, the better of R and D (and of R,
+  R_auto and D) by their squared errors smoothed over 2 px, as the issue measured them.
 
-RMSE on linear RGB and mean FLIP (LDR, sRGB-encoded, clipped) against the reference of the same
-filter.  A method's time is what a user pays for it (Cycles, EXR I/O, reconstruction, denoising).
-Writes results.json, results.md and errors.png under --out.  Everything runs in one process in
-this order, so that all sides see the same machine load.
+RMSE on linear values clipped at 4, and mean FLIP (LDR, sRGB-encoded, clipped).  --hd times one
+1920x1080 frame of ours on room_corner at K = 4 x 1 (the denoiser's share of it).  Writes
+results.json, results.md, errors.png and crops_<scene>.png (reference, Cycles + OIDN at equal
+time, ours, D, R and the ensemble's weights side by side) under --out.
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
 import json
-import math
 import os
 import tempfile
 import time
@@ -46,56 +43,26 @@ from addon.blender import jobs  # noqa: E402
 from addon.blender import denoise as dn  # noqa: E402
 from addon.blender.jobs import fast_temp_dir  # noqa: E402
 from addon.core import denoising, exr_io  # noqa: E402
+from addon.core.adaptive.estimate import smooth  # noqa: E402
+from addon.core.error import gaussian_taps  # noqa: E402
 from addon.core.settings import SamplingSettings  # noqa: E402
 from kit import metrics  # noqa: E402
 from kit.bootstrap import ROOT  # noqa: E402
 
 BH = "cycles-blackman-harris"
-FILTERS = (BH, "box", "mitchell", "lanczos")
-REF_SEED = 7919  # the references' Cycles seed; test renders use the scene's (0)
-REF_K = 64
-
-
-# -- scenes ------------------------------------------------------------------------------------
-def spheres_scene():
-    """A second path-traced scene: diffuse, glossy and glass spheres on a checker floor under an
-    area light, with depth of field (defocused regions make the albedo and normal noisy too)."""
-    import make_scenes as ms
-
-    scene = ms._reset("spheres", 64, "AgX", 8)
-    ms._world(scene, lambda nodes, links: (0.05, 0.06, 0.08, 1.0))
-
-    def checker(nodes, links):
-        tex = nodes.new("ShaderNodeTexChecker")
-        tex.inputs["Scale"].default_value = 8.0
-        tex.inputs["Color1"].default_value = (0.8, 0.8, 0.78, 1)
-        tex.inputs["Color2"].default_value = (0.1, 0.1, 0.12, 1)
-        return tex.outputs["Color"]
-
-    ms._object(scene, "Floor", ms._mesh("Floor", [(-6, -6, 0), (6, -6, 0), (6, 6, 0), (-6, 6, 0)], [(0, 1, 2, 3)]),
-               material=ms._principled("Floor", roughness=0.35, build=checker))
-    ms._sphere(scene, "Diffuse", (-1.3, 0.6, 0.6), 0.6, ms._principled("Orange", (0.8, 0.3, 0.05, 1), 0.9))
-    ms._sphere(scene, "Metal", (0.1, 1.4, 0.7), 0.7, ms._principled("Metal", (0.9, 0.9, 0.9, 1), 0.25, 1.0))
-    glass = ms._principled("Glass", (1, 1, 1, 1), 0.0)
-    glass.node_tree.nodes["Principled BSDF"].inputs["Transmission Weight"].default_value = 1.0
-    ms._sphere(scene, "Glass", (1.2, 0.0, 0.45), 0.45, glass)
-    lamp = bpy.data.lights.new("Key", "AREA")
-    lamp.energy, lamp.size = 400.0, 1.5
-    ms._object(scene, "Key", lamp, (2.5, -2.0, 4.0), (math.radians(40), 0, math.radians(50)))
-    cam = ms._camera(scene, (0.0, -5.0, 1.6), (math.radians(80), 0, 0), lens=40.0)
-    cam.data.dof.use_dof = True
-    cam.data.dof.focus_distance = 5.2
-    cam.data.dof.aperture_fstop = 1.4
-    bpy.context.view_layer.update()
-    return scene
+REF_SEED = 7919  # the reference's Cycles seed; compared renders use the scene's (0)
+CLIP = 4.0
+ORACLE_SIGMA = 2.0
+SCENES = ("interior", "dof_subject", "room_corner", "showroom", "detail")
+# Targets (issue 28): ours' ensemble against Cycles + OIDN at equal time.
+TARGET = {"interior": 0.85, "dof_subject": 0.85, "showroom": 0.85, "detail": 0.85}
+TARGET_DEFAULT = 1.0
+NATIVE_AUX: list = []
 
 
 def load(name: str, size):
-    if name == "spheres":
-        scene = spheres_scene()
-    else:
-        bpy.ops.wm.open_mainfile(filepath=str(ROOT / "blend" / f"{name}.blend"))
-        scene = bpy.context.scene
+    bpy.ops.wm.open_mainfile(filepath=str(ROOT / "blend" / f"{name}.blend"))
+    scene = bpy.context.scene
     scene.render.resolution_x, scene.render.resolution_y = size
     scene.render.resolution_percentage = 100
     scene.cycles.device = "CPU"
@@ -160,152 +127,161 @@ def native(scene, samples: int, seed: int = 0, denoise: bool = False):
 
     if not denoise:
         return rgba("Combined"), None, seconds
+    aux = denoising.aux_images(planes, name)
+    NATIVE_AUX[:] = [] if aux is None else list(aux)  # Cycles' own albedo and normal, for the route check
     return rgba(denoising.NOISY_PASS), rgba("Combined"), seconds
 
 
 # -- ours --------------------------------------------------------------------------------------
-def ours(scene, filt: str, k: int, n: int, cache: str, refilter=False, denoise=True, seed=None):
-    """Our render -> (noisy, denoised or None, seconds, denoise seconds, output)."""
-    st = SamplingSettings(pattern="best-candidate", subpasses=k, samples=n, filter=filt)
-    with saved((scene.cycles, "seed")):
-        if seed is not None:
-            scene.cycles.seed = seed
-        t = time.perf_counter()
-        out = jobs.render_frame("shift", scene, st, cache_dir=cache, refilter_only=refilter, noise_probe=False,
-                                **({"denoise": "oidn"} if denoise else {}))
-        seconds = time.perf_counter() - t
-    if not denoise:
-        return out.pixels, None, seconds, 0.0, out
-    noisy = np.stack([out.passes[f"{out.view_layer}.{denoising.NOISY_PASS}.{c}"] for c in "RGBA"], -1)
-    return noisy, out.pixels, seconds, out.timings["denoise"], out
+def ours(scene, k: int, n: int, cache: str, *, denoiser="oidn", support="fixed", refilter=False):
+    """Our denoised render -> (result, Noisy Image, weights or None, seconds, output)."""
+    st = SamplingSettings(pattern="best-candidate", subpasses=k, samples=n, filter=BH, support=support)
+    t = time.perf_counter()
+    out = jobs.render_frame("shift", scene, st, cache_dir=cache, refilter_only=refilter, noise_probe=False,
+                            denoise=denoiser)
+    seconds = time.perf_counter() - t
+    layer = out.view_layer
+    noisy = np.stack([out.passes[f"{layer}.{denoising.NOISY_PASS}.{c}"] for c in "RGBA"], -1)
+    wname = f"{layer}.{denoising.WEIGHT_PASS}.{denoising.WEIGHT_CHANNELS[0]}"
+    return out.pixels, noisy, out.passes.get(wname), seconds, out
 
 
 # -- measures ----------------------------------------------------------------------------------
+def clipped(img):
+    return np.clip(np.asarray(img, np.float64)[..., :3], 0.0, CLIP)
+
+
+def rmse(test, ref) -> float:
+    return float(np.sqrt(np.mean((clipped(test) - clipped(ref)) ** 2)))
+
+
 def display(img):
     x = np.clip(img[..., :3], 0, 1)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055).astype(np.float32)
 
 
-def measure(test, ref, ref_noise):
-    """``ref_noise``: (linear, x/(1+x)) RMSE of the reference's own noise."""
-    e, tm = metrics.rmse(test, ref), metrics.rmse_compressed(test, ref)
-    return {"rmse": round(e, 5), "rmse_c": round(math.sqrt(max(0.0, e * e - ref_noise[0] ** 2)), 5),
-            "rmse_tm": round(tm, 5), "rmse_tm_c": round(math.sqrt(max(0.0, tm * tm - ref_noise[1] ** 2)), 5),
-            "flip": None if (f := metrics.flip(display(test), display(ref))) is None else round(f, 4)}
+def flip(test, ref):
+    f = metrics.flip(display(test), display(ref))
+    return None if f is None else round(f, 4)
 
 
-def run_scene(name, args, log):
+def oracle(candidates, ref) -> float:
+    """RMSE of the per-pixel choice, with knowledge of ``ref``, among ``candidates`` by their
+    squared errors smoothed over ORACLE_SIGMA pixels."""
+    taps = gaussian_taps(ORACLE_SIGMA)
+    errs = [smooth(((clipped(c) - clipped(ref)) ** 2).mean(axis=2)[..., None], taps)[..., 0] for c in candidates]
+    pick = np.argmin(np.stack(errs), axis=0)
+    best = np.choose(pick[..., None], [clipped(c) for c in candidates])
+    return rmse(best, ref)
+
+
+def run_scene(name, args, log, out_dir):
     size = tuple(int(v) for v in args.size.split("x"))
     scene = load(name, size)
-    n, k = args.n, args.k
-    if n % k:
-        raise SystemExit(f"--n {n} is not a multiple of --k {k}")
+    spp, k = args.spp, args.k
+    if spp % k:
+        raise SystemExit(f"--spp {spp} is not a multiple of --k {k}")
     cache = tempfile.mkdtemp(prefix=f"cs_bench_denoise_{name}_")
-    ref_cache = tempfile.mkdtemp(prefix=f"cs_bench_denoise_ref_{name}_")
     native(scene, 1)  # warm-up: scene sync and BVH, kept by persistent data for every later render
-    rows, refs = [], {}
-
-    # References first (their seed differs from every test render's).
-    half = args.ref_spp // 2
-    a, _, ta = native(scene, half, seed=REF_SEED)
-    b, _, tb = native(scene, half, seed=REF_SEED + 1)
-    refs[BH] = ((a + b) / 2, metrics.rmse(a, b) / 2, ta + tb, "Cycles, two halves",
-                metrics.rmse_compressed(a, b) / 2)
-    log(f"{name}: Cycles reference {args.ref_spp} spp in {ta + tb:.1f} s, noise {refs[BH][1]:.5f}")
-    ref_n = args.ref_spp // REF_K
-    for filt in FILTERS[1:]:
-        if filt not in args.filters:
-            continue
-        full, _, t_full, _, _ = ours(scene, filt, REF_K, ref_n, ref_cache, refilter=bool(refs.get("_ours")),
-                                     denoise=False, seed=REF_SEED)
-        halfk, _, _, _, _ = ours(scene, filt, REF_K // 2, ref_n, ref_cache, refilter=True, denoise=False,
-                                 seed=REF_SEED)
-        refs[filt] = (full, metrics.rmse(halfk, full), t_full, f"ours, K={REF_K} x N={ref_n}",
-                      metrics.rmse_compressed(halfk, full))
-        refs["_ours"] = True
-        log(f"{name}: {filt} reference in {t_full:.1f} s, noise {refs[filt][1]:.5f}")
-
-    # Cycles at N, with its denoiser (one render: noisy and denoised), and without it (its time).
-    c_noisy_only, _, t_c_plain = native(scene, n)
-    c_noisy, c_den, t_c_den = native(scene, n, denoise=True)
-    ref, noise = refs[BH][0], (refs[BH][1], refs[BH][4])
-    rows.append(dict(scene=name, method="Cycles", filter="blackman-harris 1.5", spp=n, denoised=False,
-                     seconds=round(t_c_plain, 3), **measure(c_noisy_only, ref, noise)))
-    rows.append(dict(scene=name, method="Cycles", filter="blackman-harris 1.5", spp=n, denoised=True,
-                     seconds=round(t_c_den, 3), **measure(c_den, ref, noise)))
-
-    # Ours at K x N/K = N spp, then the other filters from the same subpasses.
-    times, prefilter_rows = {}, []
-    for i, filt in enumerate(f for f in FILTERS if f in args.filters):
-        o_noisy, o_den, t_o, t_dn, out = ours(scene, filt, k, n // k, cache, refilter=i > 0)
-        times[filt] = (t_o, t_dn)
-        r_img, r_noise = refs[filt][0], (refs[filt][1], refs[filt][4])
-        label = {BH: "blackman-harris 1.5", "box": "box", "mitchell": "mitchell", "lanczos": "lanczos 3"}[filt]
-        how = "re-filtered from the cache" if i > 0 else "rendered"
-        rows.append(dict(scene=name, method="ours", filter=label, spp=n, K=k, denoised=False,
-                         seconds=round(t_o - t_dn, 3), note=how, **measure(o_noisy, r_img, r_noise)))
-        rows.append(dict(scene=name, method="ours", filter=label, spp=n, K=k, denoised=True,
-                         seconds=round(t_o, 3), note=how, **measure(o_den, r_img, r_noise)))
-        albedo, normal = denoising.aux_images(out.passes, out.view_layer)
-        if filt == BH:
-            # What --denoise does not do, for the record: OIDN on the splatted reconstruction itself.
-            t = time.perf_counter()
-            d = dn.denoise(o_noisy, albedo, normal)
-            rows.append(dict(scene=name, method="ours, OIDN on the filtered image", filter=label, spp=n, K=k,
-                             denoised=True, seconds=round(t_o - t_dn + time.perf_counter() - t, 3),
-                             note="not what --denoise does", **measure(d, r_img, r_noise)))
-            t = time.perf_counter()
-            dn.passthrough(o_noisy)
-            route_s = time.perf_counter() - t
-        if filt == "box":
-            # The denoiser's own input (box Combined, albedo, normal): its prefilter options.
-            for pf in denoising.PREFILTERS:
-                t = time.perf_counter()
-                d = dn.denoise(o_noisy, albedo, normal, prefilter=pf)
-                prefilter_rows.append(dict(scene=name, prefilter=pf, seconds=round(time.perf_counter() - t, 3),
-                                           against="box reference", **measure(d, r_img, r_noise)))
-        log(f"{name}: ours {filt} {'rendered' if i == 0 else 'refiltered'} in {t_o:.1f} s (denoise {t_dn:.2f} s)")
-
-    # Equal time: Cycles at the samples it renders in ours' (rendered, Blackman-Harris) time.
-    t_ours = times[BH][0]
-    per_spp = t_c_den / n
-    n_eq = max(1, int(round(t_ours / per_spp)))
+    c_noisy, c_den, t_c = native(scene, spp, denoise=True)
+    log(f"{name}: Cycles + OIDN {spp} spp in {t_c:.1f} s")
+    ens, rec, weights, t_o, out = ours(scene, k, spp // k, cache)
+    log(f"{name}: ours K={k} x {spp // k}, ensemble, in {t_o:.1f} s (denoise {out.timings['denoise']:.2f} s)")
+    alone, _, _, _, _ = ours(scene, k, spp // k, cache, denoiser="oidn-alone", refilter=True)
+    ens_auto, rec_auto, _, _, _ = ours(scene, k, spp // k, cache, support="auto", refilter=True)
+    n_eq = max(1, int(round(t_o / (t_c / spp))))
     e_noisy, e_den, t_e = native(scene, n_eq, denoise=True)
-    rows.append(dict(scene=name, method="Cycles, equal time", filter="blackman-harris 1.5", spp=n_eq, denoised=False,
-                     seconds=round(t_e, 3), **measure(e_noisy, ref, noise)))
-    rows.append(dict(scene=name, method="Cycles, equal time", filter="blackman-harris 1.5", spp=n_eq, denoised=True,
-                     seconds=round(t_e, 3), **measure(e_den, ref, noise)))
-    log(f"{name}: Cycles at equal time: {n_eq} spp in {t_e:.1f} s")
-    ref_info = {f: {"noise": round(v[1], 5), "noise_tm": round(v[4], 5), "seconds": round(v[2], 1), "how": v[3]}
-                for f, v in refs.items()
-                if not f.startswith("_")}
-    # Images for the plot: crops of the Blackman-Harris ones.
-    images = {"reference": refs[BH][0], "Cycles denoised": c_den, "ours denoised": None}
-    return rows, prefilter_rows, ref_info, {"route_seconds": round(route_s, 3)}, images
+    log(f"{name}: Cycles + OIDN at equal time: {n_eq} spp in {t_e:.1f} s")
+    # The reference last: after a render of many samples, a persistent session renders later ones
+    # from another (as valid) realisation of Cycles' sequence than a fresh one does, so the compared
+    # renders here are those a user's fresh session gives (measured: the same subpasses' RMSE
+    # 0.0547 fresh, 0.0590 after the 1024-spp reference, on the interior at 160x120).
+    ref, _, t_ref = native(scene, args.ref_spp, seed=REF_SEED)
+    log(f"{name}: reference {args.ref_spp} spp in {t_ref:.1f} s")
+
+    images = {"Cycles": c_noisy, "Cycles + OIDN": c_den, "Cycles equal time": e_noisy,
+              "Cycles + OIDN equal time": e_den, "ours R (filtered)": rec, "ours D (OIDN alone)": alone,
+              "ours ensemble": ens, "ours R auto": rec_auto, "ours ensemble, support auto": ens_auto}
+    rows = {label: {"rmse": round(rmse(img, ref), 6), "flip": flip(img, ref)} for label, img in images.items()}
+    bound = oracle([rec, alone], ref)
+    bound3 = oracle([rec, rec_auto, alone], ref)
+    c_eq = rows["Cycles + OIDN equal time"]["rmse"]
+    best_input = min(rows["ours R (filtered)"]["rmse"], rows["ours D (OIDN alone)"]["rmse"])
+    result = {"scene": name, "spp": spp, "k": k, "equal_time_spp": n_eq,
+              "seconds": {"reference": round(t_ref, 2), "cycles_oidn": round(t_c, 2), "ours": round(t_o, 2),
+                          "ours_denoise": round(out.timings["denoise"], 3), "cycles_equal_time": round(t_e, 2)},
+              "rows": rows,
+              "oracle": {"R or D": round(bound, 6), "R, R auto or D": round(bound3, 6)},
+              "mean_weight": None if weights is None else round(float(weights.mean()), 4),
+              "ratios": {
+                  "ensemble / Cycles+OIDN, equal time": round(rows["ours ensemble"]["rmse"] / c_eq, 4),
+                  "ensemble auto / Cycles+OIDN, equal time": round(rows["ours ensemble, support auto"]["rmse"] / c_eq, 4),
+                  "ensemble / Cycles+OIDN, equal samples": round(rows["ours ensemble"]["rmse"]
+                                                                 / rows["Cycles + OIDN"]["rmse"], 4),
+                  "D / Cycles+OIDN, equal samples": round(rows["ours D (OIDN alone)"]["rmse"]
+                                                          / rows["Cycles + OIDN"]["rmse"], 4),
+                  "ensemble / better input": round(rows["ours ensemble"]["rmse"] / best_input, 4),
+                  "oracle R or D / Cycles+OIDN, equal time": round(bound / c_eq, 4),
+                  "oracle R, R auto or D / Cycles+OIDN, equal time": round(bound3 / c_eq, 4)},
+              "target": TARGET.get(name, TARGET_DEFAULT)}
+    crops(out_dir / f"crops_{name}.png", name, [("reference", ref), ("Cycles + OIDN, equal time", e_den),
+                                                ("ours (ensemble)", ens), ("ours D: OIDN alone", alone),
+                                                ("ours R: filtered", rec)], weights)
+    return result
+
+
+# -- report ------------------------------------------------------------------------------------
+def crops(path: Path, name: str, panels, weights) -> None:
+    from kit.plots import pyplot
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(panels) + 1, figsize=(3.2 * (len(panels) + 1), 2.8))
+    for ax, (label, img) in zip(axes, panels):
+        ax.imshow(display(img), interpolation="nearest")
+        ax.set_title(label, fontsize=8)
+        ax.axis("off")
+    if weights is not None:
+        axes[-1].imshow(weights, vmin=0, vmax=1, cmap="gray", interpolation="nearest")
+    axes[-1].set_title("Denoise Weight (white: D)", fontsize=8)
+    axes[-1].axis("off")
+    fig.suptitle(name, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def write_report(out_dir: Path, result: dict) -> None:
     lines = ["# Denoising: ours against Cycles' own", "",
-             f"{result['size']}, N = {result['n']} spp (ours: K = {result['k']} x N' = {result['n'] // result['k']}), "
-             f"references {result['ref_spp']} spp, never denoised.  rmse_c: RMSE with the reference's own noise "
-             "taken out.  Times in seconds on the machine and load of the run.", ""]
-    for scene, info in result["references"].items():
-        lines.append(f"- {scene} references: " + "; ".join(f"{f}: {v['how']}, noise RMSE {v['noise']} "
-                                                              f"(x/(1+x): {v['noise_tm']}), {v['seconds']} s"
-                                                              for f, v in info.items()))
-    lines += ["", "| scene | method | filter | spp | denoised | seconds | RMSE | RMSE_c | RMSE x/(1+x) | "
-              "RMSE_c x/(1+x) | FLIP |", "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in result["rows"]:
-        lines.append(f"| {r['scene']} | {r['method']} | {r['filter']} | {r['spp']} | {'yes' if r['denoised'] else 'no'} | "
-                     f"{r['seconds']} | {r['rmse']} | {r['rmse_c']} | {r['rmse_tm']} | {r['rmse_tm_c']} | {r['flip']} |")
-    lines += ["", "Prefilter of albedo and normal (the denoiser's input: ours, box reconstruction, against the box "
-              "reference):", "", "| scene | prefilter | seconds | RMSE | RMSE_c | RMSE x/(1+x) | FLIP |",
-              "|---|---|---|---|---|---|---|"]
-    for r in result["prefilter"]:
-        lines.append(f"| {r['scene']} | {r['prefilter']} | {r['seconds']} | {r['rmse']} | {r['rmse_c']} | "
-                     f"{r['rmse_tm']} | {r['flip']} |")
-    lines += ["", "Compositor route (pass-through, no Denoise node) seconds: "
-              + ", ".join(f"{k}: {v['route_seconds']}" for k, v in result["route"].items())]
+             f"{result['size']}, {result['spp']} spp (ours K = {result['k']} x {result['spp'] // result['k']}), "
+             f"reference Cycles {result['ref_spp']} spp, Blackman-Harris 1.5 everywhere; RMSE of linear values "
+             f"clipped at {CLIP:g}; Blender {result['blender']}; {result['seconds']} s in all.", "",
+             "| scene | Cycles | Cycles + OIDN | ours R | ours D | ours ensemble | ours ensemble, auto | "
+             "oracle R/D | oracle R/auto/D | Cycles + OIDN, equal time (spp) | ensemble / that | target |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for s in result["scenes"]:
+        r = s["rows"]
+        lines.append(
+            f"| {s['scene']} | {r['Cycles']['rmse']:.5f} | {r['Cycles + OIDN']['rmse']:.5f} | "
+            f"{r['ours R (filtered)']['rmse']:.5f} | {r['ours D (OIDN alone)']['rmse']:.5f} | "
+            f"{r['ours ensemble']['rmse']:.5f} | {r['ours ensemble, support auto']['rmse']:.5f} | "
+            f"{s['oracle']['R or D']:.5f} | {s['oracle']['R, R auto or D']:.5f} | "
+            f"{r['Cycles + OIDN equal time']['rmse']:.5f} ({s['equal_time_spp']}) | "
+            f"{s['ratios']['ensemble / Cycles+OIDN, equal time']:.3f} | <= {s['target']} |")
+    lines += ["", "FLIP (lower is better):", "", "| scene | Cycles + OIDN | Cycles + OIDN, equal time | ours ensemble | "
+              "ours ensemble, auto | ours D |", "|---|---|---|---|---|---|"]
+    for s in result["scenes"]:
+        r = s["rows"]
+        lines.append(f"| {s['scene']} | {r['Cycles + OIDN']['flip']} | {r['Cycles + OIDN equal time']['flip']} | "
+                     f"{r['ours ensemble']['flip']} | {r['ours ensemble, support auto']['flip']} | "
+                     f"{r['ours D (OIDN alone)']['flip']} |")
+    lines += ["", "Ratios:", ""]
+    for s in result["scenes"]:
+        lines.append(f"- {s['scene']}: " + "; ".join(f"{k} {v}" for k, v in s["ratios"].items())
+                     + f"; seconds {s['seconds']}; mean weight {s['mean_weight']}")
+    if result.get("hd"):
+        hd = result["hd"]
+        lines += ["", f"1920x1080 (room_corner, K = {hd['k']} x {hd['n']}): {hd['seconds']} s in all, of which "
+                      f"denoising {hd['denoise_seconds']} s ({hd['denoiser_calls']} OIDN calls)."]
     (out_dir / "results.md").write_text("\n".join(lines) + "\n")
 
 
@@ -313,42 +289,51 @@ def plot(out_dir: Path, result: dict) -> None:
     from kit.plots import pyplot
 
     plt = pyplot()
-    scenes_ = list(result["references"])
-    fig, axes = plt.subplots(1, len(scenes_), figsize=(6 * len(scenes_), 4.2), squeeze=False)
-    for ax, scene in zip(axes[0], scenes_):
-        rows = [r for r in result["rows"] if r["scene"] == scene]
-        labels = [f"{r['method']}\n{r['filter']}\n{r['spp']} spp" for r in rows if not r["denoised"]]
-        rows = [r for r in rows if "filtered image" not in r["method"]]
-        labels = [f"{r['method']}\n{r['filter']}\n{r['spp']} spp" for r in rows if not r["denoised"]]
-        noisy = [r["rmse_tm_c"] for r in rows if not r["denoised"]]
-        den = [r["rmse_tm_c"] for r in rows if r["denoised"]]
-        x = np.arange(len(labels))
-        ax.bar(x - 0.2, noisy, 0.4, label="not denoised")
-        ax.bar(x + 0.2, den, 0.4, label="denoised (OIDN)")
-        ax.set_xticks(x, labels, fontsize=7)
-        ax.set_ylabel("RMSE of x/(1+x) vs reference (its noise removed)")
-        ax.set_title(f"{scene}, {result['size']}")
-        ax.legend(fontsize=8)
+    names = [s["scene"] for s in result["scenes"]]
+    keys = ["Cycles + OIDN equal time", "ours R (filtered)", "ours D (OIDN alone)", "ours ensemble",
+            "ours ensemble, support auto"]
+    fig, ax = plt.subplots(figsize=(1.8 * len(names) + 3, 4))
+    x = np.arange(len(names))
+    width = 0.8 / (len(keys) + 1)
+    for i, key in enumerate(keys):
+        base = [s["rows"]["Cycles + OIDN equal time"]["rmse"] for s in result["scenes"]]
+        ax.bar(x + i * width, [s["rows"][key]["rmse"] / b for s, b in zip(result["scenes"], base)], width, label=key)
+    ax.bar(x + len(keys) * width, [s["ratios"]["oracle R, R auto or D / Cycles+OIDN, equal time"]
+                                   for s in result["scenes"]], width, label="oracle R/auto/D", hatch="//")
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.axhline(0.85, color="k", lw=0.8, ls="--")
+    ax.set_xticks(x + 0.4, names)
+    ax.set_ylabel("RMSE / Cycles + OIDN at equal time")
+    ax.set_title(f"{result['size']}, {result['spp']} spp")
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out_dir / "errors.png", dpi=110)
     plt.close(fig)
 
 
+def hd_timing(log) -> dict:
+    scene = load("room_corner", (1920, 1080))
+    st = SamplingSettings(pattern="best-candidate", subpasses=4, samples=1, filter=BH)
+    t = time.perf_counter()
+    out = jobs.render_frame("shift", scene, st, noise_probe=False, denoise="oidn")
+    seconds = time.perf_counter() - t
+    log(f"1080p: {seconds:.1f} s, denoise {out.timings['denoise']:.1f} s")
+    return {"k": 4, "n": 1, "seconds": round(seconds, 2), "denoise_seconds": round(out.timings["denoise"], 2),
+            "denoiser_calls": out.metadata["denoise"]["denoiser_calls"]}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="bench_denoise.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--size", default="160x120")
-    p.add_argument("--n", type=int, default=16, help="samples per pixel of the compared renders")
-    p.add_argument("--k", type=int, default=16, help="our subpasses (N/K samples each)")
-    p.add_argument("--ref-spp", type=int, default=512)
-    p.add_argument("--scenes", default="interior,spheres")
-    p.add_argument("--filters", default=",".join(FILTERS))
+    p.add_argument("--spp", type=int, default=64, help="samples per pixel of the compared renders")
+    p.add_argument("--k", type=int, default=64, help="our subpasses (--spp/K samples each)")
+    p.add_argument("--ref-spp", type=int, default=1024)
+    p.add_argument("--scenes", default=",".join(SCENES))
+    p.add_argument("--hd", action="store_true", help="also time one 1920x1080 frame")
     p.add_argument("--out", default=str(ROOT / "bench_out" / "denoise"))
     from addon.core.cli import script_argv
 
     args = p.parse_args(script_argv(argv))
-    args.filters = [f.strip() for f in args.filters.split(",")]
-    if BH not in args.filters or "box" not in args.filters:
-        raise SystemExit(f"--filters must include {BH} (the filter Cycles' own render uses) and box")
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -356,15 +341,13 @@ def main(argv=None) -> int:
     def log(msg):
         print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
 
-    result = {"size": args.size, "n": args.n, "k": args.k, "ref_spp": args.ref_spp, "blender": bpy.app.version_string,
-              "rows": [], "prefilter": [], "references": {}, "route": {}}
+    result = {"size": args.size, "spp": args.spp, "k": args.k, "ref_spp": args.ref_spp,
+              "blender": bpy.app.version_string, "scenes": []}
     for name in [s.strip() for s in args.scenes.split(",")]:
-        rows, pf, refs, route, _ = run_scene(name, args, log)
-        result["rows"] += rows
-        result["prefilter"] += pf
-        result["references"][name] = refs
-        result["route"][name] = route
+        result["scenes"].append(run_scene(name, args, log, out_dir))
         (out_dir / "results.json").write_text(json.dumps(result, indent=1))
+    if args.hd:
+        result["hd"] = hd_timing(log)
     result["seconds"] = round(time.perf_counter() - t0, 1)
     (out_dir / "results.json").write_text(json.dumps(result, indent=1))
     write_report(out_dir, result)

@@ -197,6 +197,23 @@ def _object_checker(scale: float, colour1, colour2) -> Callable:
     return build
 
 
+def _object_noise(scale: float, detail: float, colour1, colour2) -> Callable:
+    """A material builder: noise of ``scale`` and ``detail`` in object space through a colour ramp
+    from ``colour1`` to ``colour2`` (its colour socket)."""
+    def build(nodes, links):
+        coord = nodes.new("ShaderNodeTexCoord")
+        noise = nodes.new("ShaderNodeTexNoise")
+        noise.inputs["Scale"].default_value = scale
+        noise.inputs["Detail"].default_value = detail
+        links.new(coord.outputs["Object"], noise.inputs["Vector"])
+        ramp = nodes.new("ShaderNodeValToRGB")
+        ramp.color_ramp.elements[0].color = colour1
+        ramp.color_ramp.elements[1].color = colour2
+        links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
+        return ramp.outputs["Color"]
+    return build
+
+
 def checker_horizon(scene) -> None:
     """An emissive checkerboard plane receding to the horizon under a flat sky."""
     _world(scene, lambda nodes, links: (0.55, 0.7, 0.95, 1.0))
@@ -335,17 +352,7 @@ def interior(scene) -> None:
 
     floor_checker = _object_checker(2.0, (0.7, 0.68, 0.62, 1), (0.08, 0.08, 0.09, 1))
 
-    def plaster(nodes, links):
-        coord = nodes.new("ShaderNodeTexCoord")
-        noise = nodes.new("ShaderNodeTexNoise")
-        noise.inputs["Scale"].default_value = 4.0
-        noise.inputs["Detail"].default_value = 6.0
-        links.new(coord.outputs["Object"], noise.inputs["Vector"])
-        ramp = nodes.new("ShaderNodeValToRGB")
-        ramp.color_ramp.elements[0].color = (0.55, 0.6, 0.65, 1)
-        ramp.color_ramp.elements[1].color = (0.8, 0.8, 0.75, 1)
-        links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
-        return ramp.outputs["Color"]
+    plaster = _object_noise(4.0, 6.0, (0.55, 0.6, 0.65, 1), (0.8, 0.8, 0.75, 1))
 
     w, d, h = 3.0, 3.0, 2.8  # half width, half depth, height
     room = [
@@ -423,6 +430,53 @@ def room_corner(scene) -> None:
     _object(scene, "Wires", wires.mesh("Wires"), material=_principled("Black rubber", (0.02, 0.02, 0.02, 1), 0.4))
     _sphere(scene, "Chrome ball", (x0 - 0.5, d - 0.6, 0.35), 0.35, _principled("Chrome", (0.95, 0.95, 0.95, 1), 0.05, 1.0))
     _camera(scene, (-2.0, -3.6, 1.6), (math.radians(84), 0, math.radians(-18)), lens=18.0)
+
+
+def detail(scene) -> None:
+    """Fine detail under path tracing (issue 28's denoising test): a railing of thin balusters
+    against a bright window, a floor of fine checker tiles, a rough textured wall, a mirror that
+    shows the railing again, and a strip of small bright emitters.  Where a denoiser blurs:
+    lines a pixel wide or less, texture near the pixel pitch, and the reflection of both."""
+    _world(scene, lambda nodes, links: (0.35, 0.4, 0.5, 1.0))
+    c = scene.cycles
+    c.diffuse_bounces, c.glossy_bounces, c.transmission_bounces = 2, 3, 2
+    c.caustics_reflective = c.caustics_refractive = False
+    w, d, h = 3.0, 3.0, 2.6
+    room = MeshBuilder()
+    for quad in ([(-w, -d, h), (-w, d, h), (w, d, h), (w, -d, h)],
+                 [(-w, -d, 0), (-w, d, 0), (-w, d, h), (-w, -d, h)],
+                 [(w, -d, 0), (-w, -d, 0), (-w, -d, h), (w, -d, h)]):
+        room.quad(quad)
+    _object(scene, "Room", room.mesh("Room"), material=_principled("Matte", (0.7, 0.7, 0.68, 1), 0.9))
+    _object(scene, "Floor", _mesh("Floor", [(-w, -d, 0), (w, -d, 0), (w, d, 0), (-w, d, 0)], [(0, 1, 2, 3)]),
+            material=_principled("Fine tiles", roughness=0.4,
+                                 build=_object_checker(24.0, (0.75, 0.72, 0.66, 1), (0.12, 0.1, 0.1, 1))))
+
+    stone = _object_noise(40.0, 8.0, (0.15, 0.13, 0.12, 1), (0.75, 0.7, 0.62, 1))
+
+    # The back wall has a wide window (open to the sky) behind the railing.
+    wall = MeshBuilder()
+    wall.quad([(-w, d, 0), (w, d, 0), (w, d, 0.9), (-w, d, 0.9)])
+    wall.quad([(-w, d, 2.1), (w, d, 2.1), (w, d, h), (-w, d, h)])
+    wall.quad([(-w, d, 0.9), (-1.6, d, 0.9), (-1.6, d, 2.1), (-w, d, 2.1)])
+    _object(scene, "Back wall", wall.mesh("Back wall"), material=_principled("Stone", roughness=0.8, build=stone))
+    rail = MeshBuilder()
+    y = d - 0.4
+    rail.box((-1.6, y, 0.98), (w, y + 0.02, 1.0))
+    for i in range(60):
+        x = -1.55 + 0.075 * i
+        rail.box((x, y, 0.0), (x + 0.008, y + 0.008, 0.98))
+    _object(scene, "Railing", rail.mesh("Railing"), material=_principled("Dark metal", (0.03, 0.03, 0.035, 1), 0.3, 1.0))
+    mirror = MeshBuilder()
+    mirror.box((w - 0.05, -1.6, 0.3), (w - 0.02, 0.9, 2.2))
+    _object(scene, "Mirror", mirror.mesh("Mirror"), material=_principled("Mirror", (0.95, 0.95, 0.95, 1), 0.0, 1.0))
+    lamp = bpy.data.lights.new("Ceiling light", "AREA")
+    lamp.energy, lamp.size = 80.0, 1.0
+    _object(scene, "Ceiling light", lamp, (0.0, 0.0, h - 0.01))
+    for i in range(6):
+        _sphere(scene, f"LED {i}", (-2.2 + 0.12 * i, d - 0.05, 2.3), 0.006,
+                _emission(f"LED {i}", colour=(1.0, 0.85, 0.6, 1), strength=4000.0), 8, 4)
+    _camera(scene, (-1.2, -2.4, 1.3), (math.radians(84), 0, math.radians(-24)), lens=24.0)
 
 
 def dof_subject(scene) -> None:
@@ -759,6 +813,8 @@ SCENES: Dict[str, Tuple[Callable, int, str, int]] = {
     "dof_subject": (dof_subject, 128, "AgX", 4),
     # The performance profile's heavier path-traced scene (issue 20): 8 bounces as the interior.
     "showroom": (showroom, 128, "AgX", 8),
+    # Thin lines, fine texture and a mirror under path tracing (scripts/bench_denoise.py, issue 28).
+    "detail": (detail, 128, "AgX", 6),
 }
 
 

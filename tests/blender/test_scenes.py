@@ -173,6 +173,22 @@ def test_interior_has_glossy_objects_and_tiny_bright_emitters():
     assert [o.type for o in scene.objects].count("LIGHT") >= 1
 
 
+def test_detail_has_thin_lines_fine_texture_a_mirror_and_small_emitters(tmp_path):
+    """What a denoiser blurs (issue 28): balusters under a pixel wide, floor tiles near the pixel
+    pitch, a mirror that shows them again, and small bright emitters, under path tracing."""
+    scene = make_scenes.build("detail", (160, 120))
+    railing = scene.objects["Railing"]
+    assert len(railing.data.polygons) > 300  # 60 balusters and the rail
+    mirror = scene.objects["Mirror"].active_material.node_tree.nodes["Principled BSDF"]
+    assert mirror.inputs["Metallic"].default_value == 1.0 and mirror.inputs["Roughness"].default_value == 0.0
+    floor = scene.objects["Floor"].active_material.node_tree.nodes
+    assert next(n for n in floor if n.bl_idname == "ShaderNodeTexChecker").inputs["Scale"].default_value >= 20
+    assert len([o for o in scene.objects if o.name.startswith("LED")]) >= 4
+    a = render(scene, tmp_path / "a.exr", samples=4, seed=0)
+    b = render(scene, tmp_path / "b.exr", samples=4, seed=1)
+    assert (np.abs(a - b).max(axis=-1) > 1e-3).mean() > 0.5  # Monte Carlo noise over most of it
+
+
 def test_showroom_is_heavy_glossy_transmissive_and_out_of_focus_behind():
     """Issue 20's heavier scene: dozens of objects, a dozen+ materials (glass at several IORs,
     metals, a clear coat, textures), area, point and world light, depth of field."""
