@@ -236,7 +236,7 @@ class DenoiseSink:
     moves its subpasses so that every pixel's own samples cover the filter's support.  ``attach``
     gives the film a ``core.denoising.DenoiseInput`` sensor (each pixel's own samples, Combined
     with albedo and normal, weighted to converge to the chosen filter), and asks it to keep its
-    two halves.  ``finish`` denoises the whole input and, for the ensemble (``denoising.ENSEMBLE``),
+    two halves.  ``finish`` denoises the whole input and, for the ensemble (``denoising.ensemble``),
     each half too, and blends the denoised image with the film's reconstruction by the halves'
     cross-validation weights (``denoising.ensemble_weights``; written as the Denoise Weight pass).
     The layout is Cycles' (``core/denoising.py``): Combined the result, Noisy Image the film's

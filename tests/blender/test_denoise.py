@@ -1,7 +1,6 @@
-"""Denoising (issue 17 part 4): OIDN through Blender's compositor on our reconstructed Combined,
-albedo and normal.  Real Cycles renders, the real compositor, real EXR files."""
-import subprocess
-import sys
+"""Denoising: OIDN through Blender's compositor on each pixel's own filter-placed samples
+(Combined, albedo and normal), and its blend with the filtered image.  Real Cycles renders, the
+real compositor, real EXR files."""
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +11,7 @@ import bpy
 from addon.blender import denoise as dn
 from addon.blender import jobs
 from addon.blender.jobs import RenderError
-from addon.blender.scene_state import SceneStateGuard, _owners
+from addon.blender.scene_state import _owners
 from addon.core import denoising
 from addon.core.settings import SamplingSettings
 
@@ -286,3 +285,15 @@ def test_support_auto_gives_the_blend_its_filtered_image():
     assert np.allclose(out.pixels[..., :3], blend, atol=1e-5)
     assert "support_widened" in out.metadata and out.metadata["denoise"]["denoiser_calls"] == 3
     assert denoising.WEIGHT_PASS not in " ".join(alone.passes)
+
+
+def test_filter_placement_is_refused_where_samples_are_placed_otherwise():
+    from addon.core.adaptive import AdaptiveSettings
+
+    scene = scenes.lit_scene(16, 12)
+    st = SamplingSettings(subpasses=4, samples=1, placement="filter")
+    with pytest.raises(RenderError, match="placement 'filter' moves uniform camera-shift subpasses; mode 'shift' "
+                                          "with adaptive subpasses"):
+        jobs.make_job("shift", scene, st, adaptive=AdaptiveSettings())
+    with pytest.raises(RenderError, match="mode 'atlas' places its own samples"):
+        jobs.make_job("atlas", scene, SamplingSettings(pattern="best-candidate", subpasses=4, placement="filter"))

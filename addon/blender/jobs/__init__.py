@@ -45,6 +45,11 @@ def make_job(mode: str, scene, settings, *, adaptive=None, **kw) -> Job:
     refused = capabilities.refusal(mode, requested_features(adaptive, settings, **kw))
     if refused:
         raise RenderError(refused)
+    if settings is not None and settings.placement != "pixel" and (adaptive is not None or mode != "shift"):
+        # Adaptive tiles and the per-pixel slots place their samples themselves.
+        raise RenderError(f"placement {settings.placement!r} moves uniform camera-shift subpasses; "
+                          f"mode {mode!r}{' with adaptive subpasses' if adaptive is not None else ''} "
+                          "places its own samples (use placement 'pixel')")
     denoiser = kw.pop("denoise", None)
     if denoiser is not None:  # only mode 'shift' has it (the table refused the others)
         from ..denoise import DenoiseSink, check_available
