@@ -37,6 +37,10 @@ from .jobs.interface import RenderCancelled, RenderError, RenderOutput
 TEMP_NAME = "Custom Sampling denoise"
 # The Denoise node's 'Quality' (4.5+): HIGH is Cycles' own default, and OIDN's.
 QUALITY = "HIGH"
+QUALITIES = ("HIGH", "BALANCED", "FAST")
+# The ensemble's halves only decide the weights: BALANCED took 0.41-0.45 of HIGH's time there, and the
+# ensemble's RMSE moved by -2.4 % to +0.2 % (interior, detail, dof_subject at 160x120; docs/denoise.md).
+HALF_QUALITY = "BALANCED"
 _counter = itertools.count()
 
 
@@ -64,14 +68,17 @@ def check_available() -> None:
 
 
 def denoise(image: np.ndarray, albedo: Optional[np.ndarray] = None, normal: Optional[np.ndarray] = None, *,
-            prefilter: str = denoising.DEFAULT_PREFILTER, hdr: bool = True) -> np.ndarray:
+            prefilter: str = denoising.DEFAULT_PREFILTER, hdr: bool = True, quality: str = QUALITY) -> np.ndarray:
     """The denoised ``image`` (H, W, 4) float32, rows top-down, linear; alpha is passed through.
 
     ``albedo`` and ``normal`` (H, W, 3) are OIDN's auxiliary images (a normal needs an albedo);
     ``prefilter`` is how OIDN treats them (``denoising.PREFILTERS``).  ``hdr``: the colour is
-    scene-linear radiance, not display values in [0, 1]."""
+    scene-linear radiance, not display values in [0, 1].  ``quality``: OIDN's (``QUALITIES``;
+    Blender 4.2 has one, whatever is asked)."""
     check_available()
     prefilter = denoising.check_prefilter(prefilter)
+    if quality not in QUALITIES:
+        raise DenoiseError(f"quality {quality!r} is not one of {list(QUALITIES)}")
     image = _checked("image", image, 4, None)
     h, w = image.shape[:2]
     if normal is not None and albedo is None:
@@ -81,7 +88,7 @@ def denoise(image: np.ndarray, albedo: Optional[np.ndarray] = None, normal: Opti
         aux["Albedo"] = _rgba(_checked("albedo", albedo, 3, (h, w)))
     if normal is not None:
         aux["Normal"] = _rgba(_checked("normal", normal, 3, (h, w)))
-    out = _run_compositor(image, aux, prefilter=prefilter, hdr=bool(hdr))
+    out = _run_compositor(image, aux, prefilter=prefilter, hdr=bool(hdr), quality=quality)
     if np.array_equal(out[..., :3], image[..., :3]) and np.ptp(image[..., :3]) > 0:
         # The node passes its input through unchanged when Blender was built without OIDN (or
         # the CPU lacks what OIDN needs): say so rather than hand back an undenoised image.
@@ -95,7 +102,7 @@ def passthrough(image: np.ndarray) -> np.ndarray:
     """``image`` through the same compositor route with no Denoise node: the tests check that it
     comes back bit for bit (no colour-space, alpha or orientation change on the way)."""
     check_available()
-    return _run_compositor(_checked("image", image, 4, None), {}, prefilter=None, hdr=True)
+    return _run_compositor(_checked("image", image, 4, None), {}, prefilter=None, hdr=True, quality=QUALITY)
 
 
 def _checked(what, a, channels, shape):
@@ -135,7 +142,7 @@ def _set_option(node, socket: str, prop: str, value, socket_value=None):
         raise DenoiseError(f"Blender {bpy.app.version_string}: the Denoise node has no {socket!r} option")
 
 
-def _run_compositor(image, aux, *, prefilter, hdr):
+def _run_compositor(image, aux, *, prefilter, hdr, quality):
     h, w = image.shape[:2]
     tag = f"{os.getpid()}_{next(_counter)}"
     name = f"{TEMP_NAME} {tag}"
@@ -197,7 +204,7 @@ def _run_compositor(image, aux, *, prefilter, hdr):
             _set_option(dn, "Prefilter", "prefilter", prefilter, prefilter.title())
             _set_option(dn, "HDR", "use_hdr", hdr)
             if "Quality" in dn.inputs or hasattr(dn, "quality"):  # 4.5+; 4.2 has one quality
-                _set_option(dn, "Quality", "quality", QUALITY, QUALITY.title())
+                _set_option(dn, "Quality", "quality", quality, quality.title())
             nt.links.new(dn.outputs["Image"], target)
 
         # Its "Saved: '<temp>'" line is Blender's, like every subpass's: captured (errors passed
@@ -284,7 +291,7 @@ class DenoiseSink:
             den_halves = []
             for h in (0, 1):
                 check_stop("while denoising")
-                den_halves.append(_denoise_stack(crop(self.input.result(h)), self.prefilter))
+                den_halves.append(_denoise_stack(crop(self.input.result(h)), self.prefilter, HALF_QUALITY))
             calls += 2
             user = [crop(np.nan_to_num(x)) for x in self.halves.images()]
             rec = user
@@ -302,10 +309,10 @@ class DenoiseSink:
         return denoised_output(out, result, self.prefilter, self.denoiser, seconds, calls, weights, notes)
 
 
-def _denoise_stack(stack: np.ndarray, prefilter: str) -> np.ndarray:
+def _denoise_stack(stack: np.ndarray, prefilter: str, quality: str = QUALITY) -> np.ndarray:
     """OIDN on a (h, w, 10) RGBA + albedo + normal stack; (h, w, 4)."""
     albedo, normal = denoising.condition_aux(stack[..., 4:7], stack[..., 7:10])
-    return denoise(stack[..., :4], albedo, normal, prefilter=prefilter)
+    return denoise(stack[..., :4], albedo, normal, prefilter=prefilter, quality=quality)
 
 
 def denoised_output(out: RenderOutput, result: np.ndarray, prefilter: str, denoiser: str, seconds: float,
@@ -318,7 +325,7 @@ def denoised_output(out: RenderOutput, result: np.ndarray, prefilter: str, denoi
     metadata["denoise"] = {"denoiser": denoiser, "prefilter": prefilter, "hdr": True, "quality": QUALITY,
                            "via": "Blender compositor Denoise node", "input": denoising.DENOISE_INPUT,
                            "noisy_pass": denoising.NOISY_PASS, "denoiser_calls": calls,
-                           **({"weight_pass": denoising.WEIGHT_PASS,
+                           **({"weight_pass": denoising.WEIGHT_PASS, "half_quality": HALF_QUALITY,
                                "mean_weight": round(float(weights.mean()), 4)} if weights is not None else {})}
     passes = denoising.with_noisy(out.passes, layer, out.pixels)
     if weights is not None:

@@ -80,6 +80,8 @@ def test_bad_inputs_are_named():
     bad[1, 2, 0] = np.nan
     with pytest.raises(dn.DenoiseError, match="1 non-finite"):
         dn.denoise(bad)
+    with pytest.raises(dn.DenoiseError, match="quality 'ULTRA' is not one of"):
+        dn.denoise(img, quality="ULTRA")
     scene = scenes.lit_scene(16, 12)
     st = SamplingSettings(subpasses=2, samples=1)
     with pytest.raises(ValueError, match="'foo'"):
@@ -268,6 +270,7 @@ def test_command_line_denoise_refilters_from_its_own_cache(tmp_path):
     assert weight.min() >= 0 and weight.max() <= 1
     assert header["metadata"]["placement"] == "filter"
     assert header["metadata"]["denoise"]["denoiser_calls"] == 3
+    assert header["metadata"]["denoise"]["half_quality"] == dn.HALF_QUALITY
 
 
 def test_support_auto_gives_the_blend_its_filtered_image():
