@@ -341,6 +341,10 @@ def add_render_arguments(p: argparse.ArgumentParser, extensions: Sequence[Comman
                    help=f"the same for a tile next to one still sampling (default {DEFAULT_PATIENCE_NEAR})")
     a.add_argument("--merge", default="auto", metavar="HOW",
                    help=f"how tiles become render borders, one of {sorted(MERGE_STRATEGIES)} (default auto)")
+    a.add_argument("--overhead-pixels", type=float, default=None, metavar="PX",
+                   help="one Cycles render's fixed cost in pixels' worth, which the planner otherwise measures "
+                        "on the frame: fixed, with a --merge other than auto, the schedule is the same on every "
+                        "machine and under any load")
     a.add_argument("--subpass-map", metavar="PATH",
                    help="write the subpasses each pixel got: .png as colours, else EXR (channel Y)")
     f = p.add_argument_group("partial renders (farms: scripts/merge.py adds the partials)")
@@ -377,7 +381,7 @@ def cache_from_args(args):
 
 def adaptive_from_args(args):
     """``AdaptiveSettings`` from the flags, None without --adaptive; ValueError naming a bad value."""
-    given = [f for f in ("noise_threshold", "target_error", "time_budget", "budget", "subpass_map")
+    given = [f for f in ("noise_threshold", "target_error", "time_budget", "budget", "subpass_map", "overhead_pixels")
              if getattr(args, f, None) is not None]
     if getattr(args, "budget_metric", DEFAULT_BUDGET_METRIC) != DEFAULT_BUDGET_METRIC:
         given.append("budget_metric")
@@ -394,11 +398,11 @@ def adaptive_from_args(args):
                                 budget=args.budget, metric=args.budget_metric,
                                 tile_size=args.tile_size, min_subpasses=args.min_subpasses,
                                 patience=args.patience, patience_near=args.patience_near,
-                                merge=args.merge)
+                                merge=args.merge, overhead_pixels=getattr(args, "overhead_pixels", None))
     except ValueError as exc:
         text = str(exc)
         for field in ("noise_threshold", "target_error", "time_budget", "budget", "tile_size", "min_subpasses",
-                      "patience_near", "patience", "merge"):
+                      "patience_near", "patience", "merge", "overhead_pixels"):
             text = text.replace(f"{field}=", f"--{field.replace('_', '-')} ")
         text = text.replace("metric=", "--budget-metric ").replace("a smaller min_subpasses", "a smaller --min-subpasses")
         raise ValueError(text) from None

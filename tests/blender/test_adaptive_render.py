@@ -334,6 +334,8 @@ def test_cli_adaptive_writes_the_subpass_map_and_refilters_from_the_cache(flat_b
     (["--adaptive", "--patience", "0"], "--patience 0"),
     (["--adaptive", "--pattern", "jittered"], "'jittered' is not progressive"),
     (["--budget", "8"], "--budget needs --adaptive"),
+    (["--overhead-pixels", "8"], "--overhead-pixels needs --adaptive"),
+    (["--adaptive", "--overhead-pixels", "-1"], "--overhead-pixels -1.0 must be >= 0"),
     (["--adaptive", "--budget", "0.5"], "--budget 0.5 is below one subpass a pixel; the smallest valid budget is 4"),
     (["--adaptive", "--budget", "3"], "--budget 3.0 is below the pilot of 4 subpasses every pixel gets first; the smallest valid budget is 4"),
     (["--adaptive", "--budget", "3", "--min-subpasses", "1"], "--min-subpasses 1"),
@@ -479,7 +481,10 @@ def test_a_budget_renders_its_mean_subpasses_where_the_error_is_and_replays_from
     scene = scenes.lit_scene(64, 48)
     path = tmp_path / "lit.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
-    common = [path, "--samples", 2, "--adaptive", "--budget", 6, "--tile-size", 8, "--cache", tmp_path / "c"]
+    # The fixed cost pinned and the merge fixed: measured, they follow the machine's load, and under
+    # load the planner found a uniform share cheapest (the schedule then depends on timing alone).
+    common = [path, "--samples", 2, "--adaptive", "--budget", 6, "--tile-size", 8, "--merge", "regions",
+              "--overhead-pixels", 64, "--cache", tmp_path / "c"]
     p = run_cli(*common, "--out", tmp_path / "a.exr", "--subpass-map", tmp_path / "n.exr")
     assert p.returncode == 0, p.stderr
     image, _, meta = exr_io.read_exr(tmp_path / "a.exr")
