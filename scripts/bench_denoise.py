@@ -57,7 +57,6 @@ SCENES = ("interior", "dof_subject", "room_corner", "showroom", "detail")
 # Targets (issue 28): ours' ensemble against Cycles + OIDN at equal time.
 TARGET = {"interior": 0.85, "dof_subject": 0.85, "showroom": 0.85, "detail": 0.85}
 TARGET_DEFAULT = 1.0
-NATIVE_AUX: list = []
 
 
 def load(name: str, size):
@@ -127,8 +126,6 @@ def native(scene, samples: int, seed: int = 0, denoise: bool = False):
 
     if not denoise:
         return rgba("Combined"), None, seconds
-    aux = denoising.aux_images(planes, name)
-    NATIVE_AUX[:] = [] if aux is None else list(aux)  # Cycles' own albedo and normal, for the route check
     return rgba(denoising.NOISY_PASS), rgba("Combined"), seconds
 
 

@@ -193,7 +193,6 @@ def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> Non
     cache = cli.cache_from_args(args)
     only = cli.partial_range_from_args(args, settings, adaptive)
     from . import jobs
-    from .jobs.subpass_job import placed_settings
     from .output import check_writable, frame_path, write_output, write_png_preview
 
     if adaptive is not None:
@@ -242,11 +241,9 @@ def _run(args, extensions, closing: contextlib.ExitStack, done: _Written) -> Non
         if backend is not None:
             capabilities.check(args.mode, ["denoise", "farm"])
         extra["denoise"] = args.denoise
-        from .denoise import DenoiseSink
+        from .denoise import job_key
 
-        # The job's own settings and key: the cache report below must look for the same entry.
-        settings = placed_settings(settings, [DenoiseSink])
-        switches = DenoiseSink.switches
+        settings, switches = job_key(settings, args.denoise)  # the cache report below finds the job's entry
     if backend is not None:  # imported only here: plain renders and the add-on never need it
         ext, options = backend
         render_frame = closing.enter_context(ext.backend(options, args, frames))

@@ -259,7 +259,6 @@ class DenoiseSink:
             raise ValueError("DenoiseSink needs a denoiser")
         self.prefilter = denoising.check_prefilter(prefilter)
         self.input: Optional[denoising.DenoiseInput] = None
-        self.halves = None
 
     def __repr__(self):
         return f"DenoiseSink(denoiser={self.denoiser!r}, prefilter={self.prefilter!r})"
@@ -268,7 +267,7 @@ class DenoiseSink:
         self.input = denoising.DenoiseInput(layer_name, film.filter)
         film.attach(self.input)
         if denoising.ensemble(self.denoiser):
-            self.halves = film.keep_halves()
+            film.keep_halves()
 
     def enable(self, scene) -> None:
         check_available()
@@ -287,13 +286,14 @@ class DenoiseSink:
         crop = job.film.geometry.crop  # as the film crops its own image (render border, crop or not)
         den = _denoise_stack(crop(full), self.prefilter)
         calls, weights, notes = 1, None, []
-        if self.halves is not None and min(self.input.counts) >= 2:
+        halves = job.film.halves if denoising.ensemble(self.denoiser) else None
+        if halves is not None and min(self.input.counts) >= 2:
             den_halves = []
             for h in (0, 1):
                 check_stop("while denoising")
                 den_halves.append(_denoise_stack(crop(self.input.result(h)), self.prefilter, HALF_QUALITY))
             calls += 2
-            user = [crop(np.nan_to_num(x)) for x in self.halves.images()]
+            user = [crop(np.nan_to_num(x)) for x in halves.images()]
             rec = user
             if job.film.selection is not None:  # --support auto: the halves take the film's selection
                 sel = crop(job.film.selection)
@@ -302,11 +302,22 @@ class DenoiseSink:
             result = denoising.blend(out.pixels, den, weights)
         else:
             result = den
-            if self.halves is not None:
+            if halves is not None:
                 notes.append(f"the ensemble needs two subpasses in each half ({core_error.MIN_SUBPASSES} in all); "
                              f"the {sum(self.input.counts)} subpasses were denoised alone")
         seconds = time.perf_counter() - t + self.input.seconds
         return denoised_output(out, result, self.prefilter, self.denoiser, seconds, calls, weights, notes)
+
+
+def job_key(settings, denoiser: Optional[str]):
+    """(settings, view-layer switches) a job with ``denoiser`` (None: none) keys its cache by: the
+    placement and the Denoising Data its sink needs, for the cache reports that must find the
+    job's own entry."""
+    if denoiser is None:
+        return settings, ()
+    from .jobs.subpass_job import placed_settings
+
+    return placed_settings(settings, [DenoiseSink]), DenoiseSink.switches
 
 
 def _denoise_stack(stack: np.ndarray, prefilter: str, quality: str = QUALITY) -> np.ndarray:

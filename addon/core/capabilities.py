@@ -76,20 +76,16 @@ CONFLICTS = (
     Conflict("cache", "farm", "the Dask workers keep no shared subpass cache", "render without --dask/--workers"),
     Conflict("refilter", "farm", "re-filtering renders nothing, so it needs no farm", "drop --dask/--workers"),
     Conflict("partial", "farm", "a Dask farm splits the frame itself", "use one or the other"),
-    Conflict("error", "adaptive", "adaptive tiles give pixels different numbers of subpasses, and their halves "
-             "no longer match", "estimate the error of a uniform render (without --adaptive)"),
-    Conflict("support", "adaptive", "adaptive tiles give pixels different numbers of subpasses, and their halves "
-             "no longer match", "choose supports for a uniform render (without --adaptive)"),
     Conflict("error", "denoise", "the estimate is of the filtered image, not of the denoiser's output",
              "drop --denoise, or the error estimate"),
-    Conflict("error", "partial", "a partial holds the sums of the whole subpasses, not of their two halves",
-             "render the frame whole (without --partial), or re-filter its cache"),
-    Conflict("support", "partial", "a partial holds the sums of the whole subpasses, not of their two halves",
-             "render the frame whole (without --partial), or re-filter its cache"),
-    Conflict("error", "farm", "the farm sends back the sums of all subpasses, not of their two halves",
-             "render on one machine"),
-    Conflict("support", "farm", "the farm sends back the sums of all subpasses, not of their two halves",
-             "render on one machine"),
+    # The Error pass and the per-pixel support both need the two halves of the subpasses.
+    *(c for feature, uniform in (("error", "estimate the error of"), ("support", "choose supports for")) for c in (
+        Conflict(feature, "adaptive", "adaptive tiles give pixels different numbers of subpasses, and their halves "
+                 "no longer match", f"{uniform} a uniform render (without --adaptive)"),
+        Conflict(feature, "partial", "a partial holds the sums of the whole subpasses, not of their two halves",
+                 "render the frame whole (without --partial), or re-filter its cache"),
+        Conflict(feature, "farm", "the farm sends back the sums of all subpasses, not of their two halves",
+                 "render on one machine"))),
 )
 _CONFLICTS = {frozenset((c.a, c.b)): c for c in CONFLICTS}
 

@@ -16,7 +16,8 @@ from typing import Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .error import half_of
+from .adaptive.estimate import smooth
+from .error import CLIP, gaussian_taps, half_of
 from .film import FilmError
 from .placement import own_weights
 
@@ -99,10 +100,10 @@ class DenoiseInput:
             stack[~finite] = 0.0
         half = half_of(sample.k)
         self.counts[half] += 1
+        terms = (w * stack, w * finite, abs(w) * finite)  # once, for the whole and for half A
         for sums in self._sums[:1] if half else self._sums:
-            sums[0] += w * stack
-            sums[1] += w * finite
-            sums[2] += abs(w) * finite
+            for total, term in zip(sums, terms):
+                total += term
         self.seconds += time.perf_counter() - t
 
     @staticmethod
@@ -125,7 +126,6 @@ class DenoiseInput:
 
 # The ensemble: the weight of the denoised image against the reconstruction, per pixel.
 ENSEMBLE_SIGMA = 2.0  # px, the smoothing of the cross-validation sums
-ENSEMBLE_CLIP = 4.0  # values clipped as the error estimate clips them (core/error.CLIP)
 WEIGHT_PASS = "Denoise Weight"
 WEIGHT_CHANNELS = ("V",)
 
@@ -140,12 +140,10 @@ def ensemble_weights(den: Sequence[np.ndarray], rec: Sequence[np.ndarray], user:
     F_u(Y) is independent of X's noise and converges to the user's filter, so the expected square
     is the combination's error plus a term w does not change.  Least squares over both orders:
     w = sum e (F_u(Y) - R(X)) / sum e^2 with e = D(X) - R(X), each sum smoothed over ``sigma``
-    pixels, then clipped to [0, 1]."""
-    from .adaptive.estimate import smooth
-    from .error import gaussian_taps
-
+    pixels, then clipped to [0, 1].  Values are clipped to [0, CLIP] first, as the error
+    estimate's are (``core/error.py`` says why)."""
     def clip(x):
-        return np.clip(np.nan_to_num(np.asarray(x, np.float64)[..., :3], nan=0.0), 0.0, ENSEMBLE_CLIP)
+        return np.clip(np.nan_to_num(np.asarray(x, np.float64)[..., :3], nan=0.0), 0.0, CLIP)
 
     taps = gaussian_taps(sigma)
     num = den_sum = 0.0

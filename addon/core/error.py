@@ -99,7 +99,7 @@ def features(support: str, error_pass: bool) -> list:
 
 def requested(support: str, error_pass: bool) -> bool:
     """Whether a render asks for the halves: an Error pass or the per-pixel support."""
-    return support != "fixed" or bool(error_pass)
+    return bool(features(support, error_pass))
 
 
 def stratification(subpasses: int) -> float:

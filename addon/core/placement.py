@@ -38,11 +38,6 @@ from typing import Tuple
 import numpy as np
 
 PLACEMENTS = ("pixel", "filter")
-PLACEMENT_HELP = {
-    "pixel": "every sample inside its own pixel (the pattern's offsets)",
-    "filter": "each subpass also moved by whole pixels, drawn by the filter, so that every pixel's own samples "
-              "cover the filter's support (what a denoiser needs)",
-}
 DEFAULT_PLACEMENT = "pixel"
 BASES = (2, 3)  # the radical inverses' bases of the x and y draws
 

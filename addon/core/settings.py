@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, Optional
 
 from . import filters, patterns
-from .placement import check_placement, max_shift, place
+from .placement import DEFAULT_PLACEMENT, check_placement, max_shift, place
 from .reconstruct import NEGATIVE_POLICIES
 
 MAX_SUBPASSES = 4096
@@ -43,7 +43,7 @@ class SamplingSettings:
     error_pass: bool = False  # write the estimated error as a pass named Error
     # "filter": each subpass also moves by whole pixels, so that every pixel's own samples cover
     # the filter's support (the denoiser's input, core/placement.py); jobs set it for --denoise.
-    placement: str = "pixel"
+    placement: str = DEFAULT_PLACEMENT
 
     def __post_init__(self):
         object.__setattr__(self, "subpasses", _positive_int("subpasses", self.subpasses, MAX_SUBPASSES))
@@ -79,7 +79,7 @@ class SamplingSettings:
 
         offsets = generate_cached(self.pattern, self.subpasses, self.seed, cache_dir=cache_dir,
                                   **self.pattern_params)
-        return offsets if self.placement == "pixel" else place(self.placement, self.make_filter(), offsets)
+        return offsets if self.placement == DEFAULT_PLACEMENT else place(self.placement, self.make_filter(), offsets)
 
     def reach(self) -> float:
         """How far (pixels) a rendered pixel's sample reaches: the filter's radius, plus the
@@ -103,5 +103,5 @@ class SamplingSettings:
             # Only when asked for: the metadata (and the digests of every other render) stay.
             **({"support": self.support} if self.support != "fixed" else {}),
             **({"error_pass": True} if self.error_pass else {}),
-            **({"placement": self.placement} if self.placement != "pixel" else {}),
+            **({"placement": self.placement} if self.placement != DEFAULT_PLACEMENT else {}),
         }

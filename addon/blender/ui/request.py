@@ -21,9 +21,8 @@ from ...core.subpass_cache import SubpassCache, parse_size
 from ...core import modes
 from .. import jobs
 from ..output import check_writable, frame_path
-from ..denoise import DenoiseSink
+from ..denoise import job_key
 from ..jobs import RenderError, check_scene
-from ..jobs.subpass_job import placed_settings
 from .properties import FILTER_PARAMS, PATTERN_PARAMS, uses_radius
 
 
@@ -56,19 +55,19 @@ class RenderRequest:
             if problem:
                 raise RenderError(problem)
         adaptive = to_adaptive(cs)
-        if cs.denoise:  # the job's own settings, so the cache probe looks for the job's entry
-            settings = placed_settings(settings, [DenoiseSink])
+        denoise = cs.denoiser if cs.denoise else None
+        settings, _ = job_key(settings, denoise)  # the job's own settings: the cache probe finds its entry
         out = str(check_writable(resolve_output(scene))) if check else None
         return cls(scene=scene, mode=mode, settings=settings, adaptive=adaptive,
                    # Greyed out in the panel where the mode lacks them (the capabilities table).
                    noise_probe=bool(cs.noise_probe) and capabilities.has(mode, "noise_probe"),
                    cache=resolve_cache_dir(cs) if capabilities.has(mode, "cache") else None, out=out,
-                   denoise=cs.denoiser if cs.denoise else None)
+                   denoise=denoise)
 
     @property
     def switches(self):
         """The passes the job's sinks turn on (the denoiser's Denoising Data), for cache keys."""
-        return DenoiseSink.switches if self.denoise is not None else ()
+        return job_key(self.settings, self.denoise)[1]
 
     @property
     def per_pixel(self) -> bool:
